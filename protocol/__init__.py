@@ -1,0 +1,1 @@
+"""protocol — typed messages, key expressions and the msgpack codec (versioned, validated)."""
