@@ -1,0 +1,334 @@
+"""The reference mapper: a circle-domain conformal map τ: S → Ξ by conformal-energy minimisation.
+
+Ours, not the paper's (DESIGN.md §3). The paper's Alg. 3 ends with a harmonic solve whose
+boundary data (circle centres, radii, boundary correspondence) decides conformality; here that
+boundary data is *optimised*: we minimise the discrete conformal energy
+
+    E_C(u) = E_D(u) − A(u) = ½ (xᵀ L x + yᵀ L y) − Σ_faces signed area,     (≥ 0, = 0 iff conformal)
+
+over maps u = (x, y) whose outer loop lies on the unit circle and whose hole loops lie on
+circles with free centres and radii. A depends on boundary values only, so for fixed boundary
+values the minimiser is the harmonic extension (paper eq. thm) and E_C reduces to a quadratic
+form in the boundary values through the Dirichlet-to-Neumann (Schur complement) matrix
+S = L_BB − L_BI L_II⁻¹ L_IB. The boundary problem — one angle per boundary vertex plus centre
+and radius per hole — is solved by damped Newton. A mesh that already is a circle domain is an
+exact minimiser (E_C = 0), which is what the known-answer tests check.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import scipy.linalg as sla
+
+from . import constants
+from .circles import CircleDomain
+from .laplacian import InteriorSolver, cotangent_laplacian
+from .mesh import SurfaceMesh
+
+Progress = Callable[[str, float], None]
+
+# Columns of L_IB solved per batch when forming the Schur complement: bounds memory to
+# n_interior × _SCHUR_BATCH doubles (≈ 400 MB at 200k vertices).
+_SCHUR_BATCH = 256
+
+
+@dataclass(frozen=True)
+class CircleMap:
+    """τ as vertex positions in Ξ.
+
+    W          : (n, 2) mapped vertices.
+    domain     : the circle domain Ξ (hole centres and radii, outer = unit circle).
+    energy     : final conformal energy E_C (0 for an exactly conformal discrete map).
+    iterations : Newton iterations of the boundary solve.
+    """
+
+    W: np.ndarray
+    domain: CircleDomain
+    energy: float
+    iterations: int
+
+
+class _BoundaryProblem:
+    """E_C as a function of the boundary loops' angles, hole centres and radii.
+
+    The interior is eliminated exactly: with S = L_BB − L_BI L_II⁻¹ L_IB (dense n_B square) and
+    P the boundary area form (A = x_Bᵀ P y_B), E_C(u_B) = ½ u_Bᵀ H u_B, H = [[S, −P], [P, S]],
+    for the harmonic interior u_I = −L_II⁻¹ L_IB u_B (paper eq. thm).
+    """
+
+    def __init__(self, mesh: SurfaceMesh, progress: Progress | None = None, barrier: float = 0.0):
+        self.mesh = mesh
+        n = mesh.n_vertices
+        self.B = np.concatenate(mesh.loops)
+        self.nB = self.B.size
+        mask = np.zeros(n, bool)
+        mask[self.B] = True
+        self.I = np.flatnonzero(~mask)
+        self.loop_of = np.concatenate([np.full(len(l), j) for j, l in enumerate(mesh.loops)])
+        self.k = mesh.n_holes
+        L = cotangent_laplacian(mesh.vertices, mesh.faces)
+        self.solver = InteriorSolver(L, self.I)
+        self.L_IB = L[self.I][:, self.B].tocsc()
+        S = self._schur(L[self.B][:, self.B], progress)
+        P = self._area_form()
+        # Boundary order: next vertex on the loop, the 2π wrap at the loop's end, the loop's turning
+        # sense (+1 outer, counter-clockwise; −1 holes), and the log-barrier weight that keeps the
+        # boundary angles in order (E_C alone folds the boundary next to jagged corners).
+        self.next = np.empty(self.nB, int)
+        self.wrap = np.zeros(self.nB)
+        self.sign = np.where(self.loop_of == 0, 1.0, -1.0)
+        off = 0
+        for loop in mesh.loops:
+            idx = off + np.arange(len(loop))
+            self.next[idx] = np.roll(idx, -1)
+            self.wrap[idx[-1]] = self.sign[idx[-1]] * 2 * np.pi
+            off += len(loop)
+        self.barrier = barrier
+        self.Hxx, self.Hxy, self.Hyx, self.Hyy = S, -P, P, S
+        self.H = np.block([[S, -P], [P, S]])
+
+    def _schur(self, L_BB, progress: Progress | None) -> np.ndarray:
+        S = L_BB.toarray()
+        nz = np.flatnonzero(np.diff(self.L_IB.indptr) > 0)
+        for start in range(0, nz.size, _SCHUR_BATCH):
+            cols = nz[start : start + _SCHUR_BATCH]
+            X = self.solver.solve(self.L_IB[:, cols].toarray())
+            S[:, cols] -= self.L_IB.T @ X
+            if progress:
+                progress("dirichlet-to-neumann", min(1.0, (start + cols.size) / max(nz.size, 1)))
+        return 0.5 * (S + S.T)
+
+    def _area_form(self) -> np.ndarray:
+        """P with A(u) = x_Bᵀ P y_B: ½ (x_a y_b − x_b y_a) over boundary half-edges a → b."""
+        P = np.zeros((self.nB, self.nB))
+        off = 0
+        for loop in self.mesh.loops:
+            a = off + np.arange(len(loop))
+            b = off + (np.arange(len(loop)) + 1) % len(loop)
+            P[a, b] += 0.5
+            P[b, a] -= 0.5
+            off += len(loop)
+        return P
+
+    def interior(self, u_B: np.ndarray) -> np.ndarray:
+        """(n_I, 2) harmonic interior positions for boundary values u_B (2 n_B,)."""
+        rhs = -(self.L_IB @ np.column_stack([u_B[: self.nB], u_B[self.nB :]]))
+        return self.solver.solve(rhs)
+
+    def energy_u(self, u: np.ndarray) -> float:
+        return 0.5 * float(u @ (self.H @ u))
+
+    def free_boundary(self) -> np.ndarray:
+        """Reduced least-squares conformal map (free boundary), two outer vertices pinned."""
+        outer = len(self.mesh.loops[0])
+        pins = np.array([0, outer // 2, self.nB, self.nB + outer // 2])
+        vals = np.array([0.0, 1.0, 0.0, 0.0])
+        free = np.setdiff1d(np.arange(2 * self.nB), pins)
+        u = np.zeros(2 * self.nB)
+        u[pins] = vals
+        rhs = -self.H[np.ix_(free, pins)] @ vals
+        u[free] = sla.solve(self.H[np.ix_(free, free)], rhs, assume_a="sym")
+        return u
+
+    # -- parametrisation: θ = (φ per boundary vertex, (cx, cy, R) per hole) -------------------
+    def circles(self, theta: np.ndarray):
+        hp = theta[self.nB :].reshape(self.k, 3)
+        cx = np.concatenate([[0.0], hp[:, 0]])[self.loop_of]
+        cy = np.concatenate([[0.0], hp[:, 1]])[self.loop_of]
+        R = np.concatenate([[1.0], hp[:, 2]])[self.loop_of]
+        return cx, cy, R
+
+    def positions(self, theta: np.ndarray) -> np.ndarray:
+        phi = theta[: self.nB]
+        cx, cy, R = self.circles(theta)
+        return np.concatenate([cx + R * np.cos(phi), cy + R * np.sin(phi)])
+
+    def _gaps(self, theta: np.ndarray) -> np.ndarray:
+        """Oriented angular gap from each boundary vertex to the next one on its loop (> 0 if untangled)."""
+        phi = theta[: self.nB]
+        return self.sign * (phi[self.next] + self.wrap - phi)
+
+    def energy(self, theta: np.ndarray) -> float:
+        gaps = self._gaps(theta)
+        if np.any(gaps <= 0):
+            return np.inf
+        return self.energy_u(self.positions(theta)) - self.barrier * float(np.sum(np.log(gaps)))
+
+    def gradient_hessian(self, theta: np.ndarray):
+        nB, k = self.nB, self.k
+        phi = theta[:nB]
+        _, _, R = self.circles(theta)
+        c, s = np.cos(phi), np.sin(phi)
+        u = self.positions(theta)
+        g_u = self.H @ u
+        gx, gy = g_u[:nB], g_u[nB:]
+        tx, ty = -R * s, R * c
+        # Columns of du/dθ for the hole parameters (3 per hole), dense of length 2 nB.
+        Jc = np.zeros((2 * nB, 3 * k))
+        for h in range(k):
+            on = self.loop_of == h + 1
+            Jc[:nB, 3 * h][on] = 1.0
+            Jc[nB:, 3 * h + 1][on] = 1.0
+            Jc[:nB, 3 * h + 2][on] = c[on]
+            Jc[nB:, 3 * h + 2][on] = s[on]
+        n_p = nB + 3 * k
+        g = np.empty(n_p)
+        g[:nB] = gx * tx + gy * ty
+        g[nB:] = Jc.T @ g_u
+        Hm = np.empty((n_p, n_p))
+        Hm[:nB, :nB] = (
+            self.Hxx * np.outer(tx, tx) + self.Hxy * np.outer(tx, ty) + self.Hyx * np.outer(ty, tx) + self.Hyy * np.outer(ty, ty)
+        )
+        HJc = self.H @ Jc
+        cross = tx[:, None] * HJc[:nB] + ty[:, None] * HJc[nB:]
+        Hm[:nB, nB:] = cross
+        Hm[nB:, :nB] = cross.T
+        Hm[nB:, nB:] = Jc.T @ HJc
+        # Second-derivative terms of the circle parametrisation.
+        Hm[np.arange(nB), np.arange(nB)] += -(gx * R * c + gy * R * s)
+        for h in range(k):
+            on = np.flatnonzero(self.loop_of == h + 1)
+            col = nB + 3 * h + 2
+            t = -gx[on] * s[on] + gy[on] * c[on]
+            Hm[on, col] += t
+            Hm[col, on] += t
+        if self.barrier > 0:
+            gaps = self._gaps(theta)
+            i, j = np.arange(nB), self.next
+            # −β Σ log(sign (φ_j − φ_i)): d/dφ_j = −β/(φ_j − φ_i)·…, Hessian β/gap² on the pair
+            np.add.at(g, j, -self.barrier / gaps * self.sign)
+            np.add.at(g, i, self.barrier / gaps * self.sign)
+            h2 = self.barrier / gaps**2
+            np.add.at(Hm, (i, i), h2)
+            np.add.at(Hm, (j, j), h2)
+            np.add.at(Hm, (i, j), -h2)
+            np.add.at(Hm, (j, i), -h2)
+        return g, Hm
+
+
+def _initial_theta(prob: _BoundaryProblem, u0: np.ndarray) -> np.ndarray:
+    """Circles of equal area and arc-length angles from the free-boundary map."""
+    nB = prob.nB
+    z = u0[:nB] + 1j * u0[nB:]
+    loops, off = [], 0
+    for loop in prob.mesh.loops:
+        loops.append(np.arange(off, off + len(loop)))
+        off += len(loop)
+
+    def area_centroid(idx):
+        p = z[idx]
+        q = np.roll(p, -1)
+        cr = (p.conj() * q).imag
+        a = 0.5 * cr.sum()
+        cen = ((p + q) * cr).sum() / (6 * a)
+        return a, cen
+
+    a0, c0 = area_centroid(loops[0])
+    scale = np.sqrt(np.pi / a0)
+    z = (z - c0) * scale
+    theta = np.empty(nB + 3 * prob.k)
+    for j, idx in enumerate(loops):
+        p = z[idx]
+        if j == 0:
+            cen, rad, sign = 0.0, 1.0, 1.0
+        else:
+            a, cen = area_centroid(idx)
+            rad, sign = np.sqrt(abs(a) / np.pi), -1.0
+            theta[nB + 3 * (j - 1) : nB + 3 * j] = [cen.real, cen.imag, rad]
+        seg = np.abs(np.roll(p, -1) - p)
+        s = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
+        ang = np.angle(p - cen)
+        offset = np.angle(np.mean(np.exp(1j * (ang - sign * 2 * np.pi * s))))
+        theta[idx] = offset + sign * 2 * np.pi * s
+    return theta
+
+
+def _theta_from_map(prob: _BoundaryProblem, W: np.ndarray, domain: CircleDomain) -> np.ndarray:
+    """θ of a map whose boundary vertices lie on the circles of `domain` (angles unwrapped per loop)."""
+    cx = np.concatenate([[0.0], domain.centers[:, 0]])[prob.loop_of]
+    cy = np.concatenate([[0.0], domain.centers[:, 1]])[prob.loop_of]
+    phi = np.arctan2(W[prob.B, 1] - cy, W[prob.B, 0] - cx)
+    off = 0
+    for loop in prob.mesh.loops:
+        sl = slice(off, off + len(loop))
+        phi[sl] = np.unwrap(phi[sl])
+        off += len(loop)
+    return np.concatenate([phi, np.column_stack([domain.centers, domain.radii]).ravel()])
+
+
+def _newton(prob: _BoundaryProblem, theta: np.ndarray, progress: Progress | None, pin_first_hole: bool = False):
+    """Damped Newton (Levenberg–Marquardt) on E_C(θ).
+
+    The first outer angle is the rotation gauge; with pin_first_hole the first hole's centre is
+    held too, which fixes the Möbius gauge (E_C is only nearly Möbius-invariant on a mesh).
+    """
+    fixed = [0] + ([prob.nB, prob.nB + 1] if pin_first_hole and prob.k else [])
+    free = np.setdiff1d(np.arange(theta.size), fixed)
+    E = prob.energy(theta)
+    lam = 1e-6
+    it = 0
+    for it in range(1, constants.NEWTON_MAX_ITER + 1):
+        g, Hm = prob.gradient_hessian(theta)
+        gf, Hf = g[free], Hm[np.ix_(free, free)]
+        scale = np.maximum(np.abs(np.diag(Hf)), 1e-12)
+        accepted = False
+        for _ in range(40):
+            A = Hf + lam * np.diag(scale)
+            try:
+                cf = sla.cho_factor(A, check_finite=False)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            step = -sla.cho_solve(cf, gf, check_finite=False)
+            trial = theta.copy()
+            trial[free] += step
+            if np.all(trial[prob.nB + 2 :: 3] > 0):
+                E_new = prob.energy(trial)
+                if E_new <= E:
+                    accepted = True
+                    break
+            lam *= 10
+        if not accepted:
+            break
+        dE = E - E_new
+        theta, E = trial, E_new
+        lam = max(lam / 10, 1e-12)
+        if progress:
+            progress("boundary-newton", it / constants.NEWTON_MAX_ITER) if it % 5 == 0 else None
+        if dE <= constants.NEWTON_RTOL * max(E, 1e-300) or np.max(np.abs(step)) < constants.NEWTON_STEP_TOL:
+            break
+    return theta, E, it
+
+
+def circle_domain_map(
+    mesh: SurfaceMesh,
+    barrier: float = 1e-6,
+    start: CircleMap | None = None,
+    progress: Progress | None = None,
+) -> CircleMap:
+    """Conformal map of a validated mesh onto a circle domain (not yet normalised).
+
+    mesh : SurfaceMesh with loops[0] the outer boundary.
+    Returns a CircleMap whose outer loop lies on the unit circle and hole loops on their circles
+    exactly (up to rounding), interior vertices the harmonic extension. It can have flipped
+    faces next to jagged boundaries; mapper.untangle deals with those.
+
+    start : a previous map (e.g. one moved by a disk automorphism) to continue from.
+    The first hole's centre stays where the start (or the initial guess) puts it: that fixes the
+    Möbius gauge. E_C is only nearly Möbius-invariant on a mesh, and leaving the gauge free lets
+    Newton crawl along a nearly flat valley toward a gauge with *worse* angle distortion.
+    """
+    prob = _BoundaryProblem(mesh, progress, barrier)
+    if start is None:
+        theta = _initial_theta(prob, prob.free_boundary())
+    else:
+        theta = _theta_from_map(prob, start.W, start.domain)
+    theta, E, iters = _newton(prob, theta, progress, pin_first_hole=True)
+    u_B = prob.positions(theta)
+    W = np.empty((mesh.n_vertices, 2))
+    W[prob.B, 0], W[prob.B, 1] = u_B[: prob.nB], u_B[prob.nB :]
+    W[prob.I] = prob.interior(u_B)
+    hp = theta[prob.nB :].reshape(prob.k, 3)
+    return CircleMap(W=W, domain=CircleDomain(hp[:, :2].copy(), hp[:, 2].copy()), energy=float(E), iterations=iters)

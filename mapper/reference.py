@@ -1,0 +1,129 @@
+"""The reference mapper end to end: circle-domain map, untangling, optional refinement,
+normalisation, and the map record (`ConformalMap`) with its .npz file format.
+
+Steps and whose they are: the harmonic interior and the Möbius area balancing are the paper's
+(eqs. thm, tfm); choosing the boundary data by conformal-energy minimisation, the boundary-order
+barrier, untangling and the distortion refinement are ours (DESIGN.md §3).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .circles import CircleDomain
+from .conformal import CircleMap, circle_domain_map
+from .inverse import face_conformal_factor, face_jacobians
+from .mesh import SurfaceMesh
+from .normalize import Normalisation, area_balancing_parameter, circle_image, disk_automorphism, normalise_rotation
+from .quality import flipped_faces, map_quality
+from .refine import refine_conformal
+from .untangle import untangle
+
+Progress = Callable[[str, float], None]
+
+
+@dataclass(frozen=True)
+class ConformalMap:
+    """τ: S → Ξ on the vertices of a mesh.
+
+    mesh          : the validated surface mesh S.
+    W             : (n, 2) vertex positions in Ξ.
+    domain        : hole centres and radii of Ξ (outer circle = unit circle).
+    normalisation : the disk automorphism that was applied (eq. tfm plus the fixed rotation).
+    seconds       : wall time of the computation.
+    """
+
+    mesh: SurfaceMesh
+    W: np.ndarray
+    domain: CircleDomain
+    normalisation: Normalisation
+    seconds: float
+
+    def quality(self) -> dict:
+        q = map_quality(self.mesh, self.W, self.domain.centers, self.domain.radii)
+        return dict(
+            vertices=self.mesh.n_vertices,
+            faces=self.mesh.n_faces,
+            holes=self.mesh.n_holes,
+            seconds=self.seconds,
+            **q,
+            centers=self.domain.centers.tolist(),
+            radii=self.domain.radii.tolist(),
+        )
+
+
+def reference_map(
+    mesh: SurfaceMesh, refine_iterations: int = 0, balance_area: bool = True, progress: Progress | None = None
+) -> ConformalMap:
+    """Compute the reference map of a validated mesh.
+
+    balance_area : normalise by the paper's area-balancing automorphism (eq. tfm), then re-solve
+                   the boundary in that gauge; False keeps the gauge of the initial guess.
+    The fixed rotation (mapper.normalize.normalise_rotation) is applied in both cases.
+    refine_iterations : projected-Newton iterations of mapper.refine (0 = off). Refinement lowers
+                        the worst distortion next to jagged holes at some cost in time.
+    Raises RuntimeError if a flipped face survives untangling (never seen on the test meshes).
+    """
+    t0 = time.perf_counter()
+    cmap = circle_domain_map(mesh, progress=progress)
+    s = 0j
+    if balance_area:
+        # Area balancing (eq. tfm) moves the map by a disk automorphism; the boundary solve then
+        # continues in that gauge (a few Newton steps), since E_C is only nearly invariant.
+        s = area_balancing_parameter(cmap.W, mesh.vertices, mesh.faces)
+        z = disk_automorphism(cmap.W[:, 0] + 1j * cmap.W[:, 1], s)
+        circles = [circle_image(c, r, s) for c, r in zip(cmap.domain.centers, cmap.domain.radii)]
+        domain = CircleDomain(np.array([c for c, _ in circles]).reshape(-1, 2), np.array([r for _, r in circles]))
+        cmap = circle_domain_map(mesh, start=CircleMap(np.column_stack([z.real, z.imag]), domain, 0.0, 0), progress=progress)
+    W, left = untangle(mesh, cmap.W)
+    if left:
+        raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
+    cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
+    if refine_iterations > 0:
+        cmap = refine_conformal(mesh, cmap, max_iter=refine_iterations)
+        if progress:
+            progress("refine", 1.0)
+    W, domain, rot = normalise_rotation(cmap.W, cmap.domain, int(mesh.outer[0]))
+    norm = Normalisation(s, rot)
+    if flipped_faces(W, mesh.faces):
+        raise RuntimeError("normalisation flipped a face; this is a bug, please report the mesh.")
+    return ConformalMap(mesh, W, domain, norm, time.perf_counter() - t0)
+
+
+def save_map(path: str | Path, cmap: ConformalMap) -> Path:
+    """Write the map as .npz: vertices, faces, xi, centers, radii, loops (+ offsets),
+    face_jacobian (m,3,2) dX/dξ, conformal_factor (m,), varsigma, phi."""
+    path = Path(path)
+    m = cmap.mesh
+    np.savez_compressed(
+        path,
+        vertices=m.vertices,
+        faces=m.faces,
+        xi=cmap.W,
+        centers=cmap.domain.centers,
+        radii=cmap.domain.radii,
+        loops=np.concatenate(m.loops),
+        loop_offsets=np.cumsum([0] + [len(l) for l in m.loops]),
+        face_jacobian=face_jacobians(m.vertices, m.faces, cmap.W),
+        conformal_factor=face_conformal_factor(m.vertices, m.faces, cmap.W),
+        varsigma=np.array([cmap.normalisation.varsigma.real, cmap.normalisation.varsigma.imag]),
+        phi=np.array(cmap.normalisation.phi),
+        seconds=np.array(cmap.seconds),
+    )
+    return path
+
+
+def load_map(path: str | Path) -> ConformalMap:
+    """Read a map written by save_map."""
+    d = np.load(Path(path))
+    off = d["loop_offsets"]
+    loops = tuple(d["loops"][off[i] : off[i + 1]] for i in range(len(off) - 1))
+    mesh = SurfaceMesh(d["vertices"], d["faces"], loops)
+    vs = d["varsigma"]
+    return ConformalMap(
+        mesh, d["xi"], CircleDomain(d["centers"], d["radii"]), Normalisation(complex(vs[0], vs[1]), float(d["phi"])), float(d["seconds"])
+    )

@@ -1,0 +1,114 @@
+"""The `poricov` command line: one subcommand per job, thin wrappers over the packages.
+
+Bad input (a malformed mesh, a broken scenario) prints one `error: …` line and exits 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EXIT_BAD_INPUT = 2
+
+
+def _progress(stage: str, frac: float) -> None:
+    print(f"\r  {stage:<24s} {100 * frac:5.1f}%", end="" if frac < 1 else "\n", file=sys.stderr, flush=True)
+
+
+def cmd_surface(args) -> int:
+    from mapper.surface import write_surface
+
+    path = write_surface(args.out, holes=args.holes, vertices=args.vertices, seed=args.seed)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_map(args) -> int:
+    from mapper.reference import reference_map, save_map
+    from mapper.validate import load_mesh
+
+    mesh = load_mesh(args.mesh, outer_loop=args.outer_loop)
+    cmap = reference_map(
+        mesh, refine_iterations=args.refine, balance_area=args.balance_area, progress=None if args.json else _progress
+    )
+    if args.out:
+        save_map(args.out, cmap)
+    if args.plot:
+        from mapper.plot import plot_map
+
+        plot_map(mesh, cmap.W, cmap.domain.centers, cmap.domain.radii, args.plot, title=Path(args.mesh).name)
+    q = cmap.quality()
+    if args.json:
+        print(json.dumps(q))
+    else:
+        print(
+            f"{Path(args.mesh).name}: {q['vertices']} vertices, {q['holes']} holes, {q['seconds']:.2f} s; "
+            f"angle distortion mean {q['angle_distortion_mean_deg']:.3f}° std {q['angle_distortion_std_deg']:.3f}° "
+            f"max {q['angle_distortion_max_deg']:.2f}°; |μ| mean {q['mu_mean']:.4f} max {q['mu_max']:.4f}; "
+            f"flipped {q['flipped_faces']}; circle errors outer {q['outer_circle_error']:.1e} holes {q['hole_circle_error_max']:.1e}"
+        )
+    return 0
+
+
+def cmd_run(args) -> int:
+    """Main job (until the runtime lands): the default surface, its map, plot and report."""
+    from mapper.reference import reference_map, save_map
+    from mapper.surface import write_surface
+    from mapper.validate import load_mesh
+    from mapper.plot import plot_map
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    surf = write_surface(out / "surface.ply")
+    mesh = load_mesh(surf)
+    cmap = reference_map(mesh, progress=_progress)
+    save_map(out / "map.npz", cmap)
+    plot_map(mesh, cmap.W, cmap.domain.centers, cmap.domain.radii, out / "map.png", title="default surface")
+    q = cmap.quality()
+    (out / "report.json").write_text(json.dumps(q, indent=2))
+    print(json.dumps({k: q[k] for k in ("vertices", "holes", "seconds", "angle_distortion_mean_deg", "flipped_faces")}))
+    print(f"wrote {out}/surface.ply, map.npz, map.png, report.json")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="poricov", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("surface", help="write the built-in poriferous surface")
+    s.add_argument("--holes", type=int, default=4)
+    s.add_argument("--vertices", type=int, default=1850)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True)
+    s.set_defaults(func=cmd_surface)
+
+    m = sub.add_parser("map", help="conformal map τ: S → Ξ of a mesh")
+    m.add_argument("mesh")
+    m.add_argument("--out", help="write the map as .npz")
+    m.add_argument("--plot", help="write S and Ξ side by side as PNG")
+    m.add_argument("--json", action="store_true", help="print the quality report as one JSON object")
+    m.add_argument("--outer-loop", type=int, default=None, help="index of the outer loop (by decreasing length)")
+    m.add_argument("--refine", type=int, default=0, help="distortion-refinement iterations (0 = off)")
+    m.add_argument("--no-balance-area", dest="balance_area", action="store_false", help="skip the area-balancing Möbius normalisation (eq. tfm)")
+    m.set_defaults(func=cmd_map)
+
+    r = sub.add_parser("run", help="the main job on the built-in default")
+    r.add_argument("--out", default="runs/default")
+    r.set_defaults(func=cmd_run)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as exc:  # MeshError, ScenarioError, DensityError … all say what to do
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
