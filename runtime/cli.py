@@ -72,6 +72,13 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_bench_map(args) -> int:
+    from runtime.bench_map import main as bench
+
+    sizes = [int(x) for x in args.sizes.split(",") if x]
+    return bench(sizes, Path(args.meshes) if args.meshes else None, args.json)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="poricov", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -92,6 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--refine", type=int, default=0, help="distortion-refinement iterations (0 = off)")
     m.add_argument("--no-balance-area", dest="balance_area", action="store_false", help="skip the area-balancing Möbius normalisation (eq. tfm)")
     m.set_defaults(func=cmd_map)
+
+    b = sub.add_parser("bench-map", help="time, peak memory and quality of the mapper (2k/20k/200k + shared meshes)")
+    b.add_argument("--sizes", default="2000,20000,200000", help="generated surface sizes, comma separated")
+    b.add_argument("--meshes", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "meshes"))
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_bench_map)
 
     r = sub.add_parser("run", help="the main job on the built-in default")
     r.add_argument("--out", default="runs/default")
