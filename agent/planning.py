@@ -1,0 +1,54 @@
+"""Algorithm 2: the K* anchor episodes, planned virtually, the lowest-J one executed.
+
+A physical swarm cannot run K* physical episodes (DESIGN.md §2), so each agent evaluates the
+episodes on its model of the swarm (the same pure rounds), the global J^k is summed over the
+ring and the argmin agreed by min-consensus; here that is one function over all episodes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.swarm import Gains, SwarmState, swarm_round, total_cost
+from agent.world import World
+
+
+@dataclass(frozen=True)
+class Plan:
+    """k_star (0-based) of the winning episode, its anchor phase and anchor's ring index, J^k for all k."""
+
+    k_star: int
+    anchor_phase: float
+    anchor_index: int
+    costs: np.ndarray
+
+
+def anchor_of(psi: np.ndarray, phase: float) -> int:
+    """χ_k: the agent whose phase is nearest (circularly) the anchor phase."""
+    d = np.abs(np.angle(np.exp(1j * (psi - phase))))
+    return int(np.argmin(d))
+
+
+def anchored(state: SwarmState, k: int, K: int) -> tuple[SwarmState, int, float]:
+    """The state with the anchor agent's phase set to 2π(k−1)/K (k 1-based)."""
+    phase = 2 * np.pi * (k - 1) / K
+    a = anchor_of(state.psi, phase)
+    psi = state.psi.copy()
+    psi[a] = phase
+    return SwarmState(state.ids, psi, state.p.copy(), state.iteration), a, phase
+
+
+def run_episode(world: World, state: SwarmState, k: int, K: int, steps: int, g: Gains) -> tuple[SwarmState, float]:
+    s, a, _ = anchored(state, k, K)
+    for _ in range(steps):
+        s, _ = swarm_round(world, s, g, anchor=a)
+    return s, total_cost(world, s)
+
+
+def plan_episodes(world: World, state: SwarmState, K: int, steps: int, g: Gains) -> Plan:
+    """Evaluate all K episodes of T_ε = steps rounds from `state`; return the lowest-J one."""
+    costs = np.array([run_episode(world, state, k, K, steps, g)[1] for k in range(1, K + 1)])
+    k_star = int(np.argmin(costs))
+    _, a, phase = anchored(state, k_star + 1, K)
+    return Plan(k_star, phase, a, costs)

@@ -1,0 +1,111 @@
+"""One round of the swarm (partition dynamics eq. 5 + control law eq. u), as pure functions.
+
+A round t, in lockstep (the order the runtime's --lockstep mode reproduces exactly):
+  1. every agent knows ψ^t and p̂^t of the ring;
+  2. m^t = sector workloads of ψ^t (Alg. 1, eq. mi); sector labels of the cost quadrature;
+  3. agent i: (Ĵ_i, ∇Ĵ_i) at p̂_i^t over its sector, u_i = −k_p (1+σ_i)⁻² ∇Ĵ_i (eq. u),
+     p̂_i^{t+1} = safe_step(p̂_i^t, u_i) against the others' p̂^t;
+  4. ψ^{t+1} = ψ^t + Δt k_ψ (m_i − m_{i−1}) (eq. 5), the anchor of Alg. 2 (if any) held.
+Agents are kept in ring order; `ids` carries their 1-based paper ids across failures.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agent.control import control_velocity, safe_step
+from agent.partition_dynamics import partition_step
+from agent.world import World
+
+
+@dataclass(frozen=True)
+class SwarmState:
+    """ids (N,) 1-based agent ids in ring order; psi (N,) phases; p (N,2) positions in Ξ."""
+
+    ids: tuple[int, ...]
+    psi: np.ndarray
+    p: np.ndarray
+    iteration: int = 0
+
+
+@dataclass(frozen=True)
+class RoundRecord:
+    """What round t measured: m^t, |u^t|, ψ^t, J^t = Σ Ĵ_i(p̂_i^t), and the labels used."""
+
+    m: np.ndarray
+    u: np.ndarray
+    psi: np.ndarray
+    cost: float
+
+
+@dataclass(frozen=True)
+class Gains:
+    k_psi: float
+    k_p: float
+    dt: float
+    r_a: float
+
+
+def sector_labels(world: World, psi: np.ndarray) -> np.ndarray:
+    """(Q,) sector index (ring position) of every cost quadrature point."""
+    return world.workload.sector_of(world.quad_points, psi)
+
+
+def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Gains) -> tuple[np.ndarray, np.ndarray, float]:
+    """Agent i's control and step: (p̂_i^{t+1}, u_i, Ĵ_i). p (N,2) all positions at round t."""
+    others = np.delete(p, i, axis=0)
+    J_i, grad = world.cost.agent_cost_gradient(p[i], labels == i)
+    u = control_velocity(p[i], grad, others, world.metric, g.k_p, g.r_a)
+    return safe_step(p[i], u, g.dt, world.domain, others, g.r_a), u, J_i
+
+
+def swarm_round(world: World, state: SwarmState, g: Gains, anchor: int | None = None) -> tuple[SwarmState, RoundRecord]:
+    """Advance every agent by one round (module docstring)."""
+    m = world.workload.sector_workloads(state.psi)
+    labels = sector_labels(world, state.psi)
+    new_p = np.empty_like(state.p)
+    u = np.empty(len(state.ids))
+    J = 0.0
+    for i in range(len(state.ids)):
+        new_p[i], ui, J_i = agent_motion(world, i, state.p, labels, g)
+        u[i] = float(np.hypot(*ui))
+        J += J_i
+    psi = partition_step(state.psi, m, g.k_psi, g.dt, anchor=anchor)
+    rec = RoundRecord(m=m, u=u, psi=state.psi.copy(), cost=J)
+    return SwarmState(state.ids, psi, new_p, state.iteration + 1), rec
+
+
+def total_cost(world: World, state: SwarmState) -> float:
+    """J (eq. cost) of a configuration."""
+    return world.cost.total_cost(state.p, sector_labels(world, state.psi))
+
+
+def remove_agents(state: SwarmState, failed: tuple[int, ...]) -> SwarmState:
+    """Agents with these ids fail: their bars disappear and the ring re-links (Appendix F)."""
+    keep = np.array([i not in failed for i in state.ids])
+    if not keep.any():
+        raise ValueError("every agent failed; at least one must survive.")
+    return replace(state, ids=tuple(i for i in state.ids if i not in failed), psi=state.psi[keep], p=state.p[keep])
+
+
+def initial_state(world: World, n: int, seed: int, r_a: float, points: np.ndarray | None = None) -> SwarmState:
+    """Seeded (or explicit) start: positions in Ξ with clearance, ring order by angle about the
+    centre, each bar a half sector behind its agent (ψ_i = angle(p̂_i) − π/N)."""
+    if points is None:
+        rng = np.random.default_rng(seed)
+        pts: list[np.ndarray] = []
+        while len(pts) < n:
+            q = rng.uniform(-1, 1, 2)
+            if np.hypot(*q) > 0.9 or world.domain.hole_clearance(q[None])[0] < 0.08:
+                continue
+            if any(np.hypot(*(q - o)) < 8 * r_a for o in pts):
+                continue
+            pts.append(q)
+        points = np.array(pts)
+    points = np.asarray(points, dtype=float).reshape(n, 2)
+    ang = np.mod(np.arctan2(points[:, 1], points[:, 0]), 2 * np.pi)
+    order = np.argsort(ang, kind="stable")
+    psi = np.mod(ang[order] - np.pi / n, 2 * np.pi)
+    # keep the ring sorted with the 2π wrap handled by the partition code
+    return SwarmState(tuple(range(1, n + 1)), psi, points[order].copy(), 0)

@@ -1,0 +1,95 @@
+"""The world every agent shares once τ is known: Ξ, the workload field, the cost model and the
+length metric, built once per map (DESIGN.md §2: the static d_l is computed once and reused).
+
+Pure: built from a ConformalMap and the scenario's numbers; no clock, no files.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from agent.cost import CostModel
+from agent.density import density_on_surface, density_on_xi, face_masses_from_surface, xi_density_from_surface
+from agent.geodesic import DistanceTable
+from agent.length_metric import LengthMetric
+from agent.scenario import Scenario
+from agent.workload import WorkloadField
+from mapper.circles import CircleDomain
+from mapper.reference import ConformalMap
+
+Progress = Callable[[str, float], None]
+
+# Spacing in Ξ of the cost quadrature (a square lattice clipped to Ξ): ~ π / 0.02² ≈ 7,800 points.
+COST_QUADRATURE_STEP = 0.02
+
+
+@dataclass(frozen=True)
+class World:
+    """What the swarm knows of its workspace.
+
+    domain      : Ξ (hole centres and radii).
+    workload    : m_i of the sectors as smooth functions of the phases (Alg. 1, eq. mi).
+    metric      : the length metric σ_0 / σ_ij (eq. dl).
+    cost        : Ĵ_i(p) and ∇Ĵ_i(p) on the static d_l (eq. cost, f(x) = x²).
+    quad_points : (Q, 2) cost quadrature points; quad sector labels come from workload.sector_of.
+    rho_hat     : ρ̂ on Ξ (mass density w.r.t. dA_Ξ), zero in holes.
+    """
+
+    domain: CircleDomain
+    workload: WorkloadField
+    metric: LengthMetric
+    cost: CostModel
+    quad_points: np.ndarray
+    rho_hat: Callable[[np.ndarray], np.ndarray]
+
+    @property
+    def total_mass(self) -> float:
+        return float(self.workload.total_mass)
+
+
+def xi_density(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None):
+    """ρ̂ on Ξ for the scenario's density, transported exactly when it is given on S."""
+    d = scenario.density
+    if d.on == "xi":
+        return density_on_xi(d.expr, cmap.domain), None
+    V, F = cmap.mesh.vertices, cmap.mesh.faces
+    rho = per_vertex if d.per_vertex is not None else density_on_surface(d.expr)
+    if d.per_vertex is not None and per_vertex is None:
+        raise ValueError("density.per_vertex is set: pass the loaded per-vertex values (runtime.scenario_file).")
+    return xi_density_from_surface(V, F, cmap.W, rho), face_masses_from_surface(V, F, rho)
+
+
+def cost_quadrature(domain: CircleDomain, rho_hat, step: float = COST_QUADRATURE_STEP) -> tuple[np.ndarray, np.ndarray]:
+    """(points (Q,2), weights (Q,)) = lattice cell centres inside Ξ, weight ρ̂ · step²."""
+    g = np.arange(-1 + step / 2, 1, step)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    P = np.column_stack([X.ravel(), Y.ravel()])
+    # keep points with a little clearance so every cost sample lies in the grid's interior
+    P = P[domain.contains(P) & (np.linalg.norm(P, axis=1) < 1 - step / 4)]
+    if domain.n_holes:
+        P = P[domain.hole_clearance(P) > step / 4]
+    return P, rho_hat(P) * step * step
+
+
+def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None,
+                progress: Progress | None = None) -> World:
+    """The World of a scenario on a map (the expensive part is the distance table)."""
+    domain = cmap.domain
+    rho_hat, face_mass = xi_density(scenario, cmap, per_vertex)
+    n, beta = scenario.agents, scenario.gains.beta
+    if face_mass is None:
+        workload = WorkloadField(domain, rho_hat, n, beta)
+    else:
+        F = cmap.mesh.faces
+        centroids = cmap.W[F].mean(axis=1)
+        workload = WorkloadField.from_weighted_points(domain, centroids, face_mass, rho_hat, n, beta)
+    if progress:
+        progress("workload field", 1.0)
+    metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
+    quad, weights = cost_quadrature(domain, rho_hat)
+    table = DistanceTable.build(metric, quad)
+    if progress:
+        progress("distance table", 1.0)
+    return World(domain, workload, metric, CostModel(table, weights), quad, rho_hat)

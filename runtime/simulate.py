@@ -1,0 +1,150 @@
+"""`poricov simulate`: the whole swarm in one process on the pure functions of agent/.
+
+This is the reference the distributed runtime must reproduce: the same rounds (agent.swarm),
+Algorithm 2's planning (agent.planning), failures as in Appendix F. The clock is read here, in
+runtime/, only to report t_avg (compute time per agent per round).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.iss import iss_numbers_for_field
+from agent.planning import anchored, plan_episodes
+from agent.scenario import Scenario
+from agent.swarm import Gains, RoundRecord, SwarmState, initial_state, remove_agents, swarm_round
+from agent.world import World
+from mapper.inverse import InverseMap
+from mapper.reference import ConformalMap
+
+
+@dataclass
+class Trace:
+    """Per-round history of one run (lists indexed by round)."""
+
+    records: list[RoundRecord] = field(default_factory=list)
+    positions: list[np.ndarray] = field(default_factory=list)
+    ids: list[tuple[int, ...]] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+
+
+def gains_of(scenario: Scenario) -> Gains:
+    return Gains(scenario.gains.k_psi, scenario.gains.k_p, scenario.dt, scenario.metric.r_a)
+
+
+def run_rounds(world: World, state: SwarmState, g: Gains, start: int, stop: int, anchor: tuple[int, int] | None,
+               faults: dict[int, tuple[int, ...]], trace: Trace, progress=None) -> SwarmState:
+    """Rounds start … stop−1; anchor = (ring index, last anchored round + 1) or None."""
+    for t in range(start, stop):
+        if t in faults:
+            state = remove_agents(state, faults[t])
+        a = anchor[0] if anchor is not None and t < anchor[1] else None
+        trace.positions.append(state.p.copy())
+        trace.ids.append(state.ids)
+        t0 = time.perf_counter()
+        state, rec = swarm_round(world, state, g, anchor=a)
+        trace.seconds.append(time.perf_counter() - t0)
+        trace.records.append(rec)
+        if progress and t % 20 == 0:
+            progress("rounds", (t + 1) / stop)
+    return state
+
+
+def converged_after(records: list[RoundRecord], imbalance: float, u_max: float) -> int | None:
+    """First index after which every record has imbalance ≤ threshold and max |u| ≤ u_max."""
+    ok = [float(r.m.max() / r.m.min()) <= imbalance and float(r.u.max()) <= u_max for r in records]
+    last_bad = max((i for i, good in enumerate(ok) if not good), default=-1)
+    return None if last_bad == len(ok) - 1 else last_bad + 1
+
+
+def phase_summary(name: str, world: World, trace: Trace, lo: int, hi: int, scenario: Scenario) -> dict:
+    recs = trace.records[lo:hi]
+    last = recs[-1]
+    n = len(last.m)
+    m_bar = world.total_mass / n
+    it = converged_after(recs, scenario.convergence.imbalance, scenario.convergence.u)
+    return dict(
+        name=name,
+        agents=n,
+        m_bar=m_bar,
+        imbalance=float(last.m.max() / last.m.min()),
+        rmse=float(np.sqrt(np.mean((last.m - m_bar) ** 2))),
+        iterations=it,
+        t_avg_s=float(np.mean(trace.seconds[lo:hi]) / n),
+        cost=float(last.cost),
+    )
+
+
+def safety(world: World, cmap: ConformalMap, trace: Trace) -> dict:
+    P = np.vstack(trace.positions)
+    inv = InverseMap(cmap.mesh, cmap.W)
+    faces, _ = inv.locate(P)
+    min_pair = np.inf
+    for p in trace.positions:
+        if len(p) > 1:
+            d = np.linalg.norm(p[:, None] - p[None], axis=2)
+            min_pair = min(min_pair, float(d[np.triu_indices(len(p), 1)].min()))
+    return dict(
+        min_hole_clearance=float(world.domain.hole_clearance(P).min()) if world.domain.n_holes else None,
+        min_outer_clearance=float(1 - np.linalg.norm(P, axis=1).max()),
+        min_agent_distance=min_pair,
+        outside_steps=int(np.sum(faces < 0)),
+    )
+
+
+def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None) -> tuple[dict, Trace]:
+    """Run the scenario; returns (report dict as printed by --json, the full trace)."""
+    g = gains_of(scenario)
+    points = np.array(scenario.initial.points) if scenario.initial.rule == "explicit" else None
+    state0 = initial_state(world, scenario.agents, scenario.initial.seed, scenario.metric.r_a, points)
+    steps = int(round(scenario.gains.T_eps / scenario.dt))
+    t0 = time.perf_counter()
+    plan = plan_episodes(world, state0, scenario.gains.K_star, steps, g)
+    plan_seconds = time.perf_counter() - t0
+    if progress:
+        progress("Algorithm 2 episodes", 1.0)
+    state, a, _ = anchored(state0, plan.k_star + 1, scenario.gains.K_star)
+    faults = {}
+    for f in scenario.faults:
+        faults.setdefault(f.at_iteration, ())
+        faults[f.at_iteration] += tuple(f.agents)
+    trace = Trace()
+    first_fault = min(faults) if faults else scenario.iterations
+    mid = run_rounds(world, state, g, 0, first_fault, (a, steps), {}, trace, progress)
+    final = run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), faults, trace, progress)
+    phases = []
+    if faults:
+        nominal = Trace(trace.records[:first_fault], trace.positions[:first_fault], trace.ids[:first_fault], trace.seconds[:first_fault])
+        run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), {}, nominal)
+        phases.append(phase_summary("nominal", world, nominal, 0, scenario.iterations, scenario))
+        phases.append(phase_summary("pre-fault", world, trace, 0, first_fault, scenario))
+        phases.append(phase_summary("post-fault", world, trace, first_fault, scenario.iterations, scenario))
+    else:
+        phases.append(phase_summary("nominal", world, trace, 0, scenario.iterations, scenario))
+    inv = InverseMap(cmap.mesh, cmap.W)
+    iss = iss_numbers_for_field(world.workload, k_psi=scenario.gains.k_psi,
+                                eps_max=(scenario.convergence.imbalance - 1) * world.total_mass / scenario.agents)
+    report = dict(
+        scenario=scenario.name,
+        total_mass=world.total_mass,
+        phases=phases,
+        psi=final.psi.tolist(),
+        ids=list(final.ids),
+        positions_xi=final.p.tolist(),
+        positions_s=inv.to_surface(final.p).tolist(),
+        safety=safety(world, cmap, trace),
+        plan=dict(k_star=plan.k_star + 1, anchor_phase=plan.anchor_phase, costs=plan.costs.tolist(), seconds=plan_seconds),
+        theorem_3_1=dict(gamma=iss.gamma, c_delta=iss.c_delta, ultimate_bound=iss.ultimate_bound,
+                         final_error_norm=float(np.linalg.norm(trace.records[-1].m - world.total_mass / len(final.ids))),
+                         n_max=iss.n_max, binding=iss.binding),
+        history=dict(
+            ids=[list(i) for i in trace.ids],
+            m=[r.m.tolist() for r in trace.records],
+            u=[r.u.tolist() for r in trace.records],
+            psi=[r.psi.tolist() for r in trace.records],
+            J=[r.cost for r in trace.records],
+        ),
+    )
+    return report, trace
