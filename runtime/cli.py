@@ -79,6 +79,56 @@ def cmd_bench_map(args) -> int:
     return bench(sizes, Path(args.meshes) if args.meshes else None, args.json)
 
 
+def _scenario_from_args(args):
+    from runtime.scenario_file import load_scenario
+
+    overrides = list(args.set or [])
+    if args.mesh:
+        overrides.append(f"surface.mesh={json.dumps(str(Path(args.mesh).resolve()))}")
+    if args.agents is not None:
+        overrides.append(f"agents={args.agents}")
+    return load_scenario(args.scenario, overrides)
+
+
+def cmd_simulate(args) -> int:
+    from runtime.prepare import prepare
+    from runtime.simulate import simulate
+
+    scenario = _scenario_from_args(args)
+    progress = None if args.json else _progress
+    cmap, world = prepare(scenario, progress=progress)
+    report, trace = simulate(scenario, cmap, world, progress=progress)
+    if args.baseline == "voronoi":
+        from runtime.baseline import voronoi_report
+
+        report["baseline"] = voronoi_report(scenario, cmap, world, trace)
+    if args.plots:
+        from runtime.figures import write_figures
+
+        paths = write_figures(Path(args.plots), scenario, cmap, world, report, trace)
+        report["figures"] = [str(p) for p in paths]
+    if args.json:
+        print(json.dumps(report))
+    else:
+        _print_phases(report)
+    return 0
+
+
+def _print_phases(report: dict) -> None:
+    print(f"{'phase':<11}{'N':>3}{'m̄':>9}{'imbalance':>11}{'RMSE':>10}{'iters':>7}{'t_avg ms':>10}{'J':>9}")
+    for p in report["phases"]:
+        it = "—" if p["iterations"] is None else p["iterations"]
+        print(f"{p['name']:<11}{p['agents']:>3}{p['m_bar']:>9.4f}{p['imbalance']:>11.5f}{p['rmse']:>10.2e}{it:>7}{1e3 * p['t_avg_s']:>10.3f}{p['cost']:>9.4f}")
+    s = report["safety"]
+    print(f"safety: min hole clearance {s['min_hole_clearance']}, min agent distance {s['min_agent_distance']:.4f}, outside steps {s['outside_steps']}")
+    if "baseline" in report:
+        b = report["baseline"]
+        print(f"voronoi baseline: J {b['cost_main_metric']:.4f} (ours {report['phases'][0]['cost']:.4f}), disconnected cells {b['disconnected_cells']}, "
+              f"cells with a hole {b['cells_with_hole']}, centroids in a hole {b['centroids_in_hole']}, off S {b['centroids_off_surface']}")
+    for f in report.get("figures", []):
+        print(f"wrote {f}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="poricov", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -105,6 +155,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--meshes", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "meshes"))
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench_map)
+
+    sim = sub.add_parser("simulate", help="the whole swarm in one process (the reference run)")
+    sim.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper's)")
+    sim.add_argument("--mesh", help="use this mesh instead of the scenario's surface")
+    sim.add_argument("--agents", type=int, help="number of agents N")
+    sim.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    sim.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    sim.add_argument("--plots", metavar="DIR", help="write the paper's figures as PNG files")
+    sim.add_argument("--baseline", choices=["voronoi"], help="also run the Euclidean-Voronoi Lloyd baseline (Fig. 9)")
+    sim.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("run", help="the main job on the built-in default")
     r.add_argument("--out", default="runs/default")
