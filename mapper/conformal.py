@@ -23,7 +23,9 @@ import numpy as np
 import scipy.linalg as sla
 
 from . import constants
+from .boundary_newton import newton_line_search
 from .circles import CircleDomain
+from .dtn import schur_complement
 from .laplacian import InteriorSolver, cotangent_laplacian
 from .mesh import SurfaceMesh
 
@@ -32,6 +34,17 @@ Progress = Callable[[str, float], None]
 # Columns of L_IB solved per batch when forming the Schur complement: bounds memory to
 # n_interior × _SCHUR_BATCH doubles (≈ 400 MB at 200k vertices).
 _SCHUR_BATCH = 256
+
+# Meshes from this many vertices take the large-mesh path: S by one partial factorisation
+# (mapper.dtn) and Newton with a fraction-to-boundary line search (mapper.boundary_newton);
+# its boundary problem is kept for the next call on the same mesh (reference_map's second solve).
+LARGE_MESH_VERTICES = 50_000
+_large_cache: list = []  # [(mesh, barrier, _BoundaryProblem)] for the last large mesh
+
+
+def clear_cache() -> None:
+    """Release the kept large-mesh boundary problem (≈ 0.5 GB at 200k vertices)."""
+    _large_cache.clear()
 
 
 @dataclass(frozen=True)
@@ -58,7 +71,7 @@ class _BoundaryProblem:
     for the harmonic interior u_I = −L_II⁻¹ L_IB u_B (paper eq. thm).
     """
 
-    def __init__(self, mesh: SurfaceMesh, progress: Progress | None = None, barrier: float = 0.0):
+    def __init__(self, mesh: SurfaceMesh, progress: Progress | None = None, barrier: float = 0.0, large: bool = False):
         self.mesh = mesh
         n = mesh.n_vertices
         self.B = np.concatenate(mesh.loops)
@@ -69,9 +82,13 @@ class _BoundaryProblem:
         self.loop_of = np.concatenate([np.full(len(l), j) for j, l in enumerate(mesh.loops)])
         self.k = mesh.n_holes
         L = cotangent_laplacian(mesh.vertices, mesh.faces)
-        self.solver = InteriorSolver(L, self.I)
-        self.L_IB = L[self.I][:, self.B].tocsc()
-        S = self._schur(L[self.B][:, self.B], progress)
+        if large:
+            self.L_IB = L[self.I][:, self.B].tocsc()
+            S, self.solver = schur_complement(L, self.I, self.B, progress)
+        else:
+            self.solver = InteriorSolver(L, self.I)
+            self.L_IB = L[self.I][:, self.B].tocsc()
+            S = self._schur(L[self.B][:, self.B], progress)
         P = self._area_form()
         # Boundary order: next vertex on the loop, the 2π wrap at the loop's end, the loop's turning
         # sense (+1 outer, counter-clockwise; −1 holes), and the log-barrier weight that keeps the
@@ -307,6 +324,7 @@ def circle_domain_map(
     barrier: float = 1e-6,
     start: CircleMap | None = None,
     progress: Progress | None = None,
+    large: bool | None = None,
 ) -> CircleMap:
     """Conformal map of a validated mesh onto a circle domain (not yet normalised).
 
@@ -319,13 +337,25 @@ def circle_domain_map(
     The first hole's centre stays where the start (or the initial guess) puts it: that fixes the
     Möbius gauge. E_C is only nearly Möbius-invariant on a mesh, and leaving the gauge free lets
     Newton crawl along a nearly flat valley toward a gauge with *worse* angle distortion.
+
+    large : take the large-mesh path (default: from LARGE_MESH_VERTICES vertices on).
     """
-    prob = _BoundaryProblem(mesh, progress, barrier)
+    if large is None:
+        large = mesh.n_vertices >= LARGE_MESH_VERTICES
+    if large:
+        kept = [p for m, b, p in _large_cache if m is mesh and b == barrier]
+        prob = kept[0] if kept else _BoundaryProblem(mesh, progress, barrier, large=True)
+        _large_cache[:] = [(mesh, barrier, prob)]
+    else:
+        prob = _BoundaryProblem(mesh, progress, barrier)
     if start is None:
         theta = _initial_theta(prob, prob.free_boundary())
     else:
         theta = _theta_from_map(prob, start.W, start.domain)
-    theta, E, iters = _newton(prob, theta, progress, pin_first_hole=True)
+    if large:
+        theta, E, iters = newton_line_search(prob, theta, progress, pin_first_hole=True)
+    else:
+        theta, E, iters = _newton(prob, theta, progress, pin_first_hole=True)
     u_B = prob.positions(theta)
     W = np.empty((mesh.n_vertices, 2))
     W[prob.B, 0], W[prob.B, 1] = u_B[: prob.nB], u_B[prob.nB :]
