@@ -108,7 +108,10 @@ def cmd_simulate(args) -> int:
         paths = write_figures(Path(args.plots), scenario, cmap, world, report, trace)
         report["figures"] = [str(p) for p in paths]
     if args.json:
-        print(json.dumps(report))
+        out = dict(report)
+        if "baseline" in out:  # per-face arrays are for the figures, not the printed report
+            out["baseline"] = {k: v for k, v in out["baseline"].items() if k not in ("labels", "generators", "centroids")}
+        print(json.dumps(out))
     else:
         _print_phases(report)
     return 0
