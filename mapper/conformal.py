@@ -38,7 +38,11 @@ _SCHUR_BATCH = 256
 # Meshes from this many vertices take the large-mesh path: S by one partial factorisation
 # (mapper.dtn) and Newton with a fraction-to-boundary line search (mapper.boundary_newton);
 # its boundary problem is kept for the next call on the same mesh (reference_map's second solve).
-LARGE_MESH_VERTICES = 50_000
+# Measured on generated 5-hole surfaces: at 20k vertices (784 boundary vertices) the small-mesh
+# Newton stops at its 60-iteration cap with E_C 0.0438 and 216 flipped faces where this path
+# reaches 0.00304 with none in 12 iterations (2.0 s vs 8.5 s); at 10k both reach the same E_C.
+# The shared benchmark meshes (≤ 16.7k vertices) stay on the small-mesh path.
+LARGE_MESH_VERTICES = 20_000
 _large_cache: list = []  # [(mesh, barrier, _BoundaryProblem)] for the last large mesh
 
 
