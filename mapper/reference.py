@@ -3,7 +3,8 @@ normalisation, and the map record (`ConformalMap`) with its .npz file format.
 
 Steps and whose they are: the harmonic interior and the Möbius area balancing are the paper's
 (eqs. thm, tfm); choosing the boundary data by conformal-energy minimisation, the boundary-order
-barrier, untangling and the distortion refinement are ours (DESIGN.md §3).
+barrier, untangling, the corner-angle correction and the distortion refinement are ours
+(DESIGN.md §3).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from .inverse import face_conformal_factor, face_jacobians
 from .mesh import SurfaceMesh
 from .normalize import Normalisation, area_balancing_parameter, circle_image, disk_automorphism, normalise_rotation
 from .quality import flipped_faces, map_quality
+from .angle_correction import correct_map
 from .refine import refine_conformal
 from .untangle import untangle
 
@@ -57,13 +59,19 @@ class ConformalMap:
 
 
 def reference_map(
-    mesh: SurfaceMesh, refine_iterations: int = 0, balance_area: bool = True, progress: Progress | None = None
+    mesh: SurfaceMesh,
+    refine_iterations: int = 0,
+    balance_area: bool = True,
+    correct_angles: bool = True,
+    progress: Progress | None = None,
 ) -> ConformalMap:
     """Compute the reference map of a validated mesh.
 
     balance_area : normalise by the paper's area-balancing automorphism (eq. tfm), then re-solve
                    the boundary in that gauge; False keeps the gauge of the initial guess.
     The fixed rotation (mapper.normalize.normalise_rotation) is applied in both cases.
+    correct_angles : minimise the corner-angle errors directly (mapper.angle_correction) after
+                     untangling; the biggest single gain in mean angle distortion.
     refine_iterations : projected-Newton iterations of mapper.refine (0 = off). Refinement lowers
                         the worst distortion next to jagged holes at some cost in time.
     Raises RuntimeError if a flipped face survives untangling (never seen on the test meshes).
@@ -83,6 +91,10 @@ def reference_map(
     if left:
         raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
     cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
+    if correct_angles:
+        cmap = correct_map(mesh, cmap)
+        if progress:
+            progress("angle correction", 1.0)
     if refine_iterations > 0:
         cmap = refine_conformal(mesh, cmap, max_iter=refine_iterations)
         if progress:
