@@ -65,6 +65,10 @@ class InitialSpec:
     rule: str = "seeded"
     seed: int = 0
     points: tuple[tuple[float, float], ...] | None = None
+    # Initial bars: "balanced" — ψ_1 half a sector behind agent 1, the others at equal nominal
+    # workload (every agent can compute it from the shared map); "agents" — each bar half a
+    # sector behind its agent. The paper does not say; eq. 5 removes what is left either way.
+    phases: str = "balanced"
 
 
 @dataclass(frozen=True)
@@ -82,7 +86,7 @@ class Gains:
 class MetricSpec:
     """The length metric σ (§4.2). μ and r_a are not given in the paper: ours, documented."""
 
-    mu: float = 20.0  # μ, curvature of the barrier (e^{μ s} − 1)⁻¹, per unit length of Ξ
+    mu: float = 30.0  # μ, curvature of the barrier (e^{μ s} − 1)⁻¹, per unit length of Ξ
     r_a: float = 0.02  # r_a, agent radius in Ξ units
     outer_term: bool = True  # add the outer-circle barrier the paper leaves out
 
@@ -149,6 +153,7 @@ class Scenario:
                     "rule": self.initial.rule,
                     "seed": self.initial.seed,
                     "points": None if self.initial.points is None else [list(p) for p in self.initial.points],
+                    "phases": self.initial.phases,
                 },
                 "gains": {
                     "k_psi": self.gains.k_psi,
@@ -186,7 +191,7 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "surface": ("mesh", "outer_loop", "generator"),
     "surface.generator": ("holes", "vertices", "seed"),
     "density": ("on", "expr", "per_vertex"),
-    "initial": ("rule", "seed", "points"),
+    "initial": ("rule", "seed", "points", "phases"),
     "gains": ("k_psi", "k_p", "beta", "K_star", "T_eps"),
     "metric": ("mu", "r_a", "outer_term"),
     "convergence": ("imbalance", "u"),
@@ -338,12 +343,13 @@ def _initial(tbl: Mapping[str, Any], seed: int, agents: int) -> InitialSpec:
     p = "initial"
     rule = _string(tbl, p, "rule", "seeded", ("seeded", "explicit"))
     iseed = _number(tbl, p, "seed", seed, integer=True, ge=0)
+    phases = _string(tbl, p, "phases", "balanced", ("balanced", "agents"))
     if rule == "seeded":
         if "points" in tbl:
             raise ScenarioError(
                 f"initial.points = {_fmt(tbl['points'])} is only allowed with initial.rule = \"explicit\"."
             )
-        return InitialSpec(rule=rule, seed=iseed, points=None)
+        return InitialSpec(rule=rule, seed=iseed, points=None, phases=phases)
     if "points" not in tbl:
         raise ScenarioError(f'initial.rule = "explicit" needs initial.points: a list of {agents} [x, y] points in Ξ.')
     pts = tbl["points"]
@@ -362,7 +368,7 @@ def _initial(tbl: Mapping[str, Any], seed: int, agents: int) -> InitialSpec:
         if x * x + y * y > 1.0:
             raise ScenarioError(f"{key} = {_fmt(q)} is out of range: must lie in the unit disk (x² + y² <= 1).")
         out.append((x, y))
-    return InitialSpec(rule=rule, seed=iseed, points=tuple(out))
+    return InitialSpec(rule=rule, seed=iseed, points=tuple(out), phases=phases)
 
 
 def _gains(tbl: Mapping[str, Any]) -> Gains:

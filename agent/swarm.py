@@ -89,9 +89,20 @@ def remove_agents(state: SwarmState, failed: tuple[int, ...]) -> SwarmState:
     return replace(state, ids=tuple(i for i in state.ids if i not in failed), psi=state.psi[keep], p=state.p[keep])
 
 
-def initial_state(world: World, n: int, seed: int, r_a: float, points: np.ndarray | None = None) -> SwarmState:
+def balanced_phases(world: World, psi_1: float, n: int) -> np.ndarray:
+    """ψ_1 and the n − 1 phases after it at equal nominal workload: W(ψ_i) = W(ψ_1) + (i − 1) M / n,
+    W the cumulative angular mass (eq. mi, detours ignored)."""
+    grid = psi_1 + np.linspace(0.0, 2 * np.pi, 8193)
+    w = world.workload.cumulative_mass(grid)
+    targets = w[0] + np.arange(n) * world.total_mass / n
+    return np.mod(np.interp(targets, w, grid), 2 * np.pi)
+
+
+def initial_state(world: World, n: int, seed: int, r_a: float, points: np.ndarray | None = None,
+                  phases: str = "balanced") -> SwarmState:
     """Seeded (or explicit) start: positions in Ξ with clearance, ring order by angle about the
-    centre, each bar a half sector behind its agent (ψ_i = angle(p̂_i) − π/N)."""
+    centre; bars "agents": ψ_i = angle(p̂_i) − π/N, or "balanced": ψ_1 so and the rest at equal
+    nominal workload (balanced_phases)."""
     if points is None:
         rng = np.random.default_rng(seed)
         pts: list[np.ndarray] = []
@@ -107,5 +118,6 @@ def initial_state(world: World, n: int, seed: int, r_a: float, points: np.ndarra
     ang = np.mod(np.arctan2(points[:, 1], points[:, 0]), 2 * np.pi)
     order = np.argsort(ang, kind="stable")
     psi = np.mod(ang[order] - np.pi / n, 2 * np.pi)
-    # keep the ring sorted with the 2π wrap handled by the partition code
+    if phases == "balanced":
+        psi = balanced_phases(world, float(psi[0]), n)
     return SwarmState(tuple(range(1, n + 1)), psi, points[order].copy(), 0)

@@ -98,7 +98,8 @@ def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None
     """Run the scenario; returns (report dict as printed by --json, the full trace)."""
     g = gains_of(scenario)
     points = np.array(scenario.initial.points) if scenario.initial.rule == "explicit" else None
-    state0 = initial_state(world, scenario.agents, scenario.initial.seed, scenario.metric.r_a, points)
+    state0 = initial_state(world, scenario.agents, scenario.initial.seed, scenario.metric.r_a, points,
+                           scenario.initial.phases)
     steps = int(round(scenario.gains.T_eps / scenario.dt))
     t0 = time.perf_counter()
     plan = plan_episodes(world, state0, scenario.gains.K_star, steps, g)
