@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from .circles import CircleDomain
-from .conformal import CircleMap, circle_domain_map
+from .conformal import LARGE_MESH_VERTICES, CircleMap, circle_domain_map
 from .inverse import face_conformal_factor, face_jacobians
 from .mesh import SurfaceMesh
 from .normalize import Normalisation, area_balancing_parameter, circle_image, disk_automorphism, normalise_rotation
@@ -62,7 +62,7 @@ def reference_map(
     mesh: SurfaceMesh,
     refine_iterations: int = 0,
     balance_area: bool = True,
-    correct_angles: bool = True,
+    correct_angles: bool | None = None,
     progress: Progress | None = None,
 ) -> ConformalMap:
     """Compute the reference map of a validated mesh.
@@ -71,7 +71,9 @@ def reference_map(
                    the boundary in that gauge; False keeps the gauge of the initial guess.
     The fixed rotation (mapper.normalize.normalise_rotation) is applied in both cases.
     correct_angles : minimise the corner-angle errors directly (mapper.angle_correction) after
-                     untangling; the biggest single gain in mean angle distortion.
+                     untangling; the biggest single gain in mean angle distortion. Default: on
+                     below LARGE_MESH_VERTICES (20k) vertices; above, its factorisations would
+                     take minutes and most of the 4 GiB budget at 200k (measured: 202 s, 3.7 GB).
     refine_iterations : projected-Newton iterations of mapper.refine (0 = off). Refinement lowers
                         the worst distortion next to jagged holes at some cost in time.
     Raises RuntimeError if a flipped face survives untangling (never seen on the test meshes).
@@ -91,6 +93,8 @@ def reference_map(
     if left:
         raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
     cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
+    if correct_angles is None:
+        correct_angles = mesh.n_vertices < LARGE_MESH_VERTICES
     if correct_angles:
         cmap = correct_map(mesh, cmap)
         if progress:
