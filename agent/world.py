@@ -74,8 +74,13 @@ def cost_quadrature(domain: CircleDomain, rho_hat, step: float = COST_QUADRATURE
 
 
 def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None,
-                progress: Progress | None = None) -> World:
-    """The World of a scenario on a map (the expensive part is the distance table)."""
+                progress: Progress | None = None,
+                check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None) -> World:
+    """The World of a scenario on a map (the expensive part is the distance table).
+
+    check : called as check(domain, workload, rho_hat) before the distance table is built, so a
+            scenario that must be refused (e.g. N above N_max) fails fast.
+    """
     domain = cmap.domain
     rho_hat, face_mass = xi_density(scenario, cmap, per_vertex)
     n, beta = scenario.agents, scenario.gains.beta
@@ -87,6 +92,8 @@ def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
         workload = WorkloadField.from_weighted_points(domain, centroids, face_mass, rho_hat, n, beta)
     if progress:
         progress("workload field", 1.0)
+    if check is not None:
+        check(domain, workload, rho_hat)
     metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
     quad, weights = cost_quadrature(domain, rho_hat)
     table = DistanceTable.build(metric, quad)

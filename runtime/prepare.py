@@ -34,21 +34,23 @@ def prepare(scenario: Scenario, progress=None) -> tuple[ConformalMap, World]:
     per_vertex = None
     if scenario.density.per_vertex is not None:
         per_vertex = load_per_vertex_density(scenario.density.per_vertex, mesh.n_vertices)
-    world = build_world(scenario, cmap, per_vertex, progress=progress)
-    check_scenario_n_max(scenario, world)
+    world = build_world(scenario, cmap, per_vertex, progress=progress,
+                        check=lambda domain, workload, rho_hat: check_n_max_bound(scenario, domain, workload, rho_hat))
     return cmap, world
 
 
-def check_scenario_n_max(scenario: Scenario, world: World):
+def check_n_max_bound(scenario: Scenario, domain, workload, rho_hat):
     """Refuse a scenario whose N breaks the geometric term of eq. Nlimit (buffer rings overlap).
 
     The ISS term is reported, not enforced: as the paper states it, it bounds a disturbance rate
     by a mass (units off by a time) and refuses every N on ordinary surfaces (agent/iss.py).
     """
-    eps_max = (scenario.convergence.imbalance - 1) * world.total_mass / scenario.agents
+    eps_max = (scenario.convergence.imbalance - 1) * workload.total_mass / scenario.agents
+    rho_inf = float(np.max(rho_hat(np.column_stack([np.linspace(-1, 1, 201)[:, None].repeat(201, 1).ravel(),
+                                                    np.linspace(-1, 1, 201)[None, :].repeat(201, 0).ravel()]))))
     nums = iss_numbers(
-        world.domain, n_agents=scenario.agents, beta=scenario.gains.beta, k_psi=scenario.gains.k_psi,
-        omega_min=world.workload.omega_min, rho_inf=float(np.max(world.rho_hat(world.quad_points))), eps_max=eps_max,
+        domain, n_agents=scenario.agents, beta=scenario.gains.beta, k_psi=scenario.gains.k_psi,
+        omega_min=workload.omega_min, rho_inf=max(rho_inf, 1e-12), eps_max=eps_max,
     )
     if scenario.agents > nums.n_max_geometric:
         raise NMaxExceededError(
