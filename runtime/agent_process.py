@@ -1,0 +1,167 @@
+"""One agent as one OS process: Zenoh link → transport → driver → agent core, until stopped.
+
+    python -m runtime.agent_process --scenario FILE --swarm ID --id I [--zenoh-config FILE]
+                                    [--out DIR] [--listen EP]... [--connect EP]...
+                                    [--machine MODULE:FACTORY] [--option KEY=VALUE]...
+
+Start-up order matters: the core's first subscriptions, then the liveliness subscriber, then
+our own token (peers that see us can already reach us). SIGTERM/SIGINT stop it cleanly: the
+token is withdrawn (peers get PeerLeft at once), the session closed, agent.json written. The
+run directory (--out) gets events.jsonl as the agent runs, so a SIGKILL loses only the end.
+"""
+from __future__ import annotations
+
+import os
+
+# Before numpy is imported anywhere: N agents on a 2-core machine must not each spawn a BLAS pool.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+from dataclasses import asdict, dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any, Callable, Sequence  # noqa: E402
+
+DEFAULT_MACHINE = "runtime.agent_process:core_machine"
+
+
+@dataclass
+class AgentContext:
+    """What a machine factory gets: who the agent is and where it writes."""
+
+    scenario_path: str | None
+    swarm: str
+    agent_id: int
+    out: Path
+    options: dict[str, str] = field(default_factory=dict)
+    recorder: Any = None
+
+
+def core_machine(ctx: AgentContext):
+    """The real agent core (agent/, protocol/): the product path of `poricov run/agent`.
+
+    Looks for agent.machine.machine_from_scenario(scenario, swarm=, agent_id=) — the name the
+    runtime expects of the core's side.
+    """
+    try:
+        mod = importlib.import_module("agent.machine")
+        factory = getattr(mod, "machine_from_scenario")
+    except (ImportError, AttributeError) as exc:
+        raise RuntimeError("the agent core is not available yet: runtime.agent_process needs "
+                           "agent.machine.machine_from_scenario(scenario, swarm=..., agent_id=...) "
+                           f"({exc})") from exc
+    from runtime.scenario_file import load_scenario
+
+    return factory(load_scenario(ctx.scenario_path), swarm=ctx.swarm, agent_id=ctx.agent_id)
+
+
+def resolve_factory(spec: str) -> Callable[[AgentContext], Any]:
+    mod, _, name = spec.partition(":")
+    if not name:
+        raise ValueError(f"--machine wants MODULE:FACTORY, got {spec!r}")
+    return getattr(importlib.import_module(mod), name)
+
+
+def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
+              zenoh_config: str | None = None, out: str | Path | None = None,
+              listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
+              machine: str = DEFAULT_MACHINE, options: dict[str, str] | None = None,
+              tick_interval: float | None = None, install_signals: bool = True) -> int:
+    """Run one agent until its core stops it, SIGTERM/SIGINT, or a crash. Returns an exit code
+    (0 clean, 1 core crashed). This is `poricov agent`."""
+    from runtime import core_api
+    from runtime.driver import Driver
+    from runtime.recorder import Recorder
+    from runtime.transport import Transport
+    from runtime.zenoh_session import ZenohLink, load_config
+
+    out = Path(out if out is not None else f"runs/agent-{swarm}-{agent_id}")
+    rec = Recorder(out, source=f"agent-{agent_id}")
+    rec.event("starting", pid=os.getpid(), swarm=swarm, agent_id=agent_id, machine=machine,
+              scenario=scenario_path, zenoh_config=zenoh_config)
+    ctx = AgentContext(scenario_path, swarm, agent_id, out, dict(options or {}), rec)
+    core = resolve_factory(machine)(ctx)
+    codec = getattr(core, "codec", None) or core_api.default_codec()
+    events = core_api.events()
+
+    link = ZenohLink(load_config(zenoh_config, listen=listen, connect=connect))
+    driver: Driver | None = None
+    transport = None
+    code = 0
+    t_start = time.monotonic()
+    try:
+        holder: list[Driver] = []
+        transport = Transport(link, codec, events, lambda e: holder[0].post(e), swarm=swarm, agent_id=agent_id)
+        driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval)
+        driver._handlers["Stop"] = driver.stop_action
+        holder.append(driver)
+        if install_signals:
+            def on_signal(signum, _frame):
+                rec.event("signal", signum=signum)
+                driver.stop(timeout=0)
+            signal.signal(signal.SIGTERM, on_signal)
+            signal.signal(signal.SIGINT, on_signal)
+        driver.bootstrap()  # core's subscriptions first …
+        transport.listen_for_fault_settings()
+        transport.watch_peers()  # … then peers (history: the ones already there) …
+        transport.announce()  # … then our own token.
+        rec.event("alive", seconds=time.monotonic() - t_start)
+        driver.start()
+        while driver.running:  # the main thread stays free for signal handlers
+            driver._thread.join(0.2)
+        driver.join()
+    except Exception as exc:  # noqa: BLE001 — a crash is recorded, then reported by the exit code
+        code = 1
+        rec.event("crash", error=repr(exc), traceback=traceback.format_exc())
+        traceback.print_exc(file=sys.stderr)
+    finally:
+        summary = dict(agent_id=agent_id, pid=os.getpid(), exit_code=code, seconds=time.monotonic() - t_start)
+        if transport is not None:
+            summary["transport"] = asdict(transport.statistics())
+            transport.close()
+        else:
+            link.close()
+        if driver is not None:
+            summary["driver"] = asdict(driver.statistics())
+        report = getattr(core, "report", None)
+        if callable(report):
+            try:
+                summary["core"] = report()
+            except Exception as exc:  # noqa: BLE001
+                summary["core_error"] = repr(exc)
+        rec.write_report(summary, "agent.json")
+        rec.event("stopped", exit_code=code)
+        rec.close()
+    return code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="poricov-agent", description="one Poricov agent process")
+    p.add_argument("--scenario", help="scenario TOML (the same file for every agent)")
+    p.add_argument("--swarm", required=True, help="swarm id: namespaces every key (poricov/<swarm>/…)")
+    p.add_argument("--id", type=int, required=True, dest="agent_id", help="agent id, 1-based as in the paper")
+    p.add_argument("--zenoh-config", help="Zenoh JSON5 config (default deploy/zenoh/peer.json5)")
+    p.add_argument("--out", help="this agent's run directory (events.jsonl, agent.json)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="override listen endpoints")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="override connect endpoints")
+    p.add_argument("--machine", default=DEFAULT_MACHINE, help="agent core factory MODULE:FACTORY")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="option for the factory")
+    p.add_argument("--tick", type=float, default=None, help="Tick event period in seconds (default none)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    options = dict(o.split("=", 1) for o in a.option)
+    return run_agent(swarm=a.swarm, agent_id=a.agent_id, scenario_path=a.scenario, zenoh_config=a.zenoh_config,
+                     out=a.out, listen=a.listen, connect=a.connect, machine=a.machine, options=options,
+                     tick_interval=a.tick)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,207 @@
+"""The driver: one thread that feeds the sans-I/O agent core and carries out what it asks.
+
+Everything reaches the core through one queue.Queue — Zenoh callbacks (via runtime.transport)
+only enqueue — and the core's actions are executed here, in order, on this one thread: Publish,
+Subscribe/Unsubscribe, SetTimer/CancelTimer (serviced by this loop's own wait, no timer
+threads), Log. Actions are dispatched by class name, so the core's own classes and the
+stand-ins of runtime.core_api work alike. An exception in the core stops the driver and is
+re-raised by `join()` (a crashed agent must look crashed, not hang).
+"""
+from __future__ import annotations
+
+import heapq
+import queue
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from runtime import core_api
+
+_STOP = object()
+
+
+@dataclass(frozen=True)
+class DriverStatistics:
+    events: int  # events handed to the core
+    actions: int  # actions executed
+    handle_seconds: float  # total time inside machine.handle
+    max_queue: int  # deepest queue seen when taking an event
+    by_event: dict[str, int]
+    unknown_actions: dict[str, int]
+
+
+class Driver:
+    """Run `machine` against `transport`.
+
+    machine: has handle(event, now) -> list of actions. transport: runtime.transport.Transport
+    (or anything with publish/subscribe/unsubscribe). recorder: runtime.recorder.Recorder or
+    None. action_handlers: extra actions by class name (e.g. a body command) → callable(action).
+    tick_interval: if set, a Tick(now) event every tick_interval seconds.
+    """
+
+    def __init__(self, machine: core_api.Machine, transport, *, recorder=None, events=None,
+                 clock: Callable[[], float] = time.monotonic, tick_interval: float | None = None,
+                 action_handlers: dict[str, Callable[[Any], None]] | None = None):
+        self.machine, self.transport, self.recorder = machine, transport, recorder
+        self.ev = events if events is not None else core_api.events()
+        self.clock = clock
+        self.queue: queue.Queue = queue.Queue()
+        self.tick_interval = tick_interval
+        self._timers: dict[str, tuple[float, int]] = {}  # name → (deadline, generation)
+        self._heap: list[tuple[float, int, str]] = []
+        self._gen = 0
+        self._thread: threading.Thread | None = None
+        self._stopping = threading.Event()
+        self._error: BaseException | None = None
+        self._handlers: dict[str, Callable[[Any], None]] = {
+            "Publish": lambda a: self.transport.publish(a.key, a.message),
+            "Subscribe": lambda a: self.transport.subscribe(a.key_expr),
+            "Unsubscribe": lambda a: self.transport.unsubscribe(a.key_expr),
+            "SetTimer": lambda a: self._set_timer(a.name, float(a.delay)),
+            "CancelTimer": lambda a: self._timers.pop(a.name, None),
+            "Log": self._log,
+        }
+        self._handlers.update(action_handlers or {})
+        self._events = 0
+        self._actions = 0
+        self._handle_s = 0.0
+        self._max_queue = 0
+        self._by_event: Counter[str] = Counter()
+        self._unknown: Counter[str] = Counter()
+
+    # -- input (any thread) ------------------------------------------------------------------
+    def post(self, event: Any) -> None:
+        """Hand an event to the core; thread-safe, never blocks (the transport's sink)."""
+        self.queue.put(event)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> "Driver":
+        self._thread = threading.Thread(target=self._run_guarded, name="poricov-driver", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop after the event in hand; pending events and timers are dropped."""
+        self._stopping.set()
+        self.queue.put(_STOP)
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
+    def join(self, timeout: float | None = None) -> None:
+        """Wait for the driver thread; re-raise the core's exception if it crashed."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+        if self._error is not None:
+            raise self._error
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def error(self) -> BaseException | None:
+        return self._error
+
+    def _run_guarded(self) -> None:
+        try:
+            self.run()
+        except BaseException as exc:  # noqa: BLE001 — kept and re-raised by join()
+            self._error = exc
+            self._stopping.set()
+
+    # -- the loop ----------------------------------------------------------------------------
+    def run(self) -> None:
+        """The loop (call directly to run on the current thread)."""
+        if self.tick_interval:
+            self._set_timer("__tick__", self.tick_interval)
+        q = self.queue
+        while not self._stopping.is_set():
+            wait = self._next_wait()
+            try:
+                event = q.get(timeout=wait) if wait is None or wait > 0 else q.get_nowait()
+            except queue.Empty:
+                event = None
+            if event is _STOP:
+                break
+            self._fire_due_timers()
+            if event is not None:
+                depth = q.qsize() + 1
+                if depth > self._max_queue:
+                    self._max_queue = depth
+                self._dispatch(event)
+
+    def bootstrap(self) -> None:
+        """Execute the core's start(now) actions, if it has one, on the calling thread.
+
+        Call before start() and before the liveliness token: the core's first Subscribe
+        actions are then declared before any peer can see us (DESIGN §4).
+        """
+        start = getattr(self.machine, "start", None)
+        if start is not None:
+            self.execute(start(self.clock()))
+
+    def _dispatch(self, event: Any) -> None:
+        now = self.clock()
+        t0 = time.perf_counter()
+        actions = self.machine.handle(event, now)
+        self._handle_s += time.perf_counter() - t0
+        self._events += 1
+        self._by_event[type(event).__name__] += 1
+        self.execute(actions)
+
+    def execute(self, actions) -> None:
+        """Carry out actions in order (driver thread, or bootstrap before it starts)."""
+        for action in actions or ():
+            name = type(action).__name__
+            handler = self._handlers.get(name)
+            if handler is None:
+                self._unknown[name] += 1
+                if self.recorder is not None:
+                    self.recorder.event("unknown_action", action=name)
+                continue
+            handler(action)
+            self._actions += 1
+            if self._stopping.is_set():
+                break
+
+    # -- timers ------------------------------------------------------------------------------
+    def _set_timer(self, name: str, delay: float) -> None:
+        self._gen += 1
+        deadline = self.clock() + max(0.0, delay)
+        self._timers[name] = (deadline, self._gen)
+        heapq.heappush(self._heap, (deadline, self._gen, name))
+
+    def _next_wait(self) -> float | None:
+        heap = self._heap
+        while heap and self._timers.get(heap[0][2], (None, None))[1] != heap[0][1]:
+            heapq.heappop(heap)  # cancelled or re-armed
+        return None if not heap else max(0.0, heap[0][0] - self.clock())
+
+    def _fire_due_timers(self) -> None:
+        now = self.clock()
+        heap = self._heap
+        while heap and heap[0][0] <= now:
+            deadline, gen, name = heapq.heappop(heap)
+            if self._timers.get(name, (None, None))[1] != gen:
+                continue
+            del self._timers[name]
+            if name == "__tick__":
+                self._set_timer("__tick__", self.tick_interval)
+                self._dispatch(self.ev.Tick(now))
+            else:
+                self._dispatch(self.ev.TimerFired(name))
+
+    # -- actions -----------------------------------------------------------------------------
+    def _log(self, a) -> None:
+        if self.recorder is not None:
+            self.recorder.log(a.level, a.text, **dict(getattr(a, "fields", None) or {}))
+
+    def stop_action(self, _action=None) -> None:
+        """Handler for a core action that ends the agent (map e.g. "Stop" to it)."""
+        self._stopping.set()
+
+    def statistics(self) -> DriverStatistics:
+        return DriverStatistics(self._events, self._actions, self._handle_s, self._max_queue,
+                                dict(self._by_event), dict(self._unknown))

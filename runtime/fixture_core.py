@@ -1,0 +1,145 @@
+"""Tiny agent cores for testing and measuring the runtime without the real agent.
+
+A one-type msgpack codec (Ping) and two machines with the core's shape — handle(event, now) →
+actions, plus start(now) → actions — EchoMachine answers pings, PingMachine measures round
+trips. Used by tests/runtime and runtime.bench_zenoh; `poricov run/agent` use the real core.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import msgpack
+
+from runtime.core_api import CancelTimer, Log, Publish, SetTimer, Subscribe
+
+
+class DecodeError(ValueError):
+    """Bytes that are not a Ping; `reason` names why (counted by the transport)."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Ping:
+    sender: int  # agent id of the publisher
+    seq: int  # round-trip number
+    pad: bytes = b""  # filler to a realistic message size
+
+
+class TinyCodec:
+    """Codec for Ping only: msgpack [1, sender, seq, pad]."""
+
+    DecodeError = DecodeError
+
+    @staticmethod
+    def encode(message: Ping) -> bytes:
+        return msgpack.packb([1, message.sender, message.seq, message.pad], use_bin_type=True)
+
+    @staticmethod
+    def decode(data: bytes) -> Ping:
+        try:
+            obj = msgpack.unpackb(data, raw=False)
+        except Exception as exc:  # msgpack raises several types on garbage
+            raise DecodeError("malformed", type(exc).__name__) from None
+        if not isinstance(obj, list) or len(obj) != 4:
+            raise DecodeError("shape")
+        if obj[0] != 1:
+            raise DecodeError("version", repr(obj[0]))
+        if not (isinstance(obj[1], int) and isinstance(obj[2], int) and isinstance(obj[3], bytes)):
+            raise DecodeError("types")
+        return Ping(obj[1], obj[2], obj[3])
+
+
+def ping_key(swarm: str, sender: int) -> str:
+    return f"poricov/{swarm}/ping/{sender}"
+
+
+def pong_key(swarm: str, sender: int) -> str:
+    return f"poricov/{swarm}/pong/{sender}"
+
+
+class EchoMachine:
+    """Answers every Ping on poricov/<swarm>/ping/* with the same seq on pong/<id>; logs peers."""
+
+    codec = TinyCodec
+
+    def __init__(self, swarm: str, agent_id: int, pad: int = 180):
+        self.swarm, self.id, self.pad = swarm, agent_id, bytes(pad)
+
+    def start(self, now: float) -> list:
+        return [Subscribe(f"poricov/{self.swarm}/ping/*")]
+
+    def handle(self, event, now: float) -> list:
+        name = type(event).__name__
+        if name == "MessageReceived":
+            m = event.message
+            return [Publish(pong_key(self.swarm, self.id), Ping(self.id, m.seq, self.pad))]
+        if name in ("PeerJoined", "PeerLeft"):
+            return [Log("info", name, {"peer": event.agent_id})]
+        return []
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Fixture action: the agent is done (the driver maps it to Driver.stop_action)."""
+
+
+class PingMachine:
+    """Sends Ping seq 0, 1, … one at a time once `target` is alive; records each round trip.
+
+    The round trip is measured on the driver's clock: from the handle() that published ping k
+    to the handle() that received pong k — so it includes both ends' queue, core and codec.
+    """
+
+    codec = TinyCodec
+
+    def __init__(self, swarm: str, agent_id: int, target: int, rounds: int = 200, pad: int = 180,
+                 warmup: int = 20, retry_s: float = 0.2):
+        self.swarm, self.id, self.target = swarm, agent_id, target
+        self.rounds, self.warmup, self.retry_s, self.pad = rounds, warmup, retry_s, bytes(pad)
+        self.seq = -1
+        self.sent_at = 0.0
+        self.rtts: list[float] = []
+
+    def start(self, now: float) -> list:
+        return [Subscribe(pong_key(self.swarm, self.target))]
+
+    def _send(self, now: float) -> list:
+        self.sent_at = now
+        return [Publish(ping_key(self.swarm, self.id), Ping(self.id, self.seq, self.pad)),
+                SetTimer("retry", self.retry_s)]
+
+    def handle(self, event, now: float) -> list:
+        name = type(event).__name__
+        if name == "PeerJoined" and event.agent_id == self.target and self.seq < 0:
+            self.seq = 0
+            return [Log("info", "PeerJoined", {"peer": event.agent_id})] + self._send(now)
+        if name == "TimerFired" and event.name == "retry" and self.seq >= 0:
+            return self._send(now)  # first pings may beat the peer's subscription
+        if name == "MessageReceived" and event.message.seq == self.seq:
+            if self.seq >= self.warmup:
+                self.rtts.append(now - self.sent_at)
+            self.seq += 1
+            if self.seq >= self.warmup + self.rounds:
+                s = sorted(self.rtts)
+                return [CancelTimer("retry"),
+                        Log("info", "rtt", {"n": len(s), "median_s": s[len(s) // 2], "p90_s": s[int(0.9 * len(s))],
+                                            "min_s": s[0]}),
+                        Stop()]
+            return self._send(now)
+        if name in ("PeerJoined", "PeerLeft"):
+            return [Log("info", name, {"peer": event.agent_id})]
+        return []
+
+
+def echo_machine(ctx) -> EchoMachine:
+    """Factory for `python -m runtime.agent_process --machine runtime.fixture_core:echo_machine`."""
+    return EchoMachine(ctx.swarm, ctx.agent_id)
+
+
+def ping_machine(ctx) -> PingMachine:
+    """Factory: pings agent `ctx.options['target']` (default 1) `rounds` times, then stops."""
+    o = ctx.options
+    return PingMachine(ctx.swarm, ctx.agent_id, int(o.get("target", 1)), rounds=int(o.get("rounds", 200)))
