@@ -1,0 +1,154 @@
+"""Partition dynamics (eq. 5) in discrete time, its step-size stability bound, and the ring
+re-linking that follows agent failures (Appendix F).
+
+ψ_i ← ψ_i + Δt k_ψ (m_i − m_{i−1}),  m_{−1} = m_{N−1} (0-based ring indices), phases returned
+mod 2π with the agents' ring order kept. Linearised about a balanced partition ψ*
+(∂m_i/∂ψ_{i+1} = ω̂(ψ_{i+1}), ∂m_i/∂ψ_i = −ω̂(ψ_i)), δψ ← (I − Δt k_ψ L_cycle Ω) δψ with
+Ω = diag ω̂(ψ_i); L_cycle Ω is similar to Ω^½ L_cycle Ω^½, whose eigenvalues lie in
+[0, ω_max λ_max(L_cycle)], so the step is stable while Δt k_ψ ω_max λ_max(L_cycle) < 2.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Hashable, Sequence
+
+import numpy as np
+
+from agent.partition import TWO_PI, unwrap_ring
+
+
+def cycle_laplacian_eigenvalues(n: int) -> np.ndarray:
+    """(n,) eigenvalues 2 − 2 cos(2πk/n) of the unweighted cycle Laplacian L_cycle (sorted)."""
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"A ring needs at least one agent, got n = {n}.")
+    return np.sort(2.0 - 2.0 * np.cos(TWO_PI * np.arange(n) / n))
+
+
+def cycle_lambda_max(n: int) -> float:
+    """λ_max(L_cycle) = 2 − 2 cos(2π⌊n/2⌋/n) (= 4 for even n; 0 for n = 1)."""
+    n = int(n)
+    return float(2.0 - 2.0 * np.cos(TWO_PI * (n // 2) / n)) if n > 1 else 0.0
+
+
+def step_stability_number(k_psi: float, dt: float, omega_max: float, n: int) -> float:
+    """Δt k_ψ ω_max λ_max(L_cycle): the discrete eq. 5 is stable while this is < 2."""
+    return float(dt) * float(k_psi) * float(omega_max) * cycle_lambda_max(n)
+
+
+def stable_step_bound(k_psi: float, omega_max: float, n: int) -> float:
+    """Largest Δt for which eq. 5 is stable: 2 / (k_ψ ω_max λ_max(L_cycle)); inf for n = 1."""
+    den = float(k_psi) * float(omega_max) * cycle_lambda_max(n)
+    return 2.0 / den if den > 0 else float("inf")
+
+
+def partition_step(psi: np.ndarray, m: np.ndarray, k_psi: float, dt: float,
+                   anchor: int | None = None, order_guard: bool = True) -> np.ndarray:
+    """One step of eq. 5. psi (N,) phases in ring order, m (N,) their sector workloads.
+
+    anchor      : index whose phase stays fixed (Algorithm 2 pins the agent nearest an
+                  anchor phase); the others follow eq. 5 unchanged.
+    order_guard : limit each bar's move to half the gap on the side it moves toward, so no two
+                  bars can pass each other (each agent can apply this knowing only its ring
+                  neighbours). Inactive whenever every |Δψ_i| is below half its gaps — always
+                  near equilibrium within the stable step — and then the step is exactly eq. 5,
+                  which conserves Σ ψ̃_i. Set False for the literal update.
+    Returns (N,) phases in [0, 2π), same ring order.
+    """
+    pt = unwrap_ring(psi)
+    mm = np.asarray(m, dtype=float).reshape(-1)
+    if mm.shape != pt.shape:
+        raise ValueError(f"partition_step needs one workload per phase: {pt.size} phases, "
+                         f"{mm.size} workloads.")
+    step = (dt * k_psi) * (mm - np.roll(mm, 1))  # eq. (5): ψ̇_i = k_ψ (m_i − m_{i−1})
+    if anchor is not None:
+        step[int(anchor)] = 0.0
+    if order_guard and pt.size > 1:
+        gap_next = np.empty_like(pt)
+        gap_next[:-1] = np.diff(pt)
+        gap_next[-1] = pt[0] + TWO_PI - pt[-1]
+        gap_prev = np.roll(gap_next, 1)
+        step = np.clip(step, -0.5 * gap_prev, 0.5 * gap_next)
+        new = np.maximum.accumulate(pt + step)  # two bars that meet may not swap by rounding
+        return np.mod(np.minimum(new, new[0] + TWO_PI), TWO_PI)
+    return np.mod(pt + step, TWO_PI)
+
+
+def imbalance(m: np.ndarray) -> float:
+    """max m / min m (the paper's workload imbalance); inf if some sector is empty."""
+    mm = np.asarray(m, dtype=float)
+    lo = float(mm.min())
+    return float(mm.max()) / lo if lo > 0 else float("inf")
+
+
+@dataclass(frozen=True)
+class PartitionRun:
+    """Result of `balance_partition`.
+
+    psi        : (N,) final phases.
+    m          : (N,) final workloads.
+    iterations : steps taken.
+    converged  : imbalance ≤ the tolerance was reached.
+    imbalances : (iterations + 1,) max m / min m before each step and at the end.
+    """
+
+    psi: np.ndarray
+    m: np.ndarray
+    iterations: int
+    converged: bool
+    imbalances: np.ndarray
+
+
+def balance_partition(workloads: Callable[[np.ndarray], np.ndarray], psi0: np.ndarray,
+                      k_psi: float, dt: float, imbalance_tol: float, max_iter: int,
+                      anchor: int | None = None) -> PartitionRun:
+    """Iterate eq. 5 with m = workloads(ψ) until max m / min m ≤ imbalance_tol."""
+    psi = np.mod(unwrap_ring(psi0), TWO_PI)
+    m = workloads(psi)
+    hist = [imbalance(m)]
+    it = 0
+    while hist[-1] > imbalance_tol and it < max_iter:
+        psi = partition_step(psi, m, k_psi, dt, anchor=anchor)
+        m = workloads(psi)
+        hist.append(imbalance(m))
+        it += 1
+    return PartitionRun(psi=psi, m=m, iterations=it, converged=hist[-1] <= imbalance_tol,
+                        imbalances=np.array(hist))
+
+
+# -- failures (Appendix F) ------------------------------------------------------------------
+def remove_agents(psi: np.ndarray, indices: Sequence[int]) -> np.ndarray:
+    """Phases of the survivors, still in ring order: each failed bar disappears, so its
+    predecessor's sector now reaches the next surviving bar."""
+    p = np.asarray(psi, dtype=float).reshape(-1)
+    idx = sorted({int(i) % p.size for i in indices})
+    if len(idx) >= p.size:
+        raise ValueError(f"Removing {len(idx)} of {p.size} agents leaves no one to cover Ξ.")
+    return np.delete(p, idx)
+
+
+def remove_agent(psi: np.ndarray, index: int) -> np.ndarray:
+    """`remove_agents` for one failed agent."""
+    return remove_agents(psi, [index])
+
+
+def ring_neighbors(ring: Sequence[Hashable]) -> dict[Hashable, tuple[Hashable, Hashable]]:
+    """agent id → (predecessor, successor) on the ring given in counter-clockwise order."""
+    ids = list(ring)
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"Ring has repeated agent ids: {ids}.")
+    n = len(ids)
+    return {a: (ids[(i - 1) % n], ids[(i + 1) % n]) for i, a in enumerate(ids)}
+
+
+def relink_ring(ring: Sequence[Hashable], failed: Sequence[Hashable]
+                ) -> tuple[tuple[Hashable, ...], dict[Hashable, tuple[Hashable, Hashable]]]:
+    """Survivors in ring order and their new (predecessor, successor) links."""
+    dead = set(failed)
+    unknown = dead - set(ring)
+    if unknown:
+        raise ValueError(f"Cannot remove agents {sorted(map(str, unknown))}: not on the ring {list(ring)}.")
+    alive = tuple(a for a in ring if a not in dead)
+    if not alive:
+        raise ValueError("Every agent on the ring failed; nothing to re-link.")
+    return alive, ring_neighbors(alive)
