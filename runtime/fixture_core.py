@@ -143,3 +143,36 @@ def ping_machine(ctx) -> PingMachine:
     """Factory: pings agent `ctx.options['target']` (default 1) `rounds` times, then stops."""
     o = ctx.options
     return PingMachine(ctx.swarm, ctx.agent_id, int(o.get("target", 1)), rounds=int(o.get("rounds", 200)))
+
+
+class CounterMachine:
+    """Publishes Ping(id, round) on poricov/<swarm>/metrics/<id> every `period_s`, `rounds`
+    times, then stops: a stand-in for an agent's round-by-round Metrics (supervisor tests)."""
+
+    codec = TinyCodec
+
+    def __init__(self, swarm: str, agent_id: int, rounds: int = 100, period_s: float = 0.02):
+        self.swarm, self.id, self.rounds, self.period_s = swarm, agent_id, rounds, period_s
+        self.round = 0
+
+    def start(self, now: float) -> list:
+        return [SetTimer("round", self.period_s)]
+
+    def handle(self, event, now: float) -> list:
+        name = type(event).__name__
+        if name == "TimerFired" and event.name == "round":
+            out = [Publish(f"poricov/{self.swarm}/metrics/{self.id}", Ping(self.id, self.round))]
+            self.round += 1
+            return out + ([Stop()] if self.round >= self.rounds else [SetTimer("round", self.period_s)])
+        if name in ("PeerJoined", "PeerLeft"):
+            return [Log("info", name, {"peer": event.agent_id})]
+        return []
+
+    def report(self) -> dict:
+        return {"rounds": self.round}
+
+
+def counter_machine(ctx) -> CounterMachine:
+    o = ctx.options
+    return CounterMachine(ctx.swarm, ctx.agent_id, rounds=int(o.get("rounds", 100)),
+                          period_s=float(o.get("period_s", 0.02)))

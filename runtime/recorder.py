@@ -48,16 +48,16 @@ class Recorder:
     def events_path(self) -> Path:
         return self.dir / "events.jsonl"
 
-    def event(self, kind: str, **fields: Any) -> None:
+    def event(self, kind: str, /, **fields: Any) -> None:
         line = json.dumps({"t": self.clock(), "src": self.source, "kind": kind, **to_jsonable(fields)})
         with self._lock:
             if not self._fh.closed:
                 self._fh.write(line + "\n")
 
-    def log(self, level: str, text: str, **fields: Any) -> None:
+    def log(self, level: str, text: str, /, **fields: Any) -> None:
         self.event("log", level=level, text=text, **fields)
 
-    def metric(self, name: str, value: Any, **fields: Any) -> None:
+    def metric(self, name: str, value: Any, /, **fields: Any) -> None:
         self.event("metric", name=name, value=value, **fields)
 
     def write_report(self, report: dict, name: str = "report.json") -> Path:

@@ -51,6 +51,20 @@ class FaultSettings:
         return cls(**d)
 
 
+def sender_of(message: Any) -> int | None:
+    """The sender id of a message: protocol messages carry it in env.sender, fixtures as sender."""
+    env = getattr(message, "env", None)
+    sender = getattr(env, "sender", None) if env is not None else getattr(message, "sender", None)
+    return sender if isinstance(sender, int) else None
+
+
+def round_of(message: Any) -> int | None:
+    """The round of a message (protocol: env.round; the fixtures' Ping: seq)."""
+    env = getattr(message, "env", None)
+    r = getattr(env, "round", None) if env is not None else getattr(message, "round", getattr(message, "seq", None))
+    return r if isinstance(r, int) else None
+
+
 def fault_control_key(swarm: str, agent_id: int) -> str:
     """Runtime-level control key (not the agent protocol): JSON FaultSettings for one agent."""
     return f"poricov/{swarm}/runtime/{int(agent_id)}/faults"
@@ -146,7 +160,7 @@ class Transport:
             with self._lock:
                 self._rejected[str(getattr(exc, "reason", type(exc).__name__))] += 1
             return
-        self._inbound(self.ev.MessageReceived(key, message), getattr(message, "sender", None))
+        self._inbound(self.ev.MessageReceived(key, message), sender_of(message))
 
     def _inbound(self, event: Any, sender: int | None) -> None:
         f = self.faults
