@@ -12,7 +12,7 @@ import numpy as np
 
 from agent.cost import CostModel
 from agent.density import density_on_surface, density_on_xi, face_masses_from_surface, xi_density_from_surface
-from agent.geodesic import DistanceTable
+from agent.geodesic import GRID_STEP_DEFAULT, LATTICE_STEP_DEFAULT, DistanceTable
 from agent.length_metric import LengthMetric
 from agent.scenario import Scenario
 from agent.workload import WorkloadField
@@ -23,6 +23,20 @@ Progress = Callable[[str, float], None]
 
 # Spacing in Ξ of the cost quadrature (a square lattice clipped to Ξ): ~ π / 0.02² ≈ 7,800 points.
 COST_QUADRATURE_STEP = 0.02
+
+
+@dataclass(frozen=True)
+class Resolution:
+    """Resolution of the cost model: quadrature spacing, geodesic grid step, agent-lattice step
+    (agent.geodesic). The default is the accurate one (≤ 1 % distance error); COARSE builds ~10×
+    faster for tests and quick looks."""
+
+    quad_step: float = COST_QUADRATURE_STEP
+    grid_step: float = GRID_STEP_DEFAULT
+    lattice_step: float = LATTICE_STEP_DEFAULT
+
+
+COARSE = Resolution(quad_step=0.04, grid_step=0.04, lattice_step=0.08)
 
 
 @dataclass(frozen=True)
@@ -75,7 +89,8 @@ def cost_quadrature(domain: CircleDomain, rho_hat, step: float = COST_QUADRATURE
 
 def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None,
                 progress: Progress | None = None,
-                check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None) -> World:
+                check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None,
+                resolution: Resolution = Resolution()) -> World:
     """The World of a scenario on a map (the expensive part is the distance table).
 
     check : called as check(domain, workload, rho_hat) before the distance table is built, so a
@@ -95,8 +110,8 @@ def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
     if check is not None:
         check(domain, workload, rho_hat)
     metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
-    quad, weights = cost_quadrature(domain, rho_hat)
-    table = DistanceTable.build(metric, quad)
+    quad, weights = cost_quadrature(domain, rho_hat, resolution.quad_step)
+    table = DistanceTable.build(metric, quad, grid_step=resolution.grid_step, lattice_step=resolution.lattice_step)
     if progress:
         progress("distance table", 1.0)
     return World(domain, workload, metric, CostModel(table, weights), quad, rho_hat)

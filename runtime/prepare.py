@@ -10,7 +10,7 @@ import numpy as np
 
 from agent.iss import NMaxExceededError, iss_numbers
 from agent.scenario import Scenario
-from agent.world import World, build_world
+from agent.world import Resolution, World, build_world
 from mapper.mesh import SurfaceMesh
 from mapper.reference import ConformalMap, reference_map
 from mapper.surface import generate_surface
@@ -27,7 +27,7 @@ def scenario_mesh(scenario: Scenario) -> SurfaceMesh:
     return validate_mesh(V, F)
 
 
-def prepare(scenario: Scenario, progress=None) -> tuple[ConformalMap, World]:
+def prepare(scenario: Scenario, progress=None, resolution: Resolution = Resolution()) -> tuple[ConformalMap, World]:
     """Map the scenario's surface, check N_max (eq. Nlimit), build the World."""
     mesh = scenario_mesh(scenario)
     cmap = reference_map(mesh, progress=progress)
@@ -35,7 +35,8 @@ def prepare(scenario: Scenario, progress=None) -> tuple[ConformalMap, World]:
     if scenario.density.per_vertex is not None:
         per_vertex = load_per_vertex_density(scenario.density.per_vertex, mesh.n_vertices)
     world = build_world(scenario, cmap, per_vertex, progress=progress,
-                        check=lambda domain, workload, rho_hat: check_n_max_bound(scenario, domain, workload, rho_hat))
+                        check=lambda domain, workload, rho_hat: check_n_max_bound(scenario, domain, workload, rho_hat),
+                        resolution=resolution)
     return cmap, world
 
 

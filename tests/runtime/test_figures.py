@@ -8,12 +8,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from agent.cost import CostModel
-from agent.geodesic import DistanceTable
-from agent.length_metric import LengthMetric
 from agent.scenario import scenario_from_dict
-from agent.workload import WorkloadField
-from agent.world import World, cost_quadrature, xi_density
+from agent.world import COARSE, World, build_world
 from mapper.reference import reference_map
 from runtime.figures import _finite_runs, _resample, _Run, write_figures
 from runtime.prepare import scenario_mesh
@@ -27,13 +23,8 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def coarse_world(scenario, cmap) -> World:
-    """build_world with a coarse distance table: the default one costs ~40 s, figures don't care."""
-    rho_hat, _ = xi_density(scenario, cmap)
-    workload = WorkloadField(cmap.domain, rho_hat, scenario.agents, scenario.gains.beta)
-    metric = LengthMetric(cmap.domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
-    quad, weights = cost_quadrature(cmap.domain, rho_hat, step=0.04)
-    table = DistanceTable.build(metric, quad, grid_step=0.04, lattice_step=0.08)
-    return World(cmap.domain, workload, metric, CostModel(table, weights), quad, rho_hat)
+    """build_world with the coarse table: the default one costs ~40 s, figures don't care."""
+    return build_world(scenario, cmap, resolution=COARSE)
 
 
 @pytest.fixture(scope="module")
