@@ -1,0 +1,290 @@
+"""Step 6 (ours, not the paper's): close the gap between the paper's welded-and-rectified map and
+a conformal, bijective one, by running the reference method's own problems domain-decomposed.
+
+1. Boundary problem (mapper.conformal): E_C reduced to the boundary through the Dirichlet-to-
+   Neumann matrix S = L_BB − L_BI L_II⁻¹ L_IB. Here S is assembled from per-patch Schur
+   complements onto each patch's boundary + interface unknowns (their sum is the global Schur
+   complement onto B ∪ Γ), then Γ is eliminated (mapper.patches.schur). Newton then updates the
+   circle centres, radii and boundary correspondence — Koebe-style updates of the boundary data
+   that every patch needs — from boundary data only, starting from the paper's map (steps 1–5).
+   Harmonic extensions (eq. thm) are per-patch back-substitutions.
+2. Area balancing (eq. tfm) with per-patch partial sums, then the boundary problem again in that
+   gauge, as mapper.reference does.
+3. Untangling (mapper.untangle: moves only the vertices of flipped faces and their one-ring).
+4. Corner-angle correction (mapper.angle_correction's objective and Levenberg–Marquardt loop):
+   the objective, gradient and Gauss–Newton matrix are sums over face corners, so every patch
+   builds its own share H_p; each linear solve is the interface Schur complement of Σ_p H_p.
+The result equals mapper.reference.reference_map to rounding and Newton/LM tolerances.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import minimize
+
+from mapper import constants
+from mapper.angle_correction import ANGLE_BARRIER, L1_SMOOTHING, _CircleCoordinates, _MappedAngles, conformal_energy
+from mapper.angle_correction import _LM_FLOOR, _LM_GROWTH, _LM_MAX_TRIES, _LM_START, _STEP_FRACTIONS, _ANGLE_SUM_TOL
+from mapper.boundary_newton import newton_line_search
+from mapper.circles import CircleDomain
+from mapper.conformal import LARGE_MESH_VERTICES, CircleMap, _BoundaryProblem, _initial_theta, _newton, _theta_from_map
+from mapper.laplacian import face_areas
+from mapper.mesh import SurfaceMesh
+from mapper.quality import corner_angles
+
+from .messages import Ledger, PartialSums, sorted_by_sender
+from .schur import DecomposedSystem
+
+
+class DecomposedBoundaryProblem(_BoundaryProblem):
+    """mapper.conformal's boundary problem with S and the harmonic extension from a
+    DecomposedSystem of the cotangent Laplacian (kept = all boundary vertices)."""
+
+    def __init__(self, mesh: SurfaceMesh, system: DecomposedSystem, barrier: float):
+        self.mesh = mesh
+        n = mesh.n_vertices
+        self.B = np.concatenate(mesh.loops)
+        self.nB = self.B.size
+        mask = np.zeros(n, bool)
+        mask[self.B] = True
+        self.I = np.flatnonzero(~mask)
+        self.loop_of = np.concatenate([np.full(len(l), j) for j, l in enumerate(mesh.loops)])
+        self.k = mesh.n_holes
+        self.system = system
+        S = system.schur_onto(self.B)
+        P = self._area_form()
+        self.next = np.empty(self.nB, int)
+        self.wrap = np.zeros(self.nB)
+        self.sign = np.where(self.loop_of == 0, 1.0, -1.0)
+        off = 0
+        for loop in mesh.loops:
+            idx = off + np.arange(len(loop))
+            self.next[idx] = np.roll(idx, -1)
+            self.wrap[idx[-1]] = self.sign[idx[-1]] * 2 * np.pi
+            off += len(loop)
+        self.barrier = barrier
+        self.Hxx, self.Hxy, self.Hyx, self.Hyy = S, -P, P, S
+        self.H = np.block([[S, -P], [P, S]])
+
+    def interior(self, u_B: np.ndarray) -> np.ndarray:
+        vals = np.column_stack([u_B[: self.nB], u_B[self.nB :]])
+        x = self.system.solve(np.zeros((self.mesh.n_vertices, 2)), self.B, vals)
+        return x[self.I]
+
+
+def theta_from_boundary(prob: _BoundaryProblem, W: np.ndarray, domain: CircleDomain) -> np.ndarray:
+    """θ (angles per boundary vertex, hole circles) of a map whose boundary lies on `domain`'s
+    circles, with every loop's angles made strictly monotone (a gap that runs backwards — the
+    paper's harmonic map can fold at the boundary — is replaced by a share of the loop's
+    arc-length gaps), so the boundary barrier is finite."""
+    theta = _theta_from_map(prob, W, domain)
+    off = 0
+    for j, loop in enumerate(prob.mesh.loops):
+        b = len(loop)
+        sl = slice(off, off + b)
+        sgn = 1.0 if j == 0 else -1.0
+        phi = theta[sl]
+        gaps = np.mod(sgn * np.diff(np.concatenate([phi, phi[:1]])), 2 * np.pi)
+        P = prob.mesh.vertices[loop]
+        seg = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+        arc = 2 * np.pi * seg / seg.sum()
+        total = gaps.sum()
+        if not np.isclose(total, 2 * np.pi) or np.any(gaps < 0.05 * arc):
+            gaps = np.maximum(gaps if np.isclose(total, 2 * np.pi) else arc, 0.05 * arc)
+            gaps *= 2 * np.pi / gaps.sum()
+        theta[sl] = phi[0] + sgn * np.concatenate([[0.0], np.cumsum(gaps[:-1])])
+        off += b
+    return theta
+
+
+def match_gauge(W: np.ndarray, domain: CircleDomain, theta_guess: np.ndarray, prob: _BoundaryProblem):
+    """Move a circle-domain map by the disk automorphism that puts its first hole's centre and its
+    first outer vertex where the reference's initial guess has them (the gauge the boundary
+    Newton pins). E_C is only nearly Möbius-invariant on a mesh, so the minimiser depends on this
+    gauge; matching it makes the Newton end where the reference's does."""
+    from scipy.optimize import fsolve
+
+    from mapper.normalize import circle_image, disk_automorphism as mob
+
+    if prob.k == 0:
+        return W, domain
+    target = theta_guess[prob.nB : prob.nB + 2]
+    c, r = domain.centers[0], domain.radii[0]
+
+    z0 = W[:, 0] + 1j * W[:, 1]
+    first = z0[prob.B[0]]
+
+    def gap(p):
+        s, phi = complex(p[0], p[1]), p[2]
+        cen = circle_image(c, r, s, phi)[0] - target
+        ang = np.angle(mob(first, s, phi) * np.exp(-1j * theta_guess[0]))
+        return np.array([cen[0], cen[1], ang])
+
+    x0 = np.array([c[0] - target[0], c[1] - target[1], theta_guess[0] - np.angle(first)])
+    sol = fsolve(gap, x0=x0, xtol=1e-14)
+    s, phi = complex(sol[0], sol[1]), float(sol[2])
+    if abs(s) >= 1 or np.max(np.abs(gap(sol))) > 1e-9:
+        raise RuntimeError("match_gauge: no disk automorphism moves the first hole's centre there.")
+    z = mob(z0, s, phi)
+    circ = [circle_image(cc, rr, s, phi) for cc, rr in zip(domain.centers, domain.radii)]
+    dom = CircleDomain(np.array([cc for cc, _ in circ]).reshape(-1, 2), np.array([rr for _, rr in circ]))
+    return np.column_stack([z.real, z.imag]), dom
+
+
+def boundary_solve(prob: DecomposedBoundaryProblem, theta: np.ndarray, large: bool):
+    """Newton on the boundary problem (the reference's small- or large-mesh variant)."""
+    if large:
+        return newton_line_search(prob, theta, None, pin_first_hole=True)
+    return _newton(prob, theta, None, pin_first_hole=True)
+
+
+def circle_map_from_theta(prob: DecomposedBoundaryProblem, theta: np.ndarray, E: float, iters: int) -> CircleMap:
+    u_B = prob.positions(theta)
+    W = np.empty((prob.mesh.n_vertices, 2))
+    W[prob.B, 0], W[prob.B, 1] = u_B[: prob.nB], u_B[prob.nB :]
+    W[prob.I] = prob.interior(u_B)
+    hp = theta[prob.nB :].reshape(prob.k, 3)
+    return CircleMap(W=W, domain=CircleDomain(hp[:, :2].copy(), hp[:, 2].copy()), energy=float(E), iterations=iters)
+
+
+def decomposed_area_balancing(W: np.ndarray, mesh: SurfaceMesh, decomposition, ledger: Ledger | None = None,
+                              face_images: np.ndarray | None = None) -> complex:
+    """ς* of eq. tfm as mapper.normalize.area_balancing_parameter reads it (variance of
+    log det J_{M∘τ}, S-area weighted), each objective evaluation one round of per-patch sums
+    (Σ w, Σ w l, Σ w l²). face_images : (m, 3) complex face corners, if not W[F]."""
+    F, V = mesh.faces, mesh.vertices
+    Z = (W[:, 0] + 1j * W[:, 1])[F] if face_images is None else face_images
+    zc = Z.mean(axis=1)
+    a_img = 0.5 * np.abs(((Z[:, 1] - Z[:, 0]).conj() * (Z[:, 2] - Z[:, 0])).imag)
+    a_src = face_areas(V, F)
+    log_ratio = np.log(np.maximum(a_img, 1e-300) / a_src)
+    w = a_src / a_src.sum()
+    faces_of = [p.faces for p in decomposition.patches]
+
+    def objective(p):
+        s = complex(p[0], p[1])
+        if abs(s) >= 0.98:
+            return 1e6 * (1 + abs(s))
+        msgs = []
+        for pid, fs in enumerate(faces_of):
+            l = log_ratio[fs] + 2 * np.log((1 - abs(s) ** 2) / np.abs(1 - np.conj(s) * zc[fs]) ** 2)
+            msgs.append(PartialSums(pid, np.array([np.sum(w[fs]), np.sum(w[fs] * l), np.sum(w[fs] * l * l)])))
+        if ledger is not None:
+            msgs = ledger.exchange("area balancing (eq. tfm)", msgs)
+        tot = np.zeros(3)
+        for m in sorted_by_sender(msgs):
+            tot += m.values
+        return float(tot[2] - tot[1] ** 2 / tot[0])
+
+    best = minimize(objective, x0=[0.0, 0.0], method="Nelder-Mead", options=dict(xatol=1e-9, fatol=1e-14, maxiter=2000))
+    return complex(best.x[0], best.x[1])
+
+
+def decomposed_correct_map(mesh: SurfaceMesh, decomposition, cmap: CircleMap, ledger: Ledger | None = None,
+                           iterations: int = 8, refactor_every: int = 4, rtol: float = 1e-4,
+                           smoothing: float = L1_SMOOTHING, barrier: float = ANGLE_BARRIER, stats: dict | None = None) -> CircleMap:
+    """mapper.angle_correction.correct_map with every Gauss–Newton solve done patch by patch.
+
+    Same objective, damping, chord steps and acceptance rules; H = Σ_p H_p with H_p built from
+    the corners of patch p's faces, solved by the interface Schur complement. Objective sums are
+    per-patch partial sums (one reduction round per evaluation)."""
+    F = mesh.faces
+    interior_corner = ~np.isin(F, mesh.boundary_vertices).ravel()
+    corner_vertex = F.ravel()
+    target = corner_angles(mesh.vertices, F).ravel()
+    coords = _CircleCoordinates(mesh)
+    mapped = _MappedAngles(F, mesh.n_vertices)
+    eps2 = smoothing**2
+    corners_of = [(3 * p.faces[:, None] + np.arange(3)).ravel() for p in decomposition.patches]
+    stats = {} if stats is None else stats
+    stats.setdefault("lm_largest_patch_unknowns", 0)
+    stats.setdefault("lm_interface_unknowns", 0)
+
+    def reduce(stage, per_patch):
+        msgs = [PartialSums(p, np.atleast_1d(np.asarray(v, float))) for p, v in enumerate(per_patch)]
+        if ledger is not None:
+            msgs = ledger.exchange(stage, msgs)
+        tot = np.zeros_like(msgs[0].values)
+        for m in sorted_by_sender(msgs):
+            tot = tot + m.values
+        return tot
+
+    def evaluate(theta):
+        if not coords.boundary_in_order(theta):
+            return np.inf, None, None
+        alpha = mapped.angles(coords.unpack(theta))
+        if np.any(alpha <= 0):
+            return np.inf, None, None
+        sums = np.bincount(corner_vertex[interior_corner], alpha[interior_corner], mesh.n_vertices)[coords.I]
+        if np.any(np.abs(sums - 2 * np.pi) > _ANGLE_SUM_TOL):
+            return np.inf, None, None
+        r = alpha - target
+        q = target / alpha
+        term = np.sqrt(r * r + eps2) + barrier * (q - np.log(q) - 1)
+        E = float(reduce("angle correction: objective sums", [np.sum(term[c]) for c in corners_of])[0])
+        return E, r, alpha
+
+    def factor(Jt, h_alpha, lam):
+        dofs, mats = [], []
+        for c in corners_of:
+            Jp = Jt[c]
+            d = np.unique(Jp.indices)
+            Jp = Jp[:, d]
+            dofs.append(d)
+            mats.append((Jp.T @ sp.diags(h_alpha[c]) @ Jp).tocsr())
+        n = Jt.shape[1]
+        diag = np.zeros(n)
+        for d, A in zip(dofs, mats):  # ascending patch id: the global diagonal, summed
+            diag[d] += A.diagonal()
+        shift = lam * diag + 1e-14 * diag.max()
+        system = DecomposedSystem(n, dofs, mats, ledger=ledger, stage="angle correction: Gauss–Newton solve", shift=shift)
+        stats["lm_largest_patch_unknowns"] = max(stats["lm_largest_patch_unknowns"], system.largest_patch_unknowns)
+        stats["lm_interface_unknowns"] = max(stats["lm_interface_unknowns"], system.interface_unknowns)
+        return system.solve
+
+    theta = coords.pack(cmap.W, cmap.domain)
+    E, r, alpha = evaluate(theta)
+    if not np.isfinite(E):
+        raise ValueError("decomposed_correct_map needs a flip-free map with its loops in order on their circles.")
+    lam = _LM_START
+    solve = None
+    it = 0
+    for it in range(1, iterations + 1):
+        w = 1.0 / np.sqrt(r * r + eps2)
+        g_alpha = w * r + barrier * (1.0 / alpha - target / alpha**2)
+        T = coords.jacobian(theta)
+        J = mapped.jacobian(coords.unpack(theta))
+        g = T.T @ (J.T @ g_alpha)
+        fresh = False
+        accepted = False
+        for _ in range(_LM_MAX_TRIES + 1):
+            if solve is None or (not fresh and (it - 1) % refactor_every == 0):
+                h_alpha = w + barrier * np.maximum(2 * target / alpha**3 - 1.0 / alpha**2, 0.0)
+                Jt = (J @ T).tocsr()
+                solve = factor(Jt, h_alpha, lam)
+                fresh = True
+            step = -solve(g)
+            for t in _STEP_FRACTIONS:
+                trial = theta.copy()
+                trial[coords.free] += t * step
+                E_new, r_new, alpha_new = evaluate(trial)
+                if E_new < E:
+                    accepted = True
+                    break
+            if accepted:
+                break
+            if fresh:
+                lam *= _LM_GROWTH
+            fresh = False
+            solve = None
+        if not accepted:
+            it -= 1
+            break
+        if fresh:
+            lam = max(lam / 4, _LM_FLOOR)
+        decrease = E - E_new
+        theta, E, r, alpha = trial, E_new, r_new, alpha_new
+        if decrease <= rtol * E:
+            break
+    W = coords.unpack(theta)
+    return CircleMap(W=W, domain=coords.domain(theta), energy=conformal_energy(mesh, W), iterations=cmap.iterations + it)

@@ -1,0 +1,376 @@
+"""Step 1 (paper §3.A): an admissible partition of S into M patches by geodesic Voronoi cells.
+
+Generators: each star-shaped hole's boundary loop (its cell is an annulus, Type II); a hole that
+is not star-shaped gets L ≥ 2 arcs of its loop as generators (L disk cells around it, Type I,
+welded in step 3); extra point generators by farthest-point sampling bring the count up to M
+(disk cells, Type I). Distances are graph geodesics on the mesh edges (scipy.sparse.csgraph).
+Ours, not the paper's: faces take the majority label of their vertices, stray fragments of a
+cell are merged into the neighbour they touch most, and admissibility is *checked* per patch
+(Euler characteristic, boundary loops, manifold vertices) rather than assumed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from mapper.mesh import SurfaceMesh
+
+TYPE_DISK = 1
+TYPE_ANNULUS = 2
+# Arcs a non-star-shaped hole's loop is cut into (the paper: L = |V_k| ≥ 2).
+DEFAULT_SPLIT = 2
+
+
+@dataclass(frozen=True)
+class Patch:
+    """One patch S_p as a sub-mesh of S (global vertex ids kept for the correspondence).
+
+    id       : patch id p.
+    kind     : TYPE_DISK (I) or TYPE_ANNULUS (II).
+    hole     : hole index j (mesh.loops[j + 1]) of a Type II patch or of a disk patch cut from
+               a non-star-shaped hole's cell; −1 for a free disk patch.
+    order    : position of a cut disk patch around its hole (0..L−1), else 0.
+    faces    : (m_p,) int64 global face ids.
+    vertices : (n_p,) int64 global vertex ids, ascending; local vertex i is vertices[i].
+    F        : (m_p, 3) int64 faces in local indices.
+    loops    : boundary loops in local indices, surface on the left; for Type II loops[0] is
+               the hole loop and loops[1] the rest.
+    """
+
+    id: int
+    kind: int
+    hole: int
+    order: int
+    faces: np.ndarray
+    vertices: np.ndarray
+    F: np.ndarray
+    loops: tuple
+
+    def local(self, global_ids: np.ndarray) -> np.ndarray:
+        """Local indices of global vertex ids (all must belong to the patch)."""
+        idx = np.searchsorted(self.vertices, global_ids)
+        if np.any(idx >= self.vertices.size) or np.any(self.vertices[np.minimum(idx, self.vertices.size - 1)] != global_ids):
+            raise ValueError(f"vertices not in patch {self.id}")
+        return idx
+
+
+@dataclass(frozen=True)
+class Interface:
+    """γ_uv = ∂S_u ∩ ∂S_v (u < v): shared vertices with their local index in each patch.
+
+    vertices : (q,) int64 global ids, ascending.  local_u, local_v : (q,) int64.
+    edges    : (e, 2) int64 global vertex ids of the shared edges (the curve(s) themselves).
+    """
+
+    u: int
+    v: int
+    vertices: np.ndarray
+    local_u: np.ndarray
+    local_v: np.ndarray
+    edges: np.ndarray
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """The partition: patches, interfaces, adjacency, and the assignment of patches to agents.
+
+    face_patch   : (m,) int64 patch of every face (each face in exactly one patch).
+    patches      : tuple of Patch, by id.
+    interfaces   : tuple of Interface, by (u, v).
+    adjacency    : (E, 2) int64 pairs u < v of patches sharing at least one edge.
+    star_shaped  : (k,) bool, which holes were treated as star-shaped.
+    patch_agent  : (M,) int64 the agent that computes each patch.
+    agent_patches: (N + 1,) int64 offsets into agent_order: agent a serves
+                   agent_order[agent_patches[a]:agent_patches[a + 1]] (N > M: several agents
+                   share a patch, the lowest-numbered computes it, the others mirror it).
+    agent_order  : (·,) int64 patch ids.
+    """
+
+    face_patch: np.ndarray
+    patches: tuple
+    interfaces: tuple
+    adjacency: np.ndarray
+    star_shaped: np.ndarray
+    patch_agent: np.ndarray
+    agent_patches: np.ndarray
+    agent_order: np.ndarray
+
+    @property
+    def n_patches(self) -> int:
+        return len(self.patches)
+
+
+def edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """(n, n) symmetric sparse matrix of Euclidean edge lengths."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    w = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    n = V.shape[0]
+    G = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n))
+    return (G + G.T).tocsr()
+
+
+def hole_is_star_shaped(V: np.ndarray, loop: np.ndarray) -> bool:
+    """Whether the hole loop, projected on its best-fit plane, is a star-shaped polygon."""
+    from mapper.surface import is_star_shaped
+
+    P = V[loop] - V[loop].mean(axis=0)
+    _, _, vt = np.linalg.svd(P, full_matrices=False)
+    return is_star_shaped(P @ vt[:2].T)
+
+
+def boundary_loops(F: np.ndarray) -> tuple[list[np.ndarray], bool]:
+    """Boundary loops of a face set (vertex ids as in F, surface on the left) and whether every
+    boundary vertex has exactly one outgoing boundary half-edge (else chaining is ambiguous)."""
+    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    n = int(F.max()) + 1 if F.size else 0
+    key = he[:, 0] * n + he[:, 1]
+    rev = he[:, 1] * n + he[:, 0]
+    bnd = he[~np.isin(key, rev)]
+    manifold = np.unique(bnd[:, 0]).size == bnd.shape[0]
+    nxt = dict(zip(bnd[:, 0].tolist(), bnd[:, 1].tolist()))
+    loops, seen = [], set()
+    for start in sorted(nxt):
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            v = nxt[v]
+        loops.append(np.array(loop, dtype=np.int64))
+    return loops, manifold
+
+
+def patch_topology(F: np.ndarray) -> tuple[int, int, bool]:
+    """(Euler characteristic, boundary loops, vertex-manifold and edge-connected) of a face set."""
+    verts = np.unique(F)
+    e = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
+    chi = verts.size - e.shape[0] + F.shape[0]
+    loops, manifold = boundary_loops(F)
+    ok = manifold and _face_components(F)[0] == 1
+    # vertex-manifold interior: every vertex's faces form one fan (checked via loops count above
+    # for boundary vertices; an interior vertex touching the boundary twice shows as non-manifold)
+    return chi, len(loops), ok
+
+
+def _face_components(F: np.ndarray) -> tuple[int, np.ndarray]:
+    """Edge-connected components of a face set."""
+    m = F.shape[0]
+    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    fid = np.tile(np.arange(m), 3)
+    key = np.sort(he, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    k = key[order]
+    same = np.all(k[1:] == k[:-1], axis=1)
+    a, b = fid[order][:-1][same], fid[order][1:][same]
+    A = sp.coo_matrix((np.ones(a.size), (a, b)), shape=(m, m))
+    return connected_components(A, directed=False)
+
+
+def _face_adjacency(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (f, g) of faces sharing an edge."""
+    m = F.shape[0]
+    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    fid = np.tile(np.arange(m), 3)
+    key = np.sort(he, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    k = key[order]
+    same = np.all(k[1:] == k[:-1], axis=1)
+    return fid[order][:-1][same], fid[order][1:][same]
+
+
+def _generators(mesh: SurfaceMesh, G, n_patches: int | None, star: np.ndarray, split: int):
+    """Generator list: (vertex ids, hole, order) per generator."""
+    gens = []
+    for j, loop in enumerate(mesh.holes):
+        if star[j]:
+            gens.append((np.asarray(loop), j, 0))
+        else:
+            b = len(loop)
+            cuts = np.linspace(0, b, split + 1).round().astype(int)
+            for l in range(split):
+                gens.append((np.asarray(loop[cuts[l] : cuts[l + 1]]), j, l))
+    base = len(gens)
+    M = base if n_patches is None else int(n_patches)
+    if M < base:
+        raise ValueError(
+            f"an admissible partition of this surface needs at least {base} patches "
+            f"({mesh.n_holes} holes, {int(np.sum(~star))} of them not star-shaped and cut into {split}); got {M}."
+        )
+    if M > base:
+        d = dijkstra(G, indices=np.concatenate([g[0] for g in gens]), min_only=True)
+        for _ in range(M - base):
+            v = int(np.argmax(d))  # farthest point (ties: lowest id, deterministic)
+            gens.append((np.array([v]), -1, 0))
+            d = np.minimum(d, dijkstra(G, indices=[v], min_only=True))
+    return gens
+
+
+def _assign_faces(mesh: SurfaceMesh, G, gens) -> np.ndarray:
+    src = np.concatenate([g[0] for g in gens])
+    lab = np.concatenate([np.full(len(g[0]), i) for i, g in enumerate(gens)])
+    d, _, sources = dijkstra(G, indices=src, min_only=True, return_predecessors=True)
+    pos = np.full(mesh.n_vertices, -1)
+    pos[src] = lab
+    vlab = pos[sources]
+    F = mesh.faces
+    fl = vlab[F]
+    face = np.where(fl[:, 1] == fl[:, 2], fl[:, 1], fl[:, 0])  # majority of the three labels
+    allbad = (fl[:, 0] != fl[:, 1]) & (fl[:, 1] != fl[:, 2]) & (fl[:, 0] != fl[:, 2])
+    nearest = fl[np.arange(F.shape[0]), np.argmin(d[F], axis=1)]
+    return np.where(allbad, nearest, face).astype(np.int64)
+
+
+def _merge_fragments(F: np.ndarray, face_label: np.ndarray, keep_faces: dict, fa, fb) -> np.ndarray:
+    """Give every edge-connected fragment of a cell but its main one to the neighbour it touches most."""
+    lab = face_label.copy()
+    for _ in range(50):
+        changed = False
+        for c in np.unique(lab):
+            idx = np.flatnonzero(lab == c)
+            ncomp, comp = _face_components(F[idx])
+            if ncomp == 1:
+                continue
+            sizes = np.bincount(comp)
+            main = int(np.argmax(sizes))
+            if c in keep_faces:  # the component holding the generator's own faces
+                hit = np.isin(idx, keep_faces[c])
+                if hit.any():
+                    main = int(np.bincount(comp[hit], minlength=ncomp).argmax())
+            for k in range(ncomp):
+                if k == main:
+                    continue
+                frag = idx[comp == k]
+                inf = np.zeros(lab.size, bool)
+                inf[frag] = True
+                nb = np.concatenate([lab[fb[inf[fa] & ~inf[fb]]], lab[fa[inf[fb] & ~inf[fa]]]])
+                nb = nb[nb != c]
+                if nb.size:
+                    lab[frag] = np.bincount(nb).argmax()
+                    changed = True
+        if not changed:
+            break
+    return lab
+
+
+def decompose(
+    mesh: SurfaceMesh,
+    n_patches: int | None = None,
+    n_agents: int | None = None,
+    split: int = DEFAULT_SPLIT,
+    star_shaped: np.ndarray | None = None,
+) -> Decomposition:
+    """Admissible geodesic-Voronoi partition of a validated mesh (paper §3.A).
+
+    n_patches   : M (default: the fewest admissible — one per star-shaped hole, `split` per other).
+    n_agents    : N (default M); patches are dealt to agents in BFS order of the adjacency graph,
+                  contiguous runs of about equal face count; with N > M agents share patches.
+    split       : L ≥ 2, disk patches around a hole that is not star-shaped.
+    star_shaped : (k,) bool override of the star-shapedness test.
+    Raises ValueError if a cell comes out neither a disk nor an annulus around one hole.
+    """
+    if split < 2:
+        raise ValueError(f"a non-star-shaped hole is cut into L ≥ 2 patches, got split={split}.")
+    V, F = mesh.vertices, mesh.faces
+    G = edge_graph(V, F)
+    star = (np.array([hole_is_star_shaped(V, l) for l in mesh.holes], bool) if star_shaped is None
+            else np.asarray(star_shaped, bool))
+    gens = _generators(mesh, G, n_patches, star, split)
+    label = _assign_faces(mesh, G, gens)
+    fa, fb = _face_adjacency(F)
+    # the faces on a generator's own hole edges anchor its main component
+    keep = {}
+    for i, (vs, hole, _) in enumerate(gens):
+        if hole >= 0:
+            keep[i] = np.flatnonzero(np.isin(F, vs).sum(axis=1) >= 2)
+    label = _merge_fragments(F, label, keep, fa, fb)
+    patches = []
+    for i, (vs, hole, order) in enumerate(gens):
+        faces = np.flatnonzero(label == i)
+        if faces.size == 0:
+            raise ValueError(f"generator {i} got an empty cell; use fewer patches.")
+        verts = np.unique(F[faces])
+        Fl = np.searchsorted(verts, F[faces])
+        chi, nloops, ok = patch_topology(Fl)
+        loops, _ = boundary_loops(Fl)
+        if hole >= 0 and star[hole]:
+            kind = TYPE_ANNULUS
+            hole_set = set(np.searchsorted(verts, mesh.holes[hole]).tolist())
+            inner = [l for l in loops if set(l.tolist()) == hole_set]
+            if not (ok and chi == 0 and nloops == 2 and len(inner) == 1):
+                raise ValueError(f"patch {i} (hole {hole}) is not an annulus around its hole "
+                                 f"(χ={chi}, {nloops} boundary loops); try another patch count.")
+            loops = inner + [l for l in loops if set(l.tolist()) != hole_set]
+        else:
+            kind = TYPE_DISK
+            if not (ok and chi == 1 and nloops == 1):
+                raise ValueError(f"patch {i} is not a disk (χ={chi}, {nloops} boundary loops); "
+                                 f"try another patch count.")
+        patches.append(Patch(i, kind, hole, order, faces, verts, Fl, tuple(loops)))
+    interfaces, adjacency = _interfaces(F, label, patches, fa, fb)
+    M = len(patches)
+    N = M if n_agents is None else int(n_agents)
+    if N < 1:
+        raise ValueError(f"need at least one agent, got {N}.")
+    patch_agent, agent_patches, agent_order = _assign_agents(patches, adjacency, N)
+    return Decomposition(label, tuple(patches), interfaces, adjacency, star, patch_agent, agent_patches, agent_order)
+
+
+def _interfaces(F, label, patches, fa, fb):
+    cross = label[fa] != label[fb]
+    a, b = fa[cross], fb[cross]
+    pairs = np.sort(np.column_stack([label[a], label[b]]), axis=1)
+    # the shared edge of faces a and b
+    out = []
+    adjacency = np.unique(pairs, axis=0) if pairs.size else np.zeros((0, 2), np.int64)
+    for u, v in adjacency:
+        shared = np.intersect1d(patches[u].vertices, patches[v].vertices)
+        sel = (pairs[:, 0] == u) & (pairs[:, 1] == v)
+        edges = []
+        for f, g in zip(a[sel], b[sel]):
+            e = np.intersect1d(F[f], F[g])
+            edges.append(e)
+        edges = np.array(edges, dtype=np.int64).reshape(-1, 2)
+        out.append(Interface(int(u), int(v), shared, patches[u].local(shared), patches[v].local(shared), edges))
+    return tuple(out), adjacency.astype(np.int64)
+
+
+def _assign_agents(patches, adjacency, N):
+    M = len(patches)
+    A = sp.coo_matrix((np.ones(len(adjacency)), (adjacency[:, 0], adjacency[:, 1])), shape=(M, M)) if len(adjacency) else sp.coo_matrix((M, M))
+    A = (A + A.T).tocsr()
+    order, seen = [], np.zeros(M, bool)
+    for s in range(M):  # BFS from the lowest id in each component, neighbours ascending
+        if seen[s]:
+            continue
+        queue, seen[s] = [s], True
+        while queue:
+            p = queue.pop(0)
+            order.append(p)
+            for q in sorted(A.indices[A.indptr[p] : A.indptr[p + 1]].tolist()):
+                if not seen[q]:
+                    seen[q] = True
+                    queue.append(q)
+    order = np.array(order, dtype=np.int64)
+    if N >= M:
+        served = [[int(order[a % M])] for a in range(N)]
+    else:
+        w = np.array([patches[p].faces.size for p in order], float)
+        cum = np.cumsum(w) / w.sum()
+        agent_of = np.minimum((np.concatenate([[0.0], cum[:-1]]) * N + 1e-9).astype(int), N - 1)
+        # every agent at least one patch: fix empty agents by shifting the cut points
+        agent_of = np.maximum.accumulate(np.minimum(agent_of, np.arange(M)))
+        agent_of = np.minimum(agent_of, N - (M - np.arange(M)))
+        agent_of = np.maximum(agent_of, 0)
+        served = [[int(p) for p in order[agent_of == a]] for a in range(N)]
+    patch_agent = np.full(M, -1, np.int64)
+    for a, ps in enumerate(served):
+        for p in ps:
+            if patch_agent[p] < 0:
+                patch_agent[p] = a
+    offsets = np.cumsum([0] + [len(s) for s in served]).astype(np.int64)
+    return patch_agent, offsets, np.array([p for s in served for p in s], dtype=np.int64)

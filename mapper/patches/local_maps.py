@@ -1,0 +1,144 @@
+"""Step 2 (paper §3.C and the Riemann maps h of §3.B): per-patch maps that see only the patch.
+
+disk_map    : a Type I patch onto the unit disk, h: S_p → D — harmonic (cotangent) extension
+              of the boundary placed on ∂D by arc length (a discrete Riemann map up to the
+              boundary correspondence; ours: the arc-length correspondence).
+annulus_map : a Type II patch (or a welded ring ϑ_k) onto r < |z| < 1 with its conformal
+              modulus: u harmonic, 0 on the hole loop and 1 on the other, flux Q = uᵀLu gives
+              log(1/r) = 2π/Q; the angle is the harmonic function with a 2π jump across a cut
+              from loop to loop and natural (Neumann) boundary conditions, so
+              z = exp((2π/Q)(u − 1) + iθ) (the discrete conjugate-harmonic construction).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from mapper.laplacian import cotangent_laplacian
+
+
+def _solve_dirichlet(L, fixed, values):
+    n = L.shape[0]
+    free = np.setdiff1d(np.arange(n), fixed)
+    x = np.zeros((n,) + np.shape(values)[1:])
+    x[fixed] = values
+    if free.size:
+        lu = spla.splu(L[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options=dict(SymmetricMode=True))
+        x[free] = lu.solve(np.ascontiguousarray(-(L[free][:, fixed] @ values)))
+    return x
+
+
+def disk_map(V: np.ndarray, F: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    """(n,) complex h(p) of a disk patch: V (n,3), F (m,3) local, loop its boundary (ccw)."""
+    P = V[loop]
+    seg = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+    t = 2 * np.pi * np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
+    L = cotangent_laplacian(V, F)
+    x = _solve_dirichlet(L, np.asarray(loop), np.column_stack([np.cos(t), np.sin(t)]))
+    return x[:, 0] + 1j * x[:, 1]
+
+
+def _cut_offsets(F: np.ndarray, n: int, inner: np.ndarray, outer: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """(m, 3) offsets (0 or 1) of each face corner: 1 on the corners left of a cut path from the
+    inner loop to the outer loop, so θ_corner = θ_vertex + 2π·offset is single-valued per face."""
+    e = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
+    is_in = np.zeros(n, bool); is_in[inner] = True
+    is_out = np.zeros(n, bool); is_out[outer] = True
+    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = set((he[:, 0] * n + he[:, 1]).tolist())
+    bnd_edge = np.array([(a * n + b not in key) or (b * n + a not in key) for a, b in e])
+    w = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    src, dst, ww = [], [], []
+    for (a, b), wt, bd in zip(e, w, bnd_edge):
+        if bd:
+            continue
+        for s, t in ((a, b), (b, a)):
+            if not is_out[s] and not is_in[t]:
+                src.append(s); dst.append(t); ww.append(wt)
+    src += [n] * inner.size; dst += list(inner); ww += [1e-300] * inner.size  # super-source
+    G = sp.coo_matrix((ww, (src, dst)), shape=(n + 1, n + 1)).tocsr()
+    d, pred = dijkstra(G, indices=n, return_predecessors=True)
+    end = int(outer[np.argmin(d[outer])])
+    if not np.isfinite(d[end]):
+        raise ValueError("annulus_map: no path from the inner to the outer loop.")
+    path = [end]
+    while pred[path[-1]] != n:
+        path.append(int(pred[path[-1]]))
+    path = path[::-1]
+    cut = set()
+    for a, b in zip(path[:-1], path[1:]):
+        cut.add((min(a, b), max(a, b)))
+    # corners (f, slot) joined across every non-cut interior edge → connected components
+    m = F.shape[0]
+    corner = lambda f, s: 3 * f + s
+    pos = {}
+    for f in range(m):
+        for s in range(3):
+            pos[(f, int(F[f, s]))] = s
+    edge_faces = {}
+    for f in range(m):
+        for s in range(3):
+            a, b = int(F[f, s]), int(F[f, (s + 1) % 3])
+            edge_faces.setdefault((min(a, b), max(a, b)), []).append(f)
+    ra, rb = [], []
+    for (a, b), fs in edge_faces.items():
+        if len(fs) != 2 or (a, b) in cut:
+            continue
+        f, g = fs
+        for v in (a, b):
+            ra.append(corner(f, pos[(f, v)])); rb.append(corner(g, pos[(g, v)]))
+    A = sp.coo_matrix((np.ones(len(ra)), (ra, rb)), shape=(3 * m, 3 * m))
+    _, comp = connected_components(A, directed=False)
+    # left side of the oriented cut a→b: the face holding half-edge a→b
+    left = set()
+    for a, b in zip(path[:-1], path[1:]):
+        for f in edge_faces[(min(a, b), max(a, b))]:
+            for s in range(3):
+                if int(F[f, s]) == a and int(F[f, (s + 1) % 3]) == b:
+                    left.add(int(comp[corner(f, s)]))
+                    left.add(int(comp[corner(f, (s + 1) % 3)]))
+    off = np.isin(comp, list(left)).reshape(m, 3).astype(float)
+    on_path = np.zeros(n, bool); on_path[path] = True
+    off[~on_path[F]] = 0.0
+    return off
+
+
+def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarray) -> tuple[np.ndarray, float]:
+    """((n,) complex f(p), r) of an annulus patch onto r < |z| < 1 (paper eq. annulus).
+
+    V (n,3), F (m,3) local; inner : the hole loop (→ |z| = r), outer : the other loop (→ |z| = 1).
+    r is the discrete conformal modulus exp(−2π/Q), Q the flux of the harmonic measure u.
+    """
+    n = V.shape[0]
+    inner, outer = np.asarray(inner), np.asarray(outer)
+    L = cotangent_laplacian(V, F)
+    fixed = np.concatenate([inner, outer])
+    u = _solve_dirichlet(L, fixed, np.concatenate([np.zeros(inner.size), np.ones(outer.size)]))
+    Q = float(u @ (L @ u))
+    s = 2 * np.pi / Q
+    off = 2 * np.pi * _cut_offsets(F, n, inner, outer, V)
+    # Dirichlet energy of θ with corner offsets: L θ = −r, r_a = Σ_edges w (o_a − o_b)
+    from mapper.laplacian import cotangent_weights
+
+    w = cotangent_weights(V, F)
+    r = np.zeros(n)
+    for k in range(3):
+        i, j = (k + 1) % 3, (k + 2) % 3  # edge opposite corner k
+        d = w[:, k] * (off[:, i] - off[:, j])
+        np.add.at(r, F[:, i], d)
+        np.add.at(r, F[:, j], -d)
+    free = np.arange(1, n)
+    theta = np.zeros(n)
+    lu = spla.splu(L[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options=dict(SymmetricMode=True))
+    theta[free] = lu.solve(-r[free])
+    z = np.exp(s * (u - 1.0) + 1j * theta)
+    # orientation: the patch's faces must keep their sense (θ might run clockwise)
+    a, b, c = z[F[:, 0]], z[F[:, 1]], z[F[:, 2]]
+    area = ((b - a).conj() * (c - a)).imag
+    if np.sum(area < 0) > np.sum(area > 0):
+        z = z.conj()
+    return z, float(np.exp(-s))
