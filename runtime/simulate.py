@@ -102,11 +102,12 @@ def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None
                            scenario.initial.phases)
     steps = int(round(scenario.gains.T_eps / scenario.dt))
     t0 = time.perf_counter()
-    plan = plan_episodes(world, state0, scenario.gains.K_star, steps, g)
+    balanced = scenario.initial.phases == "balanced"
+    plan = plan_episodes(world, state0, scenario.gains.K_star, steps, g, balanced)
     plan_seconds = time.perf_counter() - t0
     if progress:
         progress("Algorithm 2 episodes", 1.0)
-    state, a, _ = anchored(state0, plan.k_star + 1, scenario.gains.K_star)
+    state, a, _ = anchored(state0, plan.k_star + 1, scenario.gains.K_star, world if balanced else None)
     faults = {}
     for f in scenario.faults:
         faults.setdefault(f.at_iteration, ())
