@@ -102,33 +102,44 @@ def match_gauge(W: np.ndarray, domain: CircleDomain, theta_guess: np.ndarray, pr
     first outer vertex where the reference's initial guess has them (the gauge the boundary
     Newton pins). E_C is only nearly Möbius-invariant on a mesh, so the minimiser depends on this
     gauge; matching it makes the Newton end where the reference's does."""
-    from scipy.optimize import fsolve
+    from scipy.optimize import brentq
 
     from mapper.normalize import circle_image, disk_automorphism as mob
 
     if prob.k == 0:
         return W, domain
-    target = theta_guess[prob.nB : prob.nB + 2]
-    c, r = domain.centers[0], domain.radii[0]
-
-    z0 = W[:, 0] + 1j * W[:, 1]
-    first = z0[prob.B[0]]
-
-    def gap(p):
-        s, phi = complex(p[0], p[1]), p[2]
-        cen = circle_image(c, r, s, phi)[0] - target
-        ang = np.angle(mob(first, s, phi) * np.exp(-1j * theta_guess[0]))
-        return np.array([cen[0], cen[1], ang])
-
-    x0 = np.array([c[0] - target[0], c[1] - target[1], theta_guess[0] - np.angle(first)])
-    sol = fsolve(gap, x0=x0, xtol=1e-14)
-    s, phi = complex(sol[0], sol[1]), float(sol[2])
-    if abs(s) >= 1 or np.max(np.abs(gap(sol))) > 1e-9:
-        raise RuntimeError("match_gauge: no disk automorphism moves the first hole's centre there.")
-    z = mob(z0, s, phi)
-    circ = [circle_image(cc, rr, s, phi) for cc, rr in zip(domain.centers, domain.radii)]
+    t = complex(*theta_guess[prob.nB : prob.nB + 2])
+    c, r = complex(*domain.centers[0]), float(domain.radii[0])
+    # 1. M_a centres the first hole at 0: a = its hyperbolic centre, on the diameter through c
+    d = c / abs(c) if abs(c) > 0 else 1.0
+    x1, x2 = abs(c) - r, abs(c) + r
+    h = brentq(lambda x: (x1 - x) / (1 - x * x1) + (x2 - x) / (1 - x * x2), x1, x2, xtol=1e-15)
+    a = h * d
+    rho = abs(mob(c + r * d, a))
+    # 2. M_{−b} moves a circle of radius ρ at 0 to Euclidean centre t: |b|(1−ρ²)/(1−ρ²|b|²) = |t|
+    if abs(t) > 0:
+        x = brentq(lambda x: x * (1 - rho**2) / (1 - rho**2 * x * x) - abs(t), 0.0, 1.0 - 1e-15, xtol=1e-16)
+        b = x * t / abs(t)
+    else:
+        b = 0j
+    # 3. the rotation ψ between them puts the first outer vertex at angle θ_0
+    z0 = mob(W[:, 0] + 1j * W[:, 1], a)
+    u = mob(np.exp(1j * theta_guess[0]), b)
+    psi = float(np.angle(u / z0[prob.B[0]]))
+    s2 = -b * np.exp(-1j * psi)  # M_{−b}(e^{iψ} z) = e^{iψ} (z − s2) / (1 − s̄2 z)
+    z = mob(z0, s2, psi)
+    circ = [circle_image(*circle_image(cc, rr, a), s2, psi) for cc, rr in zip(domain.centers, domain.radii)]
     dom = CircleDomain(np.array([cc for cc, _ in circ]).reshape(-1, 2), np.array([rr for _, rr in circ]))
     return np.column_stack([z.real, z.imag]), dom
+
+
+def valid_circles(domain: CircleDomain) -> bool:
+    """Every hole circle inside the unit disk and apart from the others."""
+    c, r = domain.centers, domain.radii
+    if np.any(r <= 0) or np.any(np.hypot(c[:, 0], c[:, 1]) + r >= 1):
+        return False
+    d = np.linalg.norm(c[:, None] - c[None, :], axis=2) - r[:, None] - r[None, :]
+    return bool(np.all(d[np.triu_indices(len(r), 1)] > 0))
 
 
 def boundary_solve(prob: DecomposedBoundaryProblem, theta: np.ndarray, large: bool):

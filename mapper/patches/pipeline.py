@@ -200,8 +200,8 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     mesh      : validated SurfaceMesh.  n_patches : M (default: fewest admissible).
     n_agents  : N for the agent assignment (default M).
     compare   : also compute mapper.reference.reference_map and report distance_to_reference.
-    start     : "paper" (the correction starts from the steps 1–5 map) or "reference" (from the
-                reference's free-boundary initial guess, for comparison).
+    start     : "paper" (the correction starts from the steps 1–5 map, unless its circles do not
+                form a circle domain) or "free-boundary" (the reference's initial guess).
     Report: patches, pipeline_rounds, interface_bytes, distance_to_reference, largest patch and
     interface unknowns, per-stage rounds/bytes, the paper map's own flips and distortion.
     """
@@ -228,11 +228,20 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     from mapper.conformal import _initial_theta
 
     theta_guess = _initial_theta(prob, prob.free_boundary())
+    theta, report["correction_start"] = theta_guess, "free-boundary"
     if start == "paper":
-        tau, domain = correction.match_gauge(tau, domain, theta_guess, prob)
-        theta = correction.theta_from_boundary(prob, tau, domain)
-    else:
-        theta = theta_guess
+        # the steps 1–5 boundary data, in the gauge the Newton pins; used unless its circles are
+        # not a circle domain (then the free-boundary guess, also from the decomposed S)
+        try:
+            tau_g, domain_g = correction.match_gauge(tau, domain, theta_guess, prob)
+            theta_paper = correction.theta_from_boundary(prob, tau_g, domain_g)
+            E_paper = prob.energy(theta_paper) if correction.valid_circles(domain_g) else np.inf
+        except (RuntimeError, ValueError):
+            E_paper = np.inf
+        E_guess = prob.energy(theta_guess)
+        report["correction_start_energy"] = dict(paper=float(E_paper), free_boundary=float(E_guess))
+        if np.isfinite(E_paper):
+            theta, report["correction_start"] = theta_paper, "paper"
     theta, E, iters = correction.boundary_solve(prob, theta, large)
     cmap = correction.circle_map_from_theta(prob, theta, E, iters)
     s = correction.decomposed_area_balancing(cmap.W, mesh, dec, ledger)
@@ -262,12 +271,13 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
         pipeline_rounds=ledger.rounds,
         interface_bytes=ledger.nbytes,
         stages={k: dict(rounds=r, bytes=b) for k, (r, b) in ledger.by_stage.items()},
-        largest_patch_unknowns=max(system.largest_patch_unknowns, stats["lm_largest_patch_unknowns"] // 2),
+        largest_patch_unknowns=max(system.largest_patch_unknowns, stats["lm_largest_patch_unknowns"]),
         laplacian_largest_patch_unknowns=system.largest_patch_unknowns,
         laplacian_interface_unknowns=system.interface_unknowns,
         lm_largest_patch_unknowns=stats["lm_largest_patch_unknowns"],
         lm_interface_unknowns=stats["lm_interface_unknowns"],
-        reference_largest_solve_unknowns=int(mesh.n_vertices - B.size),
+        # the reference's largest sparse solve: its angle-correction Gauss–Newton system
+        reference_largest_solve_unknowns=int(2 * (mesh.n_vertices - B.size) + B.size + 3 * mesh.n_holes - 3),
         newton_iterations=int(cmap.iterations),
     )
     if compare:

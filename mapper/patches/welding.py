@@ -52,15 +52,17 @@ def fit_disk_automorphism(target: np.ndarray, source: np.ndarray, weights: np.nd
     # start: the best rotation (a = 0)
     phi0 = float(np.angle(np.sum(w * target * np.conj(source))))
 
+    def squash(p):  # a = q / √(1 + |q|²) keeps |a| < 1 for every q ∈ C
+        q = complex(p[1], p[2])
+        return q / np.sqrt(1 + abs(q) ** 2)
+
     def res(p):
-        a = complex(p[1], p[2])
+        a = squash(p)
         d = sw * (target - disk_automorphism(source, p[0], a))
         return np.concatenate([d.real, d.imag])
 
     sol = least_squares(res, x0=[phi0, 0.0, 0.0], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
-    phi, a = float(sol.x[0]), complex(sol.x[1], sol.x[2])
-    if abs(a) >= 1:
-        raise RuntimeError("fit_disk_automorphism left the disk; the interface data is degenerate.")
+    phi, a = float(np.angle(np.exp(1j * sol.x[0]))), squash(sol.x)
     return phi, a, float(np.sum(res(sol.x) ** 2))
 
 

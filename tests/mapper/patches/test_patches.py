@@ -1,0 +1,200 @@
+"""The patch pipeline (mapper.patches): each step on its own, then end to end."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+
+from mapper.circles import inversive_distances
+from mapper.known_meshes import known_planar
+from mapper.laplacian import cotangent_laplacian
+from mapper.patches.decomposition import TYPE_ANNULUS, TYPE_DISK, decompose, patch_topology
+from mapper.patches.local_maps import annulus_map
+from mapper.patches.messages import Ledger
+from mapper.patches.pipeline import run_pipeline
+from mapper.patches.schur import DecomposedSystem, decomposed_dirichlet, laplacian_pieces
+from mapper.patches.welding import (compose_automorphisms, disk_automorphism, distributed_similarities,
+                                    fit_disk_automorphism, normal_equations, solve_similarities)
+from mapper.surface import generate_surface
+from mapper.validate import load_mesh, validate_mesh
+
+MESHES = Path(__file__).resolve().parents[4] / "shared" / "meshes"
+
+
+@pytest.fixture(scope="module")
+def surface():
+    return validate_mesh(*generate_surface())
+
+
+def _check_admissible(mesh, dec):
+    F = mesh.faces
+    seen = np.zeros(mesh.n_faces, int)
+    for p in dec.patches:
+        seen[p.faces] += 1
+        assert np.all(dec.face_patch[p.faces] == p.id)
+        chi, nloops, ok = patch_topology(p.F)
+        assert ok
+        if p.kind == TYPE_ANNULUS:
+            assert (chi, nloops) == (0, 2)
+            assert set(p.vertices[p.loops[0]].tolist()) == set(mesh.holes[p.hole].tolist())
+            others = [h for j, h in enumerate(mesh.holes) if j != p.hole]
+            assert not any(set(h.tolist()) <= set(p.vertices.tolist()) for h in others)
+        else:
+            assert p.kind == TYPE_DISK and (chi, nloops) == (1, 1)
+    assert np.all(seen == 1)  # every face in exactly one patch
+    for itf in dec.interfaces:
+        assert np.array_equal(dec.patches[itf.u].vertices[itf.local_u], itf.vertices)
+        assert np.array_equal(dec.patches[itf.v].vertices[itf.local_v], itf.vertices)
+
+
+@pytest.mark.parametrize("M", [None, 9, 16])
+def test_decomposition_admissible(surface, M):
+    dec = decompose(surface, M, n_agents=4)
+    _check_admissible(surface, dec)
+    # the generated surface's largest hole is C-shaped: it must be cut into L ≥ 2 disk patches
+    assert not dec.star_shaped.all()
+    for j in np.flatnonzero(~dec.star_shaped):
+        ring = [p for p in dec.patches if p.hole == j]
+        assert len(ring) >= 2 and all(p.kind == TYPE_DISK for p in ring)
+    for j in np.flatnonzero(dec.star_shaped):
+        assert sum(p.kind == TYPE_ANNULUS and p.hole == j for p in dec.patches) == 1
+    assert dec.n_patches == (M or dec.n_patches)
+    # agents: every patch computed by exactly one agent, every agent serves one
+    served = np.split(dec.agent_order, dec.agent_patches[1:-1])
+    assert len(served) == 4 and all(len(s) for s in served)
+    assert sorted(dec.agent_order.tolist()) == list(range(dec.n_patches))
+
+
+def test_more_agents_than_patches(surface):
+    dec = decompose(surface, None, n_agents=11)
+    served = np.split(dec.agent_order, dec.agent_patches[1:-1])
+    assert len(served) == 11 and set(dec.agent_order.tolist()) == set(range(dec.n_patches))
+    assert np.all(dec.patch_agent >= 0)
+
+
+def test_too_few_patches_refused(surface):
+    with pytest.raises(ValueError, match="at least"):
+        decompose(surface, 2)
+
+
+@pytest.mark.skipif(not MESHES.exists(), reason="shared meshes absent")
+@pytest.mark.parametrize("name", ["peaks_7", "lion_5"])
+def test_decomposition_admissible_shared(name):
+    mesh = load_mesh(MESHES / f"{name}.ply")
+    _check_admissible(mesh, decompose(mesh, 12))
+
+
+def test_disk_automorphism_recovered():
+    t = np.linspace(0.2, 2.5, 60)
+    source = np.concatenate([np.exp(1j * t), 0.8 * np.exp(1j * t[::3])])
+    phi, a = -0.9, 0.35 + 0.25j
+    target = disk_automorphism(source, phi, a)
+    phi_f, a_f, res = fit_disk_automorphism(target, source, np.linspace(0.5, 1.5, source.size))
+    assert abs(np.exp(1j * phi_f) - np.exp(1j * phi)) < 1e-9 and abs(a_f - a) < 1e-9 and res < 1e-20
+
+
+def test_compose_automorphisms():
+    z = np.array([0.1, -0.3 + 0.2j, 0.5j])
+    f, g = (0.4, 0.2 - 0.1j), (-1.3, 0.3 + 0.3j)
+    c = compose_automorphisms(f, g)
+    assert np.allclose(disk_automorphism(disk_automorphism(z, *g), *f), disk_automorphism(z, *c), atol=1e-14)
+
+
+def _similarity_problem(rng, T, edges, q=7):
+    pairs = {i: [] for i in range(len(T))}
+    for i, j in edges:
+        p = rng.normal(size=q) + 1j * rng.normal(size=q)
+        w = rng.uniform(0.5, 1.5, q)
+        a, b = (p - T[i, 1]) / T[i, 0], (p - T[j, 1]) / T[j, 0]  # T_i(a) = T_j(b) = p
+        pairs[i].append((j, a, b, w))
+        pairs[j].append((i, b, a, w))
+    return [normal_equations(i, pairs[i]) for i in range(len(T))]
+
+
+def test_similarities_recovered_and_distributed_solve_matches():
+    rng = np.random.default_rng(3)
+    T = np.array([[1, 0], [0.8 + 0.3j, 0.2 - 0.1j], [1.2 - 0.5j, -0.3], [0.9 + 0.5j, 0.4 + 0.4j], [0.5, 1j]])
+    rows = _similarity_problem(rng, T, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 0), (1, 3)])
+    direct = solve_similarities(rows, len(T))
+    assert np.abs(direct - T).max() < 1e-12
+    ledger = Ledger()
+    dist, iters = distributed_similarities(rows[::-1], len(T), ledger)
+    assert np.abs(dist - direct).max() < 1e-10
+    assert ledger.rounds > 0 and iters <= 2 * len(T)
+
+
+def test_annulus_modulus_of_round_annulus():
+    from mapper.known_meshes import circle_domain_mesh
+    from mapper.patches.decomposition import boundary_loops
+
+    V, F = circle_domain_mesh(np.array([[0.0, 0.0]]), np.array([0.4]), 2500, 0)
+    loops, _ = boundary_loops(F)
+    inner, outer = sorted(loops, key=lambda l: np.abs(V[l, 0]).max())
+    z, r = annulus_map(V, F, inner, outer)
+    assert abs(r - 0.4) < 2e-3
+    assert np.abs(np.abs(z) - np.hypot(V[:, 0], V[:, 1])).max() < 2e-3
+    rot = z / (V[:, 0] + 1j * V[:, 1])
+    assert np.abs(rot / rot[0] - 1).max() < 1e-2  # a rotation of the identity
+
+
+def test_decomposed_dirichlet_equals_global_solve(surface):
+    dec = decompose(surface, 10)
+    B = surface.boundary_vertices
+    vals = np.random.default_rng(0).normal(size=(B.size, 2))
+    x = decomposed_dirichlet(surface.vertices, surface.faces, dec, B, vals)
+    L = cotangent_laplacian(surface.vertices, surface.faces)
+    I = np.setdiff1d(np.arange(surface.n_vertices), B)
+    ref = np.zeros_like(x)
+    ref[B] = vals
+    ref[I] = spla.spsolve(L[I][:, I].tocsc(), -(L[I][:, B] @ vals))
+    assert np.abs(x - ref).max() < 1e-9
+    # the interface Schur complement onto the boundary is the global Dirichlet-to-Neumann matrix
+    dofs, mats = laplacian_pieces(surface.vertices, surface.faces, dec)
+    system = DecomposedSystem(surface.n_vertices, dofs, mats, kept=B)
+    S = system.schur_onto(B)
+    S_ref = L[B][:, B].toarray() - L[B][:, I] @ spla.spsolve(L[I][:, I].tocsc(), L[I][:, B].toarray())
+    assert np.abs(S - S_ref).max() < 1e-9
+    assert system.largest_patch_unknowns < I.size / 4
+
+
+def test_decomposed_solve_independent_of_arrival_order(surface):
+    dec = decompose(surface, 10)
+    B = surface.boundary_vertices
+    vals = np.random.default_rng(1).normal(size=(B.size, 2))
+    first = decomposed_dirichlet(surface.vertices, surface.faces, dec, B, vals)
+    for seed in range(3):
+        order = list(np.random.default_rng(seed).permutation(dec.n_patches))
+        again = decomposed_dirichlet(surface.vertices, surface.faces, dec, B, vals, order=order)
+        assert np.array_equal(first, again)  # to the last bit
+
+
+def test_pipeline_returns_known_circle_domain():
+    known = known_planar(vertices=1500)
+    mesh = validate_mesh(known.vertices, known.faces)
+    cmap, report = run_pipeline(mesh, n_patches=6, compare=False)
+    got = inversive_distances(cmap.domain.centers, cmap.domain.radii)
+    # holes come in mesh.loops order; match them to the known circles by centre
+    order = [int(np.argmin(np.linalg.norm(known.centers - mesh.vertices[h, :2].mean(axis=0), axis=1))) for h in mesh.holes]
+    want = inversive_distances(known.centers[order], known.radii[order])
+    assert np.abs(got - want).max() < 1e-3
+    assert cmap.quality()["flipped_faces"] == 0
+    assert report["patches"] == 6 and report["pipeline_rounds"] > 0 and report["interface_bytes"] > 0
+
+
+def test_pipeline_matches_reference_on_default_surface(surface):
+    cmap, report = run_pipeline(surface)
+    q = cmap.quality()
+    assert q["flipped_faces"] == 0 and q["angle_distortion_mean_deg"] <= 2.6
+    assert report["distance_to_reference"] <= 1e-3
+    assert report["correction_start"] == "paper"
+    cmap2, _ = run_pipeline(surface, compare=False)
+    assert np.array_equal(cmap.W, cmap2.W)
+
+
+@pytest.mark.skipif(not MESHES.exists(), reason="shared meshes absent")
+def test_pipeline_matches_reference_on_peaks():
+    mesh = load_mesh(MESHES / "peaks_7.ply")
+    cmap, report = run_pipeline(mesh)
+    q = cmap.quality()
+    assert q["flipped_faces"] == 0 and q["angle_distortion_mean_deg"] <= 2.6
+    assert report["distance_to_reference"] <= 1e-3
