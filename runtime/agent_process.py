@@ -95,11 +95,10 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     code = 0
     t_start = time.monotonic()
     try:
-        holder: list[Driver] = []
-        transport = Transport(link, codec, events, lambda e: holder[0].post(e), swarm=swarm, agent_id=agent_id)
-        driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval)
-        driver._handlers["Stop"] = driver.stop_action
-        holder.append(driver)
+        transport = Transport(link, codec, events, None, swarm=swarm, agent_id=agent_id)
+        driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
+                        action_handlers={"Stop": lambda _a: driver.stop_action()})
+        transport.sink = driver.post  # Zenoh callbacks → the driver's queue, nothing else
         if install_signals:
             def on_signal(signum, _frame):
                 rec.event("signal", signum=signum)

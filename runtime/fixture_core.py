@@ -87,19 +87,23 @@ class Stop:
 
 
 class PingMachine:
-    """Sends Ping seq 0, 1, … one at a time once `target` is alive; records each round trip.
+    """Sends Ping seq 0, 1, … one at a time to `target`; records each round trip.
 
-    The round trip is measured on the driver's clock: from the handle() that published ping k
-    to the handle() that received pong k — so it includes both ends' queue, core and codec.
+    auto: the first PeerJoined(target) starts warmup + rounds pings, then the machine logs the
+    figures and emits Stop. Otherwise each CommandReceived(("run", n)) runs n more round trips
+    and emits BlockDone (interleaved benchmarks). The round trip is measured on the driver's
+    clock: from the handle() that published ping k to the handle() that received pong k — so it
+    includes both ends' callback, queue, core and codec.
     """
 
     codec = TinyCodec
 
     def __init__(self, swarm: str, agent_id: int, target: int, rounds: int = 200, pad: int = 180,
-                 warmup: int = 20, retry_s: float = 0.2):
+                 warmup: int = 20, retry_s: float = 0.2, auto: bool = True):
         self.swarm, self.id, self.target = swarm, agent_id, target
-        self.rounds, self.warmup, self.retry_s, self.pad = rounds, warmup, retry_s, bytes(pad)
+        self.rounds, self.warmup, self.retry_s, self.pad, self.auto = rounds, warmup, retry_s, bytes(pad), auto
         self.seq = -1
+        self.stop_at = 0
         self.sent_at = 0.0
         self.rtts: list[float] = []
 
@@ -113,25 +117,36 @@ class PingMachine:
 
     def handle(self, event, now: float) -> list:
         name = type(event).__name__
-        if name == "PeerJoined" and event.agent_id == self.target and self.seq < 0:
-            self.seq = 0
+        if name == "PeerJoined" and self.auto and event.agent_id == self.target and self.seq < 0:
+            self.seq, self.stop_at = 0, self.warmup + self.rounds
             return [Log("info", "PeerJoined", {"peer": event.agent_id})] + self._send(now)
-        if name == "TimerFired" and event.name == "retry" and self.seq >= 0:
+        if name == "CommandReceived" and event.command[0] == "run":
+            self.seq = max(self.seq, 0)
+            self.stop_at = self.seq + int(event.command[1])
+            return self._send(now)
+        if name == "TimerFired" and event.name == "retry" and 0 <= self.seq < self.stop_at:
             return self._send(now)  # first pings may beat the peer's subscription
-        if name == "MessageReceived" and event.message.seq == self.seq:
-            if self.seq >= self.warmup:
+        if name == "MessageReceived" and event.message.seq == self.seq and self.seq < self.stop_at:
+            if self.seq >= self.warmup or not self.auto:
                 self.rtts.append(now - self.sent_at)
             self.seq += 1
-            if self.seq >= self.warmup + self.rounds:
-                s = sorted(self.rtts)
-                return [CancelTimer("retry"),
-                        Log("info", "rtt", {"n": len(s), "median_s": s[len(s) // 2], "p90_s": s[int(0.9 * len(s))],
-                                            "min_s": s[0]}),
-                        Stop()]
-            return self._send(now)
+            if self.seq < self.stop_at:
+                return self._send(now)
+            if not self.auto:
+                return [CancelTimer("retry"), BlockDone()]
+            s = sorted(self.rtts)
+            return [CancelTimer("retry"),
+                    Log("info", "rtt", {"n": len(s), "median_s": s[len(s) // 2], "p90_s": s[int(0.9 * len(s))],
+                                        "min_s": s[0]}),
+                    Stop()]
         if name in ("PeerJoined", "PeerLeft"):
             return [Log("info", name, {"peer": event.agent_id})]
         return []
+
+
+@dataclass(frozen=True)
+class BlockDone:
+    """Fixture action: a commanded block of round trips is complete."""
 
 
 def echo_machine(ctx) -> EchoMachine:

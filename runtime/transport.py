@@ -132,6 +132,7 @@ class Transport:
         self.link, self.codec, self.ev, self.sink = link, codec, events, sink
         self.swarm, self.agent_id = swarm, agent_id
         self.faults = FaultSettings()
+        self._passthrough = True  # cached faults.passthrough: the hot path reads one attribute
         self._rng = random.Random(0)
         self._delay = _DelayLine()
         self._lock = threading.Lock()
@@ -163,10 +164,10 @@ class Transport:
         self._inbound(self.ev.MessageReceived(key, message), sender_of(message))
 
     def _inbound(self, event: Any, sender: int | None) -> None:
-        f = self.faults
-        if f.passthrough:
+        if self._passthrough:
             self.sink(event)
             return
+        f = self.faults
         if f.group is not None and sender is not None and int(sender) not in f.group:
             self._count_drop()
             return
@@ -219,6 +220,7 @@ class Transport:
             alive = set(self._alive)
             self._rng = random.Random(settings.seed)
             self.faults = settings
+            self._passthrough = settings.passthrough
         new = settings.group
         for i in sorted(alive):
             was, now = (old is None or i in old), (new is None or i in new)

@@ -131,12 +131,15 @@ class ZenohLink:
     the data over (enqueue), never block or call Zenoh.
     """
 
+    MAX_PUBLISHERS = 1024  # keys beyond this many are put without a cached publisher
+
     def __init__(self, config):
         import zenoh
 
         self._zenoh = zenoh
         self.session = zenoh.open(config)
         self._subs: dict[str, object] = {}
+        self._publishers: dict[str, object] = {}
         self._liveliness_subs: list[object] = []
         self._token = None
         self._lock = threading.Lock()
@@ -146,7 +149,17 @@ class ZenohLink:
 
     # -- data ------------------------------------------------------------------------------
     def put(self, key: str, payload: bytes) -> None:
-        self.session.put(key, payload)
+        # A declared Publisher keeps its routes; session.put(str) re-resolves the key on every
+        # call, which costs more than the rest of a driver round (measured: ~10 µs of ~17).
+        pub = self._publishers.get(key)
+        if pub is None:
+            if len(self._publishers) >= self.MAX_PUBLISHERS:
+                self.session.put(key, payload)
+                pub = False
+            else:
+                pub = self._publishers[key] = self.session.declare_publisher(key)
+        if pub is not False:
+            pub.put(payload)
         with self._lock:
             self._published += 1
             self._published_bytes += len(payload)
@@ -213,12 +226,13 @@ class ZenohLink:
                 self._token.undeclare()
             except Exception:
                 pass
-        for sub in list(self._subs.values()) + self._liveliness_subs:
+        for sub in list(self._subs.values()) + self._liveliness_subs + list(self._publishers.values()):
             try:
                 sub.undeclare()
             except Exception:
                 pass
         self._subs.clear()
+        self._publishers.clear()
         self.session.close()
 
     def __enter__(self) -> "ZenohLink":
