@@ -1,0 +1,155 @@
+"""A whole swarm of AgentMachines on an in-memory bus with a fake clock (h11's ConnectionPair,
+for a swarm): the tests' stand-in for Zenoh, and a replay harness.
+
+Faithful to what the machines may rely on and no more: every Publish goes through
+protocol.codec (bytes on the wire, decoded per delivery), subscriptions match with Zenoh
+wildcards, a publisher also hears itself, each (sender → receiver) link is FIFO (like one Zenoh
+transport link) but links have independent, seeded random latencies, and an agent's liveliness
+change (PeerJoined / PeerLeft) travels down its links behind its data. Timers fire on the fake
+clock. A machine that enters `stopped` is killed the way the runtime's supervisor would
+(SIGKILL): its queued events are dropped and the others get PeerLeft.
+"""
+from __future__ import annotations
+
+import heapq
+import random
+from dataclasses import dataclass, field
+from typing import Callable
+
+from agent.events import (
+    CancelTimer, CommandReceived, Log, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Subscribe,
+    TimerFired, Unsubscribe,
+)
+from agent.machine import AgentMachine
+from protocol import codec, keys
+
+
+@dataclass
+class BusStats:
+    """Messages and bytes put on the bus, events delivered, logs collected."""
+
+    messages: int = 0
+    bytes: int = 0
+    deliveries: int = 0
+    events: int = 0
+    logs: list = field(default_factory=list)
+
+
+class InMemorySwarm:
+    """Machines by id; `latency(rng) -> seconds` per delivery (default 1 ms ± jitter)."""
+
+    def __init__(self, machines: dict[int, AgentMachine], seed: int = 0,
+                 latency: Callable[[random.Random], float] | None = None, auto_kill_stopped: bool = True):
+        self.machines = dict(machines)
+        self.now = 0.0
+        self.rng = random.Random(seed)
+        self.latency = latency or (lambda r: 0.001 + 0.002 * r.random())
+        self.auto_kill_stopped = auto_kill_stopped
+        self.alive: set[int] = set()
+        self.subs: dict[int, set[str]] = {i: set() for i in self.machines}
+        self._queue: list = []
+        self._seq = 0
+        self._timers: dict[tuple[int, str], int] = {}
+        self._link_clock: dict[tuple[int, int], float] = {}
+        self.stats = BusStats()
+        self.published: list[tuple[float, int, str, object]] = []
+        """(time, sender, key, message) of every publication — the recorder's view."""
+
+    # -- scheduling ------------------------------------------------------------------------
+    def _push(self, when: float, target: int, event, token: int | None = None):
+        self._seq += 1
+        heapq.heappush(self._queue, (when, self._seq, target, event, token))
+
+    def _link(self, src: int, dst: int, event):
+        """Deliver over the src → dst link: random latency, never overtaking earlier traffic."""
+        when = max(self.now + self.latency(self.rng), self._link_clock.get((src, dst), 0.0))
+        self._link_clock[(src, dst)] = when
+        self._push(when, dst, event)
+
+    def _execute(self, src: int, actions):
+        for a in actions:
+            if isinstance(a, Publish):
+                data = codec.encode(a.message)
+                self.stats.messages += 1
+                self.stats.bytes += len(data)
+                self.published.append((self.now, src, a.key, a.message))
+                for dst in sorted(self.alive):
+                    if any(keys.key_matches(e, a.key) for e in self.subs[dst]):
+                        self._link(src, dst, MessageReceived(a.key, codec.decode(data)))
+            elif isinstance(a, Subscribe):
+                self.subs[src].add(a.key_expr)
+            elif isinstance(a, Unsubscribe):
+                self.subs[src].discard(a.key_expr)
+            elif isinstance(a, SetTimer):
+                self._seq += 1
+                self._timers[(src, a.name)] = self._seq
+                heapq.heappush(self._queue, (self.now + a.delay, self._seq, src, TimerFired(a.name), self._seq))
+            elif isinstance(a, CancelTimer):
+                self._timers.pop((src, a.name), None)
+            elif isinstance(a, Log):
+                self.stats.logs.append((self.now, src, a))
+            else:
+                raise TypeError(f"unknown action {a!r} from agent {src}")
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def start(self):
+        """Start every machine (subscriptions first), then declare their liveliness tokens."""
+        for i, m in self.machines.items():
+            self.alive.add(i)
+            self._execute(i, m.start(self.now))
+        for i in self.machines:
+            for j in self.machines:
+                if i != j:
+                    self._link(i, j, PeerJoined(i))
+
+    def command(self, target: int | str, message):
+        """A supervisor Command to one agent (cmd/<id>) or all (cmd/all), through the codec."""
+        key = keys.cmd_key(next(iter(self.machines.values())).swarm, target)
+        for dst in sorted(self.alive):
+            if target == "all" or target == dst:
+                self._push(self.now, dst, CommandReceived(codec.decode(codec.encode(message))))
+        self.published.append((self.now, 0, key, message))
+
+    def kill(self, agent_id: int):
+        """SIGKILL: the agent vanishes; its liveliness token's removal follows its data."""
+        if agent_id not in self.alive:
+            return
+        self.alive.discard(agent_id)
+        self._queue = [q for q in self._queue if q[2] != agent_id]
+        heapq.heapify(self._queue)
+        for j in sorted(self.alive):
+            self._link(agent_id, j, PeerLeft(agent_id))
+
+    def step(self) -> bool:
+        """Deliver the next event; False when nothing is left."""
+        while self._queue:
+            when, seq, target, event, token = heapq.heappop(self._queue)
+            if target not in self.alive:
+                continue
+            if token is not None:
+                if self._timers.get((target, event.name)) != token:
+                    continue  # cancelled or re-armed
+                del self._timers[(target, event.name)]
+            self.now = max(self.now, when)
+            self.stats.events += 1
+            if isinstance(event, MessageReceived):
+                self.stats.deliveries += 1
+            m = self.machines[target]
+            self._execute(target, m.handle(event, self.now))
+            if self.auto_kill_stopped and m.state == "stopped":
+                self.kill(target)
+            return True
+        return False
+
+    def run(self, until: Callable[["InMemorySwarm"], bool] | None = None, max_events: int = 10_000_000,
+            max_time: float = float("inf")) -> int:
+        """Step until `until(self)`, the queue is empty, or a bound is hit; returns events run."""
+        n = 0
+        while n < max_events and self.now <= max_time and not (until and until(self)):
+            if not self.step():
+                break
+            n += 1
+        return n
+
+    def states(self) -> dict[int, str]:
+        return {i: m.state for i, m in self.machines.items()}
