@@ -22,6 +22,8 @@ TYPE_DISK = 1
 TYPE_ANNULUS = 2
 # Arcs a non-star-shaped hole's loop is cut into (the paper: L = |V_k| ≥ 2).
 DEFAULT_SPLIT = 2
+# Offset updates of the balancing (each one multi-source Dijkstra).
+BALANCE_ROUNDS = 12
 
 
 @dataclass(frozen=True)
@@ -210,13 +212,27 @@ def _generators(mesh: SurfaceMesh, G, n_patches: int | None, star: np.ndarray, s
     return gens
 
 
-def _assign_faces(mesh: SurfaceMesh, G, gens) -> np.ndarray:
-    src = np.concatenate([g[0] for g in gens])
-    lab = np.concatenate([np.full(len(g[0]), i) for i, g in enumerate(gens)])
-    d, _, sources = dijkstra(G, indices=src, min_only=True, return_predecessors=True)
-    pos = np.full(mesh.n_vertices, -1)
-    pos[src] = lab
-    vlab = pos[sources]
+def _assign_faces(mesh: SurfaceMesh, G, gens, offsets: np.ndarray | None = None) -> np.ndarray:
+    """Face labels of the (additively weighted) geodesic Voronoi cells: vertex v goes to the
+    generator minimising offset_g + d(v, g); hole-loop vertices always to their own generator."""
+    n = mesh.n_vertices
+    k = len(gens)
+    off = np.zeros(k) if offsets is None else np.asarray(offsets, float)
+    off = off - off.min()
+    scale = float(G.data.mean())
+    # one super-node per generator, joined to its vertices by an edge of length offset (csgraph
+    # drops explicit zeros, hence the tiny floor)
+    rows = np.concatenate([np.full(len(g[0]), n + i) for i, g in enumerate(gens)])
+    cols = np.concatenate([g[0] for g in gens])
+    w = np.concatenate([np.full(len(g[0]), off[i] + 1e-12 * scale) for i, g in enumerate(gens)])
+    Gs = sp.bmat([[G, None], [sp.coo_matrix((w, (rows - n, cols)), shape=(k, n)), sp.csr_matrix((k, k))]]).tocsr()
+    d, _, sources = dijkstra(Gs, directed=True, indices=np.arange(n, n + k), min_only=True, return_predecessors=True)
+    vlab = (sources[:n] - n).astype(np.int64)
+    d = d[:n]
+    for i, (vs, hole, _) in enumerate(gens):
+        if hole >= 0:
+            vlab[vs] = i
+            d[vs] = 0.0
     F = mesh.faces
     fl = vlab[F]
     face = np.where(fl[:, 1] == fl[:, 2], fl[:, 1], fl[:, 0])  # majority of the three labels
@@ -263,6 +279,7 @@ def decompose(
     n_agents: int | None = None,
     split: int = DEFAULT_SPLIT,
     star_shaped: np.ndarray | None = None,
+    balance: bool = False,
 ) -> Decomposition:
     """Admissible geodesic-Voronoi partition of a validated mesh (paper §3.A).
 
@@ -271,6 +288,8 @@ def decompose(
                   contiguous runs of about equal face count; with N > M agents share patches.
     split       : L ≥ 2, disk patches around a hole that is not star-shaped.
     star_shaped : (k,) bool override of the star-shapedness test.
+    balance     : weight the generators (additive offsets, ours) so cells hold about m/M faces;
+                  an admissible balanced labelling replaces the plain one only if it is better.
     Raises ValueError if a cell comes out neither a disk nor an annulus around one hole.
     """
     if split < 2:
@@ -280,14 +299,61 @@ def decompose(
     star = (np.array([hole_is_star_shaped(V, l) for l in mesh.holes], bool) if star_shaped is None
             else np.asarray(star_shaped, bool))
     gens = _generators(mesh, G, n_patches, star, split)
-    label = _assign_faces(mesh, G, gens)
     fa, fb = _face_adjacency(F)
     # the faces on a generator's own hole edges anchor its main component
     keep = {}
     for i, (vs, hole, _) in enumerate(gens):
         if hole >= 0:
             keep[i] = np.flatnonzero(np.isin(F, vs).sum(axis=1) >= 2)
-    label = _merge_fragments(F, label, keep, fa, fb)
+    label = _merge_fragments(F, _assign_faces(mesh, G, gens), keep, fa, fb)
+    if balance:
+        try:
+            patches = _build_patches(mesh, gens, label, star)
+            label = _balanced_labels(mesh, G, gens, label, keep, fa, fb, star)
+        except ValueError:
+            pass  # the plain cells are kept (and checked below)
+    patches = _build_patches(mesh, gens, label, star)
+    interfaces, adjacency = _interfaces(F, label, patches, fa, fb)
+    M = len(patches)
+    N = M if n_agents is None else int(n_agents)
+    if N < 1:
+        raise ValueError(f"need at least one agent, got {N}.")
+    patch_agent, agent_patches, agent_order = _assign_agents(patches, adjacency, N)
+    return Decomposition(label, tuple(patches), interfaces, adjacency, star, patch_agent, agent_patches, agent_order)
+
+
+def _balanced_labels(mesh, G, gens, label, keep, fa, fb, star, rounds: int = BALANCE_ROUNDS):
+    """Additive generator offsets raised for big cells and lowered for small ones until the
+    cells hold about m/M faces each; the most balanced admissible labelling seen is returned."""
+    F = mesh.faces
+    M = len(gens)
+    target = F.shape[0] / M
+    scale = float(np.sqrt(np.sum(face_areas_3d(mesh)) / M))  # a cell's diameter, roughly
+    off = np.zeros(M)
+    best, best_worst = label, np.bincount(label, minlength=M).max() / target
+    for _ in range(rounds):
+        count = np.bincount(label, minlength=M)
+        off += 0.25 * scale * (count / target - 1.0)
+        trial = _merge_fragments(F, _assign_faces(mesh, G, gens, off), keep, fa, fb)
+        worst = np.bincount(trial, minlength=M).max() / target
+        label = trial
+        if worst < best_worst:
+            try:
+                _build_patches(mesh, gens, trial, star)
+            except ValueError:
+                continue
+            best, best_worst = trial, worst
+    return best
+
+
+def face_areas_3d(mesh) -> np.ndarray:
+    from mapper.laplacian import face_areas
+
+    return face_areas(mesh.vertices, mesh.faces)
+
+
+def _build_patches(mesh, gens, label, star):
+    F = mesh.faces
     patches = []
     for i, (vs, hole, order) in enumerate(gens):
         faces = np.flatnonzero(label == i)
@@ -311,13 +377,7 @@ def decompose(
                 raise ValueError(f"patch {i} is not a disk (χ={chi}, {nloops} boundary loops); "
                                  f"try another patch count.")
         patches.append(Patch(i, kind, hole, order, faces, verts, Fl, tuple(loops)))
-    interfaces, adjacency = _interfaces(F, label, patches, fa, fb)
-    M = len(patches)
-    N = M if n_agents is None else int(n_agents)
-    if N < 1:
-        raise ValueError(f"need at least one agent, got {N}.")
-    patch_agent, agent_patches, agent_order = _assign_agents(patches, adjacency, N)
-    return Decomposition(label, tuple(patches), interfaces, adjacency, star, patch_agent, agent_patches, agent_order)
+    return patches
 
 
 def _interfaces(F, label, patches, fa, fb):

@@ -1,0 +1,68 @@
+"""Benchmark of the patch pipeline on a large generated surface: per-patch solve time, total
+time, rounds and interface bytes for several patch counts M."""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from mapper.validate import validate_mesh
+
+from .decomposition import DEFAULT_SPLIT, hole_is_star_shaped
+from .pipeline import run_pipeline
+
+
+def minimal_patches(mesh, split: int = DEFAULT_SPLIT) -> int:
+    """The fewest patches of an admissible partition (one per star-shaped hole, `split` per other)."""
+    return sum(1 if hole_is_star_shaped(mesh.vertices, h) else split for h in mesh.holes)
+
+
+def benchmark(vertices: int = 200_000, holes: int = 5, patch_counts=(3, 6, 12), seed: int = 0,
+              compare: bool = False, out: Callable[[str], None] = print) -> list[dict]:
+    """Run the pipeline for each M on generate_surface(holes, vertices, seed); print and return
+    one row per M. An M below the admissible minimum is raised to it (and says so).
+
+    Row fields: requested, patches, total_seconds, patch_factor_seconds (per patch, the
+    Laplacian private-block factorisation + Schur complement), largest_patch_unknowns,
+    reference_largest_solve_unknowns, pipeline_rounds, interface_bytes, flipped_faces,
+    angle_distortion_mean_deg (+ distance_to_reference when compare).
+    """
+    from mapper.surface import generate_surface
+
+    mesh = validate_mesh(*generate_surface(holes=holes, vertices=vertices, seed=seed))
+    m_min = minimal_patches(mesh)
+    out(f"surface: {mesh.n_vertices} vertices, {mesh.n_faces} faces, {mesh.n_holes} holes; admissible M ≥ {m_min}")
+    rows = []
+    for M in patch_counts:
+        used = max(int(M), m_min)
+        t0 = time.perf_counter()
+        cmap, rep = run_pipeline(mesh, used, compare=compare)
+        total = time.perf_counter() - t0
+        q = cmap.quality()
+        row = dict(requested=int(M), patches=rep["patches"], total_seconds=total,
+                   patch_factor_seconds=rep["patch_factor_seconds"],
+                   largest_patch_unknowns=rep["largest_patch_unknowns"],
+                   reference_largest_solve_unknowns=rep["reference_largest_solve_unknowns"],
+                   pipeline_rounds=rep["pipeline_rounds"], interface_bytes=rep["interface_bytes"],
+                   flipped_faces=q["flipped_faces"], angle_distortion_mean_deg=q["angle_distortion_mean_deg"],
+                   correction_start=rep["correction_start"])
+        if compare:
+            row["distance_to_reference"] = rep["distance_to_reference"]
+        rows.append(row)
+        note = "" if used == M else f" (M={M} is below the admissible minimum; ran M={used})"
+        pf = np.array(row["patch_factor_seconds"])
+        out(f"M={used}{note}: total {total:.1f} s; per-patch solve {pf.min():.2f}–{pf.max():.2f} s "
+            f"(mean {pf.mean():.2f}); largest patch solve {row['largest_patch_unknowns']} unknowns "
+            f"(reference {row['reference_largest_solve_unknowns']}, 1/M = {row['reference_largest_solve_unknowns'] // used}); "
+            f"rounds {row['pipeline_rounds']}; interface bytes {row['interface_bytes']:,}; "
+            f"flips {row['flipped_faces']}; mean angle distortion {row['angle_distortion_mean_deg']:.3f}°; "
+            f"start {row['correction_start']}"
+            + (f"; distance to reference {row['distance_to_reference']:.2e}" if compare else ""))
+    return rows
+
+
+if __name__ == "__main__":
+    import sys
+
+    benchmark(vertices=int(sys.argv[1]) if len(sys.argv) > 1 else 200_000)
