@@ -112,3 +112,12 @@ class Log(Action):
     level: str
     text: str
     fields: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Stop(Action):
+    """The core is finished (phase converged, or stopped by a Command "stop"): the driver may
+    flush its publications, withdraw the liveliness token and exit. `reason` is the phase name.
+    Not emitted when parked by a "kill" fault — the supervisor SIGKILLs a parked agent."""
+
+    reason: str

@@ -6,8 +6,9 @@ protocol.codec (bytes on the wire, decoded per delivery), subscriptions match wi
 wildcards, a publisher also hears itself, each (sender → receiver) link is FIFO (like one Zenoh
 transport link) but links have independent, seeded random latencies, and an agent's liveliness
 change (PeerJoined / PeerLeft) travels down its links behind its data. Timers fire on the fake
-clock. A machine that enters `stopped` is killed the way the runtime's supervisor would
-(SIGKILL): its queued events are dropped and the others get PeerLeft.
+clock. A machine that emits Stop exits (as the runtime's driver does), and one that enters
+`stopped` is killed the way the supervisor would (SIGKILL): either way its queued events are
+dropped and the others get PeerLeft behind its last data.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from agent.events import (
-    CancelTimer, CommandReceived, Log, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Subscribe,
+    CancelTimer, CommandReceived, Log, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Stop, Subscribe,
     TimerFired, Unsubscribe,
 )
 from agent.machine import AgentMachine
@@ -51,6 +52,7 @@ class InMemorySwarm:
         self._seq = 0
         self._timers: dict[tuple[int, str], int] = {}
         self._link_clock: dict[tuple[int, int], float] = {}
+        self._exiting: set[int] = set()
         self.stats = BusStats()
         self.published: list[tuple[float, int, str, object]] = []
         """(time, sender, key, message) of every publication — the recorder's view."""
@@ -88,6 +90,9 @@ class InMemorySwarm:
                 self._timers.pop((src, a.name), None)
             elif isinstance(a, Log):
                 self.stats.logs.append((self.now, src, a))
+            elif isinstance(a, Stop):
+                self.stats.logs.append((self.now, src, a))
+                self._exiting.add(src)  # the driver exits: its token goes, behind its last data
             else:
                 raise TypeError(f"unknown action {a!r} from agent {src}")
 
@@ -136,7 +141,7 @@ class InMemorySwarm:
                 self.stats.deliveries += 1
             m = self.machines[target]
             self._execute(target, m.handle(event, self.now))
-            if self.auto_kill_stopped and m.state == "stopped":
+            if target in self._exiting or (self.auto_kill_stopped and m.state == "stopped"):
                 self.kill(target)
             return True
         return False

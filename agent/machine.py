@@ -57,7 +57,7 @@ import numpy as np
 from agent.consensus import consensus_step
 from agent.events import (
     EVENT_TYPES, Action, CancelTimer, CommandReceived, Event, Log, MessageReceived, PeerJoined, PeerLeft, Publish,
-    SetTimer, Subscribe, Tick, TimerFired,
+    SetTimer, Stop, Subscribe, Tick, TimerFired,
 )
 from agent.map_phase import MAP_MESSAGE_TYPES, MapPhase, MapResult, MapStep, ReferenceMapPhase
 from agent.partition_dynamics import partition_step
@@ -352,6 +352,20 @@ class AgentMachine:
                                  f"outside its declared targets {sorted(tr.targets)}.")
         return self._flush()
 
+    def report(self) -> dict:
+        """A JSON-ready summary of this agent (the runtime writes it into agent.json)."""
+        last = self.history[-1] if self.history else None
+        return dict(
+            agent_id=self.me, phase=self.state, rounds=len(self.history), ring=list(self.ring), epoch=self.epoch,
+            k_star=self.k_star, episode_costs={str(k): c for k, c in sorted(self.episode_costs.items())},
+            centre_rounds=self.centre_round,
+            centre_residual=None if self.centre_value is None else float(np.linalg.norm(self.centre_value - C_STAR)),
+            psi=self.psi_own, position_xi=[float(x) for x in self.p_own], counters=dict(self.counters),
+            departed={str(k): v for k, v in sorted(self.dead_at.items())},
+            last_round=None if last is None else dict(round=last["round"], m=[float(x) for x in last["m"]],
+                                                      u=last["u"], J=last["J"]),
+        )
+
     # -- plumbing --------------------------------------------------------------------------
     def _emit(self, action: Action):
         self._out.append(action)
@@ -457,6 +471,7 @@ class AgentMachine:
             if self.state == "cover":
                 self._notice_departure(self.t + 1)  # our round-t values are out: we count in round t
             self._enter_terminal("stopped")
+            self._emit(Stop("stopped"))
         elif cmd.action == "fault":
             if cmd.kind == "kill" and isinstance(cmd.params.get("at_round"), int) and cmd.params["at_round"] >= 0:
                 self.park_at = cmd.params["at_round"]
@@ -821,12 +836,13 @@ class AgentMachine:
     def _enter_round(self):
         """Start round self.t: re-link, maybe finish or park, publish ψ_i^t and p̂_i^t, try to compute."""
         while True:
-            self._relink()
-            if self.t >= self.scenario.iterations:
+            if self.t >= self.scenario.iterations:  # (peers that finish and exit now are no failure)
                 self._metrics(self.t, converged=1, rounds=self.t, agents=len(self.ring))
                 self._log("info", "iterations done", rounds=self.t)
                 self._enter_terminal("converged")
+                self._emit(Stop("converged"))
                 return
+            self._relink()
             if self.park_at is not None and self.t >= self.park_at:
                 self._notice_departure(self.t)
                 self._metrics(self.t, parked_round=self.t)
@@ -921,3 +937,21 @@ class AgentMachine:
 
 
 validate_table(TRANSITIONS, owner=AgentMachine)
+
+
+def machine_from_scenario(scenario: Scenario, *, swarm: str, agent_id: int,
+                          map_builder: Callable[[Scenario], MapResult] | None = None,
+                          map_result: MapResult | None = None, **options) -> AgentMachine:
+    """The factory runtime.agent_process calls: one AgentMachine for `agent_id` of `swarm`.
+
+    The agent core cannot import runtime/ (DESIGN.md §1: runtime → agent), so the caller passes
+    the map: map_builder(scenario) -> MapResult — for `poricov run` that is runtime.prepare.prepare
+    plus mapper.inverse.InverseMap(cmap.mesh, cmap.W).to_surface, the same inputs simulate uses —
+    or a prebuilt map_result. options: the other AgentConfig fields (lockstep, round_period, …).
+    """
+    if map_builder is None and map_result is None:
+        raise ValueError(
+            "machine_from_scenario needs map_builder (Scenario -> agent.map_phase.MapResult, e.g. from "
+            "runtime.prepare.prepare) or map_result: the agent core does not import runtime/.")
+    return AgentMachine(AgentConfig(agent_id=agent_id, swarm=swarm, scenario=scenario, map_builder=map_builder,
+                                    map_result=map_result, **options))

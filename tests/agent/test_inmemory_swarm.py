@@ -18,7 +18,9 @@ from mapper.inverse import InverseMap
 from protocol.messages import CentreConsensus, Command, RingMembership, envelope
 from agent.world import COARSE
 from runtime.prepare import prepare
-from runtime.simulate import simulate
+from agent.planning import anchored, plan_episodes
+from agent.swarm import initial_state
+from runtime.simulate import Trace, gains_of, run_rounds, simulate
 
 SWARM = "mem"
 BASE = dict(agents=4, iterations=60, surface=dict(generator=dict(holes=2, vertices=1000, seed=0)),
@@ -198,3 +200,33 @@ def test_ring_notice_published(shared):
     relinks = [m for src, m in rings if src != 2]
     assert {(m.ids, m.removed, m.round, m.env.epoch) for m in relinks} == {((1, 3, 4), (2,), 40, 1)}
     assert math.isfinite(bus.stats.bytes) and bus.stats.messages > 60 * 4 * 2
+
+
+def test_an_agent_lost_while_planning_is_absent_from_round_0(shared):
+    """Agent 1 dies as it starts planning: its episode goes to agent 2, all survivors pick the
+    same k*, and coverage equals simulate with agent 1 failing at iteration 0."""
+    cmap, world, result = shared
+    bus = make_swarm(scenario([]), result, seed=11)
+    bus.start()
+    bus.run(until=lambda b: b.machines[1].state == "plan")
+    bus.kill(1)
+    bus.run(until=finished)
+    survivors = [bus.machines[i] for i in (2, 3, 4)]
+    assert all(m.state == "converged" and m.ring == (2, 3, 4) for m in survivors)
+    # runtime.simulate cannot report a fault at iteration 0 (its "pre-fault" phase is empty and
+    # phase_summary indexes recs[-1]), so run its own pieces: plan, anchor, run_rounds
+    sc = scenario([])
+    g = gains_of(sc)
+    state0 = initial_state(world, sc.agents, sc.initial.seed, sc.metric.r_a, None, sc.initial.phases)
+    steps = int(round(sc.gains.T_eps / sc.dt))
+    plan = plan_episodes(world, state0, sc.gains.K_star, steps, g, True)
+    state, a, _ = anchored(state0, plan.k_star + 1, sc.gains.K_star, world)
+    trace = Trace()
+    run_rounds(world, state, g, 0, sc.iterations, (a, steps), {0: (1,)}, trace)
+    report = dict(plan=dict(k_star=plan.k_star + 1, costs=plan.costs.tolist()))
+    dev = compare_with_simulation(bus, report, trace)
+    assert all(v <= TOL for v in dev.values()), dev
+    assert any(m.counters == {} for m in survivors)
+    r = survivors[0].report()
+    assert r["phase"] == "converged" and r["rounds"] == 60 and r["k_star"] == report["plan"]["k_star"]
+    assert r["departed"] == {"1": 0}
