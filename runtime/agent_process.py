@@ -43,21 +43,28 @@ class AgentContext:
 
 
 def core_machine(ctx: AgentContext):
-    """The real agent core (agent/, protocol/): the product path of `poricov run/agent`.
+    """The real agent core (agent.machine.AgentMachine): the product path of `poricov run/agent`.
 
-    Looks for agent.machine.machine_from_scenario(scenario, swarm=, agent_id=) — the name the
-    runtime expects of the core's side.
+    Options: lockstep=1|0 (default 1), round_period=S (async), wait_for_start=0|1. The map is
+    the reference map built by the agent itself (runtime.prepare.prepare) in its map phase.
     """
-    try:
-        mod = importlib.import_module("agent.machine")
-        factory = getattr(mod, "machine_from_scenario")
-    except (ImportError, AttributeError) as exc:
-        raise RuntimeError("the agent core is not available yet: runtime.agent_process needs "
-                           "agent.machine.machine_from_scenario(scenario, swarm=..., agent_id=...) "
-                           f"({exc})") from exc
+    from agent.machine import AgentConfig, AgentMachine
+    from agent.map_phase import MapResult
     from runtime.scenario_file import load_scenario
 
-    return factory(load_scenario(ctx.scenario_path), swarm=ctx.swarm, agent_id=ctx.agent_id)
+    def build_map(scenario):
+        from mapper.inverse import InverseMap
+        from runtime.prepare import prepare
+
+        cmap, world = prepare(scenario)
+        return MapResult(world, InverseMap(cmap.mesh, cmap.W).to_surface)
+
+    o = ctx.options
+    config = AgentConfig(agent_id=ctx.agent_id, swarm=ctx.swarm, scenario=load_scenario(ctx.scenario_path),
+                         map_builder=build_map, lockstep=o.get("lockstep", "1") not in ("0", "false"),
+                         round_period=float(o.get("round_period", 0.05)),
+                         wait_for_start=o.get("wait_for_start", "0") in ("1", "true"))
+    return AgentMachine(config)
 
 
 def resolve_factory(spec: str) -> Callable[[AgentContext], Any]:

@@ -54,6 +54,7 @@ class FaultRecord:
     agents: tuple[int, ...]
     fired_round: int | None = None
     fired_t: float | None = None
+    armed: set[int] = field(default_factory=set)  # victims told to park at at_iteration (kill)
     detected_s: dict[int, float] = field(default_factory=dict)  # victim → supervisor saw PeerLeft after
 
 
@@ -227,10 +228,38 @@ class Supervisor:
     def max_round(self) -> int:
         return max(self.rounds.values(), default=-1)
 
+    def _arm_kill_faults(self) -> None:
+        """Tell each live kill victim to park at the start of round at_iteration (protocol
+        Command fault/kill), so a lockstep failure lands exactly where runtime.simulate puts it;
+        the SIGKILL follows once it parked. Without protocol.messages: SIGKILL on rounds alone."""
+        try:
+            from protocol.keys import cmd_key
+            from protocol.messages import Command, envelope
+        except ImportError:
+            return
+        if not hasattr(self.codec, "encode") or self.codec.__name__ != "protocol.codec" or self.link is None:
+            return
+        for f in self.faults:
+            if f.kind != "kill" or f.fired_t is not None:
+                continue
+            for a in f.agents:
+                if a in self.alive and a not in f.armed:
+                    cmd = Command(envelope(self.swarm, 0), action="fault", kind="kill",
+                                  params={"at_round": f.at_iteration})
+                    self.link.put(cmd_key(self.swarm, a), self.codec.encode(cmd))
+                    f.armed.add(a)
+
+    def _due(self, f: FaultRecord, r: int) -> bool:
+        if f.armed:
+            parked = all("parked_round" in (self.last_metrics.get(a) or {}) for a in f.armed)
+            return parked or r >= f.at_iteration + 1
+        return r >= f.at_iteration
+
     def _fire_due_faults(self) -> None:
+        self._arm_kill_faults()
         r = self.max_round()
         for f in self.faults:
-            if f.fired_t is None and r >= f.at_iteration:
+            if f.fired_t is None and self._due(f, r):
                 f.fired_round, f.fired_t = r, time.monotonic()
                 for a in f.agents:
                     self.signal(a, f.kind)

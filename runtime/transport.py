@@ -139,6 +139,7 @@ class Transport:
         self._rejected: Counter[str] = Counter()
         self._dropped = 0
         self._alive: set[int] = set()  # peers whose token exists (what liveliness says)
+        self._cmd_prefix = f"poricov/{swarm}/cmd/"
 
     # -- out --------------------------------------------------------------------------------
     def publish(self, key: str, message: Any) -> None:
@@ -161,7 +162,9 @@ class Transport:
             with self._lock:
                 self._rejected[str(getattr(exc, "reason", type(exc).__name__))] += 1
             return
-        self._inbound(self.ev.MessageReceived(key, message), sender_of(message))
+        # Supervisor orders arrive as CommandReceived (the core's table treats them apart).
+        ev = self.ev.CommandReceived(message) if key.startswith(self._cmd_prefix) else self.ev.MessageReceived(key, message)
+        self._inbound(ev, sender_of(message))
 
     def _inbound(self, event: Any, sender: int | None) -> None:
         if self._passthrough:

@@ -20,15 +20,15 @@ REPO = Path(__file__).resolve().parents[2]
 LOOPBACK = str(REPO / "deploy" / "zenoh" / "loopback.json5")
 
 
-class TestTimeout(Exception):
+class TimeLimitExceeded(Exception):
     pass
 
 
 @contextmanager
 def time_limit(seconds: float):
-    """Raise TestTimeout in the main thread after `seconds` (our own pytest-timeout)."""
+    """Raise TimeLimitExceeded in the main thread after `seconds` (our own pytest-timeout)."""
     def on_alarm(_signum, _frame):
-        raise TestTimeout(f"test exceeded {seconds} s")
+        raise TimeLimitExceeded(f"test exceeded {seconds} s")
 
     old = signal.signal(signal.SIGALRM, on_alarm)
     signal.setitimer(signal.ITIMER_REAL, seconds)
