@@ -52,12 +52,30 @@ def sector_labels(world: World, psi: np.ndarray) -> np.ndarray:
     return world.workload.sector_of(world.quad_points, psi)
 
 
+# Halvings of a step that would raise the agent's own cost Ĵ_i before it stays put.
+MAX_STEP_HALVINGS = 30
+
+
 def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Gains) -> tuple[np.ndarray, np.ndarray, float]:
-    """Agent i's control and step: (p̂_i^{t+1}, u_i, Ĵ_i). p (N,2) all positions at round t."""
+    """Agent i's control and step: (p̂_i^{t+1}, u_i, Ĵ_i). p (N,2) all positions at round t.
+
+    u_i is eq. u. The executed step is Δt u_i clipped to the clearance (agent.control.safe_step)
+    and then halved until Ĵ_i does not increase: forward Euler at a fixed Δt can otherwise
+    2-cycle across a narrow valley of Ĵ_i (seen with coarse cost tables). With the partition
+    fixed, J = Σ Ĵ_i is then non-increasing, the discrete form of Prop. 3.4's dJ/dt ≤ 0.
+    """
     others = np.delete(p, i, axis=0)
-    J_i, grad = world.cost.agent_cost_gradient(p[i], labels == i)
+    member = labels == i
+    J_i, grad = world.cost.agent_cost_gradient(p[i], member)
     u = control_velocity(p[i], grad, others, world.metric, g.k_p, g.r_a)
-    return safe_step(p[i], u, g.dt, world.domain, others, g.r_a), u, J_i
+    new = safe_step(p[i], u, g.dt, world.domain, others, g.r_a)
+    for _ in range(MAX_STEP_HALVINGS):
+        if world.cost.agent_cost(new, member) <= J_i:
+            break
+        new = p[i] + 0.5 * (new - p[i])
+    else:
+        new = p[i].copy()
+    return new, u, J_i
 
 
 def swarm_round(world: World, state: SwarmState, g: Gains, anchor: int | None = None) -> tuple[SwarmState, RoundRecord]:

@@ -14,7 +14,7 @@ from agent.swarm import Gains, balanced_phases, initial_state, remove_agents, sw
 from agent.world import COARSE, build_world
 from mapper.reference import reference_map
 from runtime.prepare import scenario_mesh
-from runtime.simulate import converged_after, simulate
+from runtime.simulate import simulate
 
 SMALL = dict(agents=4, iterations=120, faults=[dict(at_iteration=80, kind="kill", agents=[2])],
              gains=dict(K_star=3, T_eps=10), surface=dict(generator=dict(vertices=1000)))
@@ -49,12 +49,16 @@ def test_workloads_sum_to_the_total_every_round(run):
 
 
 def test_cost_never_increases_once_partition_converged(run):
+    """Once the bars stop (|Δψ| < 1e-7 per round), each agent's backtracked step cannot raise
+    its own Ĵ_i, so J = Σ Ĵ_i is non-increasing (the discrete dJ/dt ≤ 0)."""
     _, _, _, report, trace = run
     recs = trace.records[:80]
-    start = converged_after(recs, 1.001, np.inf)
-    assert start is not None
+    moving = [np.abs(recs[t + 1].psi - recs[t].psi).max() > 1e-7 for t in range(len(recs) - 1)]
+    start = max(t for t, mv in enumerate(moving) if mv) + 1
+    assert start < 70, "the partition should settle well before the fault"
     J = np.array([r.cost for r in recs[start:]])
-    assert np.all(np.diff(J) <= 1e-9 * J[:-1])
+    assert np.all(np.diff(J) <= 1e-12 * J[:-1])
+    assert J[0] > J[-1]
 
 
 def test_safety_holds(run):
