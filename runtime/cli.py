@@ -132,6 +132,12 @@ def _print_phases(report: dict) -> None:
         print(f"wrote {f}")
 
 
+def cmd_bench_coverage(args) -> int:
+    from runtime.bench_coverage import main as bench
+
+    return bench([int(x) for x in args.agents.split(",") if x], args.iterations)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="poricov", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -168,6 +174,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--plots", metavar="DIR", help="write the paper's figures as PNG files")
     sim.add_argument("--baseline", choices=["voronoi"], help="also run the Euclidean-Voronoi Lloyd baseline (Fig. 9)")
     sim.set_defaults(func=cmd_simulate)
+
+    bc = sub.add_parser("bench-coverage", help="t_avg and iterations for N agents, Voronoi baseline side by side")
+    bc.add_argument("--agents", default="6,12,24,48")
+    bc.add_argument("--iterations", type=int, default=300)
+    bc.set_defaults(func=cmd_bench_coverage)
 
     r = sub.add_parser("run", help="the main job on the built-in default")
     r.add_argument("--out", default="runs/default")
