@@ -42,6 +42,10 @@ Command(action="fault", kind="kill", params={"at_round": R}) to the victim: it p
 start of round R (publishes its notice and Metrics {"parked_round": R}, enters stopped) and the
 supervisor then SIGKILLs it — so the failure lands exactly where runtime.simulate puts it,
 whatever the delivery order.
+Subscriptions: every agent's partition and position (agent/*/…), not only the ring neighbours':
+the lockstep computation needs the full ψ^t (the buffer radii of Alg. 1 rank all bars, and
+swarm_round computes m from the whole vector) and every p̂^t (safe_step and σ_i use all other
+agents) — fine for N ≤ 48. The centre consensus uses only ring neighbours' values.
 Network input is never fatal: a message that is foreign, mis-keyed, from a non-member or stale
 is dropped and counted in `counters` (reported in Metrics). Driver mistakes are: an event of
 no known type, an event the table does not allow in the current phase, or handle() before
