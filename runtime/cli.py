@@ -52,24 +52,32 @@ def cmd_map(args) -> int:
 
 
 def cmd_run(args) -> int:
-    """Main job (until the runtime lands): the default surface, its map, plot and report."""
-    from mapper.reference import reference_map, save_map
-    from mapper.surface import write_surface
-    from mapper.validate import load_mesh
-    from mapper.plot import plot_map
+    """Main job: the supervisor and N agent processes over Zenoh on this machine."""
+    from runtime.supervisor import run_swarm
 
+    scenario = _scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    surf = write_surface(out / "surface.ply")
-    mesh = load_mesh(surf)
-    cmap = reference_map(mesh, progress=_progress)
-    save_map(out / "map.npz", cmap)
-    plot_map(mesh, cmap.W, cmap.domain.centers, cmap.domain.radii, out / "map.png", title="default surface")
-    q = cmap.quality()
-    (out / "report.json").write_text(json.dumps(q, indent=2))
-    print(json.dumps({k: q[k] for k in ("vertices", "holes", "seconds", "angle_distortion_mean_deg", "flipped_faces")}))
-    print(f"wrote {out}/surface.ply, map.npz, map.png, report.json")
-    return 0
+    # Agents re-read the scenario themselves: hand them the effective one (overrides applied).
+    scenario_path = out / "scenario.json"
+    scenario_path.write_text(json.dumps(scenario.to_dict(), indent=2))
+    options = {"lockstep": "1" if args.lockstep else "0"}
+    report = run_swarm(swarm=args.swarm, out=out, n_agents=scenario.agents, scenario_path=str(scenario_path),
+                       zenoh_config=args.zenoh_config, faults=scenario.faults, timeout=args.timeout, options=options)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"outcome: {report.get('outcome')}; processes: {len(report.get('processes', []))}; "
+              f"messages: {report.get('messages')}; bytes: {report.get('bytes')}")
+        print(f"wrote {out}/report.json, {out}/events.jsonl")
+    return 0 if report.get("outcome") == "exited" else 1
+
+
+def cmd_agent(args) -> int:
+    from runtime.agent_process import run_agent
+
+    return run_agent(swarm=args.swarm, agent_id=args.id, scenario_path=args.scenario, zenoh_config=args.zenoh_config,
+                     out=args.out)
 
 
 def cmd_bench_map(args) -> int:
@@ -180,9 +188,26 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--iterations", type=int, default=300)
     bc.set_defaults(func=cmd_bench_coverage)
 
-    r = sub.add_parser("run", help="the main job on the built-in default")
+    r = sub.add_parser("run", help="the main job: supervisor + N agent processes over Zenoh")
+    r.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper's)")
+    r.add_argument("--mesh", help="use this mesh instead of the scenario's surface")
+    r.add_argument("--agents", type=int, help="number of agents N")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    r.add_argument("--swarm", default="default", help="swarm id: namespaces every key (poricov/<swarm>/…)")
+    r.add_argument("--zenoh-config", help="Zenoh JSON5 config for every agent (default: loopback endpoints)")
+    r.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True, help="round-synchronous execution (default on)")
+    r.add_argument("--timeout", type=float, default=None, help="stop the swarm after this many seconds")
+    r.add_argument("--json", action="store_true")
     r.add_argument("--out", default="runs/default")
     r.set_defaults(func=cmd_run)
+
+    ag = sub.add_parser("agent", help="one agent process (started by the supervisor, by hand, or on another host)")
+    ag.add_argument("--scenario", required=True)
+    ag.add_argument("--swarm", required=True)
+    ag.add_argument("--id", type=int, required=True)
+    ag.add_argument("--zenoh-config")
+    ag.add_argument("--out")
+    ag.set_defaults(func=cmd_agent)
     return p
 
 

@@ -4,6 +4,7 @@ The only place that reads a scenario from disk; agent/scenario.py validates the 
 """
 from __future__ import annotations
 
+import json
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,11 +28,17 @@ def read_scenario_dict(path: str | Path) -> dict[str, Any]:
         raise ScenarioError(f"scenario file {str(p)!r} does not exist.") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ScenarioError(f"scenario file {str(p)!r} cannot be read: {err}.") from None
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        # the message carries "(at line L, column C)"
-        raise ScenarioError(f"scenario file {str(p)!r} is not valid TOML: {err}.") from None
+    if p.suffix == ".json":  # the effective scenario `poricov run` hands to its agents
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ScenarioError(f"scenario file {str(p)!r} is not valid JSON: {err}.") from None
+    else:
+        try:
+            d = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as err:
+            # the message carries "(at line L, column C)"
+            raise ScenarioError(f"scenario file {str(p)!r} is not valid TOML: {err}.") from None
     base = p.resolve().parent
     for section, key in (("surface", "mesh"), ("density", "per_vertex")):
         tbl = d.get(section)
