@@ -194,12 +194,15 @@ def _piece_loops(pc):
 
 
 def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Progress | None = None,
-                 n_agents: int | None = None, compare: bool = True, start: str = "paper"):
+                 n_agents: int | None = None, compare: bool = True, start: str = "paper",
+                 correct_angles: bool | None = None):
     """Algorithm 3 patch by patch, then the correction; returns (ConformalMap, report fields).
 
     mesh      : validated SurfaceMesh.  n_patches : M (default: fewest admissible).
     n_agents  : N for the agent assignment (default M).
     compare   : also compute mapper.reference.reference_map and report distance_to_reference.
+    correct_angles : the decomposed angle correction; default as mapper.reference.reference_map
+                (on below LARGE_MESH_VERTICES vertices), and the reference is computed alike.
     start     : "paper" (the correction starts from the steps 1–5 map, unless its circles do not
                 form a circle domain) or "free-boundary" (the reference's initial guess).
     Report: patches, pipeline_rounds, interface_bytes, distance_to_reference, largest patch and
@@ -258,8 +261,11 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     if left:
         raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
     cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
-    stats: dict = {}
-    cmap = correction.decomposed_correct_map(mesh, dec, cmap, ledger, stats=stats)
+    stats: dict = dict(lm_largest_patch_unknowns=0, lm_interface_unknowns=0)
+    if correct_angles is None:
+        correct_angles = mesh.n_vertices < LARGE_MESH_VERTICES
+    if correct_angles:
+        cmap = correction.decomposed_correct_map(mesh, dec, cmap, ledger, stats=stats)
     say("angle correction", 1.0)
     W, dom, rot = normalise_rotation(cmap.W, cmap.domain, int(mesh.outer[0]))
     if flipped_faces(W, F):
@@ -276,13 +282,16 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
         laplacian_interface_unknowns=system.interface_unknowns,
         lm_largest_patch_unknowns=stats["lm_largest_patch_unknowns"],
         lm_interface_unknowns=stats["lm_interface_unknowns"],
-        # the reference's largest sparse solve: its angle-correction Gauss–Newton system
-        reference_largest_solve_unknowns=int(2 * (mesh.n_vertices - B.size) + B.size + 3 * mesh.n_holes - 3),
+        # the reference's largest sparse solve: its angle-correction Gauss–Newton system when
+        # that runs, else its interior (Dirichlet) factorisation
+        reference_largest_solve_unknowns=int(2 * (mesh.n_vertices - B.size) + B.size + 3 * mesh.n_holes - 3
+                                             if correct_angles else mesh.n_vertices - B.size),
+        angle_correction=bool(correct_angles),
         newton_iterations=int(cmap.iterations),
     )
     if compare:
         from mapper.reference import reference_map
 
-        ref = reference_map(mesh)
+        ref = reference_map(mesh, correct_angles=correct_angles)
         report["distance_to_reference"] = float(np.max(np.linalg.norm(result.W - ref.W, axis=1)))
     return result, report
