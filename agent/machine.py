@@ -841,7 +841,9 @@ class AgentMachine:
         """Start round self.t: re-link, maybe finish or park, publish ψ_i^t and p̂_i^t, try to compute."""
         while True:
             if self.t >= self.scenario.iterations:  # (peers that finish and exit now are no failure)
-                self._metrics(self.t, converged=1, rounds=self.t, agents=len(self.ring))
+                # the state after the last round (runtime.simulate's final ψ and p̂)
+                self._metrics(self.t, converged=1, rounds=self.t, agents=len(self.ring), psi_final=self.psi_own,
+                              x_final=float(self.p_own[0]), y_final=float(self.p_own[1]))
                 self._log("info", "iterations done", rounds=self.t)
                 self._enter_terminal("converged")
                 self._emit(Stop("converged"))

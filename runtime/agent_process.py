@@ -45,21 +45,41 @@ class AgentContext:
 def core_machine(ctx: AgentContext):
     """The real agent core (agent.machine.AgentMachine): the product path of `poricov run/agent`.
 
-    Options: lockstep=1|0 (default 1), round_period=S (async), wait_for_start=0|1. The map is
-    the reference map built by the agent itself (runtime.prepare.prepare) in its map phase.
+    Options: lockstep=1|0 (default 1), round_period=S (async), wait_for_start=0|1, and the map:
+      map=PATH world=PATH  the reference map and World that `poricov run` prepared once for the
+                           whole swarm (runtime.prepare.prepare_run); loaded in the map phase
+                           (the distance table memory-mapped, shared by every agent);
+      map=PATH alone       the map is loaded, the World built here;
+      neither              (an agent started by hand) the agent maps the surface and builds the
+                           World itself (runtime.prepare.prepare), ~10–60 s;
+      resolution=default|coarse|q,g,l  the World's resolution when it is built here (a world
+                           file carries its own and is refused for another scenario).
+    Every way yields the same World for the same scenario. The distributed patch mapping of
+    Alg. 3 (mapper/patches/) is NOT yet wired: the map phase is agent.map_phase.ReferenceMapPhase.
     """
     from agent.machine import AgentConfig, AgentMachine
     from agent.map_phase import MapResult
     from runtime.scenario_file import load_scenario
 
+    o = ctx.options
+
     def build_map(scenario):
         from mapper.inverse import InverseMap
-        from runtime.prepare import prepare
+        from runtime.prepare import load_prepared, prepare, resolution_from_option
 
-        cmap, world = prepare(scenario)
+        t0 = time.monotonic()
+        resolution = resolution_from_option(o.get("resolution"))
+        if o.get("map"):
+            cmap, world = load_prepared(scenario, o["map"], o.get("world") or None, resolution=resolution)
+            how = "loaded" if o.get("world") else "map loaded, world built"
+        else:
+            cmap, world = prepare(scenario, resolution=resolution)
+            how = "built"
+        if ctx.recorder is not None:
+            ctx.recorder.event("map_ready", how=how, seconds=time.monotonic() - t0, map=o.get("map"),
+                               world=o.get("world"))
         return MapResult(world, InverseMap(cmap.mesh, cmap.W).to_surface)
 
-    o = ctx.options
     config = AgentConfig(agent_id=ctx.agent_id, swarm=ctx.swarm, scenario=load_scenario(ctx.scenario_path),
                          map_builder=build_map, lockstep=o.get("lockstep", "1") not in ("0", "false"),
                          round_period=float(o.get("round_period", 0.05)),
@@ -126,7 +146,10 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         rec.event("crash", error=repr(exc), traceback=traceback.format_exc())
         traceback.print_exc(file=sys.stderr)
     finally:
-        summary = dict(agent_id=agent_id, pid=os.getpid(), exit_code=code, seconds=time.monotonic() - t_start)
+        from runtime.procmem import proc_memory
+
+        summary = dict(agent_id=agent_id, pid=os.getpid(), exit_code=code, seconds=time.monotonic() - t_start,
+                       memory=proc_memory())
         if transport is not None:
             summary["transport"] = asdict(transport.statistics())
             transport.close()

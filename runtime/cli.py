@@ -52,32 +52,67 @@ def cmd_map(args) -> int:
 
 
 def cmd_run(args) -> int:
-    """Main job: the supervisor and N agent processes over Zenoh on this machine."""
+    """Main job: the supervisor and N agent processes over Zenoh on this machine.
+
+    The map and the World's distance table are prepared once, here, into the run directory
+    (map.npz, world.npz + world.table.npy; runtime.prepare.prepare_run) and every agent loads them
+    — the distributed patch mapping of Alg. 3 (mapper/patches/) is not yet wired into the agents.
+    The report is runtime.simulate's JSON rebuilt from the agents' Metrics (runtime.run_report)
+    plus processes, messages, bytes. args.resolution (default|coarse, if the parser has it): the
+    World's resolution; the default is the accurate one.
+    """
+    import time
+
+    from runtime.prepare import prepare_run, resolution_from_option
+    from runtime.run_report import report_builder
     from runtime.supervisor import run_swarm
 
+    t0 = time.monotonic()
     scenario = _scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # Agents re-read the scenario themselves: hand them the effective one (overrides applied).
     scenario_path = out / "scenario.json"
     scenario_path.write_text(json.dumps(scenario.to_dict(), indent=2))
-    options = {"lockstep": "1" if args.lockstep else "0"}
+    resolution = resolution_from_option(getattr(args, "resolution", None))
+    progress = None if args.json else _progress
+    cmap, world, prepared = prepare_run(scenario, out, resolution=resolution, progress=progress)
+    t_prepared = time.monotonic()
+    options = {"lockstep": "1" if args.lockstep else "0", **prepared}
     report = run_swarm(swarm=args.swarm, out=out, n_agents=scenario.agents, scenario_path=str(scenario_path),
-                       zenoh_config=args.zenoh_config, faults=scenario.faults, timeout=args.timeout, options=options)
+                       zenoh_config=args.zenoh_config, faults=scenario.faults, timeout=args.timeout, options=options,
+                       report_builder=report_builder(scenario, cmap, world))
+    report["prepare_s"] = t_prepared - t0
+    report["total_wall_s"] = time.monotonic() - t0
+    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2) + "\n")
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(_jsonable(report)))
     else:
+        if "phases" in report:
+            _print_phases(report)
+        elif "report_error" in report:
+            print(f"no coverage report: {report['report_error']}")
         print(f"outcome: {report.get('outcome')}; processes: {len(report.get('processes', []))}; "
-              f"messages: {report.get('messages')}; bytes: {report.get('bytes')}")
+              f"messages: {report.get('messages')}; bytes: {report.get('bytes')}; "
+              f"wall {report['total_wall_s']:.1f} s (prepare {report['prepare_s']:.1f} s)")
         print(f"wrote {out}/report.json, {out}/events.jsonl")
     return 0 if report.get("outcome") == "exited" else 1
+
+
+def _jsonable(x):
+    from runtime.recorder import to_jsonable
+
+    return to_jsonable(x)
 
 
 def cmd_agent(args) -> int:
     from runtime.agent_process import run_agent
 
+    # By hand, without a run directory's map.npz/world.npz, the agent maps and builds the World
+    # itself; args.map / args.world / args.resolution are honoured if the parser provides them.
+    options = {k: str(getattr(args, k)) for k in ("map", "world", "resolution") if getattr(args, k, None)}
     return run_agent(swarm=args.swarm, agent_id=args.id, scenario_path=args.scenario, zenoh_config=args.zenoh_config,
-                     out=args.out)
+                     out=args.out, options=options)
 
 
 def cmd_bench_map(args) -> int:

@@ -1,18 +1,32 @@
 """From a scenario to what the swarm needs: the surface mesh, τ, and the World (agent.world).
 
 Shared by `poricov simulate` and `poricov run` so both start from identical inputs.
+
+`poricov run` prepares ONCE, in the launching process, and writes the result into the run
+directory (prepare_run: map.npz via mapper.reference.save_map, world.npz + world.table.npy);
+every agent loads it (load_prepared) instead of mapping and building the distance table itself.
+An agent started by hand without those files builds them itself (prepare). The map is the
+centralized reference map: the distributed patch mapping of Alg. 3 (mapper/patches/, being
+built separately) is NOT yet wired into the agents' map phase.
 """
 from __future__ import annotations
 
+import json
+import os
+import time
 from pathlib import Path
 
 import numpy as np
 
+from agent.cost import CostModel
+from agent.geodesic import DistanceTable, GeodesicGrid
 from agent.iss import NMaxExceededError, iss_numbers
+from agent.length_metric import LengthMetric
 from agent.scenario import Scenario
-from agent.world import Resolution, World, build_world
+from agent.workload import WorkloadField
+from agent.world import COARSE, Resolution, World, build_world, cost_quadrature, xi_density
 from mapper.mesh import SurfaceMesh
-from mapper.reference import ConformalMap, reference_map
+from mapper.reference import ConformalMap, load_map, reference_map, save_map
 from mapper.surface import generate_surface
 from mapper.validate import load_mesh, validate_mesh
 from runtime.scenario_file import load_per_vertex_density
@@ -27,16 +41,28 @@ def scenario_mesh(scenario: Scenario) -> SurfaceMesh:
     return validate_mesh(V, F)
 
 
-def prepare(scenario: Scenario, progress=None, resolution: Resolution = Resolution()) -> tuple[ConformalMap, World]:
-    """Map the scenario's surface, check N_max (eq. Nlimit), build the World."""
+def _per_vertex(scenario: Scenario, cmap: ConformalMap):
+    if scenario.density.per_vertex is None:
+        return None
+    return load_per_vertex_density(scenario.density.per_vertex, cmap.mesh.n_vertices)
+
+
+def prepare(scenario: Scenario, progress=None, resolution: Resolution = Resolution(),
+            workers: int = 1) -> tuple[ConformalMap, World]:
+    """Map the scenario's surface, check N_max (eq. Nlimit), build the World.
+
+    workers > 1 spreads the distance table's Dijkstras over that many forked processes (the
+    World is bit-identical to workers=1, i.e. to agent.world.build_world); call it only before
+    this process opens a Zenoh session.
+    """
     mesh = scenario_mesh(scenario)
     cmap = reference_map(mesh, progress=progress)
-    per_vertex = None
-    if scenario.density.per_vertex is not None:
-        per_vertex = load_per_vertex_density(scenario.density.per_vertex, mesh.n_vertices)
-    world = build_world(scenario, cmap, per_vertex, progress=progress,
-                        check=lambda domain, workload, rho_hat: check_n_max_bound(scenario, domain, workload, rho_hat),
-                        resolution=resolution)
+    per_vertex = _per_vertex(scenario, cmap)
+    check = lambda domain, workload, rho_hat: check_n_max_bound(scenario, domain, workload, rho_hat)  # noqa: E731
+    if workers <= 1:
+        world = build_world(scenario, cmap, per_vertex, progress=progress, check=check, resolution=resolution)
+    else:
+        world = _build_world_parallel(scenario, cmap, per_vertex, progress, check, resolution, workers)
     return cmap, world
 
 
@@ -62,3 +88,209 @@ def check_n_max_bound(scenario: Scenario, domain, workload, rho_hat):
             n_agents=scenario.agents, n_max=nums.n_max_geometric, binding="geometric",
         )
     return nums
+
+
+# -- prepared once, loaded by every agent (`poricov run`) -------------------------------------
+#
+# A World holds callables (ρ̂, the metric), so it is not pickled: world.npz holds the arrays
+# (quadrature points and weights, the distance table's layout) and <world>.table.npy the float32
+# table itself, saved raw so that agents np.load it with mmap_mode="r": one copy in the page
+# cache shared by every agent process instead of ~70 MB each. The rest (ρ̂, the workload field,
+# the metric) is rebuilt from the map and the scenario: the same code on the same inputs, so the
+# loaded World computes bit for bit what the built one does (tests/runtime/test_prepared.py).
+
+RESOLUTIONS = {"default": Resolution(), "coarse": COARSE}
+"""Named resolutions (agent option resolution=NAME; "quad_step,grid_step,lattice_step" works too)."""
+
+WORLD_FORMAT = 1
+MAP_FILE, WORLD_FILE = "map.npz", "world.npz"
+
+
+def resolution_from_option(value: str | Resolution | None) -> Resolution:
+    """"default" | "coarse" | "quad_step,grid_step,lattice_step" (or a Resolution) → Resolution."""
+    if value is None:
+        return Resolution()
+    if isinstance(value, Resolution):
+        return value
+    v = str(value).strip().lower()
+    if v in RESOLUTIONS:
+        return RESOLUTIONS[v]
+    try:
+        q, g, l = (float(x) for x in v.split(","))
+    except ValueError:
+        raise ValueError(f"resolution {value!r}: use one of {sorted(RESOLUTIONS)} or "
+                         "'quad_step,grid_step,lattice_step'.") from None
+    return Resolution(q, g, l)
+
+
+def resolution_name(resolution: Resolution) -> str:
+    for name, r in RESOLUTIONS.items():
+        if r == resolution:
+            return name
+    return f"{resolution.quad_step},{resolution.grid_step},{resolution.lattice_step}"
+
+
+def world_key(scenario: Scenario, resolution: Resolution) -> str:
+    """What a World depends on — surface, density, N, β, metric, resolution — as canonical JSON.
+    A world file is refused for a scenario whose key differs."""
+    d = scenario.to_dict()
+    return json.dumps(dict(format=WORLD_FORMAT, surface=d["surface"], density=d["density"], agents=d["agents"],
+                           beta=d["gains"]["beta"], metric=d["metric"],
+                           resolution=[resolution.quad_step, resolution.grid_step, resolution.lattice_step]),
+                      sort_keys=True)
+
+
+class _ForkedGrid:
+    """A GeodesicGrid whose distances() spreads the sources over `workers` forked processes.
+
+    Sources are split at multiples of the grid's Dijkstra chunk (32), so every worker runs exactly
+    the chunks the sequential call runs and the table is bit-identical. Fork is safe here only
+    before this process opens a Zenoh session (DESIGN §4); the child computes into an anonymous
+    shared mapping and leaves by os._exit.
+    """
+
+    CHUNK = 32  # agent.geodesic._DIJKSTRA_CHUNK
+
+    def __init__(self, grid: GeodesicGrid, workers: int):
+        self._grid, self._workers = grid, max(1, int(workers))
+
+    def __getattr__(self, name):
+        return getattr(self._grid, name)
+
+    def distances(self, sources, targets, out=None):
+        import mmap
+
+        src = np.asarray(sources, dtype=float).reshape(-1, 2)
+        m, n = src.shape[0], np.asarray(targets).reshape(-1, 2).shape[0]
+        if out is None:
+            out = np.empty((m, n))
+        per = -(-m // self._workers)
+        per = -(-per // self.CHUNK) * self.CHUNK
+        bounds = [(lo, min(m, lo + per)) for lo in range(0, m, per)]
+        if len(bounds) == 1:
+            return self._grid.distances(src, targets, out=out)
+        buf = mmap.mmap(-1, out.nbytes)  # MAP_SHARED | MAP_ANONYMOUS: the children write here
+        shared = np.frombuffer(buf, dtype=out.dtype).reshape(out.shape)
+        pids = []
+        try:
+            for lo, hi in bounds[1:]:
+                pid = os.fork()
+                if pid == 0:
+                    code = 0
+                    try:
+                        self._grid.distances(src[lo:hi], targets, out=shared[lo:hi])
+                    except BaseException:  # noqa: BLE001
+                        code = 1
+                    os._exit(code)
+                pids.append(pid)
+            lo, hi = bounds[0]
+            self._grid.distances(src[lo:hi], targets, out=out[lo:hi])
+        finally:
+            status = [os.waitpid(pid, 0)[1] for pid in pids]
+        if any(status):
+            raise RuntimeError(f"a distance-table worker failed (wait statuses {status}).")
+        for lo, hi in bounds[1:]:
+            out[lo:hi] = shared[lo:hi]
+        del shared
+        buf.close()
+        return out
+
+
+def _world_parts(scenario: Scenario, cmap: ConformalMap, per_vertex, check, resolution: Resolution):
+    """Everything of agent.world.build_world but the distance table (same steps, same order)."""
+    domain = cmap.domain
+    rho_hat, face_mass = xi_density(scenario, cmap, per_vertex)
+    n, beta = scenario.agents, scenario.gains.beta
+    if face_mass is None:
+        workload = WorkloadField(domain, rho_hat, n, beta)
+    else:
+        centroids = cmap.W[cmap.mesh.faces].mean(axis=1)
+        workload = WorkloadField.from_weighted_points(domain, centroids, face_mass, rho_hat, n, beta)
+    if check is not None:
+        check(domain, workload, rho_hat)
+    metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
+    quad, weights = cost_quadrature(domain, rho_hat, resolution.quad_step)
+    return domain, workload, metric, quad, weights, rho_hat
+
+
+def _build_world_parallel(scenario, cmap, per_vertex, progress, check, resolution, workers) -> World:
+    domain, workload, metric, quad, weights, rho_hat = _world_parts(scenario, cmap, per_vertex, check, resolution)
+    if progress:
+        progress("workload field", 1.0)
+    grid = _ForkedGrid(GeodesicGrid(metric, step=resolution.grid_step), workers)
+    table = DistanceTable.build(metric, quad, grid_step=resolution.grid_step, lattice_step=resolution.lattice_step,
+                                grid=grid)
+    if progress:
+        progress("distance table", 1.0)
+    return World(domain, workload, metric, CostModel(table, weights), quad, rho_hat)
+
+
+def save_world(path: str | Path, scenario: Scenario, world: World, resolution: Resolution) -> Path:
+    """world.npz (key, quadrature, table layout) + <stem>.table.npy (the raw float32 table)."""
+    path = Path(path)
+    t = world.cost.table
+    table_name = path.with_suffix("").name + ".table.npy"
+    np.save(path.parent / table_name, np.ascontiguousarray(t.table))
+    np.savez(path, key=np.array(world_key(scenario, resolution)), table_file=np.array(table_name),
+             quad_points=world.quad_points, quad_weights=world.cost.weights, lattice_step=np.array(t.lattice_step),
+             half=np.array(t._half), node_row=t._node_row, valid_rows=t.valid_rows, grid_step=np.array(t.grid_step),
+             stencil_radius=np.array(t.stencil_radius), total_mass=np.array(world.total_mass))
+    return path
+
+
+def load_world(path: str | Path, scenario: Scenario, cmap: ConformalMap, mmap: bool = True) -> World:
+    """The World of save_world, rebuilt for `scenario` on `cmap`; refuses a file built for
+    another scenario or resolution (world_key), or whose quadrature or mass no longer match."""
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as d:
+        a = {k: d[k] for k in d.files}
+    key = json.loads(str(a["key"]))
+    resolution = Resolution(*key["resolution"])
+    if str(a["key"]) != world_key(scenario, resolution):
+        raise ValueError(f"world file {str(path)!r} was built for another scenario or resolution "
+                         f"({str(a['key'])}); rebuild it (poricov run does) or drop the world option.")
+    domain, workload, metric, quad, weights, rho_hat = _world_parts(
+        scenario, cmap, _per_vertex(scenario, cmap), lambda d, w, r: check_n_max_bound(scenario, d, w, r), resolution)
+    if not (np.array_equal(quad, a["quad_points"]) and np.array_equal(weights, a["quad_weights"])
+            and float(workload.total_mass) == float(a["total_mass"])):
+        raise ValueError(f"world file {str(path)!r} does not match the map it is loaded with "
+                         "(quadrature or total mass differ): rebuild it with the same map.")
+    table = np.load(path.parent / str(a["table_file"]), mmap_mode="r" if mmap else None, allow_pickle=False)
+    dt = DistanceTable(metric, quad, float(a["lattice_step"]), int(a["half"]), a["node_row"], table,
+                       a["valid_rows"], float(a["grid_step"]), int(a["stencil_radius"]))
+    return World(domain, workload, metric, CostModel(dt, weights), quad, rho_hat)
+
+
+def load_prepared(scenario: Scenario, map_path: str | Path, world_path: str | Path | None = None,
+                  resolution: Resolution = Resolution(), mmap: bool = True) -> tuple[ConformalMap, World]:
+    """(map, World) from the files prepare_run wrote; without world_path the World is built
+    here from the loaded map (at `resolution`)."""
+    cmap = load_map(map_path)
+    if world_path is None:
+        world = build_world(scenario, cmap, _per_vertex(scenario, cmap),
+                            check=lambda d, w, r: check_n_max_bound(scenario, d, w, r), resolution=resolution)
+        return cmap, world
+    return cmap, load_world(world_path, scenario, cmap, mmap=mmap)
+
+
+def prepare_run(scenario: Scenario, out: str | Path, resolution: Resolution = Resolution(),
+                workers: int | None = None, progress=None) -> tuple[ConformalMap, World, dict[str, str]]:
+    """Prepare once for a whole swarm: map + World into <out>/map.npz, <out>/world.npz (+ table).
+
+    Returns (map, World, agent options {"map", "world", "resolution"} for run_swarm). workers:
+    processes for the distance table (default: the CPU count). Call before any Zenoh session is
+    open in this process (the table build forks).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    cmap, world = prepare(scenario, progress=progress, resolution=resolution,
+                          workers=workers if workers is not None else (os.cpu_count() or 1))
+    t1 = time.perf_counter()
+    map_path = save_map(out / MAP_FILE, cmap)
+    world_path = save_world(out / WORLD_FILE, scenario, world, resolution)
+    t2 = time.perf_counter()
+    (out / "prepare.json").write_text(json.dumps(dict(prepare_s=t1 - t0, save_s=t2 - t1, resolution=resolution_name(resolution),
+                                                      table_bytes=world.cost.table.nbytes, holes=cmap.domain.n_holes),
+                                                 indent=2))
+    return cmap, world, {"map": str(map_path), "world": str(world_path), "resolution": resolution_name(resolution)}

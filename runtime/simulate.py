@@ -59,12 +59,17 @@ def converged_after(records: list[RoundRecord], imbalance: float, u_max: float) 
     return None if last_bad == len(ok) - 1 else last_bad + 1
 
 
-def phase_summary(name: str, world: World, trace: Trace, lo: int, hi: int, scenario: Scenario) -> dict:
+def phase_summary(name: str, world: World, trace: Trace, lo: int, hi: int, scenario: Scenario,
+                  seconds_per_agent: bool = False) -> dict:
+    """One row of the phases table over rounds lo … hi−1. t_avg_s is the mean of trace.seconds
+    divided by the agents (seconds are the whole swarm's compute per round), or the mean itself
+    when seconds_per_agent (the runtime's agents compute their shares in parallel)."""
     recs = trace.records[lo:hi]
     last = recs[-1]
     n = len(last.m)
     m_bar = world.total_mass / n
     it = converged_after(recs, scenario.convergence.imbalance, scenario.convergence.u)
+    t_mean = float(np.mean(trace.seconds[lo:hi]))
     return dict(
         name=name,
         agents=n,
@@ -72,7 +77,7 @@ def phase_summary(name: str, world: World, trace: Trace, lo: int, hi: int, scena
         imbalance=float(last.m.max() / last.m.min()),
         rmse=float(np.sqrt(np.mean((last.m - m_bar) ** 2))),
         iterations=it,
-        t_avg_s=float(np.mean(trace.seconds[lo:hi]) / n),
+        t_avg_s=t_mean if seconds_per_agent else t_mean / n,
         cost=float(last.cost),
     )
 
@@ -94,6 +99,60 @@ def safety(world: World, cmap: ConformalMap, trace: Trace) -> dict:
     )
 
 
+def fault_schedule(scenario: Scenario) -> dict[int, tuple[int, ...]]:
+    """Round → ids failing at the start of it (the scenario's faults, merged per round)."""
+    faults: dict[int, tuple[int, ...]] = {}
+    for f in scenario.faults:
+        faults.setdefault(f.at_iteration, ())
+        faults[f.at_iteration] += tuple(f.agents)
+    return faults
+
+
+def assemble_report(scenario: Scenario, cmap: ConformalMap, world: World, trace: Trace, final: SwarmState,
+                    plan: dict, nominal: Trace | None = None, seconds_per_agent: bool = False) -> dict:
+    """The report of a run, from its per-round trace and final state (shared by simulate and
+    runtime.run_report). With faults: phases nominal, pre-fault (rounds before the first fault),
+    post-fault (from it on); `nominal` is a fault-free trace of the whole run (simulate runs one
+    as an extra continuation) — without it the nominal phase is the pre-fault rounds."""
+    faults = fault_schedule(scenario)
+    n_rounds = len(trace.records)
+    first_fault = min(faults) if faults else n_rounds
+    phases = []
+    if faults:
+        if nominal is not None:
+            phases.append(phase_summary("nominal", world, nominal, 0, len(nominal.records), scenario, seconds_per_agent))
+        else:
+            phases.append(phase_summary("nominal", world, trace, 0, first_fault, scenario, seconds_per_agent))
+        phases.append(phase_summary("pre-fault", world, trace, 0, first_fault, scenario, seconds_per_agent))
+        phases.append(phase_summary("post-fault", world, trace, first_fault, n_rounds, scenario, seconds_per_agent))
+    else:
+        phases.append(phase_summary("nominal", world, trace, 0, n_rounds, scenario, seconds_per_agent))
+    inv = InverseMap(cmap.mesh, cmap.W)
+    iss = iss_numbers_for_field(world.workload, k_psi=scenario.gains.k_psi,
+                                eps_max=(scenario.convergence.imbalance - 1) * world.total_mass / scenario.agents)
+    return dict(
+        scenario=scenario.name,
+        total_mass=world.total_mass,
+        phases=phases,
+        psi=final.psi.tolist(),
+        ids=list(final.ids),
+        positions_xi=final.p.tolist(),
+        positions_s=inv.to_surface(final.p).tolist(),
+        safety=safety(world, cmap, trace),
+        plan=plan,
+        theorem_3_1=dict(gamma=iss.gamma, c_delta=iss.c_delta, ultimate_bound=iss.ultimate_bound,
+                         final_error_norm=float(np.linalg.norm(trace.records[-1].m - world.total_mass / len(final.ids))),
+                         n_max=iss.n_max, binding=iss.binding),
+        history=dict(
+            ids=[list(i) for i in trace.ids],
+            m=[r.m.tolist() for r in trace.records],
+            u=[r.u.tolist() for r in trace.records],
+            psi=[r.psi.tolist() for r in trace.records],
+            J=[r.cost for r in trace.records],
+        ),
+    )
+
+
 def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None) -> tuple[dict, Trace]:
     """Run the scenario; returns (report dict as printed by --json, the full trace)."""
     g = gains_of(scenario)
@@ -108,45 +167,14 @@ def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None
     if progress:
         progress("Algorithm 2 episodes", 1.0)
     state, a, _ = anchored(state0, plan.k_star + 1, scenario.gains.K_star, world if balanced else None)
-    faults = {}
-    for f in scenario.faults:
-        faults.setdefault(f.at_iteration, ())
-        faults[f.at_iteration] += tuple(f.agents)
+    faults = fault_schedule(scenario)
     trace = Trace()
     first_fault = min(faults) if faults else scenario.iterations
     mid = run_rounds(world, state, g, 0, first_fault, (a, steps), {}, trace, progress)
     final = run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), faults, trace, progress)
-    phases = []
+    nominal = None
     if faults:
         nominal = Trace(trace.records[:first_fault], trace.positions[:first_fault], trace.ids[:first_fault], trace.seconds[:first_fault])
         run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), {}, nominal)
-        phases.append(phase_summary("nominal", world, nominal, 0, scenario.iterations, scenario))
-        phases.append(phase_summary("pre-fault", world, trace, 0, first_fault, scenario))
-        phases.append(phase_summary("post-fault", world, trace, first_fault, scenario.iterations, scenario))
-    else:
-        phases.append(phase_summary("nominal", world, trace, 0, scenario.iterations, scenario))
-    inv = InverseMap(cmap.mesh, cmap.W)
-    iss = iss_numbers_for_field(world.workload, k_psi=scenario.gains.k_psi,
-                                eps_max=(scenario.convergence.imbalance - 1) * world.total_mass / scenario.agents)
-    report = dict(
-        scenario=scenario.name,
-        total_mass=world.total_mass,
-        phases=phases,
-        psi=final.psi.tolist(),
-        ids=list(final.ids),
-        positions_xi=final.p.tolist(),
-        positions_s=inv.to_surface(final.p).tolist(),
-        safety=safety(world, cmap, trace),
-        plan=dict(k_star=plan.k_star + 1, anchor_phase=plan.anchor_phase, costs=plan.costs.tolist(), seconds=plan_seconds),
-        theorem_3_1=dict(gamma=iss.gamma, c_delta=iss.c_delta, ultimate_bound=iss.ultimate_bound,
-                         final_error_norm=float(np.linalg.norm(trace.records[-1].m - world.total_mass / len(final.ids))),
-                         n_max=iss.n_max, binding=iss.binding),
-        history=dict(
-            ids=[list(i) for i in trace.ids],
-            m=[r.m.tolist() for r in trace.records],
-            u=[r.u.tolist() for r in trace.records],
-            psi=[r.psi.tolist() for r in trace.records],
-            J=[r.cost for r in trace.records],
-        ),
-    )
-    return report, trace
+    plan_info = dict(k_star=plan.k_star + 1, anchor_phase=plan.anchor_phase, costs=plan.costs.tolist(), seconds=plan_seconds)
+    return assemble_report(scenario, cmap, world, trace, final, plan_info, nominal), trace

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from runtime.agent_process import DEFAULT_MACHINE
+from runtime.procmem import proc_memory
 from runtime.recorder import Recorder, to_jsonable
 from runtime.transport import round_of, sender_of
 from runtime.zenoh_session import (DEFAULT_BASE_PORT, LOOPBACK_CONFIG, ZenohLink, load_config,
@@ -41,6 +42,7 @@ class AgentProcess:
     signals: list[tuple[float, str]] = field(default_factory=list)
     exit_code: int | None = None
     exited: float | None = None
+    memory: dict[str, int] = field(default_factory=dict)  # peak rss_kb / pss_kb seen by sampling /proc
 
     @property
     def pid(self) -> int:
@@ -125,6 +127,8 @@ class Supervisor:
         self.t0 = time.monotonic()
         self._stop_requested = False
         self._stopped = False
+        self.memory_every = 0.5  # seconds between /proc samples of every agent's memory
+        self._memory_t = 0.0
 
     # -- start -------------------------------------------------------------------------------
     def _agent_config(self, agent_id: int) -> str:
@@ -225,6 +229,20 @@ class Supervisor:
         if type(msg).__name__ == "Metrics":
             self.rec.metric("agent", values, agent=sender, round=rnd)
 
+    def _sample_memory(self) -> None:
+        now = time.monotonic()
+        if now - self._memory_t < self.memory_every:
+            return
+        self._memory_t = now
+        for p in self.procs.values():
+            if p.exit_code is None:
+                m = proc_memory(p.pid)
+                for k, v in (m or {}).items():
+                    if k != "hwm_kb" and v > p.memory.get(k, 0):
+                        p.memory[k] = v
+                if m and "hwm_kb" in m:
+                    p.memory["hwm_kb"] = max(m["hwm_kb"], p.memory.get("hwm_kb", 0))
+
     def max_round(self) -> int:
         return max(self.rounds.values(), default=-1)
 
@@ -289,6 +307,7 @@ class Supervisor:
             except queue.Empty:
                 pass
             self._fire_due_faults()
+            self._sample_memory()
             if self._stop_requested:
                 return "stopped"
             if until is not None and until(self):
@@ -367,8 +386,10 @@ class Supervisor:
             swarm=self.swarm,
             wall_s=time.monotonic() - self.t0,
             processes=[dict(agent=i, pid=p.pid, exit_code=p.exit_code, signals=p.signals,
-                            seconds=None if p.exited is None else p.exited - p.started)
+                            seconds=None if p.exited is None else p.exited - p.started,
+                            memory=self._memory_of(i, summaries.get(i)))
                        for i, p in sorted(self.procs.items())],
+            memory=self._memory_summary(summaries),
             # messages/bytes published by agents that exited cleanly (a SIGKILLed agent leaves no
             # counters); the supervisor's own received count is a lower bound for the rest
             messages=msgs,
@@ -380,6 +401,31 @@ class Supervisor:
                          detected_s=f.detected_s) for f in self.faults],
             liveliness=self.liveliness,
             agents={i: s for i, s in summaries.items()},
+        )
+
+
+    def _memory_of(self, agent_id: int, summary: dict | None) -> dict:
+        """Peak memory of one agent: the supervisor's /proc samples (every memory_every s), and
+        the agent's own VmHWM at exit when it exited cleanly (a SIGKILLed agent has samples only)."""
+        m = dict(self.procs[agent_id].memory)
+        own = (summary or {}).get("memory") or {}
+        if "hwm_kb" in own:
+            m["hwm_kb"] = max(m.get("hwm_kb", 0), own["hwm_kb"])
+        return m
+
+    def _memory_summary(self, summaries: dict) -> dict:
+        per = [self._memory_of(i, summaries.get(i)) for i in sorted(self.procs)]
+        hwm = [m["hwm_kb"] for m in per if "hwm_kb" in m]
+        pss = [m["pss_kb"] for m in per if "pss_kb" in m]
+        return dict(
+            agents=len(per),
+            peak_rss_mb_mean=None if not hwm else sum(hwm) / len(hwm) / 1024,
+            peak_rss_mb_max=None if not hwm else max(hwm) / 1024,
+            peak_pss_mb_mean=None if not pss else sum(pss) / len(pss) / 1024,
+            peak_pss_mb_max=None if not pss else max(pss) / 1024,
+            peak_pss_mb_sum=None if not pss else sum(pss) / 1024,
+            note="RSS counts shared pages (the memory-mapped distance table, libraries) in every "
+                 "process; PSS shares them out, so the PSS sum is the swarm's own footprint.",
         )
 
 
