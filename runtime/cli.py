@@ -29,9 +29,15 @@ def cmd_map(args) -> int:
     from mapper.validate import load_mesh
 
     mesh = load_mesh(args.mesh, outer_loop=args.outer_loop)
-    cmap = reference_map(
-        mesh, refine_iterations=args.refine, balance_area=args.balance_area, progress=None if args.json else _progress
-    )
+    extra = {}
+    if args.pipeline == "patches":
+        from mapper.patches import run_pipeline
+
+        cmap, extra = run_pipeline(mesh, args.patches, progress=None if args.json else _progress)
+    else:
+        cmap = reference_map(
+            mesh, refine_iterations=args.refine, balance_area=args.balance_area, progress=None if args.json else _progress
+        )
     if args.out:
         save_map(args.out, cmap)
     if args.plot:
@@ -39,8 +45,9 @@ def cmd_map(args) -> int:
 
         plot_map(mesh, cmap.W, cmap.domain.centers, cmap.domain.radii, args.plot, title=Path(args.mesh).name)
     q = cmap.quality()
+    q.update(extra)
     if args.json:
-        print(json.dumps(q))
+        print(json.dumps(q, default=float))
     else:
         print(
             f"{Path(args.mesh).name}: {q['vertices']} vertices, {q['holes']} holes, {q['seconds']:.2f} s; "
@@ -58,8 +65,9 @@ def cmd_run(args) -> int:
     (map.npz, world.npz + world.table.npy; runtime.prepare.prepare_run) and every agent loads them
     — the distributed patch mapping of Alg. 3 (mapper/patches/) is not yet wired into the agents.
     The report is runtime.simulate's JSON rebuilt from the agents' Metrics (runtime.run_report)
-    plus processes, messages, bytes. args.resolution (default|coarse, if the parser has it): the
-    World's resolution; the default is the accurate one.
+    plus processes, messages, bytes. If the parser provides them: args.resolution (default|coarse;
+    the default is the accurate one) and args.base_port (loopback ports; else the first free
+    block from 20000).
     """
     import time
 
@@ -81,7 +89,7 @@ def cmd_run(args) -> int:
     options = {"lockstep": "1" if args.lockstep else "0", **prepared}
     report = run_swarm(swarm=args.swarm, out=out, n_agents=scenario.agents, scenario_path=str(scenario_path),
                        zenoh_config=args.zenoh_config, faults=scenario.faults, timeout=args.timeout, options=options,
-                       report_builder=report_builder(scenario, cmap, world))
+                       base_port=getattr(args, "base_port", None), report_builder=report_builder(scenario, cmap, world))
     report["prepare_s"] = t_prepared - t0
     report["total_wall_s"] = time.monotonic() - t0
     (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2) + "\n")
@@ -181,6 +189,13 @@ def cmd_bench_coverage(args) -> int:
     return bench([int(x) for x in args.agents.split(",") if x], args.iterations)
 
 
+def cmd_bench_patches(args) -> int:
+    from mapper.patches.benchmark import benchmark
+
+    benchmark(vertices=args.vertices, holes=5, patch_counts=tuple(int(x) for x in args.patches.split(",")), compare=True)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="poricov", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -198,6 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--plot", help="write S and Ξ side by side as PNG")
     m.add_argument("--json", action="store_true", help="print the quality report as one JSON object")
     m.add_argument("--outer-loop", type=int, default=None, help="index of the outer loop (by decreasing length)")
+    m.add_argument("--pipeline", choices=["reference", "patches"], default="reference",
+                   help="reference: one global solve; patches: Algorithm 3 patch by patch (mapper/patches)")
+    m.add_argument("--patches", type=int, default=None, help="number of patches M (default: the fewest admissible)")
     m.add_argument("--refine", type=int, default=0, help="distortion-refinement iterations (0 = off)")
     m.add_argument("--no-balance-area", dest="balance_area", action="store_false", help="skip the area-balancing Möbius normalisation (eq. tfm)")
     m.set_defaults(func=cmd_map)
@@ -207,6 +225,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--meshes", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "meshes"))
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench_map)
+
+    bp = sub.add_parser("bench-patches", help="per-patch solve time, rounds and interface bytes of the patch pipeline")
+    bp.add_argument("--vertices", type=int, default=200000)
+    bp.add_argument("--patches", default="3,6,12")
+    bp.set_defaults(func=cmd_bench_patches)
 
     sim = sub.add_parser("simulate", help="the whole swarm in one process (the reference run)")
     sim.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper's)")
