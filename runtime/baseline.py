@@ -38,7 +38,22 @@ def to_xi(cmap: ConformalMap, points_s: np.ndarray) -> np.ndarray:
         [np.linalg.lstsq(T[i], closest[i] - a[i], rcond=None)[0] for i in range(len(face))]
     )
     bary = np.column_stack([1 - uv.sum(axis=1), uv])
-    return np.einsum("qk,qkd->qd", bary, W[F[face]])
+    return _into_xi(cmap, np.einsum("qk,qkd->qd", bary, W[F[face]]))
+
+
+def _into_xi(cmap: ConformalMap, xi: np.ndarray, margin: float = 1e-4) -> np.ndarray:
+    """Points of the mapped mesh can sit between a boundary chord and its circle (just inside a
+    hole of Ξ, or outside the unit circle); move those radially onto the circle plus a margin."""
+    out = xi.copy()
+    for c, r in zip(cmap.domain.centers, cmap.domain.radii):
+        d = out - c
+        n = np.linalg.norm(d, axis=1)
+        inside = n < r + margin
+        out[inside] = c + d[inside] / np.maximum(n[inside, None], 1e-300) * (r + margin)
+    n = np.linalg.norm(out, axis=1)
+    far = n > 1 - margin
+    out[far] *= ((1 - margin) / n[far])[:, None]
+    return out
 
 
 def voronoi_report(scenario: Scenario, cmap: ConformalMap, world: World, trace) -> dict:
