@@ -23,7 +23,13 @@ Phases (the TRANSITIONS table below; validated when this module is imported):
               k on ties, as np.argmin), publishes EpisodeChoice, and enters cover once every
               alive agent's choice is in (disagreement is logged and counted).
   cover     — rounds t = 0..iterations−1 of agent.swarm.swarm_round, agent by agent (below).
-  converged — the scenario's iterations are done (terminal; still answers Hellos).
+  converged — the scenario's iterations are done (terminal; still answers Hellos). The agent
+              publishes its final state as round `iterations` (PartitionState and Position, the
+              state after the last round) and emits Stop only once every other ring member has
+              published its own or left (departure notice or PeerLeft): a finished agent's token
+              must not vanish while a slower peer still waits for its last-round values — Zenoh
+              may deliver the PeerLeft before those values (seen with 24 agents on 2 cores), and
+              the peer would then finish its last round without it.
   stopped   — Command "stop", or parked by a "kill" fault (terminal).
 
 Lockstep round t (config.lockstep): publish PartitionState(ψ_i^t) and Position(p̂_i^t); when
@@ -144,7 +150,7 @@ TRANSITIONS: dict[tuple[str, type[Event]], Transition] = {
     # terminal: timers died with the phase (CancelTimer on entry), so TimerFired is illegal
     ("converged", MessageReceived): _t("on_message", "converged"),
     ("converged", PeerJoined): _t("on_peer_joined", "converged"),
-    ("converged", PeerLeft): _t("note_peer_left", "converged"),
+    ("converged", PeerLeft): _t("converged_peer_left", "converged"),
     ("converged", CommandReceived): _t("on_command", "converged", "stopped"),
     ("converged", Tick): _t("on_tick", "converged"),
 
@@ -280,6 +286,8 @@ class AgentMachine:
         self._out: list[Action] = []
         self._timers: set[str] = set()
         self._go = not config.wait_for_start
+        self._left = False  # converged: Stop emitted
+        self.done_peers: set[int] = set()  # peers that published their final state (round `iterations`)
         # discovery and membership
         self.known: set[int] = set()
         self.dead_at: dict[int, int] = {}  # id → first round it is no longer in the ring
@@ -577,7 +585,18 @@ class AgentMachine:
         if self.state == "plan":
             self._plan_advance()
 
+    def _note_done(self, msg, sender: int) -> bool:
+        """A round-`iterations` PartitionState/Position is a peer's final state: it is done."""
+        if msg.round < self.scenario.iterations:
+            return False
+        if sender not in self.done_peers:
+            self.done_peers.add(sender)
+            self._leave_when_alone()
+        return True
+
     def _msg_partition(self, msg: PartitionState, sender: int):
+        if self._note_done(msg, sender):
+            return
         if self._cover_accepts(msg, sender):
             self.inbox_psi.setdefault(msg.round, {})[sender] = msg.psi
             r, psi, p, pr = self.latest.get(sender, (-1, 0.0, None, -1))
@@ -586,6 +605,8 @@ class AgentMachine:
             self._cover_advance()
 
     def _msg_position(self, msg: Position, sender: int):
+        if self._note_done(msg, sender):
+            return
         if self._cover_accepts(msg, sender):
             self.inbox_p.setdefault(msg.round, {})[sender] = msg.p_xi
             r, psi, p, pr = self.latest.get(sender, (-1, 0.0, None, -1))
@@ -608,7 +629,19 @@ class AgentMachine:
 
     def _advance(self):
         {"discover": self._discover_advance, "centre": self._centre_advance, "plan": self._plan_advance,
-         "cover": self._cover_advance}.get(self.state, lambda: None)()
+         "cover": self._cover_advance, "converged": self._leave_when_alone}.get(self.state, lambda: None)()
+
+    def _leave_when_alone(self):
+        """converged: Stop once every other ring member is done (its final state) or gone."""
+        if self.state != "converged" or self._left:
+            return
+        if all(j == self.me or j in self.dead_at or j in self.done_peers for j in self.ring):
+            self._left = True
+            self._emit(Stop("converged"))
+
+    def converged_peer_left(self, event: PeerLeft):
+        self.note_peer_left(event)
+        self._leave_when_alone()
 
     # -- discover --------------------------------------------------------------------------
     def discover_timer(self, event: TimerFired):
@@ -846,7 +879,8 @@ class AgentMachine:
                               x_final=float(self.p_own[0]), y_final=float(self.p_own[1]))
                 self._log("info", "iterations done", rounds=self.t)
                 self._enter_terminal("converged")
-                self._emit(Stop("converged"))
+                self._publish_state(self.t)  # round `iterations`: the final state, also "I am done"
+                self._leave_when_alone()
                 return
             self._relink()
             if self.park_at is not None and self.t >= self.park_at:
@@ -856,9 +890,7 @@ class AgentMachine:
                 self._enter_terminal("stopped")
                 return
             t = self.t
-            self._publish("partition", PartitionState(self._env(t), psi=self.psi_own, m=self.m_last))
-            p_s = None if self.to_surface is None else np.asarray(self.to_surface(self.p_own[None]))[0]
-            self._publish("position", Position(self._env(t), p_xi=self.p_own, p_s=p_s))
+            self._publish_state(t)
             if not self.config.lockstep:
                 self._set_timer("cover.round", self.config.round_period)
                 return
@@ -866,6 +898,11 @@ class AgentMachine:
             if not self._lockstep_ready():
                 return
             self._compute_round(*self._lockstep_inputs())
+
+    def _publish_state(self, t: int):
+        self._publish("partition", PartitionState(self._env(t), psi=self.psi_own, m=self.m_last))
+        p_s = None if self.to_surface is None else np.asarray(self.to_surface(self.p_own[None]))[0]
+        self._publish("position", Position(self._env(t), p_xi=self.p_own, p_s=p_s))
 
     def _lockstep_ready(self) -> bool:
         members = self._alive_ring(self.t)
