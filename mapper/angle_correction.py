@@ -243,6 +243,9 @@ def correct_map(
     rtol: float = 1e-4,
     smoothing: float = L1_SMOOTHING,
     barrier: float = ANGLE_BARRIER,
+    *,
+    factor=None,
+    objective_sum=None,
 ) -> CircleMap:
     """Lower the corner-angle distortion of a flip-free circle-domain map; returns a new CircleMap.
 
@@ -255,6 +258,11 @@ def correct_map(
                      that does not lower E is retried with a fresh factorisation.
     rtol : stop early when an iteration lowers E by less than this fraction.
     smoothing, barrier : ε and β of the objective (module docstring).
+    factor : optional factor(Jt, h_alpha, lam) -> solve, the damped Gauss–Newton solve
+             (H = Jtᵀ diag(h_alpha) Jt + lam·diag(H)); default one global SPD factorisation.
+             The patch pipeline passes a per-patch (interface Schur complement) one.
+    objective_sum : optional objective_sum(per-corner terms) -> E (default the plain sums);
+             the patch pipeline reduces per-patch partial sums.
 
     Every accepted iterate has all faces positively oriented, every interior vertex's angle sum
     2π and every loop in order on its circle, so the result is a flip-free map with its boundary
@@ -283,13 +291,22 @@ def correct_map(
             return np.inf, None, None
         r = alpha - target
         q = target / alpha
+        if objective_sum is not None:
+            return objective_sum(np.sqrt(r * r + eps2) + barrier * (q - np.log(q) - 1)), r, alpha
         return float(np.sum(np.sqrt(r * r + eps2)) + barrier * np.sum(q - np.log(q) - 1)), r, alpha
 
     theta = coords.pack(cmap.W, cmap.domain)
     E, r, alpha = evaluate(theta)
     if not np.isfinite(E):
         raise ValueError("correct_map needs a flip-free map with its loops in order on their circles; untangle it first.")
-    factoriser = _SPDFactoriser()
+    if factor is None:
+        factoriser = _SPDFactoriser()
+
+        def factor(Jt, h_alpha, lam):
+            H = (Jt.T @ sp.diags(h_alpha) @ Jt).tocsr()
+            diag = H.diagonal()
+            return factoriser.factor(H + sp.diags(lam * diag + 1e-14 * diag.max()))
+
     lam = _LM_START
     solve = None  # the current factorisation, kept for chord steps
     it = 0
@@ -307,10 +324,7 @@ def correct_map(
             if solve is None or (not fresh and (it - 1) % refactor_every == 0):
                 # Gauss–Newton matrix at θ; between refactorisations, chord steps reuse it.
                 h_alpha = w + barrier * np.maximum(2 * target / alpha**3 - 1.0 / alpha**2, 0.0)
-                Jt = (J @ T).tocsr()
-                H = (Jt.T @ sp.diags(h_alpha) @ Jt).tocsr()
-                diag = H.diagonal()
-                solve = factoriser.factor(H + sp.diags(lam * diag + 1e-14 * diag.max()))
+                solve = factor((J @ T).tocsr(), h_alpha, lam)
                 fresh = True
             step = -solve(g)
             for t in _STEP_FRACTIONS:

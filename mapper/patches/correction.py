@@ -23,14 +23,12 @@ import scipy.sparse as sp
 from scipy.optimize import minimize
 
 from mapper import constants
-from mapper.angle_correction import ANGLE_BARRIER, L1_SMOOTHING, _CircleCoordinates, _MappedAngles, conformal_energy
-from mapper.angle_correction import _LM_FLOOR, _LM_GROWTH, _LM_MAX_TRIES, _LM_START, _STEP_FRACTIONS, _ANGLE_SUM_TOL
+from mapper.angle_correction import ANGLE_BARRIER, L1_SMOOTHING, correct_map
 from mapper.boundary_newton import newton_line_search
 from mapper.circles import CircleDomain
 from mapper.conformal import LARGE_MESH_VERTICES, CircleMap, _BoundaryProblem, _initial_theta, _newton, _theta_from_map
 from mapper.laplacian import face_areas
 from mapper.mesh import SurfaceMesh
-from mapper.quality import corner_angles
 
 from .messages import Ledger, PartialSums, sorted_by_sender
 from .schur import DecomposedSystem
@@ -199,13 +197,6 @@ def decomposed_correct_map(mesh: SurfaceMesh, decomposition, cmap: CircleMap, le
     Same objective, damping, chord steps and acceptance rules; H = Σ_p H_p with H_p built from
     the corners of patch p's faces, solved by the interface Schur complement. Objective sums are
     per-patch partial sums (one reduction round per evaluation)."""
-    F = mesh.faces
-    interior_corner = ~np.isin(F, mesh.boundary_vertices).ravel()
-    corner_vertex = F.ravel()
-    target = corner_angles(mesh.vertices, F).ravel()
-    coords = _CircleCoordinates(mesh)
-    mapped = _MappedAngles(F, mesh.n_vertices)
-    eps2 = smoothing**2
     corners_of = [(3 * p.faces[:, None] + np.arange(3)).ravel() for p in decomposition.patches]
     stats = {} if stats is None else stats
     stats.setdefault("lm_largest_patch_unknowns", 0)
@@ -220,20 +211,8 @@ def decomposed_correct_map(mesh: SurfaceMesh, decomposition, cmap: CircleMap, le
             tot = tot + m.values
         return tot
 
-    def evaluate(theta):
-        if not coords.boundary_in_order(theta):
-            return np.inf, None, None
-        alpha = mapped.angles(coords.unpack(theta))
-        if np.any(alpha <= 0):
-            return np.inf, None, None
-        sums = np.bincount(corner_vertex[interior_corner], alpha[interior_corner], mesh.n_vertices)[coords.I]
-        if np.any(np.abs(sums - 2 * np.pi) > _ANGLE_SUM_TOL):
-            return np.inf, None, None
-        r = alpha - target
-        q = target / alpha
-        term = np.sqrt(r * r + eps2) + barrier * (q - np.log(q) - 1)
-        E = float(reduce("angle correction: objective sums", [np.sum(term[c]) for c in corners_of])[0])
-        return E, r, alpha
+    def objective_sum(term):
+        return float(reduce("angle correction: objective sums", [np.sum(term[c]) for c in corners_of])[0])
 
     def factor(Jt, h_alpha, lam):
         dofs, mats = [], []
@@ -253,49 +232,5 @@ def decomposed_correct_map(mesh: SurfaceMesh, decomposition, cmap: CircleMap, le
         stats["lm_interface_unknowns"] = max(stats["lm_interface_unknowns"], system.interface_unknowns)
         return system.solve
 
-    theta = coords.pack(cmap.W, cmap.domain)
-    E, r, alpha = evaluate(theta)
-    if not np.isfinite(E):
-        raise ValueError("decomposed_correct_map needs a flip-free map with its loops in order on their circles.")
-    lam = _LM_START
-    solve = None
-    it = 0
-    for it in range(1, iterations + 1):
-        w = 1.0 / np.sqrt(r * r + eps2)
-        g_alpha = w * r + barrier * (1.0 / alpha - target / alpha**2)
-        T = coords.jacobian(theta)
-        J = mapped.jacobian(coords.unpack(theta))
-        g = T.T @ (J.T @ g_alpha)
-        fresh = False
-        accepted = False
-        for _ in range(_LM_MAX_TRIES + 1):
-            if solve is None or (not fresh and (it - 1) % refactor_every == 0):
-                h_alpha = w + barrier * np.maximum(2 * target / alpha**3 - 1.0 / alpha**2, 0.0)
-                Jt = (J @ T).tocsr()
-                solve = factor(Jt, h_alpha, lam)
-                fresh = True
-            step = -solve(g)
-            for t in _STEP_FRACTIONS:
-                trial = theta.copy()
-                trial[coords.free] += t * step
-                E_new, r_new, alpha_new = evaluate(trial)
-                if E_new < E:
-                    accepted = True
-                    break
-            if accepted:
-                break
-            if fresh:
-                lam *= _LM_GROWTH
-            fresh = False
-            solve = None
-        if not accepted:
-            it -= 1
-            break
-        if fresh:
-            lam = max(lam / 4, _LM_FLOOR)
-        decrease = E - E_new
-        theta, E, r, alpha = trial, E_new, r_new, alpha_new
-        if decrease <= rtol * E:
-            break
-    W = coords.unpack(theta)
-    return CircleMap(W=W, domain=coords.domain(theta), energy=conformal_energy(mesh, W), iterations=cmap.iterations + it)
+    return correct_map(mesh, cmap, iterations, refactor_every, rtol, smoothing, barrier,
+                       factor=factor, objective_sum=objective_sum)
