@@ -51,6 +51,20 @@ class FaultSettings:
         return cls(**d)
 
 
+def _check_settings(f: FaultSettings) -> None:
+    """Refuse settings the fault layer cannot apply (a bad control message is counted, not fatal)."""
+    for name in ("loss", "duplicate", "reorder"):
+        v = getattr(f, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+            raise ValueError(f"FaultSettings.{name} = {v!r} must be a probability")
+    for name in ("delay_s", "jitter_s", "reorder_s"):
+        v = getattr(f, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 60.0:
+            raise ValueError(f"FaultSettings.{name} = {v!r} must be 0..60 s")
+    if isinstance(f.seed, bool) or not isinstance(f.seed, int):
+        raise ValueError("FaultSettings.seed must be an integer")
+
+
 def sender_of(message: Any) -> int | None:
     """The sender id of a message: protocol messages carry it in env.sender, fixtures as sender."""
     env = getattr(message, "env", None)
@@ -162,8 +176,15 @@ class Transport:
             with self._lock:
                 self._rejected[str(getattr(exc, "reason", type(exc).__name__))] += 1
             return
-        # Supervisor orders arrive as CommandReceived (the core's table treats them apart).
-        ev = self.ev.CommandReceived(message) if key.startswith(self._cmd_prefix) else self.ev.MessageReceived(key, message)
+        # Supervisor orders arrive as CommandReceived (the core's table treats them apart) — so
+        # the core never sees their key or envelope: a command of another swarm is refused here.
+        is_cmd = key.startswith(self._cmd_prefix)
+        env = getattr(message, "env", None)
+        if is_cmd and env is not None and getattr(env, "swarm", self.swarm) != self.swarm:
+            with self._lock:
+                self._rejected["foreign_swarm"] += 1
+            return
+        ev = self.ev.CommandReceived(message) if is_cmd else self.ev.MessageReceived(key, message)
         self._inbound(ev, sender_of(message))
 
     def _inbound(self, event: Any, sender: int | None) -> None:
@@ -213,8 +234,17 @@ class Transport:
     def listen_for_fault_settings(self) -> None:
         """Let the supervisor set our FaultSettings at poricov/<swarm>/runtime/<id>/faults."""
         if self.agent_id is not None:
-            self.link.subscribe(fault_control_key(self.swarm, self.agent_id),
-                                lambda _k, data: self.set_faults(FaultSettings.from_json(data)))
+            self.link.subscribe(fault_control_key(self.swarm, self.agent_id), self._on_fault_settings)
+
+    def _on_fault_settings(self, _key: str, data: bytes) -> None:  # Zenoh thread
+        try:
+            settings = FaultSettings.from_json(data)
+            _check_settings(settings)
+        except (ValueError, TypeError, KeyError, AttributeError):  # garbage on the control key
+            with self._lock:
+                self._rejected["fault_settings"] += 1
+            return
+        self.set_faults(settings)
 
     def set_faults(self, settings: FaultSettings) -> None:
         """Apply new settings; a partition change turns hidden/visible peers into PeerLeft/Joined."""

@@ -1,0 +1,385 @@
+"""The chaos suite (issue 6): a matrix of fault scenarios on real agent processes over Zenoh,
+one table row each — fault, detection latency, iterations to re-converge, final imbalance and
+RMSE, crashes, messages rejected, wall time.
+
+    main(as_json=False)  # `poricov chaos [--json]`
+
+Every row runs the same small scenario (CHAOS_OVERRIDES: 4 agents, a 1000-vertex generated
+surface, K*=2, T_ε=5, 120 rounds, COARSE World prepared once and loaded by every agent) on
+explicit loopback endpoints (multicast off). Lockstep rows: kill, pause, garbage; async rows:
+loss+delay (lockstep waits for every member's round-t values and has no retransmission, so one
+lost PartitionState would stall it forever) and partition (5 s of wall time must fall inside the
+run: async rounds are paced by round_period, lockstep rounds are not).
+
+Measures (runtime.chaos.analyse):
+  detection_s   wall time from the fault to the first survivor logging "peer left"/"departure
+                notice" for a victim (agents' own events.jsonl, time.time() on one host);
+  reconverge    rounds from the first round a survivor computes without the victims (kill,
+                pause), or the first round after heal / after the fault (others), to the round
+                from which the max imbalance reported by every survivor stays ≤ 1.005;
+  imbalance, rmse  at the last round every survivor reported (the very last round is skipped:
+                peers that finish exit and may be seen leaving before their last values arrive);
+  crashes       "crash" events in any agent's log + agents that exited with an unexpected code;
+  rejected      drops counted per reason by every agent (transport DecodeError reasons, fault
+                control key, the machine's garbage counters) and by the supervisor;
+  rings         distinct final ring views of the survivors (1 = one swarm).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from runtime.faults import ChaosFault, ChaosSupervisor, counted_rejections, expected_rejections
+from runtime.recorder import read_events, to_jsonable
+from runtime.transport import FaultSettings
+
+REPO = Path(__file__).resolve().parent.parent
+CHAOS_OVERRIDES = ["agents=4", "iterations=120", "surface.generator.vertices=1000", "gains.K_star=2",
+                   "gains.T_eps=5", "faults=[]"]
+IMBALANCE_TARGET = 1.005
+
+
+@dataclass
+class ChaosCase:
+    name: str
+    chaos: Callable[[], list[ChaosFault]] = lambda: []
+    lockstep: bool = True
+    round_period: float = 0.05
+    victims: tuple[int, ...] = ()  # agents expected to die (SIGKILL)
+    timeout: float = 150.0
+    supervisor_kill_at: int | None = None  # supervisor SIGKILLed once this round is seen
+
+
+def default_cases() -> list[ChaosCase]:
+    lossy = FaultSettings(loss=0.2, delay_s=0.05, jitter_s=0.02, seed=7)
+    return [
+        ChaosCase("none (lockstep)"),
+        ChaosCase("kill 2 of 4 @30 (SIGKILL)", lambda: [ChaosFault("sigkill", 30, agents=(3, 4))], victims=(3, 4)),
+        ChaosCase("pause 1 for 5 s @20", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)]),
+        ChaosCase("garbage on every key @5", lambda: [ChaosFault("garbage", 5, count=3)]),
+        ChaosCase("none (async)", lockstep=False),
+        ChaosCase("loss 20% + 50±20 ms (async)", lambda: [ChaosFault("net", 1, settings=lossy)], lockstep=False),
+        ChaosCase("partition 2|2 for 5 s @10 (async)",
+                  lambda: [ChaosFault("partition", 10, groups=((1, 2), (3, 4)), duration_s=5.0)],
+                  lockstep=False, round_period=0.1),
+        ChaosCase("supervisor SIGKILL @20", supervisor_kill_at=20),
+    ]
+
+
+# -- preparation ---------------------------------------------------------------------------------
+def prepare_small(out: str | Path, overrides: Sequence[str] = CHAOS_OVERRIDES):
+    """Scenario + map/World prepared once into `out` (COARSE); returns (scenario, scenario_path, options).
+    Call before any Zenoh session is open in this process (the table build forks)."""
+    from agent.world import COARSE
+    from runtime.prepare import prepare_run
+    from runtime.scenario_file import load_scenario
+
+    out = Path(out)
+    scenario = load_scenario(None, list(overrides))
+    _, _, options = prepare_run(scenario, out / "prepared", resolution=COARSE, workers=2)
+    path = out / "scenario.json"
+    path.write_text(json.dumps(scenario.to_dict(), indent=2))
+    return scenario, str(path), options
+
+
+# -- running one case ----------------------------------------------------------------------------
+def run_case(case: ChaosCase, *, scenario, scenario_path: str, prepared: dict, out: str | Path,
+             base_port: int, swarm: str) -> dict:
+    out = Path(out)
+    options = dict(prepared, lockstep="1" if case.lockstep else "0", round_period=str(case.round_period))
+    if case.supervisor_kill_at is not None:
+        return _run_supervisor_kill(case, scenario=scenario, scenario_path=scenario_path, options=options, out=out,
+                                    base_port=base_port, swarm=swarm)
+    chaos = case.chaos()
+    t0 = time.monotonic()
+    sup = ChaosSupervisor(swarm=swarm, out=out, n_agents=scenario.agents, scenario_path=scenario_path,
+                          base_port=base_port, options=options, chaos=chaos)
+    with sup:
+        outcome = sup.wait(case.timeout)
+        sup.garbage_done(5.0)
+    wall = time.monotonic() - t0
+    report = sup.report()
+    report["outcome"] = outcome
+    row = analyse(case, scenario, report, sup.history, sup.chaos_report(), out, wall, sup.rejected)
+    row["garbage"] = _garbage_accounting(swarm, chaos, report["agents"])
+    (out / "chaos.json").write_text(json.dumps(to_jsonable(row), indent=2) + "\n")
+    return row
+
+
+def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict) -> dict | None:
+    g = [f for f in chaos if f.kind == "garbage"]
+    if not g:
+        return None
+    per = {}
+    for a, s in agents.items():
+        if s is None:
+            continue
+        want = sum(expected_rejections(swarm, int(a), f.sent_by_key) for f in g)
+        got = counted_rejections(s)
+        per[int(a)] = dict(expected=want, counted=sum(got.values()), by_reason=got)
+    return dict(sent=sum(sum(f.sent.values()) for f in g), sent_by_counter={k: v for f in g for k, v in f.sent.items()},
+                agents=per)
+
+
+SUPERVISOR_SCRIPT = """
+import json, sys
+from runtime.supervisor import run_swarm
+a = json.loads(sys.argv[1])
+r = run_swarm(**a)
+print(r["outcome"], flush=True)
+"""
+
+
+def _run_supervisor_kill(case: ChaosCase, *, scenario, scenario_path, options, out: Path, base_port, swarm) -> dict:
+    """The supervisor runs as its own process; SIGKILL it once round `supervisor_kill_at` is in its
+    log; the agents (own sessions) must finish alone and leave agent.json on disk."""
+    t0 = time.monotonic()
+    args = dict(swarm=swarm, out=str(out), n_agents=scenario.agents, scenario_path=scenario_path,
+                base_port=base_port, options=options, timeout=case.timeout)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    out.mkdir(parents=True, exist_ok=True)
+    sup = subprocess.Popen([sys.executable, "-c", SUPERVISOR_SCRIPT, json.dumps(args)], cwd=str(REPO), env=env,
+                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                           stderr=open(out / "supervisor.stderr.log", "wb"), start_new_session=True)
+    pids: dict[int, int] = {}
+    killed_round = None
+    kill_wall = None
+    try:
+        deadline = time.monotonic() + case.timeout
+        while time.monotonic() < deadline and killed_round is None:
+            time.sleep(0.1)
+            ev = read_events(out / "events.jsonl") if (out / "events.jsonl").exists() else []
+            rounds = [e["round"] for e in ev if e.get("kind") == "metric" and "psi" in (e.get("value") or {})]
+            if rounds and max(rounds) >= case.supervisor_kill_at:
+                killed_round = max(rounds)
+            if sup.poll() is not None:
+                break
+        pids = _agent_pids(out, scenario.agents)
+        kill_wall = time.time()
+        if sup.poll() is None:
+            os.kill(sup.pid, signal.SIGKILL)
+        sup.wait(timeout=10)
+        while time.monotonic() < deadline and any(_alive(p) for p in pids.values()):
+            time.sleep(0.1)
+    finally:
+        if sup.poll() is None:
+            os.kill(sup.pid, signal.SIGKILL)
+            sup.wait(timeout=10)
+        stuck = [a for a, p in pids.items() if _alive(p)]
+        for a in stuck:
+            try:
+                os.killpg(pids[a], signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    wall = time.monotonic() - t0
+    summaries = {}
+    for a in range(1, scenario.agents + 1):
+        p = out / "agents" / str(a) / "agent.json"
+        summaries[a] = json.loads(p.read_text()) if p.exists() else None
+    crashes = sum(_crash_events(out, a) for a in summaries) + sum(
+        1 for s in summaries.values() if s is not None and s.get("exit_code") != 0)
+    last = [s["core"]["last_round"] for s in summaries.values() if s and s.get("core", {}).get("last_round")]
+    m = max((np.array(x["m"]) for x in last), key=len, default=None)
+    return dict(fault=case.name, detection_s=None, reconverge=None,
+                imbalance=None if m is None else float(m.max() / m.min()),
+                rmse=None if m is None else float(np.sqrt(np.mean((m - m.mean()) ** 2))),
+                crashes=crashes, rejected=sum(sum(counted_rejections(s).values()) for s in summaries.values() if s),
+                wall_s=wall, rings=len({tuple(s["core"]["ring"]) for s in summaries.values() if s}),
+                stuck=stuck, supervisor_killed_round=killed_round, supervisor_exit=sup.returncode,
+                kill_wall=kill_wall,
+                agents_finished={a: (s is not None and s.get("exit_code") == 0 and s["core"]["phase"] == "converged")
+                                 for a, s in summaries.items()},
+                rounds={a: (s or {}).get("core", {}).get("rounds") for a, s in summaries.items()})
+
+
+def _agent_pids(out: Path, n: int) -> dict[int, int]:
+    pids = {}
+    for a in range(1, n + 1):
+        p = out / "agents" / str(a) / "events.jsonl"
+        for e in (read_events(p) if p.exists() else []):
+            if e.get("kind") == "starting":
+                pids[a] = int(e["pid"])
+    return pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+def _crash_events(out: Path, a: int) -> int:
+    p = out / "agents" / str(a) / "events.jsonl"
+    return sum(1 for e in (read_events(p) if p.exists() else []) if e.get("kind") == "crash")
+
+
+# -- analysis ------------------------------------------------------------------------------------
+def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos: list[dict], out: Path,
+            wall: float, supervisor_rejected: dict) -> dict:
+    n = scenario.agents
+    codes = {p["agent"]: p["exit_code"] for p in report["processes"]}
+    survivors = sorted(a for a in codes if a not in case.victims)
+    crashes = sum(_crash_events(out, a) for a in codes)
+    crashes += sum(1 for a, c in codes.items() if c not in (0, None) and not (a in case.victims and c == -signal.SIGKILL))
+    stuck = [a for a, c in codes.items() if c is None or (a not in case.victims and c != 0)]
+    by_round: dict[int, dict[int, dict]] = {}
+    for h in history:
+        v = h.get("values") or {}
+        if h.get("type") == "Metrics" and "imbalance" in v:
+            by_round.setdefault(int(h["round"]), {})[int(h["agent"])] = v
+    complete = [r for r, d in by_round.items() if all(a in d for a in survivors)]
+    r_final = (max(complete) - 1) if len(complete) > 1 else (max(complete) if complete else None)
+    # where re-convergence is counted from
+    start = 0
+    if any(f["kind"] in ("sigkill", "pause") for f in chaos):
+        shrunk = [r for r, d in by_round.items() if any(int(v["agents"]) < n for a, v in d.items() if a in survivors)]
+        start = min(shrunk) if shrunk else None
+    elif any(f["kind"] in ("partition", "net", "garbage") for f in chaos):
+        marks = [f.get("undone_wall") or f.get("fired_wall") for f in chaos]
+        t_mark = max(m for m in marks if m is not None) if any(m is not None for m in marks) else None
+        start = _round_after_wall(out, survivors, t_mark) if t_mark is not None else 0
+    reconverge = None
+    if r_final is not None and start is not None:
+        ok = {r: max(float(d[a]["imbalance"]) for a in survivors if a in d) <= IMBALANCE_TARGET
+              for r, d in by_round.items() if r <= r_final and any(a in d for a in survivors)}
+        first = None
+        for r in sorted(ok):
+            if r < start:
+                continue
+            if ok[r] and first is None:
+                first = r
+            elif not ok[r]:
+                first = None
+        reconverge = None if first is None else first - start
+    imbalance = rmse = None
+    if r_final is not None:
+        d = by_round[r_final]
+        imbalance = max(float(d[a]["imbalance"]) for a in survivors)
+        m = np.array([float(d[a]["m"]) for a in survivors])
+        sizes = {int(d[a]["agents"]) for a in survivors}
+        if len(sizes) == 1 and sizes == {len(survivors)}:
+            rmse = float(np.sqrt(np.mean((m - m.mean()) ** 2)))
+    agents = report.get("agents") or {}
+    rejected = sum(sum(counted_rejections(s).values()) for s in agents.values() if s)
+    rejected += sum(supervisor_rejected.values())
+    rings = {tuple(s["core"]["ring"]) for a, s in agents.items() if s and int(a) in survivors}
+    return dict(fault=case.name, mode="lockstep" if case.lockstep else "async",
+                detection_s=_detection(out, chaos, survivors), reconverge=reconverge, reconverge_from_round=start,
+                imbalance=imbalance, rmse=rmse, crashes=crashes, rejected=rejected, wall_s=wall,
+                rings=len(rings), ring_views=[list(r) for r in sorted(rings)], stuck=stuck, exit_codes=codes,
+                outcome=report.get("outcome"), final_round=r_final,
+                supervisor_detected_s=[f["detected_s"] for f in report.get("faults", [])],
+                counters={a: (s or {}).get("core", {}).get("counters") for a, s in agents.items()})
+
+
+def _round_after_wall(out: Path, agents: Sequence[int], t_wall: float) -> int:
+    """First round any of `agents` computed after wall time t (from its 'metric'… no: its log).
+    Uses the supervisor's Metrics lines in events.jsonl (time.time() stamps)."""
+    best = None
+    for e in read_events(out / "events.jsonl"):
+        if e.get("kind") == "metric" and e.get("agent") in agents and "imbalance" in (e.get("value") or {}):
+            if e["t"] >= t_wall:
+                best = e["round"] if best is None else min(best, e["round"])
+    return best if best is not None else 0
+
+
+def _detection(out: Path, chaos: list[dict], survivors: Sequence[int]) -> float | None:
+    """Fault → first survivor log naming a victim as gone (peer left / departure notice)."""
+    lat = []
+    for f in chaos:
+        if f["fired_wall"] is None or f["kind"] not in ("sigkill", "pause", "partition"):
+            continue
+        victims = set(f["agents"]) if f["kind"] != "partition" else {a for g in f["groups"] for a in g}
+        firsts = []
+        for a in survivors:
+            p = out / "agents" / str(a) / "events.jsonl"
+            for e in (read_events(p) if p.exists() else []):
+                if e.get("kind") == "log" and e.get("text") in ("peer left", "departure notice") \
+                        and e.get("peer") in victims and e["t"] >= f["fired_wall"] - 0.5:
+                    firsts.append(e["t"])
+                    break
+        if firsts:
+            lat.append(max(0.0, min(firsts) - f["fired_wall"]))
+    return max(lat) if lat else None
+
+
+# -- the matrix ----------------------------------------------------------------------------------
+COLUMNS = [("fault", "fault", 36), ("mode", "mode", 9), ("detect s", "detection_s", 9), ("reconv", "reconverge", 7),
+           ("imbalance", "imbalance", 10), ("RMSE", "rmse", 9), ("crashes", "crashes", 8), ("rejected", "rejected", 9),
+           ("rings", "rings", 6), ("wall s", "wall_s", 7)]
+
+
+def _fmt(v, key):
+    if v is None:
+        return "—"
+    if key == "detection_s":
+        return f"{v:.3f}"
+    if key == "imbalance":
+        return f"{v:.5f}"
+    if key == "rmse":
+        return f"{v:.1e}"
+    if key == "wall_s":
+        return f"{v:.1f}"
+    return str(v)
+
+
+def format_table(rows: list[dict]) -> str:
+    head = "".join(f"{h:<{w}}" for h, _, w in COLUMNS)
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append("".join(f"{_fmt(r.get(k), k):<{w}}" for _, k, w in COLUMNS))
+    return "\n".join(lines)
+
+
+def run_matrix(out: str | Path, cases: Sequence[ChaosCase] | None = None, base_port: int | None = None,
+               progress: Callable[[dict], None] | None = None) -> list[dict]:
+    from runtime.supervisor import free_base_port
+
+    out = Path(out)
+    scenario, scenario_path, prepared = prepare_small(out)
+    rows = []
+    for i, case in enumerate(cases if cases is not None else default_cases()):
+        port = base_port + 10 * i if base_port is not None else free_base_port(scenario.agents)
+        try:
+            row = run_case(case, scenario=scenario, scenario_path=scenario_path, prepared=prepared,
+                           out=out / f"case-{i}", base_port=port, swarm=f"chaos{os.getpid()}x{i}")
+        except Exception as exc:  # noqa: BLE001 — one broken row must not hide the others
+            row = dict(fault=case.name, error=repr(exc), crashes=None)
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+    return rows
+
+
+def main(as_json: bool = False, out: str | Path | None = None) -> int:
+    """`poricov chaos [--json]`: run the matrix, print the table (or JSON rows). Exit 0 when no row
+    crashed, none got stuck and every row re-converged; 1 otherwise."""
+    import tempfile
+
+    out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="poricov-chaos-"))
+    progress = None if as_json else (lambda r: print(f"  {r['fault']}: done ({_fmt(r.get('wall_s'), 'wall_s')} s)",
+                                                     file=sys.stderr, flush=True))
+    rows = run_matrix(out, progress=progress)
+    (out / "chaos.json").write_text(json.dumps(to_jsonable(rows), indent=2) + "\n")
+    if as_json:
+        print(json.dumps(to_jsonable(rows)))
+    else:
+        print(format_table(rows))
+        print(f"wrote {out}/chaos.json")
+    bad = [r for r in rows if r.get("error") or r.get("crashes") or r.get("stuck")]
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main("--json" in sys.argv[1:]))

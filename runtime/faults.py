@@ -1,0 +1,312 @@
+"""Fault schedules and injection helpers for the chaos suite (issue 6), on top of the Supervisor.
+
+    sup = ChaosSupervisor(swarm=..., out=..., n_agents=4, ..., chaos=[
+        ChaosFault("sigkill", at_iteration=30, agents=(3, 4)),              # unannounced SIGKILL
+        ChaosFault("pause", at_iteration=20, agents=(4,), duration_s=5.0),  # SIGSTOP, SIGCONT after 5 s
+        ChaosFault("net", at_iteration=0, agents=(1, 2, 3, 4),
+                   settings=FaultSettings(loss=0.2, delay_s=0.05, jitter_s=0.02)),
+        ChaosFault("partition", at_iteration=10, groups=((1, 2), (3, 4)), duration_s=5.0),
+        ChaosFault("garbage", at_iteration=5, count=200),                   # every key of the swarm
+    ])
+
+A ChaosFault fires when the swarm's highest round (Metrics/PartitionState seen by the
+supervisor) reaches at_iteration; with duration_s it is undone that many seconds later (SIGCONT,
+FaultSettings() / heal). Everything fired is recorded with its wall-clock time (time.time(), the
+clock of every events.jsonl) so detection latencies can be read off the agents' own logs.
+
+ChaosSupervisor is a subclass of runtime.supervisor.Supervisor and changes two things only:
+  * _fire_due_faults also fires the chaos schedule (the base schedule — lockstep "kill" with a
+    park Command — still works alongside);
+  * _handle ignores round messages whose sender is not one of its agents or whose swarm is not
+    ours: a forged Metrics with round 10**6 must not move max_round() (which times every fault).
+    (Hook for the base class: the same check belongs in Supervisor._handle — `if sender not in
+    self.ids or msg.env.swarm != self.swarm: count "foreign" and return`.)
+
+The garbage corpus (garbage_corpus) covers every key the swarm uses, each with the counter it
+must land in: the codec's DecodeError reasons (malformed, oversize, version, type, schema,
+nonfinite, range) in the agent's transport, or the agent machine's drop counters (foreign_swarm,
+sender_mismatch, future_round, unknown_sender, bad_key, unsupported_fault) for valid messages
+with a wrong swarm, sender or round.
+"""
+from __future__ import annotations
+
+import os
+import random
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterator, Sequence
+
+import msgpack
+import numpy as np
+
+from runtime.supervisor import Supervisor
+from runtime.transport import FaultSettings, fault_control_key, round_of, sender_of
+
+FUTURE_ROUND = 90
+"""Round of the forged "future" PartitionState/Position: > t + 2 while the flood runs (rounds
+5–30) but < iterations — a round ≥ iterations is taken as the peer's final-state notice since
+9e73a15 (agent.machine._note_done) and silently marks that peer done: an uncounted forgery."""
+
+CHAOS_KINDS = ("sigkill", "pause", "net", "partition", "garbage", "crash")
+
+# machine counters (agent.machine AgentMachine.counters) that only garbage can raise
+GARBAGE_MACHINE_COUNTERS = ("foreign_swarm", "sender_mismatch", "future_round", "unknown_sender", "bad_key",
+                            "wrong_type", "unsupported_fault", "bad_command")
+
+
+@dataclass
+class ChaosFault:
+    """One scheduled fault. kind: sigkill | pause | net | partition | garbage.
+
+    agents: victims (sigkill, pause) or the agents whose inbound FaultSettings are set (net).
+    groups: partition groups (every agent of a group hears only its group).
+    duration_s: undo after this long (pause → SIGCONT, net → pass-through, partition → heal).
+    settings: FaultSettings for net. count: garbage payloads per (key, variant) for garbage.
+    """
+
+    kind: str
+    at_iteration: int = 0
+    agents: tuple[int, ...] = ()
+    duration_s: float | None = None
+    settings: FaultSettings | None = None
+    groups: tuple[tuple[int, ...], ...] = ()
+    count: int = 1
+    seed: int = 0
+    # filled in when it fires
+    fired_round: int | None = None
+    fired_wall: float | None = None
+    undone_wall: float | None = None
+    sent: dict[str, int] = field(default_factory=dict)  # garbage: per expected counter
+    sent_by_key: dict[tuple[str, str], int] = field(default_factory=dict)  # garbage: (key, counter) → n
+
+    def __post_init__(self):
+        if self.kind not in CHAOS_KINDS:
+            raise ValueError(f"chaos fault kind {self.kind!r}; known: {', '.join(CHAOS_KINDS)}")
+        self.agents = tuple(int(a) for a in self.agents)
+        self.groups = tuple(tuple(int(a) for a in g) for g in self.groups)
+
+
+class ChaosSupervisor(Supervisor):
+    """A Supervisor that also fires a chaos schedule (module docstring)."""
+
+    def __init__(self, *args, chaos: Sequence[ChaosFault] = (), **kw):
+        super().__init__(*args, **kw)
+        self.chaos = sorted(chaos, key=lambda f: f.at_iteration)
+        self._undo: list[tuple[float, ChaosFault]] = []  # (monotonic due, fault)
+        self._garbage_threads: list[threading.Thread] = []
+        self.ignored_rounds = 0
+
+    # -- guard ---------------------------------------------------------------------------
+    def _handle(self, item) -> None:
+        if item[0] == "data":
+            try:
+                msg = self.codec.decode(item[3])
+            except Exception:  # noqa: BLE001 — the base class counts it per reason
+                msg = None
+            if msg is not None:
+                env = getattr(msg, "env", None)
+                sender = sender_of(msg)
+                if sender not in self.ids or (env is not None and getattr(env, "swarm", self.swarm) != self.swarm) \
+                        or (round_of(msg) or 0) > 10 ** 7:
+                    self.ignored_rounds += 1
+                    return
+        super()._handle(item)
+
+    # -- firing --------------------------------------------------------------------------
+    def _fire_due_faults(self) -> None:
+        super()._fire_due_faults()
+        now = time.monotonic()
+        for due, f in list(self._undo):
+            if now >= due:
+                self._undo.remove((due, f))
+                self._undo_fault(f)
+        r = self.max_round()
+        for f in self.chaos:
+            if f.fired_wall is None and r >= f.at_iteration:
+                f.fired_round, f.fired_wall = r, time.time()
+                self._fire(f)
+                self.rec.event("chaos", fault=f.kind, agents=f.agents, groups=f.groups, round=r,
+                               duration_s=f.duration_s)
+                if f.duration_s is not None:
+                    self._undo.append((now + f.duration_s, f))
+
+    def _fire(self, f: ChaosFault) -> None:
+        if f.kind == "sigkill":
+            for a in f.agents:
+                self.signal(a, "kill")
+        elif f.kind == "pause":
+            for a in f.agents:
+                self.signal(a, "pause")
+        elif f.kind == "net":
+            for a in f.agents or self.ids:
+                self.set_net(a, f.settings or FaultSettings())
+        elif f.kind == "partition":
+            for g in f.groups:
+                for a in g:
+                    self.set_net(a, FaultSettings(group=frozenset(g)))
+        elif f.kind == "garbage":
+            t = threading.Thread(target=self._garbage, args=(f,), name="chaos-garbage", daemon=True)
+            t.start()
+            self._garbage_threads.append(t)
+
+    def _undo_fault(self, f: ChaosFault) -> None:
+        f.undone_wall = time.time()
+        if f.kind == "pause":
+            for a in f.agents:
+                self.signal(a, "resume")
+        elif f.kind == "net":
+            for a in f.agents or self.ids:
+                self.set_net(a, FaultSettings())
+        elif f.kind == "partition":
+            for g in f.groups:
+                for a in g:
+                    self.set_net(a, FaultSettings())
+        self.rec.event("chaos_undone", fault=f.kind, agents=f.agents, groups=f.groups)
+
+    def set_net(self, agent_id: int, settings: FaultSettings) -> None:
+        """Set one agent's inbound fault layer (runtime.transport) over Zenoh."""
+        if self.link is not None:
+            self.link.put(fault_control_key(self.swarm, agent_id), settings.to_json())
+
+    def _garbage(self, f: ChaosFault) -> None:
+        rng = random.Random(f.seed)
+        for key, payload, reason in garbage_corpus(self.swarm, self.ids, rng, f.count):
+            if self._stopped or self.link is None:
+                return
+            try:
+                self.link.put(key, payload)
+            except Exception:  # noqa: BLE001 — session closing under us
+                return
+            f.sent[reason] = f.sent.get(reason, 0) + 1
+            f.sent_by_key[(key, reason)] = f.sent_by_key.get((key, reason), 0) + 1
+            time.sleep(0.0005)  # a paced flood: Zenoh's default put drops under congestion
+
+    def garbage_done(self, timeout: float = 60.0) -> bool:
+        for t in self._garbage_threads:
+            t.join(timeout)
+        return not any(t.is_alive() for t in self._garbage_threads)
+
+    def chaos_report(self) -> list[dict]:
+        return [dict(kind=f.kind, at_iteration=f.at_iteration, agents=list(f.agents), groups=[list(g) for g in f.groups],
+                     duration_s=f.duration_s, fired_round=f.fired_round, fired_wall=f.fired_wall,
+                     undone_wall=f.undone_wall, sent=dict(f.sent)) for f in self.chaos]
+
+
+# -- the garbage corpus ------------------------------------------------------------------------
+def _pack(tag: str, env: list, body: dict, version: int = 1) -> bytes:
+    return msgpack.packb({"v": version, "t": tag, "e": env, "b": body}, use_bin_type=True)
+
+
+def _arr(a) -> list:
+    a = np.ascontiguousarray(np.asarray(a, dtype="<f8"))
+    return ["<f8", list(a.shape), a.tobytes()]
+
+
+def expected_rejections(swarm: str, agent_id: int, sent_by_key: dict[tuple[str, str], int]) -> int:
+    """How many of the garbage messages sent must be counted as rejected by agent `agent_id`:
+    those on keys it subscribes to (agent/*/…, ring, cmd/all, cmd/<id>), except the valid
+    future-round forgeries on its OWN agent keys, which it drops silently as its own echo."""
+    from protocol import keys
+    from protocol.keys import key_matches
+
+    exprs = [keys.agent_wildcard(swarm, k) for k in keys.AGENT_KINDS]
+    exprs += [keys.ring_key(swarm), keys.cmd_key(swarm, "all"), keys.cmd_key(swarm, agent_id),
+              fault_control_key(swarm, agent_id)]
+    own = f"{keys.swarm_prefix(swarm)}/agent/{agent_id}/"
+    n = 0
+    for (key, reason), c in sent_by_key.items():
+        if not any(key_matches(e, key) for e in exprs):
+            continue
+        if reason == "machine.future_round" and key.startswith(own):
+            continue
+        n += c
+    return n
+
+
+def counted_rejections(agent_summary: dict) -> dict[str, int]:
+    """Per-reason rejections of one agent from its agent.json: the transport's DecodeError
+    reasons, the fault-settings key's bad payloads, and the machine's garbage-only counters."""
+    out: dict[str, int] = {}
+    for k, v in ((agent_summary or {}).get("transport") or {}).get("rejected", {}).items():
+        out[f"transport.{k}"] = int(v)
+    counters = ((agent_summary or {}).get("core") or {}).get("counters", {})
+    for k in GARBAGE_MACHINE_COUNTERS:
+        if counters.get(k):
+            out[f"machine.{k}"] = int(counters[k])
+    return out
+
+
+def garbage_corpus(swarm: str, ids: Sequence[int], rng: random.Random, count: int = 1
+                   ) -> Iterator[tuple[str, bytes, str]]:
+    """(key, payload, expected counter) for every key of the swarm, `count` rounds of variants.
+
+    Expected counters: transport.<DecodeError reason> or machine.<counter>; "control.faults"
+    for the runtime's fault-settings key; "supervisor" for metrics keys (only the supervisor
+    and recorders listen there); "unheard" for keys no agent subscribes to (patch, welding,
+    rectification: the reference map phase has no subscriptions).
+    """
+    from protocol import keys
+
+    ids = list(ids)
+    n = max(ids)
+    fake = n + 7  # an id no agent has
+    agent_keys = [(keys.agent_key(swarm, a, kind), kind, a) for a in ids for kind in keys.AGENT_KINDS]
+    other = [(keys.ring_key(swarm), "ring", None), (keys.cmd_key(swarm, "all"), "cmd", None)]
+    other += [(keys.cmd_key(swarm, a), "cmd", a) for a in ids]
+    unheard = [keys.patch_key(swarm, 0, "patch_assignment"), keys.patch_key(swarm, 1, "patch_interface"),
+               keys.welding_key(swarm, 0), keys.rectification_key(swarm)]
+    metrics = [keys.metrics_key(swarm, a) for a in ids]
+    big = b"\xc6" + (1 << 20).to_bytes(4, "big") + b"\0" * (1 << 20)  # bin32 of 1 MiB: > MAX_MESSAGE_BYTES
+    valid_psi = {"psi": 1.0, "m": None}
+    for i in range(count):
+        for key, kind, a in agent_keys + other:
+            env_ok = [swarm, a or 1, 0, 0]
+            tag = {"cmd": "command"}.get(kind, kind)
+            yield key, rng.randbytes(rng.randint(1, 200)), "transport.any"  # random bytes
+            yield key, _pack("partition", env_ok, valid_psi)[: rng.randint(1, 20)], "transport.malformed"
+            yield key, _pack(tag, env_ok, {}, version=2), "transport.version"
+            yield key, _pack("no_such_type", env_ok, {}), "transport.type"
+            yield key, _pack("partition", env_ok, {"psi": float("nan"), "m": None}), "transport.nonfinite"
+            yield key, _pack("partition", env_ok, {"psi": 99.0, "m": None}), "transport.range"
+            yield key, _pack("partition", [swarm, a or 1, 0, 0], {"psi": "x", "m": None}), "transport.schema"
+            if i == 0 and key.endswith("/partition"):
+                yield key, big, "transport.oversize"
+            # valid messages, wrong envelope or key
+            if kind == "partition":
+                yield key, _pack("partition", ["other-swarm", a, 0, 0], valid_psi), "machine.foreign_swarm"
+                yield key, _pack("partition", [swarm, a % n + 1, 0, 0], valid_psi), "machine.sender_mismatch"
+                yield key, _pack("partition", [swarm, a, 0, FUTURE_ROUND], valid_psi), "machine.future_round"
+            elif kind == "position":
+                yield key, _pack("position", [swarm, a, 0, FUTURE_ROUND], {"p_xi": _arr([0.1, 0.1]), "p_s": None}), \
+                    "machine.future_round"
+            elif kind == "hello":
+                yield key, _pack("hello", ["other-swarm", a, 0, 0], {"role": "agent", "capabilities": []}), \
+                    "machine.foreign_swarm"
+            elif kind == "ring":
+                yield key, _pack("ring", ["other-swarm", 1, 0, 0], {"ids": [1], "removed": [1]}), \
+                    "machine.foreign_swarm"
+                yield key, _pack("partition", [swarm, 1, 0, 0], valid_psi), "machine.wrong_type"
+            elif kind == "cmd":
+                yield key, _pack("command", [swarm, 0, 0, 0], {"action": "fault", "kind": "no-such-fault",
+                                                              "params": {}}), "machine.unsupported_fault"
+                yield key, _pack("command", ["other-swarm", 0, 0, 0], {"action": "stop", "kind": "", "params": {}}), \
+                    "machine.foreign_swarm"
+        # a sender no agent has, on its own key: valid, unknown
+        yield keys.agent_key(swarm, fake, "partition"), _pack("partition", [swarm, fake, 0, 0], valid_psi), \
+            "machine.unknown_sender"
+        for key in unheard:
+            yield key, rng.randbytes(rng.randint(1, 200)), "unheard"
+        for key in metrics:
+            yield key, rng.randbytes(rng.randint(1, 64)), "supervisor"
+            yield key, _pack("metrics", [swarm, fake, 0, 10 ** 9], {"values": {"x": 1}}), "supervisor"
+        for a in ids:
+            yield fault_control_key(swarm, a), rng.randbytes(rng.randint(1, 64)), "control.faults"
+            yield fault_control_key(swarm, a), b'{"loss": "lots"}', "control.faults"
+
+
+def expected_counts(sent_keys: dict[str, int]) -> dict[str, int]:
+    return dict(sent_keys)
+
+
+__all__ = ["CHAOS_KINDS", "ChaosFault", "ChaosSupervisor", "garbage_corpus", "FaultSettings"]
