@@ -13,7 +13,9 @@
    AgentMachine._compute_round does per agent (sector workloads of ψ, sector labels, the agent's
    motion, the partition step); a round's compute is the slowest agent's (they run in parallel).
 5. Overhead per round = median round wall − median round compute; printed with its ratio to the
-   raw round trip (the issue's goal: ≤ 2×).
+   raw round trip (the issue's goal: ≤ 2×). On a loaded machine the wall figure includes waiting
+   for a core, so the CPU view is printed too: CPU seconds per round of the busiest agent process
+   (/proc/<pid>/stat over a window of rounds) minus the replayed compute.
 
 A benchmark prints figures; it asserts nothing (the machine may be loaded by others; the raw
 baseline is measured in the same run so both see the same load).
@@ -38,6 +40,19 @@ def _scenario(agents: int, iterations: int):
 
     return load_scenario(None, [f"agents={agents}", f"iterations={iterations}", "faults=[]", "gains.K_star=1",
                                 "gains.T_eps=2", "surface.generator.vertices=1000"])
+
+
+def _cpu_seconds(sup) -> dict[int, float]:
+    """utime + stime of every live agent process (/proc/<pid>/stat), in seconds."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for i, p in sup.procs.items():
+        try:
+            f = open(f"/proc/{p.pid}/stat").read().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        out[i] = (int(f[11]) + int(f[12])) / tick
+    return out
 
 
 def replay_compute(world, scenario, trace) -> list[float]:
@@ -82,7 +97,12 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         port = base_port if base_port is not None else free_base_port(agents)
         sup = Supervisor(swarm=f"benchrt{os.getpid()}", out=out, n_agents=agents, scenario_path=str(out / "scenario.json"),
                          base_port=port, options={"lockstep": "1", **options})
+        lo, hi = 5, max(6, iterations - 5)
         with sup:
+            sup.wait(timeout=300, until=lambda x: x.max_round() >= lo)
+            c0, w0, r0 = _cpu_seconds(sup), time.monotonic(), sup.max_round()
+            sup.wait(timeout=300, until=lambda x: x.max_round() >= hi)
+            c1, w1, r1 = _cpu_seconds(sup), time.monotonic(), sup.max_round()
             outcome = sup.wait(timeout=300)
         raw_after = bench_zenoh.measure(rounds=raw_rounds)
         trace, _, extra = trace_from_metrics(metric_rows_from_history(sup.history))
@@ -96,6 +116,8 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         if tmp is not None:
             tmp.cleanup()
     raw = statistics.median([raw_before["raw"]["median_us"], raw_after["raw"]["median_us"]])
+    cpu_round = 1e6 * max(c1[i] - c0[i] for i in c0 if i in c1) / max(1, r1 - r0)
+    compute_mean = 1e6 * statistics.fmean(compute)
     wall_med, comp_med = 1e6 * statistics.median(wall), 1e6 * statistics.median(compute)
     overhead = wall_med - comp_med
     return dict(
@@ -107,6 +129,12 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         raw_rtt_after_us=raw_after["raw"]["median_us"],
         driver_rtt_median_us=statistics.median([raw_before["driver"]["median_us"], raw_after["driver"]["median_us"]]),
         overhead_over_raw=overhead / raw,
+        # load-independent view: CPU seconds an agent process spends per round (from /proc, the
+        # busiest agent, rounds lo…hi) minus the replayed compute — what the runtime costs in CPU
+        cpu_per_round_us=cpu_round, round_compute_mean_us=compute_mean,
+        cpu_overhead_per_round_us=cpu_round - compute_mean,
+        cpu_overhead_over_raw=(cpu_round - compute_mean) / raw,
+        wall_per_round_window_us=1e6 * (w1 - w0) / max(1, r1 - r0),
         messages_per_agent_per_round=None if not summaries else statistics.median(
             s["transport"]["published"] / max(1, len(trace.records)) for s in summaries.values() if s and "transport" in s),
     )
@@ -124,7 +152,9 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
     print(f"overhead       {r['overhead_per_round_us']:9.1f} µs per round")
     print(f"raw Zenoh RTT  median {r['raw_rtt_median_us']:9.1f} µs  (before {r['raw_rtt_before_us']:.1f}, after "
           f"{r['raw_rtt_after_us']:.1f}; driver path {r['driver_rtt_median_us']:.1f})")
-    print(f"overhead / raw round trip = {r['overhead_over_raw']:.2f}× (goal ≤ 2×)")
+    print(f"overhead / raw round trip = {r['overhead_over_raw']:.2f}× (goal ≤ 2×)  [wall: includes CPU contention]")
+    print(f"CPU per round  {r['cpu_per_round_us']:9.1f} µs per agent (busiest, /proc) − compute {r['round_compute_mean_us']:.1f} µs "
+          f"= {r['cpu_overhead_per_round_us']:.1f} µs = {r['cpu_overhead_over_raw']:.2f}× raw RTT")
     return 0
 
 
