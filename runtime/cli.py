@@ -196,6 +196,12 @@ def cmd_bench_patches(args) -> int:
     return 0
 
 
+def cmd_chaos(args) -> int:
+    from runtime.chaos import main as chaos
+
+    return chaos(args.json)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="poricov", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -230,6 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--vertices", type=int, default=200000)
     bp.add_argument("--patches", default="3,6,12")
     bp.set_defaults(func=cmd_bench_patches)
+
+    ch = sub.add_parser("chaos", help="fault-injection matrix: one table row per fault (kill, pause, garbage, loss, partition, supervisor killed)")
+    ch.add_argument("--json", action="store_true")
+    ch.set_defaults(func=cmd_chaos)
 
     sim = sub.add_parser("simulate", help="the whole swarm in one process (the reference run)")
     sim.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper's)")
