@@ -265,6 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--zenoh-config", help="Zenoh JSON5 config for every agent (default: loopback endpoints)")
     r.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True, help="round-synchronous execution (default on)")
     r.add_argument("--timeout", type=float, default=None, help="stop the swarm after this many seconds")
+    r.add_argument("--resolution", choices=["default", "coarse"], default=None, help="cost-table resolution (default: the accurate one)")
+    r.add_argument("--base-port", type=int, default=None, help="first loopback port (default: the first free block from 20000)")
     r.add_argument("--json", action="store_true")
     r.add_argument("--out", default="runs/default")
     r.set_defaults(func=cmd_run)
@@ -275,7 +277,17 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--id", type=int, required=True)
     ag.add_argument("--zenoh-config")
     ag.add_argument("--out")
+    ag.add_argument("--map", help="a prepared map.npz (else the agent maps the surface itself)")
+    ag.add_argument("--world", help="a prepared world.npz (else the agent builds the World itself)")
+    ag.add_argument("--resolution", choices=["default", "coarse"])
     ag.set_defaults(func=cmd_agent)
+
+    br = sub.add_parser("bench-runtime", help="per-round runtime overhead vs the raw Zenoh round trip, same run")
+    br.add_argument("--agents", type=int, default=2)
+    br.add_argument("--iterations", type=int, default=150)
+    br.add_argument("--raw-rounds", type=int, default=1000)
+    br.add_argument("--json", action="store_true")
+    br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(a.agents, a.iterations, a.raw_rounds, a.json))
     return p
 
 
