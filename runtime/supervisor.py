@@ -220,6 +220,11 @@ class Supervisor:
         sender, rnd = sender_of(msg), round_of(msg)
         if sender is None or rnd is None:
             return
+        env = getattr(msg, "env", None)
+        if sender not in self.ids or (env is not None and getattr(env, "swarm", self.swarm) != self.swarm):
+            # a forged or foreign Metrics must not move max_round() and fire faults early
+            self.rejected["foreign-sender"] = self.rejected.get("foreign-sender", 0) + 1
+            return
         self.rounds[sender] = max(rnd, self.rounds.get(sender, -1))
         values = getattr(msg, "values", None)
         if values is not None:
