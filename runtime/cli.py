@@ -282,6 +282,14 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--resolution", choices=["default", "coarse"])
     ag.set_defaults(func=cmd_agent)
 
+    ro = sub.add_parser("router", help="a Zenoh router from zenoh-python (several hosts, secure mode: deploy/README.md)")
+    ro.add_argument("--config", default=None, help="router JSON5 config (default deploy/zenoh/router.json5)")
+    ro.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
+    ro.add_argument("--connect", action="append", default=None, metavar="ENDPOINT")
+    ro.add_argument("--ready-file", default=None, help="write the listening endpoints here as JSON once up")
+    ro.set_defaults(func=lambda a: __import__("runtime.router", fromlist=["main"]).main(
+        a.config, listen=a.listen, connect=a.connect, ready_file=a.ready_file))
+
     br = sub.add_parser("bench-runtime", help="per-round runtime overhead vs the raw Zenoh round trip, same run")
     br.add_argument("--agents", type=int, default=2)
     br.add_argument("--iterations", type=int, default=150)
