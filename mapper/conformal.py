@@ -76,6 +76,19 @@ class _BoundaryProblem:
     """
 
     def __init__(self, mesh: SurfaceMesh, progress: Progress | None = None, barrier: float = 0.0, large: bool = False):
+        self._set_topology(mesh)
+        L = cotangent_laplacian(mesh.vertices, mesh.faces)
+        if large:
+            self.L_IB = L[self.I][:, self.B].tocsc()
+            S, self.solver = schur_complement(L, self.I, self.B, progress)
+        else:
+            self.solver = InteriorSolver(L, self.I)
+            self.L_IB = L[self.I][:, self.B].tocsc()
+            S = self._schur(L[self.B][:, self.B], progress)
+        self._set_energy(S, barrier)
+
+    def _set_topology(self, mesh: SurfaceMesh) -> None:
+        """Boundary/interior split and, per boundary vertex, its loop."""
         self.mesh = mesh
         n = mesh.n_vertices
         self.B = np.concatenate(mesh.loops)
@@ -85,23 +98,18 @@ class _BoundaryProblem:
         self.I = np.flatnonzero(~mask)
         self.loop_of = np.concatenate([np.full(len(l), j) for j, l in enumerate(mesh.loops)])
         self.k = mesh.n_holes
-        L = cotangent_laplacian(mesh.vertices, mesh.faces)
-        if large:
-            self.L_IB = L[self.I][:, self.B].tocsc()
-            S, self.solver = schur_complement(L, self.I, self.B, progress)
-        else:
-            self.solver = InteriorSolver(L, self.I)
-            self.L_IB = L[self.I][:, self.B].tocsc()
-            S = self._schur(L[self.B][:, self.B], progress)
+
+    def _set_energy(self, S: np.ndarray, barrier: float) -> None:
+        """H = [[S, −P], [P, S]] from the Dirichlet-to-Neumann matrix S, and the boundary order:
+        next vertex on the loop, the 2π wrap at the loop's end, the loop's turning sense (+1 outer,
+        counter-clockwise; −1 holes), and the log-barrier weight that keeps the boundary angles in
+        order (E_C alone folds the boundary next to jagged corners)."""
         P = self._area_form()
-        # Boundary order: next vertex on the loop, the 2π wrap at the loop's end, the loop's turning
-        # sense (+1 outer, counter-clockwise; −1 holes), and the log-barrier weight that keeps the
-        # boundary angles in order (E_C alone folds the boundary next to jagged corners).
         self.next = np.empty(self.nB, int)
         self.wrap = np.zeros(self.nB)
         self.sign = np.where(self.loop_of == 0, 1.0, -1.0)
         off = 0
-        for loop in mesh.loops:
+        for loop in self.mesh.loops:
             idx = off + np.arange(len(loop))
             self.next[idx] = np.roll(idx, -1)
             self.wrap[idx[-1]] = self.sign[idx[-1]] * 2 * np.pi

@@ -39,30 +39,9 @@ class DecomposedBoundaryProblem(_BoundaryProblem):
     DecomposedSystem of the cotangent Laplacian (kept = all boundary vertices)."""
 
     def __init__(self, mesh: SurfaceMesh, system: DecomposedSystem, barrier: float):
-        self.mesh = mesh
-        n = mesh.n_vertices
-        self.B = np.concatenate(mesh.loops)
-        self.nB = self.B.size
-        mask = np.zeros(n, bool)
-        mask[self.B] = True
-        self.I = np.flatnonzero(~mask)
-        self.loop_of = np.concatenate([np.full(len(l), j) for j, l in enumerate(mesh.loops)])
-        self.k = mesh.n_holes
+        self._set_topology(mesh)
         self.system = system
-        S = system.schur_onto(self.B)
-        P = self._area_form()
-        self.next = np.empty(self.nB, int)
-        self.wrap = np.zeros(self.nB)
-        self.sign = np.where(self.loop_of == 0, 1.0, -1.0)
-        off = 0
-        for loop in mesh.loops:
-            idx = off + np.arange(len(loop))
-            self.next[idx] = np.roll(idx, -1)
-            self.wrap[idx[-1]] = self.sign[idx[-1]] * 2 * np.pi
-            off += len(loop)
-        self.barrier = barrier
-        self.Hxx, self.Hxy, self.Hyx, self.Hyy = S, -P, P, S
-        self.H = np.block([[S, -P], [P, S]])
+        self._set_energy(system.schur_onto(self.B), barrier)
 
     def interior(self, u_B: np.ndarray) -> np.ndarray:
         vals = np.column_stack([u_B[: self.nB], u_B[self.nB :]])
