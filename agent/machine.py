@@ -314,6 +314,10 @@ class AgentMachine:
         self.episode_pending: list[int] = []
         self.choice: int | None = None
         self.choices: dict[int, int] = {}
+        # Planning messages are re-sent every hello_period until every member is seen covering
+        # (a lost EpisodeCost/EpisodeChoice would otherwise stall planning forever).
+        self.my_episode_costs: dict[int, float] = {}
+        self.cover_heard: set[int] = set()
         self.k_star: int | None = None
         # cover
         self.t = 0
@@ -595,6 +599,7 @@ class AgentMachine:
         return True
 
     def _msg_partition(self, msg: PartitionState, sender: int):
+        self.cover_heard.add(sender)
         if self._note_done(msg, sender):
             return
         if self._cover_accepts(msg, sender):
@@ -794,7 +799,20 @@ class AgentMachine:
         self._goto("plan")
         self._assign_episodes()
         self._set_timer("plan.stall", self.config.stall_warning)
+        self._set_timer("plan.resend", self.config.hello_period)
         self._plan_advance()
+
+    def _resend_plan(self):
+        K = self.scenario.gains.K_star
+        for k, J in sorted(self.my_episode_costs.items()):
+            self._publish("episode_cost", EpisodeCost(self._env(), k=k, K=K, cost=float(J)))
+        if self.choice is not None:
+            self._publish("episode_choice", EpisodeChoice(self._env(), k_star=self.choice, K=K,
+                                                          cost=float(self.episode_costs[self.choice])))
+
+    def _plan_unconfirmed(self) -> bool:
+        """Some alive member has not been seen covering yet (it may still miss our plan messages)."""
+        return any(j not in self.cover_heard for j in self._alive_ring(0) if j != self.me)
 
     def plan_timer(self, event: TimerFired):
         if event.name not in self._timers:
@@ -803,12 +821,17 @@ class AgentMachine:
         if event.name == "plan.stall":
             self.stall_timer(event)
             return
+        if event.name == "plan.resend":
+            self._resend_plan()
+            self._set_timer("plan.resend", self.config.hello_period)
+            return
         self._timers.discard("plan.episode")
         if self.episode_pending:
             k = self.episode_pending.pop(0)
             K = self.scenario.gains.K_star
             _, J = run_episode(self.world, self.state0, k, K, self.steps, self.gains, self._balanced)
             self.episode_costs[k] = J
+            self.my_episode_costs[k] = J
             self._publish("episode_cost", EpisodeCost(self._env(), k=k, K=K, cost=float(J)))
             if self.episode_pending:
                 self._set_timer("plan.episode", 0.0)
@@ -854,6 +877,8 @@ class AgentMachine:
         self._metrics(0, k_star=self.k_star, anchor_index=self.anchor,
                       **{f"episode_cost.{k}": c for k, c in sorted(self.episode_costs.items())})
         self.t = 0
+        if self._plan_unconfirmed():
+            self._set_timer("cover.resend_plan", self.config.hello_period)
         self._enter_round()
 
     def _relink(self):
@@ -957,6 +982,11 @@ class AgentMachine:
             self.stall_timer(event)
             return
         self._timers.discard(event.name)
+        if event.name == "cover.resend_plan":
+            if self._plan_unconfirmed():
+                self._resend_plan()
+                self._set_timer("cover.resend_plan", self.config.hello_period)
+            return
         if event.name != "cover.round":
             self._count("stale_timer")
             return

@@ -230,3 +230,39 @@ def test_an_agent_lost_while_planning_is_absent_from_round_0(shared):
     r = survivors[0].report()
     assert r["phase"] == "converged" and r["rounds"] == 60 and r["k_star"] == report["plan"]["k_star"]
     assert r["departed"] == {"1": 0}
+
+
+class _LosesFirstPlanCopies(InMemorySwarm):
+    """Drops the first copy of every EpisodeCost/EpisodeChoice on every link: planning must
+    survive lost messages by re-sending (agent.machine re-sends every hello_period)."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.dropped = 0
+        self._seen: set = set()
+
+    def _link(self, src, dst, event):
+        msg = getattr(event, "message", None)
+        tag = getattr(type(msg), "TYPE", "")
+        if tag in ("episode_cost", "episode_choice"):
+            key = (src, dst, tag, getattr(msg, "k", None), getattr(msg, "k_star", None))
+            if key not in self._seen:
+                self._seen.add(key)
+                self.dropped += 1
+                return
+        super()._link(src, dst, event)
+
+
+def test_planning_survives_lost_messages(shared):
+    cmap, world, result = shared
+    sc = scenario([])
+    report, trace = simulate(sc, cmap, world)
+    ms = {i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=result))
+          for i in range(1, sc.agents + 1)}
+    bus = _LosesFirstPlanCopies(ms, seed=3)
+    bus.start()
+    bus.run(until=finished, max_time=120.0)
+    assert bus.dropped > 0
+    assert set(bus.states().values()) == {"converged"}
+    dev = compare_with_simulation(bus, report, trace)
+    assert all(v <= TOL for v in dev.values()), dev
