@@ -87,31 +87,44 @@ def cost_quadrature(domain: CircleDomain, rho_hat, step: float = COST_QUADRATURE
     return P, rho_hat(P) * step * step
 
 
-def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None,
-                progress: Progress | None = None,
+def world_parts(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None,
                 check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None,
-                resolution: Resolution = Resolution()) -> World:
-    """The World of a scenario on a map (the expensive part is the distance table).
-
-    check : called as check(domain, workload, rho_hat) before the distance table is built, so a
-            scenario that must be refused (e.g. N above N_max) fails fast.
-    """
+                resolution: Resolution = Resolution()):
+    """Everything of the World but the distance table: (domain, workload, metric, quad points,
+    quad weights, ρ̂). check(domain, workload, rho_hat) runs before the metric and quadrature, so
+    a scenario that must be refused (e.g. N above N_max) fails fast."""
     domain = cmap.domain
     rho_hat, face_mass = xi_density(scenario, cmap, per_vertex)
     n, beta = scenario.agents, scenario.gains.beta
     if face_mass is None:
         workload = WorkloadField(domain, rho_hat, n, beta)
     else:
-        F = cmap.mesh.faces
-        centroids = cmap.W[F].mean(axis=1)
+        centroids = cmap.W[cmap.mesh.faces].mean(axis=1)
         workload = WorkloadField.from_weighted_points(domain, centroids, face_mass, rho_hat, n, beta)
-    if progress:
-        progress("workload field", 1.0)
     if check is not None:
         check(domain, workload, rho_hat)
     metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
     quad, weights = cost_quadrature(domain, rho_hat, resolution.quad_step)
-    table = DistanceTable.build(metric, quad, grid_step=resolution.grid_step, lattice_step=resolution.lattice_step)
+    return domain, workload, metric, quad, weights, rho_hat
+
+
+def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None,
+                progress: Progress | None = None,
+                check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None,
+                resolution: Resolution = Resolution(),
+                grid_factory: Callable[[LengthMetric], object] | None = None) -> World:
+    """The World of a scenario on a map (the expensive part is the distance table).
+
+    check        : see world_parts.
+    grid_factory : grid_factory(metric) → the geodesic grid the table's Dijkstras run on
+                   (default agent.geodesic's own); runtime.prepare passes a forked, parallel one.
+    """
+    domain, workload, metric, quad, weights, rho_hat = world_parts(scenario, cmap, per_vertex, check, resolution)
+    if progress:
+        progress("workload field", 1.0)
+    grid = grid_factory(metric) if grid_factory is not None else None
+    table = DistanceTable.build(metric, quad, grid_step=resolution.grid_step, lattice_step=resolution.lattice_step,
+                                grid=grid)
     if progress:
         progress("distance table", 1.0)
     return World(domain, workload, metric, CostModel(table, weights), quad, rho_hat)

@@ -21,10 +21,8 @@ import numpy as np
 from agent.cost import CostModel
 from agent.geodesic import DistanceTable, GeodesicGrid
 from agent.iss import NMaxExceededError, iss_numbers
-from agent.length_metric import LengthMetric
 from agent.scenario import Scenario
-from agent.workload import WorkloadField
-from agent.world import COARSE, Resolution, World, build_world, cost_quadrature, xi_density
+from agent.world import COARSE, Resolution, World, build_world, world_parts
 from mapper.mesh import SurfaceMesh
 from mapper.reference import ConformalMap, load_map, reference_map, save_map
 from mapper.surface import generate_surface
@@ -196,33 +194,9 @@ class _ForkedGrid:
         return out
 
 
-def _world_parts(scenario: Scenario, cmap: ConformalMap, per_vertex, check, resolution: Resolution):
-    """Everything of agent.world.build_world but the distance table (same steps, same order)."""
-    domain = cmap.domain
-    rho_hat, face_mass = xi_density(scenario, cmap, per_vertex)
-    n, beta = scenario.agents, scenario.gains.beta
-    if face_mass is None:
-        workload = WorkloadField(domain, rho_hat, n, beta)
-    else:
-        centroids = cmap.W[cmap.mesh.faces].mean(axis=1)
-        workload = WorkloadField.from_weighted_points(domain, centroids, face_mass, rho_hat, n, beta)
-    if check is not None:
-        check(domain, workload, rho_hat)
-    metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
-    quad, weights = cost_quadrature(domain, rho_hat, resolution.quad_step)
-    return domain, workload, metric, quad, weights, rho_hat
-
-
 def _build_world_parallel(scenario, cmap, per_vertex, progress, check, resolution, workers) -> World:
-    domain, workload, metric, quad, weights, rho_hat = _world_parts(scenario, cmap, per_vertex, check, resolution)
-    if progress:
-        progress("workload field", 1.0)
-    grid = _ForkedGrid(GeodesicGrid(metric, step=resolution.grid_step), workers)
-    table = DistanceTable.build(metric, quad, grid_step=resolution.grid_step, lattice_step=resolution.lattice_step,
-                                grid=grid)
-    if progress:
-        progress("distance table", 1.0)
-    return World(domain, workload, metric, CostModel(table, weights), quad, rho_hat)
+    return build_world(scenario, cmap, per_vertex, progress=progress, check=check, resolution=resolution,
+                       grid_factory=lambda metric: _ForkedGrid(GeodesicGrid(metric, step=resolution.grid_step), workers))
 
 
 def save_world(path: str | Path, scenario: Scenario, world: World, resolution: Resolution) -> Path:
@@ -249,7 +223,7 @@ def load_world(path: str | Path, scenario: Scenario, cmap: ConformalMap, mmap: b
     if str(a["key"]) != world_key(scenario, resolution):
         raise ValueError(f"world file {str(path)!r} was built for another scenario or resolution "
                          f"({str(a['key'])}); rebuild it (poricov run does) or drop the world option.")
-    domain, workload, metric, quad, weights, rho_hat = _world_parts(
+    domain, workload, metric, quad, weights, rho_hat = world_parts(
         scenario, cmap, _per_vertex(scenario, cmap), lambda d, w, r: check_n_max_bound(scenario, d, w, r), resolution)
     if not (np.array_equal(quad, a["quad_points"]) and np.array_equal(weights, a["quad_weights"])
             and float(workload.total_mass) == float(a["total_mass"])):
