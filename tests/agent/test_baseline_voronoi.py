@@ -10,6 +10,7 @@ from agent.baseline_voronoi import (
     run_voronoi_baseline,
     sample_surface_points,
 )
+from tests.meshtools import boundary_loops
 
 # --------------------------------------------------------------------------------------------
 # Synthetic surfaces
@@ -34,22 +35,6 @@ def grid(nu: int, nv: int, lu: float = 1.0, lv: float = 1.0, removed: np.ndarray
     remap = -np.ones(P.shape[0], dtype=int)
     remap[used] = np.arange(used.size)
     return P[used], remap[F]
-
-
-def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
-    half = {(int(f[k]), int(f[(k + 1) % 3])) for f in F for k in range(3)}
-    nxt = {a: b for (a, b) in half if (b, a) not in half}
-    loops, seen = [], set()
-    for s in nxt:
-        if s in seen:
-            continue
-        loop, v = [], s
-        while v not in seen:
-            seen.add(v)
-            loop.append(v)
-            v = nxt[v]
-        loops.append(np.array(loop))
-    return loops
 
 
 def holed_bump(n: int = 24, holes=((10, 10, 4),), bump: float = 0.6, width: float = 0.5):

@@ -12,38 +12,11 @@ from mapper.circles import CircleDomain, fit_circle, inversive_distances
 from mapper.known_meshes import (DEFAULT_CENTERS, DEFAULT_RADII, KnownAnswer, circle_domain_mesh,
                                  known_mobius, known_planar, known_sphere, mobius_circle,
                                  mobius_pushforward, stereographic_lift)
+from tests.meshtools import boundary_loops
+from tests.meshtools import corner_angles_deg as corner_angles
 
 CENTERS = DEFAULT_CENTERS
 RADII = DEFAULT_RADII
-
-
-def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
-    """Boundary loops as vertex arrays, by walking the boundary half-edges."""
-    he = F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    rev = {(int(b), int(a)) for a, b in he}
-    nxt = {int(a): int(b) for a, b in he if (int(a), int(b)) not in rev}
-    loops, seen = [], set()
-    for start in nxt:
-        if start in seen:
-            continue
-        loop, v = [], start
-        while v not in seen:
-            seen.add(v)
-            loop.append(v)
-            v = nxt[v]
-        loops.append(np.array(loop))
-    return loops
-
-
-def corner_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    p = V[F]
-    out = []
-    for i in range(3):
-        a = p[:, (i + 1) % 3] - p[:, i]
-        b = p[:, (i + 2) % 3] - p[:, i]
-        cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
-        out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-    return np.stack(out, axis=1)
 
 
 def circle_of_loop(points: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> tuple[int, float]:

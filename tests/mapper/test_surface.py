@@ -11,18 +11,7 @@ from scipy.spatial.distance import cdist, pdist
 import mapper.surface as surface
 from mapper.surface import (CCurve, RadialCurve, generate_surface, is_star_shaped, surface_height,
                             surface_holes, surface_outline, write_surface)
-
-
-def corner_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """(m, 3) interior angles in degrees of every triangle corner."""
-    p = V[F]
-    out = []
-    for i in range(3):
-        a = p[:, (i + 1) % 3] - p[:, i]
-        b = p[:, (i + 2) % 3] - p[:, i]
-        cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
-        out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-    return np.stack(out, axis=1)
+from tests.meshtools import corner_angles_deg as corner_angles
 
 
 def topology(F: np.ndarray, n: int) -> dict:
