@@ -93,7 +93,8 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     try:
         _, world, options = prepare_run(scenario, out, resolution=COARSE)  # forks: before any session
         (out / "scenario.json").write_text(json.dumps(scenario.to_dict()))
-        raw_before = bench_zenoh.measure(rounds=raw_rounds)
+        zport = None if base_port is None else base_port + agents + 1  # the raw pair, beside the swarm
+        raw_before = bench_zenoh.measure(rounds=raw_rounds, port=zport)
         port = base_port if base_port is not None else free_base_port(agents)
         sup = Supervisor(swarm=f"benchrt{os.getpid()}", out=out, n_agents=agents, scenario_path=str(out / "scenario.json"),
                          base_port=port, options={"lockstep": "1", **options})
@@ -104,7 +105,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
             sup.wait(timeout=300, until=lambda x: x.max_round() >= hi)
             c1, w1, r1 = _cpu_seconds(sup), time.monotonic(), sup.max_round()
             outcome = sup.wait(timeout=300)
-        raw_after = bench_zenoh.measure(rounds=raw_rounds)
+        raw_after = bench_zenoh.measure(rounds=raw_rounds, port=zport)
         trace, _, extra = trace_from_metrics(metric_rows_from_history(sup.history))
         if outcome != "exited" or len(trace.records) < 10:
             raise RuntimeError(f"the swarm did not finish ({outcome}, {len(trace.records)} rounds)")
@@ -140,9 +141,10 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     )
 
 
-def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False) -> int:
+def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False,
+         base_port: int | None = None) -> int:
     """The `poricov bench-runtime` command body: prints the figures (or one JSON object)."""
-    r = measure(agents, iterations, raw_rounds)
+    r = measure(agents, iterations, raw_rounds, base_port=base_port)
     if as_json:
         print(json.dumps(r))
         return 0
@@ -164,5 +166,6 @@ if __name__ == "__main__":
     p.add_argument("--iterations", type=int, default=150)
     p.add_argument("--raw-rounds", type=int, default=1000)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--base-port", type=int, default=None)
     a = p.parse_args()
-    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json))
+    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port))

@@ -295,7 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--iterations", type=int, default=150)
     br.add_argument("--raw-rounds", type=int, default=1000)
     br.add_argument("--json", action="store_true")
-    br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(a.agents, a.iterations, a.raw_rounds, a.json))
+    br.add_argument("--base-port", type=int, default=None, help="Zenoh ports base … base+agents+2 (default: free ones)")
+    br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(
+        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port))
     return p
 
 
