@@ -86,6 +86,8 @@ class Supervisor:
     supervisor on base_port, each agent's config written to <out>/zenoh/agent-<i>.json. Otherwise
     that file is used by every agent and by the supervisor (e.g. deploy/zenoh/peer.json5).
     codec: for the Metrics/PartitionState rounds (default protocol.codec).
+    launcher(agent_id) → a command prefix for that agent's process (e.g. `ip netns exec <ns>`
+    to place it on a host of runtime.netns; runtime.multihost), None: run it directly.
     """
 
     def __init__(self, *, swarm: str, out: str | Path, n_agents: int | None = None,
@@ -94,7 +96,8 @@ class Supervisor:
                  machine: str = DEFAULT_MACHINE, options: dict[str, str] | None = None,
                  faults: Sequence[Any] = (), codec=None, python: str = sys.executable,
                  stop_timeout: float = 5.0, round_keys: Sequence[str] | None = None,
-                 tick_interval: float | None = None, env: dict[str, str] | None = None):
+                 tick_interval: float | None = None, env: dict[str, str] | None = None,
+                 launcher: Callable[[int], Sequence[str]] | None = None):
         if agent_ids is None:
             if n_agents is None:
                 raise ValueError("give n_agents or agent_ids")
@@ -114,6 +117,7 @@ class Supervisor:
         self.round_keys = list(round_keys) if round_keys is not None else [
             f"poricov/{swarm}/metrics/*", f"poricov/{swarm}/agent/*/partition"]
         self.env = env
+        self.launcher = launcher
         self.rec = Recorder(self.out, source="supervisor")
         self.procs: dict[int, AgentProcess] = {}
         self.link: ZenohLink | None = None
@@ -158,7 +162,10 @@ class Supervisor:
         env.setdefault("OMP_NUM_THREADS", "1")
         env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         with open(out / "stdout.log", "ab") as so, open(out / "stderr.log", "ab") as se:
-            popen = subprocess.Popen(self._command(agent_id, config, out), stdin=subprocess.DEVNULL, stdout=so,
+            cmd = self._command(agent_id, config, out)
+            if self.launcher is not None:
+                cmd = [*self.launcher(agent_id), *cmd]
+            popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=so,
                                      stderr=se, cwd=str(REPO), env=env, start_new_session=True)
         proc = AgentProcess(agent_id, popen, out, config, time.monotonic())
         self.procs[agent_id] = proc
