@@ -256,6 +256,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "rectification_params": {"centres": _array("<f8", ("k", 2), max_norm=1.0),
                              "radii": _array("<f8", ("k",), lo=0.0, hi=1.0, hi_open=True),
                              "mobius": _array("<c16", (4,))},
+    "map_data": {"attempt": _int(0), "seq": _int(0), "stage": _str(128, allow_empty=False), "slot": _int(-1, 1 << 31),
+                 "reply": _bool, "part": _int(0, 1 << 20), "parts": _int(1, 1 << 20),
+                 "header": _array("<i8", ("h",)), "data": _array("<f8", ("d",))},
     "centre": {"value": _array("<f8", (2,)), "residual": _float(0.0), "leader": _bool, "done": _bool},
     "ring": {"ids": _ints(1, 100_000, distinct=True, nonempty=True), "removed": _ints(1, 100_000, distinct=True)},
     "partition": {"psi": _float(0.0, TWO_PI, hi_open=True), "m": _optional(_float(0.0))},
@@ -273,6 +276,8 @@ def _cross_checks(tag: str, body: dict[str, Any]):
         raise RangeError(f"episode k = {body['k']} exceeds K = {body['K']}.")
     if tag == "episode_choice" and body["k_star"] > body["K"]:
         raise RangeError(f"k_star = {body['k_star']} exceeds K = {body['K']}.")
+    if tag == "map_data" and body["part"] >= body["parts"]:
+        raise RangeError(f"map_data part = {body['part']} must be < parts = {body['parts']}.")
     if tag == "rectification_params" and body["radii"].size and (body["radii"] <= 0).any():
         raise RangeError("radii must be > 0.")
 

@@ -173,6 +173,36 @@ class RectificationParams(_Message):
     """(4,) complex128 (a, b, c, d) of the normalising Möbius map, finite."""
 
 
+@dataclass(frozen=True, eq=False)
+class MapData(_Message):
+    """One agent's contribution to exchange `seq` of the distributed patch pipeline (agent.
+    patch_map_phase): the record of patch/piece `slot` (a mapper.patches.messages record, or a
+    replicated solution block), flattened into an int64 `header` and a float64 `data` stream,
+    cut into `parts` messages when large. round = seq."""
+
+    TYPE: ClassVar[str] = "map_data"
+    ARRAYS: ClassVar[dict[str, str]] = {"header": "<i8", "data": "<f8"}
+    env: Envelope
+    attempt: int
+    """Map attempt (≥ 0): +1 whenever the mapping restarts with a new patch assignment."""
+    seq: int
+    """Exchange number (≥ 0) in the pipeline's fixed sequence of exchanges."""
+    stage: str
+    """The exchange's stage name (≤ 128 chars), checked against the receiver's own."""
+    slot: int
+    """Patch or piece id (≥ 0) whose record this is; −1: no record (a progress marker)."""
+    reply: bool
+    """A re-send answering a peer that is behind (never answered in turn)."""
+    part: int
+    """0 ≤ part < parts: which cut of the header/data streams this message carries."""
+    parts: int
+    """Number of messages the record is cut into (≥ 1)."""
+    header: np.ndarray
+    """(h,) int64 layout and integer fields of the record (this part's cut)."""
+    data: np.ndarray
+    """(d,) float64 float fields of the record (this part's cut), finite."""
+
+
 # -- virtual centre (Prop. 3.1) ------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class CentreConsensus(_Message):
@@ -287,7 +317,7 @@ class Metrics(_Message):
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.TYPE: cls
-    for cls in (Hello, PatchAssignment, PatchInterface, WeldingParams, RectificationParams, CentreConsensus,
+    for cls in (Hello, PatchAssignment, PatchInterface, WeldingParams, RectificationParams, MapData, CentreConsensus,
                 RingMembership, PartitionState, Position, EpisodeCost, EpisodeChoice, Command, Metrics)
 }
 """Wire type tag → message class."""

@@ -16,7 +16,7 @@ from protocol.codec import (
 )
 from protocol.messages import (
     MESSAGE_TYPES, PROTOCOL_VERSION, CentreConsensus, Command, EpisodeChoice, EpisodeCost, Envelope, Hello,
-    Metrics, PartitionState, PatchAssignment, PatchInterface, Position, RectificationParams, RingMembership,
+    MapData, Metrics, PartitionState, PatchAssignment, PatchInterface, Position, RectificationParams, RingMembership,
     WeldingParams, envelope,
 )
 
@@ -36,6 +36,10 @@ def examples():
         WeldingParams(ENV, patch=1, mobius=np.array([1 + 2j, 0.5, -0.25j, 1.0])),
         RectificationParams(ENV, centres=np.array([[0.3, 0.1], [-0.4, 0.2]]), radii=np.array([0.1, 0.05]),
                             mobius=np.array([1, 0, 0, 1], dtype=complex)),
+        MapData(ENV, attempt=0, seq=17, stage="laplacian: Schur complements", slot=3, reply=False, part=0, parts=2,
+                header=np.array([4, -1, 1 << 40]), data=np.array([0.1, -0.0, 1e-300])),
+        MapData(ENV, attempt=2, seq=0, stage="x", slot=-1, reply=True, part=0, parts=1,
+                header=np.zeros(0, int), data=np.zeros(0)),
         CentreConsensus(ENV, value=np.array([0.1, -0.2]), residual=1e-12, leader=False, done=True),
         RingMembership(ENV, ids=(1, 2, 3, 5, 6), removed=(4,)),
         PartitionState(ENV, psi=math.nextafter(2 * math.pi, 0), m=1.0477),
@@ -255,3 +259,21 @@ def test_mutated_messages_only_raise_decode_error(msg, data):
 def test_partition_round_trip_property(psi, m, rnd, epoch, sender):
     msg = PartitionState(envelope("p", sender, rnd, epoch), psi=psi, m=m)
     assert decode(encode(msg)) == msg
+
+
+def test_map_data_ranges():
+    ok = MapData(ENV, attempt=0, seq=1, stage="s", slot=0, reply=False, part=0, parts=1,
+                 header=np.zeros(2, int), data=np.ones(3))
+    assert decode(encode(ok)) == ok
+    import dataclasses
+
+    for change, error in [(dict(part=1), RangeError), (dict(parts=0), RangeError), (dict(slot=-2), RangeError),
+                          (dict(stage=""), RangeError), (dict(seq=-1), RangeError),
+                          (dict(data=np.array([np.nan])), NonFiniteError)]:
+        with pytest.raises(EncodeError):
+            encode(dataclasses.replace(ok, **change))
+        raw = msgpack.unpackb(encode(ok), raw=False)
+        for k, v in change.items():
+            raw["b"][k] = codec._wire(np.asarray(v, dtype=float)) if k == "data" else v
+        with pytest.raises(error):
+            decode(msgpack.packb(raw, use_bin_type=True))

@@ -12,6 +12,7 @@ from protocol.messages import MESSAGE_TYPES
     (keys.agent_key("s1", 4, "partition"), ParsedKey("s1", "partition", agent=4)),
     (keys.agent_key("s1", 4, "episode_cost"), ParsedKey("s1", "episode_cost", agent=4)),
     (keys.agent_key("s1", 12, "episode_choice"), ParsedKey("s1", "episode_choice", agent=12)),
+    (keys.agent_key("s1", 2, "map_data"), ParsedKey("s1", "map_data", agent=2)),
     (keys.patch_key("s1", 0, "patch_interface"), ParsedKey("s1", "patch_interface", patch=0)),
     (keys.patch_key("s1", 3, "patch_assignment"), ParsedKey("s1", "patch_assignment", patch=3)),
     (keys.welding_key("s1", 2), ParsedKey("s1", "welding", patch=2)),
