@@ -1,0 +1,535 @@
+"""Algorithm 3 patch by patch as ONE script that a single process (run_pipeline) and a swarm of
+agents (agent.patch_map_phase) both run: every step split into per-patch work, done only by the
+patch's owner, and exchanges, done through an `Exchange`.
+
+Who does what (the same code path either way):
+  owner of a patch  : its local disk map, its private-block factorisation and Schur complement
+                      onto its boundary + interface unknowns (Laplacian and each Gauss–Newton
+                      matrix of the angle correction), its reduced right-hand sides and harmonic
+                      back-substitution, its per-patch partial sums of the area-balancing and the
+                      angle-correction objectives; the owner of a piece (an annulus patch, a ring
+                      of disk patches around a hole, a free disk patch) its annulus map, its
+                      interface values and its rows of the global-welding normal equations.
+  every participant : the small global steps, from interface-sized data every participant has
+                      received: the assembled interface matrix Σ_p S_p and its Cholesky solve,
+                      the similarity least squares (CG on the gathered normal equations), the
+                      circle fits of eq. tbm, the Nelder–Mead of eq. tfm (each evaluation one
+                      exchange of per-patch sums), the boundary Newton on the Dirichlet-to-
+                      Neumann matrix, untangling and the normalisation. They are deterministic
+                      functions of identical inputs, so every participant computes the same bits
+                      — a coordinator that computes them and broadcasts the result would send
+                      exactly these numbers one round later.
+Exchanges (`Exchange.exchange`) return every slot's records sorted by sender, as
+mapper.patches.messages.Ledger.exchange does, so sums are taken in one order whatever the
+arrival order. `Exchange.replicate` hands the patch owners' solution pieces (back-substituted
+private unknowns, welded piece maps) to every participant, which the global steps above need;
+in one process it is free (nothing is counted), over a network it is a real exchange.
+`Exchange.local_only` counts what a separate interface solver would send back (in one process)
+and costs nothing where every participant solves the interface system itself.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+from scipy.optimize import minimize
+
+from mapper.circles import CircleDomain, fit_circle
+from mapper.conformal import LARGE_MESH_VERTICES, CircleMap
+from mapper.laplacian import face_areas
+from mapper.mesh import SurfaceMesh
+from mapper.normalize import Normalisation, circle_image, disk_automorphism, normalise_rotation
+from mapper.quality import flipped_faces, map_quality
+from mapper.untangle import untangle
+
+from . import correction
+from .decomposition import TYPE_ANNULUS, Decomposition
+from .local_maps import annulus_map, disk_map
+from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
+from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
+from .welding import distributed_similarities, fit_disk_automorphism, normal_equations, solve_similarities
+
+
+@dataclass(frozen=True)
+class Block:
+    """A solution piece handed to every participant (Exchange.replicate).
+
+    sender : patch or piece id.  values : float64, int64 or complex128 array of any shape.
+    """
+
+    sender: int
+    values: np.ndarray
+
+
+class Exchange(Protocol):
+    """How the script's participants talk. One process: LocalExchange; agents: a network one."""
+
+    virtual: Ledger | None
+    """Where exchanges that every participant computes locally are counted (None: nowhere)."""
+
+    def owns(self, patch: int) -> bool:
+        """Does this participant do patch `patch`'s per-patch work?"""
+
+    def exchange(self, stage: str, messages: list, slots: Sequence[int], owners: Sequence[int], rounds: int = 1) -> list:
+        """Send this participant's records (one or more per slot it owns), receive every slot's;
+        returns all records sorted by sender. owners[slot] is the patch whose owner sends it."""
+
+    def replicate(self, stage: str, blocks: list[Block], slots: Sequence[int], owners: Sequence[int]) -> dict[int, np.ndarray]:
+        """Every slot's Block values, from their owners (slot → values)."""
+
+    def local_only(self, stage: str, messages: list, rounds: int = 1) -> list:
+        """Messages a separate interface solver would send (counted in one process only)."""
+
+
+class LocalExchange:
+    """One process plays every patch; exchanges are counted in `ledger` (run_pipeline)."""
+
+    def __init__(self, ledger: Ledger):
+        self.ledger = ledger
+        self.virtual = ledger
+
+    def owns(self, patch: int) -> bool:
+        return True
+
+    def exchange(self, stage, messages, slots, owners, rounds=1):
+        return self.ledger.exchange(stage, messages, rounds=rounds)
+
+    def replicate(self, stage, blocks, slots, owners):
+        return {b.sender: b.values for b in blocks}
+
+    def local_only(self, stage, messages, rounds=1):
+        return self.ledger.exchange(stage, messages, rounds=rounds)
+
+
+class OwnedSystem(DecomposedSystem):
+    """mapper.patches.schur.DecomposedSystem where a participant factorises only the patches it
+    owns (patch_mats[p] may be None for the others): the Schur complements and reduced
+    right-hand sides travel through `ex`, the interface solve is done by every participant, and
+    the back-substituted private unknowns of every patch are replicated. Same arithmetic in the
+    same order as DecomposedSystem, so the same bits."""
+
+    def __init__(self, n: int, patch_dofs, patch_mats, ex: Exchange, kept: np.ndarray | None = None,
+                 stage: str = "schur", shift: np.ndarray | None = None):
+        self.n = n
+        self.ex = ex
+        self.patch_dofs = [np.asarray(d, dtype=np.int64) for d in patch_dofs]
+        count = np.zeros(n, np.int64)
+        for d in self.patch_dofs:
+            count[d] += 1
+        if np.any(count == 0):
+            raise ValueError("every unknown must belong to at least one patch.")
+        shared = count > 1
+        if kept is not None:
+            shared[np.asarray(kept, dtype=np.int64)] = True
+        self.shared = shared
+        self.gamma = np.flatnonzero(shared)
+        self.gamma_pos = np.full(n, -1, np.int64)
+        self.gamma_pos[self.gamma] = np.arange(self.gamma.size)
+        self.owner = np.full(n, -1, np.int64)
+        for p in range(len(self.patch_dofs) - 1, -1, -1):
+            self.owner[self.patch_dofs[p]] = p
+        self.ledger = None
+        self.stage = stage
+        P = len(self.patch_dofs)
+        self.slots = list(range(P))
+        if shift is not None:
+            shift = np.asarray(shift, dtype=float)
+            patch_mats = [None if A is None else A + sp.diags(np.where(shared[d], 0.0, shift[d]))
+                          for d, A in zip(self.patch_dofs, patch_mats)]
+        self.factors = [_PatchFactor(p, d, A, shared[d]) if ex.owns(p) else None
+                        for p, (d, A) in enumerate(zip(self.patch_dofs, patch_mats))]
+        msgs = [SchurContribution(f.id, f.dofs[f.S_idx], f.S, np.zeros((f.S_idx.size, 0))) for f in self.factors if f is not None]
+        msgs = ex.exchange(stage + ": Schur complements", msgs, self.slots, self.slots)
+        self.sigma = self._assemble_matrix(sorted_by_sender(msgs))
+        if shift is not None:
+            self.sigma[np.diag_indices_from(self.sigma)] += shift[self.gamma]
+        self._chol = {}
+
+    def _private(self, p: int) -> np.ndarray:
+        d = self.patch_dofs[p]
+        return d[~self.shared[d]]
+
+    def _shared_dofs(self, p: int) -> np.ndarray:
+        d = self.patch_dofs[p]
+        return d[self.shared[d]]
+
+    @property
+    def largest_patch_unknowns(self) -> int:
+        return max(int(self._private(p).size) for p in self.slots)
+
+    def solve(self, b: np.ndarray, fixed: np.ndarray | None = None, fixed_values: np.ndarray | None = None,
+              order: list[int] | None = None) -> np.ndarray:
+        """As DecomposedSystem.solve (x with (A x)_i = b_i off `fixed`, x_fixed = fixed_values)."""
+        b = np.asarray(b, dtype=float)
+        vec = b.ndim == 1
+        B = b[:, None] if vec else b
+        c = B.shape[1]
+        fixed = np.zeros(0, np.int64) if fixed is None else np.asarray(fixed, dtype=np.int64)
+        fpos = self.gamma_pos[fixed]
+        if np.any(fpos < 0):
+            raise ValueError("solve: fixed unknowns must be interface unknowns (pass them as `kept`).")
+        xf = np.zeros((fixed.size, c)) if fixed_values is None else np.asarray(fixed_values, float).reshape(fixed.size, c)
+        msgs, y = [], {}
+        for p in (self.slots if order is None else order):
+            f = self.factors[p]
+            if f is None:
+                continue
+            local = B[f.dofs] * (self.owner[f.dofs] == p)[:, None]
+            y[p] = f.solve_private(local[f.P_idx])
+            g = local[f.S_idx] - (f.A_SP @ y[p] if f.P_idx.size else 0.0)
+            msgs.append(SchurContribution(p, f.dofs[f.S_idx], np.zeros((0, 0)), np.asarray(g)))
+        msgs = self.ex.exchange(self.stage + ": reduced right-hand sides", msgs, self.slots, self.slots)
+        G = np.zeros((self.gamma.size, c))
+        for m in sorted_by_sender(msgs):
+            G[self.gamma_pos[m.dofs]] += m.rhs
+        free = np.setdiff1d(np.arange(self.gamma.size), fpos)
+        key = fpos.tobytes()
+        if key not in self._chol:
+            self._chol[key] = sla.cho_factor(self.sigma[np.ix_(free, free)], check_finite=False)
+        xg = np.zeros((self.gamma.size, c))
+        xg[fpos] = xf
+        xg[free] = sla.cho_solve(self._chol[key], G[free] - self.sigma[np.ix_(free, fpos)] @ xf, check_finite=False)
+        back = [InterfaceSolution(p, self._shared_dofs(p), xg[self.gamma_pos[self._shared_dofs(p)]]) for p in self.slots]
+        back = self.ex.local_only(self.stage + ": interface solution", back)
+        x = np.zeros((self.n, c))
+        x[self.gamma] = xg
+        mine = []
+        for m in sorted(back, key=lambda m: m.receiver):
+            f = self.factors[m.receiver]
+            if f is not None and f.P_idx.size:
+                rhs = B[f.dofs[f.P_idx]] - f.A_PS @ m.values
+                x[f.dofs[f.P_idx]] = f.solve_private(rhs)
+            if f is not None:
+                mine.append(Block(f.id, x[f.dofs[f.P_idx]]))
+        got = self.ex.replicate(self.stage + ": private solution", mine, self.slots, self.slots)
+        for p in self.slots:
+            if self.factors[p] is None:
+                x[self._private(p)] = np.asarray(got[p]).reshape(-1, c)
+        return x[:, 0] if vec else x
+
+
+# -- the paper's steps 1–5 ------------------------------------------------------------------
+def interface_weights(V: np.ndarray, edges: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """ds(p): half the length of the interface edges at each interface vertex."""
+    w = np.zeros(vertices.size)
+    if edges.size:
+        length = np.linalg.norm(V[edges[:, 0]] - V[edges[:, 1]], axis=1)
+        for k in range(2):
+            np.add.at(w, np.searchsorted(vertices, edges[:, k]), 0.5 * length)
+    return np.where(w > 0, w, 1e-12)
+
+
+def shared_edges(F_a: np.ndarray, F_b: np.ndarray) -> np.ndarray:
+    def edges(F):
+        e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        return {tuple(x) for x in e.tolist()}
+
+    common = edges(F_a) & edges(F_b)
+    return np.array(sorted(common), dtype=np.int64).reshape(-1, 2)
+
+
+class Piece:
+    """ϖ: an annulus patch, a welded ring of disk patches around one hole, or a free disk patch.
+    Its owner is the owner of its first patch."""
+
+    def __init__(self, pid, patches, mesh, hole):
+        self.id = pid
+        self.patches = [p.id for p in patches]
+        self.hole = hole
+        self.faces = np.concatenate([p.faces for p in patches])
+        self.vertices = np.unique(mesh.faces[self.faces])
+        self.F = np.searchsorted(self.vertices, mesh.faces[self.faces])
+        self.f = None  # (n_piece,) complex local map
+        self.r = 0.0
+
+    @property
+    def lead(self) -> int:
+        return self.patches[0]
+
+
+def pieces_of(mesh: SurfaceMesh, dec: Decomposition) -> list[Piece]:
+    pieces = []
+    for j in range(mesh.n_holes):
+        ring = sorted([p for p in dec.patches if p.hole == j], key=lambda p: p.order)
+        pieces.append(Piece(len(pieces), ring, mesh, j))
+    for p in dec.patches:
+        if p.hole < 0:
+            pieces.append(Piece(len(pieces), [p], mesh, -1))
+    return pieces
+
+
+def _piece_loops(pc):
+    from .decomposition import boundary_loops
+
+    loops, _ = boundary_loops(pc.F)
+    return loops
+
+
+def area_balancing(W: np.ndarray, mesh: SurfaceMesh, dec: Decomposition, ex: Exchange,
+                   face_images: np.ndarray | None = None) -> complex:
+    """ς* of eq. tfm (mapper.patches.correction.decomposed_area_balancing), each objective
+    evaluation one exchange of the owners' per-patch sums (Σ w, Σ w l, Σ w l²)."""
+    F, V = mesh.faces, mesh.vertices
+    Z = (W[:, 0] + 1j * W[:, 1])[F] if face_images is None else face_images
+    zc = Z.mean(axis=1)
+    a_img = 0.5 * np.abs(((Z[:, 1] - Z[:, 0]).conj() * (Z[:, 2] - Z[:, 0])).imag)
+    a_src = face_areas(V, F)
+    log_ratio = np.log(np.maximum(a_img, 1e-300) / a_src)
+    w = a_src / a_src.sum()
+    faces_of = [p.faces for p in dec.patches]
+    slots = list(range(len(faces_of)))
+
+    def objective(p):
+        s = complex(p[0], p[1])
+        if abs(s) >= 0.98:
+            return 1e6 * (1 + abs(s))
+        msgs = []
+        for pid, fs in enumerate(faces_of):
+            if not ex.owns(pid):
+                continue
+            l = log_ratio[fs] + 2 * np.log((1 - abs(s) ** 2) / np.abs(1 - np.conj(s) * zc[fs]) ** 2)
+            msgs.append(PartialSums(pid, np.array([np.sum(w[fs]), np.sum(w[fs] * l), np.sum(w[fs] * l * l)])))
+        msgs = ex.exchange("area balancing (eq. tfm)", msgs, slots, slots)
+        tot = np.zeros(3)
+        for m in sorted_by_sender(msgs):
+            tot += m.values
+        return float(tot[2] - tot[1] ** 2 / tot[0])
+
+    best = minimize(objective, x0=[0.0, 0.0], method="Nelder-Mead", options=dict(xatol=1e-9, fatol=1e-14, maxiter=2000))
+    return complex(best.x[0], best.x[1])
+
+
+def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: DecomposedSystem, report: dict):
+    """Steps 2–5 of the paper: the rectified harmonic map τ (n, 2) and its circle domain."""
+    V = mesh.vertices
+    patches = dec.patches
+    pslots = list(range(len(patches)))
+    # step 2: local maps (owners)
+    h = {}
+    for p in patches:
+        if p.kind == TYPE_ANNULUS or not ex.owns(p.id):
+            continue
+        h[p.id] = disk_map(V[p.vertices], p.F, p.loops[0])
+    pieces = pieces_of(mesh, dec)
+    kslots = [pc.id for pc in pieces]
+    kowners = [pc.lead for pc in pieces]
+    # step 3: local partial welding around each non-star-shaped hole (eq. lwe, eq. unim):
+    # the owner of v sends its disk map on γ_uv, the owner of u fits Θ_uv (reported), the
+    # fitted maps themselves are not needed later: the ring's annulus map is its own (below)
+    lwe = []
+    for pc in pieces:
+        if len(pc.patches) < 2:
+            continue
+        thetas = []
+        for u, v in zip(pc.patches[:-1], pc.patches[1:]):
+            itf = [i for i in dec.interfaces if {i.u, i.v} == {u, v}][0]
+            lu = itf.local_u if itf.u == u else itf.local_v
+            lv = itf.local_v if itf.u == u else itf.local_u
+            w = interface_weights(V, itf.edges, itf.vertices)
+            mine = []
+            if ex.owns(v):
+                mine = [InterfaceValues(v, u, itf.vertices, np.column_stack([h[v][lv].real, h[v][lv].imag]), w)]
+            msg = ex.exchange("local welding (eq. lwe)", mine, [v], {v: v})[0]
+            if ex.owns(u):
+                phi, a, res = fit_disk_automorphism(h[u][lu], msg.values[:, 0] + 1j * msg.values[:, 1], msg.weights)
+                thetas.append((phi, a))
+                lwe.append(res / max(w.sum(), 1e-300))
+    report["lwe_mean_residual"] = float(np.mean(lwe)) if lwe else 0.0
+    # step 2/3 (§3.C): annulus maps of every ring (piece owners), free disks keep their disk map
+    for pc in pieces:
+        if not ex.owns(pc.lead):
+            continue
+        if pc.hole >= 0:
+            loops = _piece_loops(pc)
+            hole_local = np.searchsorted(pc.vertices, mesh.holes[pc.hole])
+            hole_set = set(hole_local.tolist())
+            inner = [l for l in loops if set(l.tolist()) == hole_set]
+            outer = [l for l in loops if set(l.tolist()) != hole_set]
+            if len(inner) != 1 or len(outer) != 1:
+                raise RuntimeError(f"piece {pc.id} is not an annulus around hole {pc.hole}.")
+            pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0])
+        else:
+            pc.f, pc.r = h[pc.patches[0]], 0.0
+    # step 4: global partial welding (eq. eg): piece owners send their interface values
+    pairs = {pc.id: [] for pc in pieces}
+    sent = []
+    for a in pieces:
+        for b in pieces:
+            if b.id <= a.id or not (ex.owns(a.lead) or ex.owns(b.lead)):
+                continue
+            common = np.intersect1d(a.vertices, b.vertices)
+            if common.size == 0:
+                continue
+            edges = shared_edges(mesh.faces[a.faces], mesh.faces[b.faces])
+            if edges.size == 0:
+                continue
+            common = np.unique(edges)
+            w = interface_weights(V, edges, common)
+            if ex.owns(a.lead):
+                fa = a.f[np.searchsorted(a.vertices, common)]
+                sent.append(InterfaceValues(a.id, b.id, common, np.column_stack([fa.real, fa.imag]), w))
+            if ex.owns(b.lead):
+                fb = b.f[np.searchsorted(b.vertices, common)]
+                sent.append(InterfaceValues(b.id, a.id, common, np.column_stack([fb.real, fb.imag]), w))
+    for m in ex.exchange("global welding (eq. eg): interface values", sent, kslots, kowners):
+        own = pieces[m.receiver]
+        if not ex.owns(own.lead):
+            continue
+        mine = own.f[np.searchsorted(own.vertices, m.vertices)]
+        pairs[m.receiver].append((m.sender, mine, m.values[:, 0] + 1j * m.values[:, 1], m.weights))
+    rows = ex.exchange("global welding (eq. eg): normal equations",
+                       [normal_equations(pc.id, pairs[pc.id]) for pc in pieces if ex.owns(pc.lead)], kslots, kowners)
+    T, cg_iters = distributed_similarities(rows, len(pieces), ex.virtual)
+    T_direct = solve_similarities(rows, len(pieces))
+    report["eg_distributed_vs_direct"] = float(np.abs(T - T_direct).max())
+    report["eg_cg_iterations"] = int(cg_iters)
+    mine = [Block(pc.id, np.append(T[pc.id, 0] * pc.f + T[pc.id, 1], pc.r)) for pc in pieces if ex.owns(pc.lead)]
+    got = ex.replicate("global welding: welded piece maps", mine, kslots, kowners)
+    g = {k: np.asarray(v[:-1]) for k, v in got.items()}
+    report["annulus_moduli"] = [float(np.asarray(got[pc.id])[-1].real) for pc in pieces if pc.hole >= 0]
+    # per-face images from the face's own piece; per-vertex values averaged over pieces (by id)
+    Z = np.zeros((mesh.n_faces, 3), complex)
+    acc = np.zeros(mesh.n_vertices, complex)
+    cnt = np.zeros(mesh.n_vertices)
+    for pc in pieces:
+        Z[pc.faces] = g[pc.id][pc.F]
+        acc[pc.vertices] += g[pc.id]
+        cnt[pc.vertices] += 1
+    z = acc / cnt
+    # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
+    c0, r0 = fit_circle(np.column_stack([z[mesh.outer].real, z[mesh.outer].imag]))
+    c0 = complex(*c0)
+    z, Z = (z - c0) / r0, (Z - c0) / r0
+    centers, radii = [], []
+    for j, loop in enumerate(mesh.holes):
+        pc = pieces[j]
+        gj = (g[pc.id][np.searchsorted(pc.vertices, loop)] - c0) / r0
+        c, r = fit_circle(np.column_stack([gj.real, gj.imag]))
+        c = complex(*c)
+        z[loop] = c + r * (gj - c) / np.abs(gj - c)  # eq. tbm
+        centers.append(c)
+        radii.append(r)
+    z[mesh.outer] = z[mesh.outer] / np.abs(z[mesh.outer])
+    W0 = np.column_stack([z.real, z.imag])
+    s = area_balancing(W0, mesh, dec, ex, face_images=Z)  # eq. tfm
+    report["paper_varsigma"] = [s.real, s.imag]
+    B = mesh.boundary_vertices
+    ell = disk_automorphism(z[B], s)
+    circ = [circle_image(np.array([c.real, c.imag]), r, s) for c, r in zip(centers, radii)]
+    domain = CircleDomain(np.array([c for c, _ in circ]).reshape(-1, 2), np.array([r for _, r in circ]))
+    tau = system.solve(np.zeros((mesh.n_vertices, 2)), B, np.column_stack([ell.real, ell.imag]))  # eq. thm
+    q = map_quality(mesh, tau, domain.centers, domain.radii)
+    report["paper_flipped_faces"] = q["flipped_faces"]
+    report["paper_angle_distortion_mean_deg"] = q["angle_distortion_mean_deg"]
+    return tau, domain
+
+
+# -- step 6 (ours): the correction -----------------------------------------------------------
+def correct_angles(mesh: SurfaceMesh, dec: Decomposition, cmap: CircleMap, ex: Exchange, stats: dict):
+    """mapper.patches.correction.decomposed_correct_map with each Gauss–Newton matrix built and
+    factorised by the patches' owners (their corners' share H_p) and each objective a sum of the
+    owners' per-patch sums."""
+    from mapper.angle_correction import ANGLE_BARRIER, L1_SMOOTHING, correct_map
+
+    corners_of = [(3 * p.faces[:, None] + np.arange(3)).ravel() for p in dec.patches]
+    slots = list(range(len(corners_of)))
+    stats.setdefault("lm_largest_patch_unknowns", 0)
+    stats.setdefault("lm_interface_unknowns", 0)
+
+    def objective_sum(term):
+        msgs = [PartialSums(p, np.atleast_1d(np.asarray(np.sum(term[c]), float)))
+                for p, c in enumerate(corners_of) if ex.owns(p)]
+        msgs = ex.exchange("angle correction: objective sums", msgs, slots, slots)
+        tot = np.zeros_like(msgs[0].values)
+        for m in sorted_by_sender(msgs):
+            tot = tot + m.values
+        return float(tot[0])
+
+    def factor(Jt, h_alpha, lam):
+        dofs, mats = [], []
+        for p, c in enumerate(corners_of):
+            Jp = Jt[c]
+            d = np.unique(Jp.indices)
+            dofs.append(d)
+            if ex.owns(p):
+                Jp = Jp[:, d]
+                mats.append((Jp.T @ sp.diags(h_alpha[c]) @ Jp).tocsr())
+            else:
+                mats.append(None)
+        n = Jt.shape[1]
+        # the global diagonal Σ_p diag(H_p), summed in ascending patch id
+        got = ex.replicate("angle correction: Gauss–Newton diagonals",
+                           [Block(p, A.diagonal()) for p, A in enumerate(mats) if A is not None], slots, slots)
+        diag = np.zeros(n)
+        for p, d in enumerate(dofs):
+            diag[d] += mats[p].diagonal() if mats[p] is not None else np.asarray(got[p])
+        shift = lam * diag + 1e-14 * diag.max()
+        system = OwnedSystem(n, dofs, mats, ex, stage="angle correction: Gauss–Newton solve", shift=shift)
+        stats["lm_largest_patch_unknowns"] = max(stats["lm_largest_patch_unknowns"], system.largest_patch_unknowns)
+        stats["lm_interface_unknowns"] = max(stats["lm_interface_unknowns"], system.interface_unknowns)
+        return system.solve
+
+    return correct_map(mesh, cmap, 8, 4, 1e-4, L1_SMOOTHING, ANGLE_BARRIER, factor=factor, objective_sum=objective_sum)
+
+
+def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str = "paper",
+                correct: bool | None = None):
+    """Algorithm 3 patch by patch, then the correction (run_pipeline's steps) through `ex`.
+
+    Returns (W (n, 2), CircleDomain, Normalisation, CircleMap energy/iterations, report fields,
+    the Laplacian system). Every participant returns the same bits.
+    """
+    from mapper.conformal import _initial_theta, _theta_from_map
+
+    report: dict = {}
+    V, F = mesh.vertices, mesh.faces
+    B = mesh.boundary_vertices
+    dofs, mats = laplacian_pieces(V, F, dec)
+    mats = [A if ex.owns(p) else None for p, A in enumerate(mats)]
+    system = OwnedSystem(mesh.n_vertices, dofs, mats, ex, kept=B, stage="laplacian")
+    report["patch_factor_seconds"] = [f.seconds for f in system.factors if f is not None]
+    tau, domain = paper_map(mesh, dec, ex, system, report)
+    large = mesh.n_vertices >= LARGE_MESH_VERTICES
+    prob = correction.DecomposedBoundaryProblem(mesh, system, barrier=1e-6)
+    ex.local_only("boundary problem: S gathered", [], rounds=0)
+    theta_guess = _initial_theta(prob, prob.free_boundary())
+    theta, report["correction_start"] = theta_guess, "free-boundary"
+    if start == "paper":
+        try:
+            tau_g, domain_g = correction.match_gauge(tau, domain, theta_guess, prob)
+            theta_paper = correction.theta_from_boundary(prob, tau_g, domain_g)
+            E_paper = prob.energy(theta_paper) if correction.valid_circles(domain_g) else np.inf
+        except (RuntimeError, ValueError):
+            E_paper = np.inf
+        E_guess = prob.energy(theta_guess)
+        report["correction_start_energy"] = dict(paper=float(E_paper), free_boundary=float(E_guess))
+        if np.isfinite(E_paper):
+            theta, report["correction_start"] = theta_paper, "paper"
+    theta, E, iters = correction.boundary_solve(prob, theta, large)
+    cmap = correction.circle_map_from_theta(prob, theta, E, iters)
+    s = area_balancing(cmap.W, mesh, dec, ex)
+    zz = disk_automorphism(cmap.W[:, 0] + 1j * cmap.W[:, 1], s)
+    circ = [circle_image(c, r, s) for c, r in zip(cmap.domain.centers, cmap.domain.radii)]
+    dom = CircleDomain(np.array([c for c, _ in circ]).reshape(-1, 2), np.array([r for _, r in circ]))
+    theta = _theta_from_map(prob, np.column_stack([zz.real, zz.imag]), dom)
+    theta, E, iters2 = correction.boundary_solve(prob, theta, large)
+    cmap = correction.circle_map_from_theta(prob, theta, E, iters + iters2)
+    W, left = untangle(mesh, cmap.W)
+    if left:
+        raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
+    cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
+    stats: dict = dict(lm_largest_patch_unknowns=0, lm_interface_unknowns=0)
+    if correct is None:
+        correct = mesh.n_vertices < LARGE_MESH_VERTICES
+    if correct:
+        cmap = correct_angles(mesh, dec, cmap, ex, stats)
+    W, dom, rot = normalise_rotation(cmap.W, cmap.domain, int(mesh.outer[0]))
+    if flipped_faces(W, F):
+        raise RuntimeError("normalisation flipped a face.")
+    report.update(stats)
+    report["angle_correction"] = bool(correct)
+    report["newton_iterations"] = int(cmap.iterations)
+    return W, dom, Normalisation(s, rot), cmap, report, system
