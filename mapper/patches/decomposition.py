@@ -18,12 +18,12 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from mapper.mesh import SurfaceMesh
 
+from .balance import balanced_labels
+
 TYPE_DISK = 1
 TYPE_ANNULUS = 2
 # Arcs a non-star-shaped hole's loop is cut into (the paper: L = |V_k| ≥ 2).
 DEFAULT_SPLIT = 2
-# Offset updates of the balancing (each one multi-source Dijkstra).
-BALANCE_ROUNDS = 12
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,8 @@ class Decomposition:
                    agent_order[agent_patches[a]:agent_patches[a + 1]] (N > M: several agents
                    share a patch, the lowest-numbered computes it, the others mirror it).
     agent_order  : (·,) int64 patch ids.
+    balanced     : whether the cells are the balanced ones (mapper.patches.balance) or, because
+                   the balanced growth got stuck, the plain Voronoi cells.
     """
 
     face_patch: np.ndarray
@@ -99,6 +101,7 @@ class Decomposition:
     patch_agent: np.ndarray
     agent_patches: np.ndarray
     agent_order: np.ndarray
+    balanced: bool = False
 
     @property
     def n_patches(self) -> int:
@@ -279,7 +282,8 @@ def decompose(
     n_agents: int | None = None,
     split: int = DEFAULT_SPLIT,
     star_shaped: np.ndarray | None = None,
-    balance: bool = False,
+    balance: bool = True,
+    vertex_weight: np.ndarray | None = None,
 ) -> Decomposition:
     """Admissible geodesic-Voronoi partition of a validated mesh (paper §3.A).
 
@@ -288,8 +292,11 @@ def decompose(
                   contiguous runs of about equal face count; with N > M agents share patches.
     split       : L ≥ 2, disk patches around a hole that is not star-shaped.
     star_shaped : (k,) bool override of the star-shapedness test.
-    balance     : weight the generators (additive offsets, ours) so cells hold about m/M faces;
-                  an admissible balanced labelling replaces the plain one only if it is better.
+    balance     : balanced admissible cells (mapper.patches.balance, ours): every cell about 1/M
+                  of the unknowns, grown so each stays a disk or an annulus around its hole; if
+                  that growth gets stuck, the plain Voronoi cells. False: the plain cells.
+    vertex_weight : (n,) unknowns per vertex the balance evens out (default 2 inside, 1 on the
+                  boundary: the angle correction's unknowns).
     Raises ValueError if a cell comes out neither a disk nor an annulus around one hole.
     """
     if split < 2:
@@ -305,45 +312,25 @@ def decompose(
     for i, (vs, hole, _) in enumerate(gens):
         if hole >= 0:
             keep[i] = np.flatnonzero(np.isin(F, vs).sum(axis=1) >= 2)
-    label = _merge_fragments(F, _assign_faces(mesh, G, gens), keep, fa, fb)
+    patches, balanced = None, False
     if balance:
         try:
+            label = balanced_labels(mesh, G, gens, vertex_weight)
             patches = _build_patches(mesh, gens, label, star)
-            label = _balanced_labels(mesh, G, gens, label, keep, fa, fb, star)
+            balanced = True
         except ValueError:
-            pass  # the plain cells are kept (and checked below)
-    patches = _build_patches(mesh, gens, label, star)
+            patches = None  # the plain cells below (checked there)
+    if patches is None:
+        label = _merge_fragments(F, _assign_faces(mesh, G, gens), keep, fa, fb)
+        patches = _build_patches(mesh, gens, label, star)
     interfaces, adjacency = _interfaces(F, label, patches, fa, fb)
     M = len(patches)
     N = M if n_agents is None else int(n_agents)
     if N < 1:
         raise ValueError(f"need at least one agent, got {N}.")
     patch_agent, agent_patches, agent_order = _assign_agents(patches, adjacency, N)
-    return Decomposition(label, tuple(patches), interfaces, adjacency, star, patch_agent, agent_patches, agent_order)
-
-
-def _balanced_labels(mesh, G, gens, label, keep, fa, fb, star, rounds: int = BALANCE_ROUNDS):
-    """Additive generator offsets raised for big cells and lowered for small ones until the
-    cells hold about m/M faces each; the most balanced admissible labelling seen is returned."""
-    F = mesh.faces
-    M = len(gens)
-    target = F.shape[0] / M
-    scale = float(np.sqrt(np.sum(face_areas_3d(mesh)) / M))  # a cell's diameter, roughly
-    off = np.zeros(M)
-    best, best_worst = label, np.bincount(label, minlength=M).max() / target
-    for _ in range(rounds):
-        count = np.bincount(label, minlength=M)
-        off += 0.25 * scale * (count / target - 1.0)
-        trial = _merge_fragments(F, _assign_faces(mesh, G, gens, off), keep, fa, fb)
-        worst = np.bincount(trial, minlength=M).max() / target
-        label = trial
-        if worst < best_worst:
-            try:
-                _build_patches(mesh, gens, trial, star)
-            except ValueError:
-                continue
-            best, best_worst = trial, worst
-    return best
+    return Decomposition(label, tuple(patches), interfaces, adjacency, star, patch_agent, agent_patches, agent_order,
+                         balanced)
 
 
 def face_areas_3d(mesh) -> np.ndarray:
@@ -377,6 +364,17 @@ def _build_patches(mesh, gens, label, star):
                 raise ValueError(f"patch {i} is not a disk (χ={chi}, {nloops} boundary loops); "
                                  f"try another patch count.")
         patches.append(Patch(i, kind, hole, order, faces, verts, Fl, tuple(loops)))
+    for j in np.flatnonzero(~np.asarray(star, bool)):
+        # the L disk cells of a non-star-shaped hole weld into one annulus around it (step 3)
+        faces = np.concatenate([p.faces for p in patches if p.hole == j])
+        verts = np.unique(F[faces])
+        Fl = np.searchsorted(verts, F[faces])
+        chi, nloops, ok = patch_topology(Fl)
+        loops, _ = boundary_loops(Fl)
+        hole_set = set(np.searchsorted(verts, mesh.holes[j]).tolist())
+        if not (ok and chi == 0 and nloops == 2 and any(set(l.tolist()) == hole_set for l in loops)):
+            raise ValueError(f"the disk patches around hole {j} do not form an annulus around it "
+                             f"(χ={chi}, {nloops} boundary loops); try another patch count.")
     return patches
 
 

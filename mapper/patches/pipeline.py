@@ -22,6 +22,7 @@ from mapper.quality import flipped_faces, map_quality
 from mapper.untangle import untangle
 
 from . import correction
+from .balance import vertex_weights
 from .decomposition import TYPE_ANNULUS, Decomposition, decompose
 from .local_maps import annulus_map, disk_map
 from .messages import InterfaceValues, Ledger
@@ -214,7 +215,14 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     say = progress or (lambda stage, frac: None)
     ledger = Ledger()
     report: dict = {}
-    dec = decompose(mesh, n_patches, n_agents)
+    if correct_angles is None:
+        correct_angles = mesh.n_vertices < LARGE_MESH_VERTICES
+    # the cells even out the unknowns of the largest per-patch solve: the angle correction's
+    # (2 per inner vertex, 1 per boundary vertex) when it runs, else the Laplacian's inner ones
+    weight = vertex_weights(mesh.n_vertices, mesh.boundary_vertices)
+    if not correct_angles:
+        weight = np.where(weight > 1.5, 1.0, 0.0)
+    dec = decompose(mesh, n_patches, n_agents, vertex_weight=weight)
     say("decomposition", 1.0)
     V, F = mesh.vertices, mesh.faces
     B = mesh.boundary_vertices
@@ -262,8 +270,6 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
         raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
     cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
     stats: dict = dict(lm_largest_patch_unknowns=0, lm_interface_unknowns=0)
-    if correct_angles is None:
-        correct_angles = mesh.n_vertices < LARGE_MESH_VERTICES
     if correct_angles:
         cmap = correction.decomposed_correct_map(mesh, dec, cmap, ledger, stats=stats)
     say("angle correction", 1.0)
