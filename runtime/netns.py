@@ -395,6 +395,20 @@ class VirtualNetwork:
         """`tc qdisc show dev eth0` inside host h (what is applied on its egress)."""
         return _sh(self.prefix(h) + [self._tc, "qdisc", "show", "dev", "eth0"]).stdout
 
+    def qdisc_stats(self, h: int) -> dict[str, dict]:
+        """Counters of the root qdisc on host h's link: {"egress": host eth0, "ingress": hub port}
+        each {kind, sent_bytes, packets, dropped, overlimits} (from `tc -s qdisc show`)."""
+        host = self.host(h)
+        out = {}
+        for side, cmd in (("egress", self.prefix(h) + [self._tc, "-s", "qdisc", "show", "dev", "eth0"]),
+                          ("ingress", [self._ip, "netns", "exec", self.hub, self._tc, "-s", "qdisc", "show", "dev",
+                                       host.port])):
+            text = _sh(cmd).stdout
+            m = re.search(r"qdisc (\S+) .*?Sent (\d+) bytes (\d+) pkt \(dropped (\d+), overlimits (\d+)", text, re.S)
+            out[side] = {} if m is None else dict(kind=m.group(1), sent_bytes=int(m.group(2)), packets=int(m.group(3)),
+                                                  dropped=int(m.group(4)), overlimits=int(m.group(5)))
+        return out
+
     def _qdisc(self, h: int, args: list[str]) -> None:
         host = self.host(h)
         _sh(self.prefix(h) + [self._tc, "qdisc", "replace", "dev", "eth0", "root"] + args)
