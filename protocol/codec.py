@@ -193,14 +193,20 @@ def _mapping(values: tuple[type, ...], max_count: int):
     return check
 
 
+_SMALL = 16  # arrays up to this many entries are checked in plain Python (numpy's per-call cost dominates)
+_ENCODING = "\0encode"  # dims key set by encode: the checked value is discarded, so no defensive copy
+
+
 def _array(dtype: str, shape: tuple[int | str, ...], lo: float | None = None, hi: float | None = None,
            hi_open: bool = False, max_norm: float | None = None):
     """An array of wire dtype and shape; str entries of `shape` are dimensions shared by name."""
+    want_dt = _DTYPES[dtype]
+    complex_ = want_dt.kind == "c"
 
     def check(v, where, dims):
         if isinstance(v, np.ndarray):  # encode side
             a = v
-            if a.dtype != _DTYPES[dtype]:
+            if a.dtype != want_dt:
                 raise SchemaError(f"{where} must have dtype {dtype}, got {a.dtype.str}.")
         else:
             if not (isinstance(v, (list, tuple)) and len(v) == 3):
@@ -213,10 +219,10 @@ def _array(dtype: str, shape: tuple[int | str, ...], lo: float | None = None, hi
                 raise ShapeError(f"{where} shape {shp!r} must be {len(shape)} non-negative integers.")
             if not isinstance(raw, bytes):
                 raise SchemaError(f"{where} data must be bytes.")
-            size = math.prod(shp) * _DTYPES[dtype].itemsize
+            size = math.prod(shp) * want_dt.itemsize
             if size != len(raw):
                 raise ShapeError(f"{where}: shape {list(shp)} needs {size} bytes, got {len(raw)}.")
-            a = np.frombuffer(raw, dtype=_DTYPES[dtype]).reshape(tuple(shp))
+            a = np.frombuffer(raw, dtype=want_dt).reshape(tuple(shp))
         if a.ndim != len(shape):
             raise ShapeError(f"{where} must have {len(shape)} dimensions, got shape {a.shape}.")
         for d, (want, got) in enumerate(zip(shape, a.shape)):
@@ -225,20 +231,49 @@ def _array(dtype: str, shape: tuple[int | str, ...], lo: float | None = None, hi
                     raise ShapeError(f"{where} axis {d} has length {got}, but {want} = {dims[want]} elsewhere.")
             elif want != got:
                 raise ShapeError(f"{where} must have shape {shape}, got {a.shape}.")
-        if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
-            raise NonFiniteError(f"{where} has non-finite entries.")
-        if lo is not None and a.size and a.min() < lo:
-            raise RangeError(f"{where} has entries < {lo}.")
-        if hi is not None and a.size and (a.max() >= hi if hi_open else a.max() > hi):
-            raise RangeError(f"{where} has entries {'≥' if hi_open else '>'} {hi}.")
-        if max_norm is not None and a.size and np.max(np.linalg.norm(a.reshape(-1, a.shape[-1]), axis=1)) > max_norm:
-            raise RangeError(f"{where} has a point of norm > {max_norm}.")
-        if not a.flags.writeable:
+        if a.size <= _SMALL:
+            _check_small(a, where, complex_, lo, hi, hi_open, max_norm)
+        else:
+            if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+                raise NonFiniteError(f"{where} has non-finite entries.")
+            if lo is not None and a.size and a.min() < lo:
+                raise RangeError(f"{where} has entries < {lo}.")
+            if hi is not None and a.size and (a.max() >= hi if hi_open else a.max() > hi):
+                raise RangeError(f"{where} has entries {'≥' if hi_open else '>'} {hi}.")
+            if max_norm is not None and a.size and np.max(np.linalg.norm(a.reshape(-1, a.shape[-1]), axis=1)) > max_norm:
+                raise RangeError(f"{where} has a point of norm > {max_norm}.")
+        if not a.flags.writeable or _ENCODING in dims:
             return a
         a = a.copy()
         a.setflags(write=False)
         return a
     return check
+
+
+def _check_small(a: np.ndarray, where: str, complex_: bool, lo, hi, hi_open: bool, max_norm) -> None:
+    """The large-array checks of _array on Python numbers: same decisions (the norm is summed in
+    numpy's order for rows this short), a tenth of the time for a 2- or 3-vector."""
+    vals = a.ravel().tolist()
+    if complex_:
+        if not all(math.isfinite(z.real) and math.isfinite(z.imag) for z in vals):
+            raise NonFiniteError(f"{where} has non-finite entries.")
+        return  # no ranges on complex fields (mobius)
+    if a.dtype.kind == "f" and not all(map(math.isfinite, vals)):
+        raise NonFiniteError(f"{where} has non-finite entries.")
+    if not vals:
+        return
+    if lo is not None and min(vals) < lo:
+        raise RangeError(f"{where} has entries < {lo}.")
+    if hi is not None and (max(vals) >= hi if hi_open else max(vals) > hi):
+        raise RangeError(f"{where} has entries {'≥' if hi_open else '>'} {hi}.")
+    if max_norm is not None:
+        w = a.shape[-1] if a.ndim else 1
+        for r in range(0, len(vals), w):
+            acc = 0.0
+            for x in vals[r:r + w]:
+                acc += x * x
+            if math.sqrt(acc) > max_norm:
+                raise RangeError(f"{where} has a point of norm > {max_norm}.")
 
 
 _id = _int(1, 1 << 31)
@@ -286,13 +321,13 @@ _ENVELOPE = (("swarm", _str(64, pattern=_SWARM_RE, allow_empty=False)), ("sender
              ("epoch", _int(0)), ("round", _int(0)))
 
 
-def _check_body(tag: str, raw: dict[str, Any], where: str) -> dict[str, Any]:
+def _check_body(tag: str, raw: dict[str, Any], where: str, encoding: bool = False) -> dict[str, Any]:
     schema = SCHEMAS[tag]
-    missing = [k for k in schema if k not in raw]
-    extra = [k for k in raw if k not in schema]
-    if missing or extra:
+    if raw.keys() != schema.keys():
+        missing = [k for k in schema if k not in raw]
+        extra = [k for k in raw if k not in schema]
         raise SchemaError(f"{where}: missing fields {missing}, unknown fields {extra}.")
-    dims: dict[str, int] = {}
+    dims: dict[str, int] = {_ENCODING: 0} if encoding else {}
     body = {k: spec(raw[k], f"{where}.{k}", dims) for k, spec in schema.items()}
     _cross_checks(tag, body)
     return body
@@ -332,7 +367,7 @@ def encode(message) -> bytes:
         for (name, spec), v in zip(_ENVELOPE, e):
             spec(v, f"{tag}.env.{name}", {})
         _check_body(tag, {k: (getattr(message, k) if isinstance(getattr(message, k), np.ndarray) else v)
-                          for k, v in body.items()}, tag)
+                          for k, v in body.items()}, tag, encoding=True)
     except DecodeError as err:
         raise EncodeError(str(err)) from None
     data = msgpack.packb({"v": PROTOCOL_VERSION, "t": tag, "e": e, "b": body}, use_bin_type=True)

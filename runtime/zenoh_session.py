@@ -132,11 +132,19 @@ class ZenohLink:
     """
 
     MAX_PUBLISHERS = 1024  # keys beyond this many are put without a cached publisher
+    LOCAL_ECHO = False
+    DIRECT_CALLBACKS = True
 
-    def __init__(self, config):
+    def __init__(self, config, *, local_echo: bool | None = None, direct_callbacks: bool | None = None):
         import zenoh
 
         self._zenoh = zenoh
+        # local_echo=False: subscribers hear only other sessions (Locality.REMOTE) — a participant
+        # never decodes its own publications (an agent subscribed to agent/*/… would, twice a round).
+        self.local_echo = self.LOCAL_ECHO if local_echo is None else bool(local_echo)
+        # direct_callbacks: run `subscribe` listeners on Zenoh's receiving thread (Callback
+        # indirect=False) instead of a Python thread fed by a channel — one thread hand-off less.
+        self.direct_callbacks = self.DIRECT_CALLBACKS if direct_callbacks is None else bool(direct_callbacks)
         self.session = zenoh.open(config)
         self._subs: dict[str, object] = {}
         self._publishers: dict[str, object] = {}
@@ -176,7 +184,10 @@ class ZenohLink:
                 self._received_bytes += len(data)
             on_bytes(str(sample.key_expr), data)
 
-        self._subs[key_expr] = self.session.declare_subscriber(key_expr, listener)
+        z = self._zenoh
+        handler = z.handlers.Callback(listener, indirect=False) if self.direct_callbacks else listener
+        origin = z.Locality.ANY if self.local_echo else z.Locality.REMOTE
+        self._subs[key_expr] = self.session.declare_subscriber(key_expr, handler, allowed_origin=origin)
 
     def unsubscribe(self, key_expr: str) -> None:
         sub = self._subs.pop(key_expr, None)
