@@ -192,7 +192,8 @@ def cmd_bench_coverage(args) -> int:
 def cmd_bench_patches(args) -> int:
     from mapper.patches.benchmark import benchmark
 
-    benchmark(vertices=args.vertices, holes=5, patch_counts=tuple(int(x) for x in args.patches.split(",")), compare=True)
+    benchmark(vertices=args.vertices, holes=5, patch_counts=tuple(int(x) for x in args.patches.split(",")), compare=True,
+              meshes=tuple(args.meshes))
     return 0
 
 
@@ -235,6 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     bp = sub.add_parser("bench-patches", help="per-patch solve time, rounds and interface bytes of the patch pipeline")
     bp.add_argument("--vertices", type=int, default=200000)
     bp.add_argument("--patches", default="3,6,12")
+    bp.add_argument("--meshes", nargs="*", default=[], help="also these mesh files (--vertices 0: only them)")
     bp.set_defaults(func=cmd_bench_patches)
 
     ch = sub.add_parser("chaos", help="fault-injection matrix: one table row per fault (kill, pause, garbage, loss, partition, supervisor killed)")

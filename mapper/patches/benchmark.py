@@ -19,47 +19,64 @@ def minimal_patches(mesh, split: int = DEFAULT_SPLIT) -> int:
 
 
 def benchmark(vertices: int = 200_000, holes: int = 5, patch_counts=(3, 6, 12), seed: int = 0,
-              compare: bool = False, out: Callable[[str], None] = print) -> list[dict]:
-    """Run the pipeline for each M on generate_surface(holes, vertices, seed); print and return
-    one row per M. An M below the admissible minimum is raised to it (and says so).
+              compare: bool = False, out: Callable[[str], None] = print, meshes=()) -> list[dict]:
+    """Run the pipeline for each M on generate_surface(holes, vertices, seed) (skipped when
+    vertices is 0) and on every mesh file in `meshes`; print and return one row per run. An M
+    below the admissible minimum is raised to it (and says so).
 
-    Row fields: requested, patches, total_seconds, patch_factor_seconds (per patch, the
+    Row fields: mesh, requested, patches, total_seconds, patch_factor_seconds (per patch, the
     Laplacian private-block factorisation + Schur complement), largest_patch_unknowns,
-    reference_largest_solve_unknowns, pipeline_rounds, interface_bytes, flipped_faces,
-    angle_distortion_mean_deg (+ distance_to_reference when compare).
+    reference_largest_solve_unknowns, largest_ratio (largest patch solve × M / the reference's
+    largest solve: ≤ 1 means the work divides by M), interface_unknowns (of that solve),
+    pipeline_rounds, interface_bytes, flipped_faces, angle_distortion_mean_deg,
+    correction_start (+ distance_to_reference when compare).
     """
     from mapper.surface import generate_surface
+    from mapper.validate import load_mesh
 
-    mesh = validate_mesh(*generate_surface(holes=holes, vertices=vertices, seed=seed))
-    m_min = minimal_patches(mesh)
-    out(f"surface: {mesh.n_vertices} vertices, {mesh.n_faces} faces, {mesh.n_holes} holes; admissible M ≥ {m_min}")
+    todo = []
+    if vertices:
+        mesh = validate_mesh(*generate_surface(holes=holes, vertices=vertices, seed=seed))
+        todo.append((f"generated {mesh.n_vertices} ({holes} holes)", mesh))
+    for path in meshes:
+        todo.append((str(path), load_mesh(path)))
     rows = []
-    for M in patch_counts:
-        used = max(int(M), m_min)
-        t0 = time.perf_counter()
-        cmap, rep = run_pipeline(mesh, used, compare=compare)
-        total = time.perf_counter() - t0
-        q = cmap.quality()
-        row = dict(requested=int(M), patches=rep["patches"], total_seconds=total,
-                   patch_factor_seconds=rep["patch_factor_seconds"],
-                   largest_patch_unknowns=rep["largest_patch_unknowns"],
-                   reference_largest_solve_unknowns=rep["reference_largest_solve_unknowns"],
-                   pipeline_rounds=rep["pipeline_rounds"], interface_bytes=rep["interface_bytes"],
-                   flipped_faces=q["flipped_faces"], angle_distortion_mean_deg=q["angle_distortion_mean_deg"],
-                   correction_start=rep["correction_start"])
-        if compare:
-            row["distance_to_reference"] = rep["distance_to_reference"]
-        rows.append(row)
-        note = "" if used == M else f" (M={M} is below the admissible minimum; ran M={used})"
-        pf = np.array(row["patch_factor_seconds"])
-        out(f"M={used}{note}: total {total:.1f} s; per-patch solve {pf.min():.2f}–{pf.max():.2f} s "
-            f"(mean {pf.mean():.2f}); largest patch solve {row['largest_patch_unknowns']} unknowns "
-            f"(reference {row['reference_largest_solve_unknowns']}, 1/M = {row['reference_largest_solve_unknowns'] // used}); "
-            f"rounds {row['pipeline_rounds']}; interface bytes {row['interface_bytes']:,}; "
-            f"flips {row['flipped_faces']}; mean angle distortion {row['angle_distortion_mean_deg']:.3f}°; "
-            f"start {row['correction_start']}"
-            + (f"; distance to reference {row['distance_to_reference']:.2e}" if compare else ""))
+    for name, mesh in todo:
+        m_min = minimal_patches(mesh)
+        out(f"{name}: {mesh.n_vertices} vertices, {mesh.n_faces} faces, {mesh.n_holes} holes; admissible M ≥ {m_min}")
+        for M in patch_counts:
+            rows.append(_run(name, mesh, int(M), m_min, compare, out))
     return rows
+
+
+def _run(name, mesh, M, m_min, compare, out) -> dict:
+    used = max(M, m_min)
+    t0 = time.perf_counter()
+    cmap, rep = run_pipeline(mesh, used, compare=compare)
+    total = time.perf_counter() - t0
+    q = cmap.quality()
+    ref = rep["reference_largest_solve_unknowns"]
+    big = rep["largest_patch_unknowns"]
+    iface = rep["lm_interface_unknowns"] if rep["angle_correction"] else rep["laplacian_interface_unknowns"]
+    row = dict(mesh=name, requested=M, patches=rep["patches"], total_seconds=total,
+               patch_factor_seconds=rep["patch_factor_seconds"],
+               largest_patch_unknowns=big, reference_largest_solve_unknowns=ref,
+               largest_ratio=big * rep["patches"] / ref, interface_unknowns=iface,
+               pipeline_rounds=rep["pipeline_rounds"], interface_bytes=rep["interface_bytes"],
+               flipped_faces=q["flipped_faces"], angle_distortion_mean_deg=q["angle_distortion_mean_deg"],
+               correction_start=rep["correction_start"])
+    if compare:
+        row["distance_to_reference"] = rep["distance_to_reference"]
+    note = "" if used == M else f" (M={M} is below the admissible minimum; ran M={used})"
+    pf = np.array(row["patch_factor_seconds"])
+    out(f"  M={used}{note}: total {total:.1f} s; per-patch solve {pf.min():.2f}–{pf.max():.2f} s "
+        f"(mean {pf.mean():.2f}); largest patch solve {big} unknowns (reference {ref}, 1/M = {ref / used:.0f}, "
+        f"ratio {row['largest_ratio']:.3f}; interface {iface}); "
+        f"rounds {row['pipeline_rounds']}; interface bytes {row['interface_bytes']:,}; "
+        f"flips {row['flipped_faces']}; mean angle distortion {row['angle_distortion_mean_deg']:.3f}°; "
+        f"start {row['correction_start']}"
+        + (f"; distance to reference {row['distance_to_reference']:.2e}" if compare else ""))
+    return row
 
 
 if __name__ == "__main__":
