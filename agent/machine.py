@@ -457,6 +457,8 @@ class AgentMachine:
         if j != self.me and 1 <= j <= self.n_agents and j not in self.dead_at:
             self.dead_at[j] = self._departure_round(j)
             self._log("warning", "peer left", peer=j, from_round=self.dead_at[j])
+        if self.state == "map" and j != self.me and hasattr(self.map_phase, "on_peer_left"):
+            self._map_step(self.map_phase.on_peer_left(j))  # e.g. re-assign its patches
 
     def _departure_round(self, j: int) -> int:
         """First round without j: the current round, or later ones whose values j already sent.
@@ -530,6 +532,10 @@ class AgentMachine:
         if tag in MAP_MESSAGE_TYPES:
             if self.state == "map":
                 self._map_step(self.map_phase.on_message(event.key, msg))
+            elif self.state != "discover":  # done mapping: still answer a peer's map re-sends
+                for a in self.map_phase.on_message(event.key, msg).actions:
+                    if isinstance(a, Publish):
+                        self._emit(a)
             return
         if tag == "metrics":
             return

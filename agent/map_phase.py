@@ -1,16 +1,13 @@
 """The map phase seam of the agent machine: how an agent comes to hold τ and the World.
 
 `AgentMachine` drives a `MapPhase` object — begin, then messages and timers — until it returns
-a `MapResult`. Today the only implementation is `ReferenceMapPhase`: every agent holds (or
+a `MapResult`. `ReferenceMapPhase`: every agent holds (or
 computes itself, by a builder the runtime passes in — runtime.prepare.prepare) the centralized
 reference map and its World; identical inputs give every agent the identical World.
 
-The distributed patch mapping (Alg. 3: patch assignment, per-patch disk maps, welding,
-rectification, the domain-decomposed Dirichlet solve over PatchInterface messages) is NOT yet
-wired: its messages exist in protocol.messages and the machine routes PatchAssignment,
-PatchInterface, WeldingParams and RectificationParams received in the map phase to
-`MapPhase.on_message`, so a patch-exchanging MapPhase can replace the reference one without
-touching the machine.
+The distributed patch mapping (Alg. 3 between the agents) is agent.patch_map_phase.PatchMapPhase:
+its MapData messages reach `MapPhase.on_message` (MAP_MESSAGE_TYPES), and an optional
+`on_peer_left(agent_id) -> MapStep` is called when a peer's token vanishes while mapping.
 """
 from __future__ import annotations
 
@@ -23,8 +20,10 @@ from agent.events import Action, Log
 from agent.scenario import Scenario
 from agent.world import World
 
-MAP_MESSAGE_TYPES = ("patch_assignment", "patch_interface", "welding_params", "rectification_params")
-"""TYPE tags the machine forwards to MapPhase.on_message while mapping."""
+MAP_MESSAGE_TYPES = ("patch_assignment", "patch_interface", "welding_params", "rectification_params", "map_data")
+"""TYPE tags the machine forwards to MapPhase.on_message while mapping — and after it (from
+centre on: only the Publish actions of the returned MapStep are executed, so an agent done
+mapping still answers the re-sends of a peer that is not)."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +58,8 @@ class MapPhase(Protocol):
 
     def on_timer(self, name: str) -> MapStep:
         """A timer this phase armed (names start with "map.") fired."""
+
+    # optional: def on_peer_left(self, agent_id: int) -> MapStep — a peer left while mapping.
 
 
 class ReferenceMapPhase:

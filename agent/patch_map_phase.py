@@ -1,0 +1,560 @@
+"""The distributed map phase: the swarm computes τ between them by the patch pipeline (Alg. 3).
+
+Every agent decomposes S the same way (mapper.patches.decomposition.decompose with N = the
+scenario's agents: same input, same decomposition) and runs the same script,
+mapper.patches.roles.map_surface, with an Exchange that is the network: the per-patch work of a
+patch (disk/annulus map, private factorisation and Schur complement, reduced right-hand sides,
+back-substitution, per-patch sums) is done only by the agent the decomposition assigns the
+patch to, and each of the script's exchanges is one all-gather of MapData messages on
+poricov/<swarm>/agent/<id>/map (protocol.messages.MapData): each agent publishes its own slots'
+records and waits for every slot's. The small global steps (interface Cholesky solve, CG of the
+similarity least squares, the Nelder–Mead of eq. tfm, the boundary Newton on the assembled
+Dirichlet-to-Neumann matrix, untangling, normalisation) run on every agent from the same
+received interface-sized data — the coordinator of a gather-and-broadcast scheme would compute
+exactly these numbers and send them one round later — so every agent ends with the same τ, to the
+last bit, and equal to mapper.patches.run_pipeline's (tests/agent/test_patch_map_phase.py).
+
+The script is ordinary sequential code (it calls scipy's Nelder–Mead and the angle correction's
+Levenberg–Marquardt loop, which call back into the exchanges), so it runs as a coroutine: a
+worker thread that runs only while the machine waits for it and hands every exchange back as a
+request — one thread runs at a time, nothing here reads a clock, and the phase stays a pure
+function of the events it is fed.
+
+Loss: while waiting at exchange s an agent re-publishes its own exchange-s records every
+`resend_period` (timer "map.resend"); an agent that is past s (or done mapping — the machine
+keeps forwarding map messages after the map phase) and hears such a re-send answers with its own
+exchange-s records (reply=True; replies are never answered). So a lost message costs one period.
+Failure: PeerLeft of an agent while mapping restarts the script with a new patch assignment
+(the dead agents' patches dealt to the live agents — their mirrors first, then the least loaded,
+lowest id on ties) under attempt = bitmask of the dead agents; messages of other attempts are kept
+apart. The result does not depend on the assignment (every computation is the same function of
+the same data), and an agent already done answers a peer of a newer attempt with its final τ,
+which the peer adopts.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+from dataclasses import dataclass, fields
+from typing import Callable
+
+import numpy as np
+
+from agent.events import Log, Publish, SetTimer
+from agent.map_phase import MapResult, MapStep
+from agent.scenario import Scenario
+from protocol import keys
+from protocol.messages import MapData, envelope
+
+RESEND_TIMER = "map.resend"
+PART_VALUES = 1 << 16
+"""Largest header/data cut per MapData (64 Ki values = 512 KiB, under the codec's 1 MiB)."""
+
+
+# -- records ↔ (header, data) ----------------------------------------------------------------
+def _record_types():
+    from mapper.patches import messages as m
+    from mapper.patches.roles import Block
+
+    return [m.InterfaceValues, m.NormalEquations, m.SimilarityEstimate, m.SchurContribution, m.InterfaceSolution,
+            m.PartialSums, Block, _Final]
+
+
+@dataclass(frozen=True)
+class _Final:
+    """A finished agent's τ, for a peer that restarted after it finished (adopted as is)."""
+
+    sender: int
+    W: np.ndarray
+    centers: np.ndarray
+    radii: np.ndarray
+    norm: np.ndarray  # (ς re, ς im, rotation, energy, iterations)
+
+
+_INT, _F8, _I8, _C16 = 0, 1, 2, 3
+
+
+def encode_records(records: list) -> tuple[np.ndarray, np.ndarray]:
+    """Records (dataclasses of ints and float64/int64/complex128 arrays) → int64 header, float64 data."""
+    types = _record_types()
+    head: list[int] = [len(records)]
+    ints: list[np.ndarray] = []
+    data: list[np.ndarray] = []
+    for r in records:
+        fs = fields(r)
+        head += [types.index(type(r)), len(fs)]
+        for f in fs:
+            v = getattr(r, f.name)
+            if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+                head += [_INT, int(v)]
+                continue
+            a = np.asarray(v)
+            if a.dtype.kind == "c":
+                tag, flat = _C16, np.ascontiguousarray(a, dtype=np.complex128).view(np.float64).ravel()
+            elif a.dtype.kind in "iu":
+                tag, flat = _I8, None
+            else:
+                tag, flat = _F8, np.ascontiguousarray(a, dtype=np.float64).ravel()
+            head += [tag, a.ndim, *a.shape]
+            if tag == _I8:
+                head.append(len(ints))
+                ints.append(np.ascontiguousarray(a, dtype=np.int64).ravel())
+            else:
+                data.append(flat)
+    header = np.concatenate([np.array(head, np.int64)] + ints) if ints else np.array(head, np.int64)
+    return header, (np.concatenate(data) if data else np.zeros(0))
+
+
+def decode_records(header: np.ndarray, data: np.ndarray) -> list:
+    """Inverse of encode_records; ValueError on any inconsistency (a malformed peer message)."""
+    types = _record_types()
+    h = np.asarray(header, np.int64)
+    pos, dpos = 1, 0
+    if h.size < 1 or not 0 <= h[0] <= 1 << 16:
+        raise ValueError("map record header: bad record count.")
+    pending = []  # (record index, field name, shape, int array index)
+
+    def take(k=1):
+        nonlocal pos
+        if pos + k > h.size:
+            raise ValueError("map record header is truncated.")
+        out = h[pos : pos + k]
+        pos += k
+        return out
+
+    recs = []
+    for _ in range(int(h[0])):
+        kind, nf = (int(x) for x in take(2))
+        if not 0 <= kind < len(types):
+            raise ValueError(f"map record kind {kind} is unknown.")
+        cls = types[kind]
+        fs = fields(cls)
+        if nf != len(fs):
+            raise ValueError(f"map record {cls.__name__} has {nf} fields, expected {len(fs)}.")
+        vals = {}
+        for f in fs:
+            tag = int(take()[0])
+            if tag == _INT:
+                vals[f.name] = int(take()[0])
+                continue
+            if tag not in (_F8, _I8, _C16):
+                raise ValueError(f"map record field tag {tag} is unknown.")
+            ndim = int(take()[0])
+            if not 0 <= ndim <= 4:
+                raise ValueError("map record array rank out of range.")
+            shape = tuple(int(x) for x in take(ndim))
+            if any(s < 0 for s in shape):
+                raise ValueError("map record array shape is negative.")
+            size = int(np.prod(shape)) if shape else 1
+            if tag == _I8:
+                pending.append((len(recs), f.name, shape, int(take()[0])))
+                vals[f.name] = None
+                continue
+            k = size * (2 if tag == _C16 else 1)
+            if dpos + k > data.size:
+                raise ValueError("map record data is truncated.")
+            a = np.array(data[dpos : dpos + k])
+            dpos += k
+            vals[f.name] = (a.view(np.complex128) if tag == _C16 else a).reshape(shape)
+        recs.append((cls, vals))
+    if dpos != data.size:
+        raise ValueError("map record data has trailing values.")
+    # int arrays follow the layout in the header, in order
+    for ri, name, shape, idx in pending:
+        size = int(np.prod(shape)) if shape else 1
+        if pos + size > h.size:
+            raise ValueError("map record int arrays are truncated.")
+        recs[ri][1][name] = np.array(h[pos : pos + size]).reshape(shape)
+        pos += size
+    if pos != h.size:
+        raise ValueError("map record header has trailing values.")
+    return [cls(**vals) for cls, vals in recs]
+
+
+# -- the coroutine -----------------------------------------------------------------------------
+class _Abort(BaseException):
+    """Raised inside the worker to end an abandoned script (a restart)."""
+
+
+class _Coroutine:
+    """fn(suspend) run in a worker thread that runs only between resume() and its next suspend."""
+
+    def __init__(self, fn: Callable):
+        self._fn = fn
+        self._to_worker: queue.Queue = queue.Queue()
+        self._to_main: queue.Queue = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="patch-map-script", daemon=True)
+        self.finished = False
+
+    def _run(self):
+        try:
+            if self._to_worker.get()[0] == "abort":
+                return
+            self._to_main.put(("done", self._fn(self._suspend)))
+        except _Abort:
+            pass
+        except BaseException as exc:  # noqa: BLE001 — handed to the machine's thread
+            self._to_main.put(("error", exc))
+
+    def _suspend(self, request):
+        self._to_main.put(("wait", request))
+        cmd = self._to_worker.get()
+        if cmd[0] == "abort":
+            raise _Abort()
+        return cmd[1]
+
+    def start(self):
+        self._thread.start()
+        return self.resume(None)
+
+    def resume(self, value):
+        self._to_worker.put(("go", value))
+        out = self._to_main.get()
+        if out[0] != "wait":
+            self.finished = True
+        if out[0] == "error":
+            raise out[1]
+        return out
+
+    def abort(self):
+        if not self.finished and self._thread.is_alive():
+            self._to_worker.put(("abort",))
+            self._thread.join(timeout=5.0)
+        self.finished = True
+
+
+class _NetExchange:
+    """mapper.patches.roles.Exchange over the swarm: every call suspends the script."""
+
+    virtual = None
+
+    def __init__(self, owner_of_patch: dict[int, int], me: int, suspend: Callable):
+        self._owner = owner_of_patch
+        self._me = me
+        self._suspend = suspend
+
+    def owns(self, patch: int) -> bool:
+        return self._owner[int(patch)] == self._me
+
+    def _slot_owner(self, owners, slot):
+        return self._owner[int(owners[slot])]
+
+    def exchange(self, stage, messages, slots, owners, rounds=1):
+        from mapper.patches.messages import sorted_by_sender
+
+        mine: dict[int, list] = {}
+        for m in messages:
+            s = int(getattr(m, "sender", getattr(m, "receiver", -1)))
+            mine.setdefault(s, []).append(m)
+        expect = {int(s): self._slot_owner(owners, s) for s in slots}
+        got = self._suspend((stage, mine, expect))
+        return sorted_by_sender([r for s in sorted(got) for r in got[s]])
+
+    def replicate(self, stage, blocks, slots, owners):
+        expect = {int(s): self._slot_owner(owners, s) for s in slots}
+        got = self._suspend((stage, {int(b.sender): [b] for b in blocks}, expect))
+        return {s: recs[0].values for s, recs in got.items()}
+
+    def local_only(self, stage, messages, rounds=1):
+        from mapper.patches.messages import sorted_by_sender
+
+        return sorted_by_sender(messages)
+
+
+def reassign(patch_agent: np.ndarray, served: list[list[int]], dead: set[int]) -> dict[int, int]:
+    """Patch → agent id (1-based) with the dead agents' patches dealt to live ones: to a live
+    agent that mirrors the patch first (decomposition.agent_order), else the least loaded live
+    agent, lowest id on ties. Deterministic in `dead`."""
+    owner = {p: int(a) + 1 for p, a in enumerate(patch_agent)}
+    live = [a for a in range(1, len(served) + 1) if a not in dead]
+    if not live:
+        raise RuntimeError("no live agent is left to map the surface.")
+    load = {a: sum(1 for p in owner if owner[p] == a) for a in live}
+    for p in sorted(owner):
+        if owner[p] not in dead:
+            continue
+        mirrors = [a for a in live if p in served[a - 1]]
+        pick = min(mirrors or live, key=lambda a: (load[a], a))
+        owner[p] = pick
+        load[pick] += 1
+    return owner
+
+
+# -- the phase ---------------------------------------------------------------------------------
+@dataclass
+class PatchMapStats:
+    """What the phase did: exchanges (mapping rounds), messages/bytes published, re-sends."""
+
+    attempt: int = 0
+    restarts: int = 0
+    rounds: int = 0
+    messages: int = 0
+    bytes: int = 0
+    resends: int = 0
+    replies: int = 0
+    dropped: int = 0
+    adopted_final: bool = False
+
+
+class PatchMapPhase:
+    """agent.map_phase.MapPhase computing τ with the swarm by the patch pipeline (module docstring).
+
+    mesh_loader(scenario) -> SurfaceMesh   : S (the runtime loads the scenario's surface).
+    result_builder(scenario, cmap, stats) -> MapResult : the World from the agreed τ (the
+                                             runtime builds or loads it; tests pass a builder).
+    n_patches     : M for the decomposition (None: the fewest admissible, as run_pipeline).
+    resend_period : seconds between re-sends while waiting at an exchange.
+    """
+
+    def __init__(self, mesh_loader: Callable, result_builder: Callable, n_patches: int | None = None,
+                 resend_period: float = 0.5):
+        self._mesh_loader = mesh_loader
+        self._builder = result_builder
+        self._n_patches = n_patches
+        self.resend_period = float(resend_period)
+        self.stats = PatchMapStats()
+        self.cmap = None
+        self.result: MapResult | None = None
+        self._co: _Coroutine | None = None
+        self._dead: set[int] = set()
+        self._waiting = None  # (seq, stage, expect)
+        self._seq = 0
+        self._sent: dict[tuple[int, int], list[MapData]] = {}  # (attempt, seq) → own messages
+        self._stage_of: dict[tuple[int, int], str] = {}
+        self._parts: dict[tuple, dict[int, MapData]] = {}
+        self._inbox: dict[tuple[int, int], dict[int, tuple[int, str, list]]] = {}
+        self._final = None
+
+    # -- MapPhase protocol --------------------------------------------------------------------
+    def subscriptions(self, swarm: str, agent_id: int) -> list[str]:
+        return []  # agent/*/map is one of keys.AGENT_KINDS: the machine subscribes to it already
+
+    def begin(self, swarm: str, agent_id: int, scenario: Scenario) -> MapStep:
+        from mapper.patches.decomposition import decompose
+
+        self.swarm, self.me, self.scenario = swarm, agent_id, scenario
+        self.mesh = self._mesh_loader(scenario)
+        self.dec = decompose(self.mesh, self._n_patches, scenario.agents)
+        off, order = self.dec.agent_patches, self.dec.agent_order
+        self._served = [[int(p) for p in order[off[a] : off[a + 1]]] for a in range(scenario.agents)]
+        out: list = [Log("info", "patch map: decomposed", dict(agent=agent_id, patches=self.dec.n_patches,
+                                                                own=self._own_patches()))]
+        return self._start(out)
+
+    def on_message(self, key: str, message) -> MapStep:
+        if not isinstance(message, MapData):
+            return MapStep()
+        out: list = []
+        sender = message.env.sender
+        if self.result is not None or self._final is not None:
+            # done: answer a peer still mapping — our records of its exchange, or our final τ
+            if not message.reply and message.part == 0:
+                if message.attempt == self.stats.attempt and (message.attempt, message.seq) in self._sent:
+                    out += self._republish(message.attempt, message.seq, reply=True)
+                elif message.attempt != self.stats.attempt:
+                    out += self._publish_final()
+            return MapStep(out)
+        if message.stage == "final map" and message.slot == -1:
+            rec = self._collect(message)
+            if rec is not None:
+                return self._adopt_final(rec, out)
+            return MapStep(out)
+        if message.attempt != self.stats.attempt:
+            if message.attempt < self.stats.attempt or not self._co:
+                self.stats.dropped += 1
+                return MapStep(out)
+        a, s = message.attempt, message.seq
+        if not message.reply and message.part == 0 and a == self.stats.attempt and (a, s) in self._sent \
+                and (self._waiting is None or s < self._waiting[0]):
+            out += self._republish(a, s, reply=True)  # the sender is behind: it may lack ours
+        if message.slot >= 0:
+            rec = self._collect(message)
+            if rec is not None:
+                box = self._inbox.setdefault((a, s), {})
+                box.setdefault(message.slot, (sender, message.stage, rec))
+        return self._advance(out)
+
+    def on_timer(self, name: str) -> MapStep:
+        if name != RESEND_TIMER or self.result is not None:
+            return MapStep()
+        out: list = []
+        if self._waiting is not None:
+            self.stats.resends += 1
+            out += self._republish(self.stats.attempt, self._waiting[0], reply=False)
+        out.append(SetTimer(RESEND_TIMER, self.resend_period))
+        return MapStep(out)
+
+    def on_peer_left(self, agent_id: int) -> MapStep:
+        """A peer's liveliness token vanished while mapping: restart with a new assignment."""
+        if self.result is not None or agent_id in self._dead or agent_id == self.me:
+            return MapStep()
+        self._dead.add(agent_id)
+        out = [Log("warning", "patch map: peer left; restarting with its patches re-assigned",
+                   dict(agent=self.me, peer=agent_id, dead=sorted(self._dead)))]
+        if self._co is not None:
+            self._co.abort()
+        self.stats.restarts += 1
+        return self._start(out)
+
+    def close(self) -> None:
+        """End the script's worker thread if it is still waiting (a machine being discarded)."""
+        if self._co is not None:
+            self._co.abort()
+
+    # -- internals ----------------------------------------------------------------------------
+    def _own_patches(self) -> list[int]:
+        owner = reassign(self.dec.patch_agent, self._served, self._dead)
+        return [p for p, a in sorted(owner.items()) if a == self.me]
+
+    def _start(self, out: list) -> MapStep:
+        from mapper.patches.roles import map_surface
+
+        self.stats.attempt = sum(1 << (j - 1) for j in self._dead) if max(self._dead, default=0) <= 62 else len(self._dead)
+        owner = reassign(self.dec.patch_agent, self._served, self._dead)
+        self._waiting = None
+        self._seq = 0
+
+        def script(suspend):
+            return map_surface(self.mesh, self.dec, _NetExchange(owner, self.me, suspend))
+
+        self._co = _Coroutine(script)
+        self._handle(self._co.start(), out)
+        if self.result is None and self._final is None:
+            out.append(SetTimer(RESEND_TIMER, self.resend_period))
+        return self._advance(out)
+
+    def _handle(self, reply, out: list):
+        kind, value = reply
+        if kind == "done":
+            self._finish(value, out)
+            return
+        stage, mine, expect = value
+        seq = self._seq
+        self._seq += 1
+        self.stats.rounds += 1
+        a = self.stats.attempt
+        self._waiting = (seq, stage, expect)
+        self._stage_of[(a, seq)] = stage
+        msgs = []
+        for slot, recs in sorted(mine.items()):
+            if expect.get(slot) != self.me:
+                raise RuntimeError(f"patch map: agent {self.me} computed slot {slot} of {stage!r}, owned by {expect.get(slot)}.")
+            msgs += self._messages(a, seq, stage, slot, recs)
+        if not msgs:  # nothing of ours in this exchange: a progress marker (peers answer re-sends)
+            msgs = self._messages(a, seq, stage, -1, [])
+        self._sent[(a, seq)] = msgs
+        out += [Publish(keys.agent_key(self.swarm, self.me, "map_data"), m) for m in msgs]
+        self.stats.messages += len(msgs)
+        self.stats.bytes += sum(m.header.nbytes + m.data.nbytes for m in msgs)
+        # our own records count as received
+        for slot, recs in mine.items():
+            self._inbox.setdefault((a, seq), {})[slot] = (self.me, stage, recs)
+
+    def _messages(self, attempt, seq, stage, slot, recs) -> list[MapData]:
+        header, data = encode_records(recs) if recs else (np.zeros(0, np.int64), np.zeros(0))
+        parts = max(1, -(-header.size // PART_VALUES), -(-data.size // PART_VALUES))
+        env = envelope(self.swarm, self.me, round=seq)
+        return [MapData(env, attempt=attempt, seq=seq, stage=stage[:128], slot=slot, reply=False, part=k, parts=parts,
+                        header=header[k * PART_VALUES : (k + 1) * PART_VALUES],
+                        data=data[k * PART_VALUES : (k + 1) * PART_VALUES]) for k in range(parts)]
+
+    def _republish(self, attempt: int, seq: int, reply: bool) -> list:
+        import dataclasses
+
+        msgs = self._sent.get((attempt, seq), [])
+        if reply:
+            self.stats.replies += 1
+        self.stats.messages += len(msgs)
+        self.stats.bytes += sum(m.header.nbytes + m.data.nbytes for m in msgs)
+        return [Publish(keys.agent_key(self.swarm, self.me, "map_data"), dataclasses.replace(m, reply=reply)) for m in msgs]
+
+    def _collect(self, m: MapData):
+        """Assemble a record's parts; the records once complete (None until then / if malformed)."""
+        k = (m.attempt, m.seq, m.slot, m.env.sender, m.stage)
+        box = self._parts.setdefault(k, {})
+        box[m.part] = m
+        if len(box) < m.parts:
+            return None
+        del self._parts[k]
+        try:
+            if sorted(box) != list(range(m.parts)):
+                raise ValueError("map record parts disagree.")
+            header = np.concatenate([box[i].header for i in range(m.parts)])
+            data = np.concatenate([box[i].data for i in range(m.parts)])
+            return decode_records(header, data)
+        except (ValueError, TypeError) as exc:
+            self.stats.dropped += 1
+            self._bad = str(exc)
+            return None
+
+    def _advance(self, out: list) -> MapStep:
+        while self._waiting is not None and self.result is None:
+            seq, stage, expect = self._waiting
+            a = self.stats.attempt
+            box = self._inbox.get((a, seq), {})
+            ready = {}
+            for slot, owner in expect.items():
+                got = box.get(slot)
+                if got is None:
+                    break
+                sender, their_stage, recs = got
+                if sender != owner:  # not from the slot's owner under this attempt: ignore it
+                    del box[slot]
+                    self.stats.dropped += 1
+                    break
+                if their_stage != stage[:128]:
+                    raise RuntimeError(f"patch map diverged: exchange {seq} is {stage!r} here but {their_stage!r} at agent {sender}.")
+                ready[slot] = recs
+            else:
+                self._waiting = None
+                self._handle(self._co.resume(ready), out)
+                continue
+            break
+        return MapStep(out, self.result)
+
+    def _finish(self, value, out: list):
+        from mapper.normalize import Normalisation
+        from mapper.reference import ConformalMap
+
+        W, dom, norm, cmap, report, _system = value
+        self._final = (W, dom, norm, cmap)
+        self.cmap = ConformalMap(self.mesh, W, dom, norm, 0.0)
+        self.report = report
+        self._waiting = None
+        out.append(Log("info", "patch map: τ computed", dict(agent=self.me, rounds=self.stats.rounds,
+                                                               messages=self.stats.messages, bytes=self.stats.bytes,
+                                                               restarts=self.stats.restarts)))
+        self._result_now()
+
+    def _result_now(self):
+        self.result = self._builder(self.scenario, self.cmap, self.stats)
+        if not isinstance(self.result, MapResult):
+            raise TypeError(f"the result builder must return a MapResult, got {type(self.result).__name__}.")
+
+    def _publish_final(self) -> list:
+        W, dom, norm, cmap = self._final
+        rec = _Final(0, W, dom.centers, dom.radii,
+                     np.array([norm.varsigma.real, norm.varsigma.imag, norm.phi, cmap.energy, cmap.iterations], float))
+        msgs = self._messages(self.stats.attempt, 0, "final map", -1, [rec])
+        self.stats.messages += len(msgs)
+        return [Publish(keys.agent_key(self.swarm, self.me, "map_data"), m) for m in msgs]
+
+    def _adopt_final(self, recs, out: list) -> MapStep:
+        from mapper.circles import CircleDomain
+        from mapper.normalize import Normalisation
+        from mapper.reference import ConformalMap
+
+        r = recs[0]
+        if not isinstance(r, _Final) or r.W.shape != (self.mesh.n_vertices, 2):
+            self.stats.dropped += 1
+            return MapStep(out)
+        if self._co is not None:
+            self._co.abort()
+        dom = CircleDomain(np.asarray(r.centers).reshape(-1, 2), np.asarray(r.radii))
+        norm = Normalisation(complex(r.norm[0], r.norm[1]), float(r.norm[2]))
+        self.cmap = ConformalMap(self.mesh, np.asarray(r.W), dom, norm, 0.0)
+        self.stats.adopted_final = True
+        self._waiting = None
+        out.append(Log("warning", "patch map: adopted a finished peer's τ", dict(agent=self.me)))
+        self._result_now()
+        return MapStep(out, self.result)

@@ -1,0 +1,199 @@
+"""The distributed map phase (agent.patch_map_phase): a swarm of machines on the in-memory bus
+computes τ between them by the patch pipeline and every agent ends with run_pipeline's τ to the
+last bit — whatever the delivery order, with lost messages, and when a patch owner dies while
+mapping (its patches are re-assigned)."""
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from agent.inmemory import InMemorySwarm
+from agent.machine import AgentConfig, AgentMachine
+from agent.map_phase import MapResult
+from agent.patch_map_phase import PatchMapPhase, decode_records, encode_records, reassign
+from agent.scenario import scenario_from_dict
+from agent.world import COARSE, build_world
+from mapper.patches import run_pipeline
+from mapper.patches.messages import InterfaceValues, NormalEquations, PartialSums, SchurContribution
+from mapper.patches.roles import Block
+from runtime.prepare import scenario_mesh
+
+SWARM = "pmap"
+
+
+@pytest.fixture(scope="module")
+def default():
+    sc = scenario_from_dict({})  # the paper's scenario: 6 agents on the built-in 4-hole surface
+    mesh = scenario_mesh(sc)
+    ref, _ = run_pipeline(mesh, n_agents=sc.agents, compare=False)
+    return sc, mesh, ref
+
+
+class _Builder:
+    """result_builder: the World once per distinct τ (COARSE), every agent's τ kept."""
+
+    def __init__(self):
+        self.worlds: dict[str, object] = {}
+        self.maps: list = []
+
+    def __call__(self, scenario, cmap, stats):
+        self.maps.append((cmap, stats))
+        h = hashlib.sha256(cmap.W.tobytes()).hexdigest()
+        if h not in self.worlds:
+            self.worlds[h] = build_world(scenario, cmap, resolution=COARSE)
+        return MapResult(self.worlds[h], None)
+
+
+def _swarm(sc, mesh, builder, bus_cls=InMemorySwarm, seed=0, latency=None):
+    ms = {i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc,
+                                      map_phase=PatchMapPhase(lambda s: mesh, builder)))
+          for i in range(1, sc.agents + 1)}
+    return bus_cls(ms, seed=seed, latency=latency)
+
+
+@pytest.fixture
+def close_phases():
+    buses = []
+    yield buses.append
+    for bus in buses:
+        for m in bus.machines.values():
+            m.map_phase.close()
+
+
+def _mapped(bus):
+    return all(m.state not in ("discover", "map") for i, m in bus.machines.items() if i in bus.alive)
+
+
+def _assert_same_tau(builder, ref, n):
+    assert len(builder.maps) == n
+    for cmap, _ in builder.maps:
+        assert np.array_equal(cmap.W, ref.W)  # to the last bit
+        assert np.array_equal(cmap.domain.centers, ref.domain.centers)
+        assert np.array_equal(cmap.domain.radii, ref.domain.radii)
+        assert cmap.normalisation == ref.normalisation
+
+
+@pytest.mark.parametrize("seed, spread", [(0, 0.002), (7, 0.05)])
+def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phases, seed, spread):
+    """Different seeded latencies per link: messages of one exchange arrive in other orders."""
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, seed=seed, latency=lambda r: 0.001 + spread * r.random())
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert _mapped(bus), bus.states()
+    _assert_same_tau(builder, ref, sc.agents)
+    stats = [s for _, s in builder.maps]
+    rounds = {s.rounds for s in stats}
+    assert len(rounds) == 1 and rounds.pop() > 300  # every agent went through the same exchanges
+    assert all(s.restarts == 0 and s.dropped == 0 for s in stats)
+    # the per-patch work was divided: agent 6 owns no patch (N = 6 > M = 5 patches)
+    owners = [m.map_phase._own_patches() for m in bus.machines.values()]
+    M = bus.machines[1].map_phase.dec.n_patches
+    assert sorted(p for o in owners for p in o) == list(range(M))
+    if M < sc.agents:
+        assert owners[-1] == []
+    assert {m.state for m in bus.machines.values()} <= {"centre", "plan", "cover"}
+
+
+class _LosesFirstCopies(InMemorySwarm):
+    """Drops the first copy of every MapData on every link: the re-sends must recover it."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.dropped = 0
+        self._seen: set = set()
+
+    def _link(self, src, dst, event):
+        msg = getattr(event, "message", None)
+        if getattr(type(msg), "TYPE", "") == "map_data":
+            key = (src, dst, msg.attempt, msg.seq, msg.slot, msg.part, msg.reply)
+            if key not in self._seen:
+                self._seen.add(key)
+                self.dropped += 1
+                return
+        super()._link(src, dst, event)
+
+
+def test_lost_map_messages_are_re_sent(default, close_phases):
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, bus_cls=_LosesFirstCopies, seed=3)
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=3000.0)
+    assert _mapped(bus), bus.states()
+    assert bus.dropped > 1000
+    _assert_same_tau(builder, ref, sc.agents)
+    assert sum(s.resends for _, s in builder.maps) > 0 and sum(s.replies for _, s in builder.maps) > 0
+
+
+class _KillsMidMap(InMemorySwarm):
+    """SIGKILLs agent `victim` once it has published `after` map messages."""
+
+    victim, after = 2, 40
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.count = 0
+        self.killed = False
+
+    def _execute(self, src, actions):
+        super()._execute(src, actions)
+        if src == self.victim and not self.killed:
+            self.count += sum(1 for a in actions if getattr(getattr(a, "message", None), "TYPE", "") == "map_data")
+            if self.count >= self.after:
+                self.killed = True
+                self.kill(src)
+
+
+def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, bus_cls=_KillsMidMap, seed=1)
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert bus.killed and _mapped(bus), bus.states()
+    assert 2 not in bus.alive
+    _assert_same_tau(builder, ref, sc.agents - 1)  # the re-assigned swarm computes the same bits
+    assert all(s.restarts == 1 and s.attempt == 1 << 1 for _, s in builder.maps)
+    owner = reassign(bus.machines[1].map_phase.dec.patch_agent, bus.machines[1].map_phase._served, {2})
+    assert 2 not in owner.values()
+
+
+def test_reassign_prefers_mirrors_then_the_least_loaded():
+    patch_agent = np.array([0, 1, 2])
+    served = [[0], [1], [2], [0]]  # agent 4 mirrors patch 0
+    assert reassign(patch_agent, served, set()) == {0: 1, 1: 2, 2: 3}
+    assert reassign(patch_agent, served, {1}) == {0: 4, 1: 2, 2: 3}
+    assert reassign(patch_agent, served, {2}) == {0: 1, 1: 4, 2: 3}
+    assert reassign(patch_agent, served, {2, 3}) == {0: 1, 1: 4, 2: 1}
+    with pytest.raises(RuntimeError):
+        reassign(patch_agent, served, {1, 2, 3, 4})
+
+
+def test_records_round_trip_bit_exactly():
+    recs = [InterfaceValues(1, 2, np.array([3, 9]), np.array([[0.1, -0.0], [1e-300, 2.0]]), np.array([0.5, 0.25])),
+            NormalEquations(0, np.array([[0, 1]]), np.arange(8.0).reshape(1, 8), np.arange(4.0)),
+            SchurContribution(4, np.arange(3), np.eye(3), np.zeros((3, 0))),
+            PartialSums(2, np.array([np.pi])),
+            Block(5, np.array([1 + 2j, -3j])), Block(6, np.array([7, 8]))]
+    h, d = encode_records(recs)
+    back = decode_records(h, d)
+    assert [type(r) for r in back] == [type(r) for r in recs]
+    for a, b in zip(recs, back):
+        for k, v in vars(a).items():
+            w = getattr(b, k)
+            if isinstance(v, np.ndarray):
+                assert w.dtype == v.dtype and w.shape == v.shape and w.tobytes() == v.tobytes()
+            else:
+                assert v == w
+    for bad in (h[:-1], np.concatenate([h, [0]])):
+        with pytest.raises(ValueError):
+            decode_records(bad, d)
+    with pytest.raises(ValueError):
+        decode_records(h, d[:-1])
