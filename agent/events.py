@@ -121,3 +121,12 @@ class Stop(Action):
     Not emitted when parked by a "kill" fault — the supervisor SIGKILLs a parked agent."""
 
     reason: str
+
+
+@dataclass(frozen=True)
+class Crash(Action):
+    """A "crash" fault (issue 6): the runtime must fail the way a bug in the agent would — the
+    driver raises (runtime.agent_process maps Crash to an exception: the process dies with a
+    traceback and exit code 1); the in-memory bus kills the agent. The core stays in its phase."""
+
+    reason: str

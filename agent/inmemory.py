@@ -8,7 +8,13 @@ transport link) but links have independent, seeded random latencies, and an agen
 change (PeerJoined / PeerLeft) travels down its links behind its data. Timers fire on the fake
 clock. A machine that emits Stop exits (as the runtime's driver does), and one that enters
 `stopped` is killed the way the supervisor would (SIGKILL): either way its queued events are
-dropped and the others get PeerLeft behind its last data.
+dropped and the others get PeerLeft behind its last data. A Crash action kills the agent
+the same way (the runtime's process dies with a traceback).
+
+Faults of issue 6, as the runtime produces them: pause/expire/resume (SIGSTOP, the link lease
+running out, SIGCONT: the resumed agent first loses then re-finds every peer), partition/heal
+(the fault layer's groups: no traffic across, PeerLeft/PeerJoined for the hidden peers), add
+(a restarted agent with its old id, or a new id, started mid-run).
 """
 from __future__ import annotations
 
@@ -18,8 +24,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from agent.events import (
-    CancelTimer, CommandReceived, Log, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Stop, Subscribe,
-    TimerFired, Unsubscribe,
+    CancelTimer, CommandReceived, Crash, Log, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Stop,
+    Subscribe, TimerFired, Unsubscribe,
 )
 from agent.machine import AgentMachine
 from protocol import codec, keys
@@ -53,6 +59,11 @@ class InMemorySwarm:
         self._timers: dict[tuple[int, str], int] = {}
         self._link_clock: dict[tuple[int, int], float] = {}
         self._exiting: set[int] = set()
+        self.paused: set[int] = set()
+        self._held: dict[int, list] = {}
+        self.cut_off: set[int] = set()  # paused past the lease: traffic to it is lost
+        self.groups: list[frozenset[int]] | None = None  # partition
+        self.crashed: list[int] = []
         self.stats = BusStats()
         self.published: list[tuple[float, int, str, object]] = []
         """(time, sender, key, message) of every publication — the recorder's view."""
@@ -62,14 +73,23 @@ class InMemorySwarm:
         self._seq += 1
         heapq.heappush(self._queue, (when, self._seq, target, event, token))
 
+    def _connected(self, a: int, b: int) -> bool:
+        if a in self.cut_off or b in self.cut_off:
+            return False
+        return self.groups is None or any(a in g and b in g for g in self.groups)
+
     def _link(self, src: int, dst: int, event):
         """Deliver over the src → dst link: random latency, never overtaking earlier traffic."""
+        if not self._connected(src, dst) and not isinstance(event, (PeerJoined, PeerLeft)):
+            return
         when = max(self.now + self.latency(self.rng), self._link_clock.get((src, dst), 0.0))
         self._link_clock[(src, dst)] = when
         self._push(when, dst, event)
 
     def _execute(self, src: int, actions):
         for a in actions:
+            if src in self.crashed:
+                return  # the process died at its Crash: nothing after it happens
             if isinstance(a, Publish):
                 data = codec.encode(a.message)
                 self.stats.messages += 1
@@ -90,6 +110,10 @@ class InMemorySwarm:
                 self._timers.pop((src, a.name), None)
             elif isinstance(a, Log):
                 self.stats.logs.append((self.now, src, a))
+            elif isinstance(a, Crash):
+                self.stats.logs.append((self.now, src, a))
+                self.crashed.append(src)
+                self.kill(src)
             elif isinstance(a, Stop):
                 self.stats.logs.append((self.now, src, a))
                 self._exiting.add(src)  # the driver exits: its token goes, behind its last data
@@ -125,11 +149,71 @@ class InMemorySwarm:
         for j in sorted(self.alive):
             self._link(agent_id, j, PeerLeft(agent_id))
 
+    def add(self, machine: AgentMachine):
+        """Start one more machine mid-run (a restart with an old id, or a new id): subscriptions
+        first, then the liveliness tokens are exchanged both ways."""
+        i = machine.me
+        self.kill(i)
+        self.machines[i] = machine
+        self.subs[i] = set()
+        self.crashed = [c for c in self.crashed if c != i]
+        self._exiting.discard(i)
+        self.alive.add(i)
+        self._execute(i, machine.start(self.now))
+        for j in sorted(self.alive - {i}):
+            self._link(i, j, PeerJoined(i))
+            self._link(j, i, PeerJoined(j))
+
+    def pause(self, agent_id: int):
+        """SIGSTOP: its events (messages, timers) wait; it publishes nothing."""
+        self.paused.add(agent_id)
+
+    def expire(self, agent_id: int):
+        """The paused agent's link lease ran out: the others see it leave; what was held for
+        it and what is sent to it from now on is lost."""
+        self.cut_off.add(agent_id)
+        self._held.pop(agent_id, None)
+        for j in sorted(self.alive - {agent_id}):
+            self._link(agent_id, j, PeerLeft(agent_id))
+
+    def resume(self, agent_id: int):
+        """SIGCONT: held events are delivered; after a lease expiry the agent first loses every
+        peer (its links were closed) and then both sides re-find each other."""
+        self.paused.discard(agent_id)
+        for ev in self._held.pop(agent_id, []):
+            self._push(self.now, agent_id, ev[0], ev[1])
+        if agent_id in self.cut_off:
+            self.cut_off.discard(agent_id)
+            others = sorted(self.alive - {agent_id})
+            for j in others:
+                self._link(j, agent_id, PeerLeft(j))
+            for j in others:
+                self._link(j, agent_id, PeerJoined(j))
+                self._link(agent_id, j, PeerJoined(agent_id))
+
+    def partition(self, groups):
+        """The fault layer's partition: no traffic between groups; each side sees the other leave."""
+        self.groups = [frozenset(g) for g in groups]
+        for a in sorted(self.alive):
+            for b in sorted(self.alive):
+                if a != b and not self._connected(a, b):
+                    self._link(b, a, PeerLeft(b))
+
+    def heal(self):
+        hidden = [(a, b) for a in sorted(self.alive) for b in sorted(self.alive) if a != b and not self._connected(a, b)]
+        self.groups = None
+        for a, b in hidden:
+            self._link(b, a, PeerJoined(b))
+
     def step(self) -> bool:
         """Deliver the next event; False when nothing is left."""
         while self._queue:
             when, seq, target, event, token = heapq.heappop(self._queue)
             if target not in self.alive:
+                continue
+            if target in self.paused:
+                if target not in self.cut_off or token is not None:
+                    self._held.setdefault(target, []).append((event, token))
                 continue
             if token is not None:
                 if self._timers.get((target, event.name)) != token:

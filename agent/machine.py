@@ -66,10 +66,11 @@ import numpy as np
 
 from agent.consensus import consensus_step
 from agent.events import (
-    EVENT_TYPES, Action, CancelTimer, CommandReceived, Event, Log, MessageReceived, PeerJoined, PeerLeft, Publish,
-    SetTimer, Stop, Subscribe, Tick, TimerFired,
+    EVENT_TYPES, Action, CancelTimer, CommandReceived, Crash, Event, Log, MessageReceived, PeerJoined, PeerLeft,
+    Publish, SetTimer, Stop, Subscribe, Tick, TimerFired,
 )
 from agent.map_phase import MAP_MESSAGE_TYPES, MapPhase, MapResult, MapStep, ReferenceMapPhase
+from agent.membership import entry_phase, entry_position, insert_by_phase, view_key
 from agent.partition_dynamics import partition_step
 from agent.planning import anchored, run_episode
 from agent.scenario import Scenario
@@ -81,7 +82,7 @@ from protocol.messages import (
     envelope,
 )
 
-PHASES = ("discover", "map", "centre", "plan", "cover", "converged", "stopped")
+PHASES = ("discover", "map", "centre", "plan", "join", "cover", "converged", "stopped")
 INITIAL_PHASE = "discover"
 TERMINAL_PHASES = frozenset({"converged", "stopped"})
 C_STAR = np.zeros(2)
@@ -109,18 +110,19 @@ def _t(handler: str, *targets: str) -> Transition:
 
 
 _AFTER_PLAN = ("plan", "cover", "converged", "stopped")
-_AFTER_COVER = ("cover", "converged", "stopped")
+_AFTER_COVER = ("cover", "join", "converged", "stopped")
+_AFTER_JOIN = ("join", "cover", "converged", "stopped")
 
 TRANSITIONS: dict[tuple[str, type[Event]], Transition] = {
-    ("discover", MessageReceived): _t("on_message", "discover", "map"),
+    ("discover", MessageReceived): _t("on_message", "discover", "map", "converged"),
     ("discover", TimerFired): _t("discover_timer", "discover"),
     ("discover", PeerJoined): _t("on_peer_joined", "discover"),
     ("discover", PeerLeft): _t("discover_peer_left", "discover"),
     ("discover", CommandReceived): _t("on_command", "discover", "map", "stopped"),
     ("discover", Tick): _t("on_tick", "discover"),
 
-    ("map", MessageReceived): _t("on_message", "map", "centre", "plan"),
-    ("map", TimerFired): _t("map_timer", "map", "centre", "plan"),
+    ("map", MessageReceived): _t("on_message", "map", "centre", "plan", "join"),
+    ("map", TimerFired): _t("map_timer", "map", "centre", "plan", "join"),
     ("map", PeerJoined): _t("on_peer_joined", "map"),
     ("map", PeerLeft): _t("note_peer_left", "map"),
     ("map", CommandReceived): _t("on_command", "map", "stopped"),
@@ -140,6 +142,15 @@ TRANSITIONS: dict[tuple[str, type[Event]], Transition] = {
     ("plan", CommandReceived): _t("on_command", "plan", "stopped"),
     ("plan", Tick): _t("on_tick", "plan"),
 
+    # join (Appendix F, forwards): a restarted or new agent, or one the swarm went on without,
+    # asks to be admitted, adopts the swarm's round and enters the ring (agent.membership)
+    ("join", MessageReceived): _t("on_message", *_AFTER_JOIN),
+    ("join", TimerFired): _t("join_timer", "join"),
+    ("join", PeerJoined): _t("on_peer_joined", "join"),
+    ("join", PeerLeft): _t("join_peer_left", *_AFTER_JOIN),
+    ("join", CommandReceived): _t("on_command", "join", "stopped"),
+    ("join", Tick): _t("on_tick", "join"),
+
     ("cover", MessageReceived): _t("on_message", *_AFTER_COVER),
     ("cover", TimerFired): _t("cover_timer", *_AFTER_COVER),
     ("cover", PeerJoined): _t("on_peer_joined", "cover"),
@@ -147,8 +158,9 @@ TRANSITIONS: dict[tuple[str, type[Event]], Transition] = {
     ("cover", CommandReceived): _t("on_command", "cover", "stopped"),
     ("cover", Tick): _t("on_tick", "cover"),
 
-    # terminal: timers died with the phase (CancelTimer on entry), so TimerFired is illegal
+    # terminal: timers died with the phase (CancelTimer on entry) but the final-state re-send
     ("converged", MessageReceived): _t("on_message", "converged"),
+    ("converged", TimerFired): _t("converged_timer", "converged"),
     ("converged", PeerJoined): _t("on_peer_joined", "converged"),
     ("converged", PeerLeft): _t("converged_peer_left", "converged"),
     ("converged", CommandReceived): _t("on_command", "converged", "stopped"),
@@ -240,6 +252,12 @@ class AgentConfig:
     centre_max_rounds : cap on consensus rounds (then done, with a warning).
     wait_for_start : discovery also waits for a Command "start".
     metrics_every  : publish cover Metrics every this many rounds (0: never).
+    join           : this agent joins a running swarm (a new id beyond scenario.agents is allowed
+                     only then; a restarted agent with an old id finds out by itself).
+    round_window   : async mode: values more than this many rounds from our own are refused
+                     (lockstep: rounds t … t+2 only).
+    merge_wait     : lockstep: seconds a round waits for the view of a peer that re-appeared (or,
+                     alone in the ring, for peers to re-appear) before going on without it.
     """
 
     agent_id: int
@@ -257,11 +275,18 @@ class AgentConfig:
     centre_max_rounds: int = 10_000
     wait_for_start: bool = False
     metrics_every: int = 1
+    join: bool = False
+    round_window: int = 20
+    merge_wait: float = 2.0
 
     def __post_init__(self):
         n = self.scenario.agents
-        if isinstance(self.agent_id, bool) or not isinstance(self.agent_id, int) or not 1 <= self.agent_id <= n:
-            raise ValueError(f"agent_id = {self.agent_id!r} must be an integer in 1..scenario.agents = 1..{n}.")
+        if isinstance(self.agent_id, bool) or not isinstance(self.agent_id, int) or self.agent_id < 1 \
+                or (self.agent_id > n and not self.join):
+            raise ValueError(f"agent_id = {self.agent_id!r} must be an integer in 1..scenario.agents = 1..{n} "
+                             f"(a new id beyond {n} only with join=True).")
+        if isinstance(self.round_window, bool) or not isinstance(self.round_window, int) or self.round_window < 2:
+            raise ValueError(f"round_window = {self.round_window!r} must be an integer ≥ 2.")
         keys.swarm_prefix(self.swarm)  # validates the swarm id
         given = sum(x is not None for x in (self.map_result, self.map_builder, self.map_phase))
         if given != 1:
@@ -329,6 +354,20 @@ class AgentMachine:
         self.inbox_p: dict[int, dict[int, np.ndarray]] = {}
         self.latest: dict[int, tuple[int, float, np.ndarray | None, int]] = {}  # id → (ψ round, ψ, p, p round)
         self.park_at: int | None = None
+        self.crash_at: int | None = None
+        # membership (agent.membership; Appendix F forwards)
+        self.live: set[int] = set()  # peers whose liveliness token we hold (PeerJoined, not PeerLeft)
+        self.joining = config.join  # found the swarm running: map, then join (no centre, no plan)
+        self.swarm_running = False  # a "cover" Hello was heard in discover
+        self.join_at: dict[int, int] = {}  # admitted joiner → first round it is a member (not yet placed)
+        self.join_requests: set[int] = set()  # peers asking to be admitted (Hello "join")
+        self.join_fresh: set[int] = set()  # joiners whose "join" Hello we saw: their values are new
+        self.admission: tuple[int, tuple[int, ...], int] | None = None  # joiner: (R, base ring, epoch)
+        self.unresolved: set[int] = set()  # lockstep: re-appeared peers whose view we wait for
+        self.alone_hold = False  # lockstep: alone in the ring, waiting merge_wait for peers
+        self.answered_views: set[tuple[int, int, int]] = set()
+        self.has_position = False  # a joiner that covered before keeps its own p̂
+        self.sent_admissions: dict[int, RingMembership] = {}  # coordinator: notices, re-sent on request
         self.history: list[dict] = []
         """Own per-round record (round, ψ, m (full vector), u, J_i, p̂ before the step)."""
 
@@ -416,8 +455,14 @@ class AgentMachine:
             self._cancel_timer(name)
 
     def _hello(self):
+        """Hello; its last capability says where we are: "cover" (envelope round = our round),
+        "converged", "join" (asking to be admitted) or nothing (assembling)."""
         caps = ("lockstep" if self.config.lockstep else "async", "map." + type(self.map_phase).__name__)
-        self._publish("hello", Hello(self._env(), role="agent", capabilities=caps))
+        where = {"cover": "cover", "converged": "converged", "join": "join"}.get(self.state)
+        if where is not None:
+            caps += (where,)
+        r = self.t if self.state in ("cover", "converged") else 0
+        self._publish("hello", Hello(self._env(r), role="agent", capabilities=caps))
 
     def _metrics(self, round: int, **values):
         vals = {k: (float(v) if isinstance(v, (float, np.floating)) else int(v)) for k, v in values.items()}
@@ -446,19 +491,37 @@ class AgentMachine:
         j = event.agent_id
         if j == self.me:
             return
+        self.live.add(j)
         if j in self.dead_at:
-            # a stale peer came back (SIGSTOP/SIGCONT): it stays fenced out of the ring
-            self._count("rejoin_refused")
-            self._log("warning", "peer rejoined after leaving; it stays out of the ring", peer=j)
+            self._count("peer_returned")
+            self._log("info", "peer re-appeared after leaving", peer=j)
         self._hello()  # let the newcomer learn us even if it missed earlier Hellos
+        if self.state == "cover":
+            # it may hold another view of the ring (a healed partition, a resumed agent): tell it
+            # ours, and in lockstep let no round pass until we know which ring it is in
+            self._publish_view()
+            if self.config.lockstep and j not in self._alive_ring(self.t):
+                self.unresolved.add(j)
+                self._set_timer("cover.merge_wait", self.config.merge_wait)
 
     def note_peer_left(self, event: PeerLeft):
         j = event.agent_id
-        if j != self.me and 1 <= j <= self.n_agents and j not in self.dead_at:
+        self.live.discard(j)
+        self.join_requests.discard(j)
+        self.unresolved.discard(j)
+        self.join_fresh.discard(j)
+        if j in self.join_at:
+            del self.join_at[j]  # admitted but gone before it took its place
+            self._log("warning", "admitted peer left before taking its place", peer=j)
+        if j != self.me and j in self.ring and j not in self.dead_at:
             self.dead_at[j] = self._departure_round(j)
             self._log("warning", "peer left", peer=j, from_round=self.dead_at[j])
         if self.state == "map" and j != self.me and hasattr(self.map_phase, "on_peer_left"):
             self._map_step(self.map_phase.on_peer_left(j))  # e.g. re-assign its patches
+
+    def _is_peer(self, j: int) -> bool:
+        """A sender we may hear: a scenario id, a ring member, or a peer whose token we hold."""
+        return 1 <= j <= self.n_agents or j in self.live or j in self.ring
 
     def _departure_round(self, j: int) -> int:
         """First round without j: the current round, or later ones whose values j already sent.
@@ -491,12 +554,23 @@ class AgentMachine:
             self._enter_terminal("stopped")
             self._emit(Stop("stopped"))
         elif cmd.action == "fault":
-            if cmd.kind == "kill" and isinstance(cmd.params.get("at_round"), int) and cmd.params["at_round"] >= 0:
+            at = cmd.params.get("at_round")
+            if cmd.kind == "kill" and isinstance(at, int) and not isinstance(at, bool) and at >= 0:
                 self.park_at = cmd.params["at_round"]
                 self._log("info", "kill fault armed", at_round=self.park_at)
+            elif cmd.kind == "crash" and (at is None or (isinstance(at, int) and not isinstance(at, bool) and at >= 0)):
+                if at is None or (self.state == "cover" and self.t >= at):
+                    self._crash()
+                else:
+                    self.crash_at = at
+                    self._log("info", "crash fault armed", at_round=at)
             else:
                 self._count("unsupported_fault")
                 self._log("warning", "unsupported fault command", kind=cmd.kind, params=dict(cmd.params))
+
+    def _crash(self):
+        self._log("warning", "crash fault: failing now", round=self.t, phase=self.state)
+        self._emit(Crash(f"injected crash fault (agent {self.me}, phase {self.state}, round {self.t})"))
 
     def _notice_departure(self, at_round: int):
         alive = tuple(i for i in self._alive_ring(at_round) if i != self.me) or (self.me,)
@@ -539,7 +613,7 @@ class AgentMachine:
             return
         if tag == "metrics":
             return
-        if not 1 <= sender <= self.n_agents:
+        if not self._is_peer(sender):
             self._count("unknown_sender")
             return
         getattr(self, "_msg_" + tag)(msg, sender)
@@ -548,20 +622,70 @@ class AgentMachine:
         if sender not in self.known:
             self.known.add(sender)
             self._hello()  # the newcomer may have missed our earlier Hellos
+        where = msg.capabilities[-1] if msg.capabilities else ""
+        if where != "cover":
+            self.unresolved.discard(sender)  # not covering: it is no other ring
+        if where == "join":
+            self._on_join_request(sender)
         if self.state == "discover":
+            if where == "converged":
+                self._log("info", "the swarm has finished; nothing to join", peer=sender)
+                self._enter_terminal("converged")
+                self._left = True
+                self._emit(Stop("converged"))
+                return
+            if where == "cover" and not self.swarm_running:
+                self.joining = self.swarm_running = True
+                self._log("info", "the swarm is already covering: joining it", peer=sender, round=msg.round)
             self._discover_advance()
+        elif self.state == "cover":
+            self._cover_advance()
 
     def _msg_ring(self, msg: RingMembership, sender: int):
+        """Departure notices, admissions and views (module docstring, "Membership")."""
         if sender in msg.removed:  # a departure notice: the sender leaves from round msg.round on
+            if sender not in self.ring or not self._round_ok(msg.round, "ring"):
+                return
             if sender not in self.dead_at or self.dead_at[sender] > msg.round:
                 self.dead_at[sender] = msg.round
                 self._log("info", "departure notice", peer=sender, at_round=msg.round)
                 self._advance()
             return
-        if self.state == "cover" and msg.env.epoch == self.epoch and msg.ids != self.ring:
+        ids = tuple(msg.ids)
+        if self.state == "join":
+            if ids[-1] == self.me and self.admission is None and sender in self.live:
+                self._adopt_admission(msg, sender)
+            return
+        if self.state != "cover":
+            return
+        alive = self._alive_ring(self.t)
+        if sender in alive and self.me in ids and ids[-1] not in alive and ids[-1] != self.me:
+            self._admit(ids[-1], msg.round, sender)
+            return
+        self.unresolved.discard(sender)
+        if sender not in self.live:
+            self._count("view_from_gone")
+        elif self.me not in ids and sender in alive:
+            self._leave_for(ids, sender, "the ring went on without us")
+            return
+        elif sender not in alive and set(ids).isdisjoint(alive):
+            if view_key(ids) > view_key(alive):
+                self._leave_for(ids, sender, "another ring has precedence")
+                return
+            answer = (sender, msg.env.epoch, len(ids))
+            if answer not in self.answered_views:  # make sure the other ring hears ours
+                self.answered_views.add(answer)
+                self._publish_view()
+        elif sender in alive and msg.env.epoch == self.epoch and ids != alive:
             self._count("ring_disagreement")
-            self._log("warning", "ring views differ at the same epoch", peer=sender, theirs=list(msg.ids),
+            self._log("warning", "ring views differ at the same epoch", peer=sender, theirs=list(ids),
                       ours=list(self.ring))
+        self._cover_advance()
+
+    def _publish_view(self):
+        alive = self._alive_ring(self.t)
+        if alive:
+            self._emit(Publish(keys.ring_key(self.swarm), RingMembership(self._env(self.t), ids=alive)))
 
     def _msg_centre(self, msg: CentreConsensus, sender: int):
         if sender in self.dead_at:
@@ -595,10 +719,40 @@ class AgentMachine:
         if self.state == "plan":
             self._plan_advance()
 
-    def _note_done(self, msg, sender: int) -> bool:
-        """A round-`iterations` PartitionState/Position is a peer's final state: it is done."""
-        if msg.round < self.scenario.iterations:
+    def _window(self) -> int:
+        return 2 if self.config.lockstep else self.config.round_window
+
+    def _round_ok(self, r: int, what: str = "") -> bool:
+        """Is round r inside the window around our own (lockstep t−2 … t+2, async ± round_window;
+        before cover our round is 0)? Otherwise counted as future_round / stale_round."""
+        t = self.t if self.state in ("cover", "converged", "join") else 0
+        w = self._window()
+        if r > t + w:
+            self._count("future_round")
             return False
+        if r < t - w:
+            self._count("stale_round")
+            return False
+        return True
+
+    def _note_done(self, msg, sender: int) -> bool:
+        """A round-`iterations` PartitionState/Position is a peer's final state: it is done —
+        if it comes from a member while our own round is near the end (a forged one is counted)."""
+        n = self.scenario.iterations
+        if msg.round < n:
+            return False
+        if msg.round > n:
+            self._count("future_round")
+            return True
+        if self.state == "join" and self.admission is None:
+            if sender in self.live:  # the swarm is finishing: no admission will come
+                self.done_peers.add(sender)
+                self._join_give_up()
+            return True
+        near = self.state == "converged" or (self.state in ("cover", "join") and self.t >= n - self._window())
+        if sender not in self.ring or not near:
+            self._count("early_final")
+            return True
         if sender not in self.done_peers:
             self.done_peers.add(sender)
             self._leave_when_alone()
@@ -613,7 +767,7 @@ class AgentMachine:
             r, psi, p, pr = self.latest.get(sender, (-1, 0.0, None, -1))
             if msg.round >= r:
                 self.latest[sender] = (msg.round, msg.psi, p, pr)
-            self._cover_advance()
+            self._values_in()
 
     def _msg_position(self, msg: Position, sender: int):
         if self._note_done(msg, sender):
@@ -623,24 +777,34 @@ class AgentMachine:
             r, psi, p, pr = self.latest.get(sender, (-1, 0.0, None, -1))
             if msg.round >= pr:
                 self.latest[sender] = (r, psi, msg.p_xi, msg.round)
+            self._values_in()
+
+    def _values_in(self):
+        if self.state == "join":
+            self._join_try_place()
+        else:
             self._cover_advance()
 
     def _cover_accepts(self, msg, sender: int) -> bool:
-        if self.dead_at.get(sender, 1 << 62) <= msg.round:
+        """Round values we keep: from members (or admitted joiners, once their "join" Hello is in),
+        inside the round window (lockstep: t … t+2 — no peer can be 2 rounds ahead)."""
+        if self.state == "join" and self.admission is None:
+            return self._join_buffer_ok(msg.round)
+        if sender in self.join_at:
+            if sender not in self.join_fresh or msg.round < self.join_at[sender]:
+                self._count("before_admission")
+                return False
+        elif self.dead_at.get(sender, 1 << 62) <= msg.round:
             self._count("not_member")
             return False
-        if self.state == "cover" and self.config.lockstep and msg.round < self.t:
+        if self.state in ("cover", "join") and self.config.lockstep and msg.round < self.t:
             self._count("stale_round")
             return False
-        horizon = self.t + 2 if self.state == "cover" else 2
-        if self.config.lockstep and msg.round > horizon:
-            self._count("future_round")  # no peer can be 2 rounds ahead in lockstep
-            return False
-        return True
+        return self._round_ok(msg.round)
 
     def _advance(self):
         {"discover": self._discover_advance, "centre": self._centre_advance, "plan": self._plan_advance,
-         "cover": self._cover_advance, "converged": self._leave_when_alone}.get(self.state, lambda: None)()
+         "cover": self._cover_advance, "converged": self._leave_when_alone, "join": self._join_try_place}.get(self.state, lambda: None)()
 
     def _leave_when_alone(self):
         """converged: Stop once every other ring member is done (its final state) or gone."""
@@ -649,6 +813,15 @@ class AgentMachine:
         if all(j == self.me or j in self.dead_at or j in self.done_peers for j in self.ring):
             self._left = True
             self._emit(Stop("converged"))
+
+    def converged_timer(self, event: TimerFired):
+        if event.name != "converged.resend" or event.name not in self._timers:
+            self._count("stale_timer")
+            return
+        self._timers.discard(event.name)
+        if not self._left:
+            self._publish_state(self.t)
+            self._set_timer("converged.resend", self.config.hello_period)
 
     def converged_peer_left(self, event: PeerLeft):
         self.note_peer_left(event)
@@ -668,7 +841,10 @@ class AgentMachine:
 
     def _discover_advance(self):
         missing = [i for i in range(1, self.n_agents + 1) if i != self.me and i not in self.known]
-        if missing or not self._go:
+        if self.joining:
+            if not self.swarm_running:
+                return  # a joiner waits for a Hello from the covering swarm
+        elif missing or not self._go:
             return
         self._cancel_timer("discover.hello")
         self._goto("map")
@@ -699,7 +875,10 @@ class AgentMachine:
         self.state0 = initial_state(self.world, sc.agents, sc.initial.seed, sc.metric.r_a, points, sc.initial.phases)
         self.ring = self.state0.ids
         self._cancel_phase_timers("map.")
-        self._enter_centre()
+        if self.joining:
+            self._enter_join("the swarm is running")
+        else:
+            self._enter_centre()
 
     # -- centre ----------------------------------------------------------------------------
     def _is_leader(self) -> bool:
@@ -784,9 +963,13 @@ class AgentMachine:
         if self.state == "plan":
             return [j for j in self._alive_ring(0) if j not in self.choices and j != self.me]
         if self.state == "cover":
-            members = self._alive_ring(self.t)
+            members = self._alive_ring(self.t) + tuple(x for x, R in self.join_at.items() if R <= self.t)
             return [j for j in members if j != self.me and (j not in self.inbox_psi.get(self.t, {})
                                                              or j not in self.inbox_p.get(self.t, {}))]
+        if self.state == "join" and self.admission is not None:
+            R = self.admission[0]
+            return [j for j in self.ring if self.dead_at.get(j, 1 << 62) > R
+                    and (j not in self.inbox_psi.get(R, {}) or j not in self.inbox_p.get(R, {}))]
         return []
 
     # -- plan (Algorithm 2) ----------------------------------------------------------------
@@ -871,6 +1054,222 @@ class AgentMachine:
         self._cancel_phase_timers("plan.")
         self._enter_cover()
 
+    # -- join (Appendix F, forwards; agent.membership) -----------------------------------------
+    def _enter_join(self, why: str):
+        """Ask the covering swarm to admit us ("join" Hello, again every hello_period)."""
+        for name in sorted(self._timers):
+            self._cancel_timer(name)
+        self._goto("join")
+        self.admission = None
+        self.ring, self.dead_at = (), {}
+        for s in (self.join_at, self.join_requests, self.join_fresh, self.unresolved, self.done_peers):
+            s.clear()
+        self.alone_hold = False
+        self.inbox_psi.clear()
+        self.inbox_p.clear()
+        self.latest.clear()
+        self.anchor = None
+        self._log("info", "asking to join the swarm", reason=why)
+        self._hello()
+        self._set_timer("join.request", self.config.hello_period)
+        self._set_timer("join.stall", self.config.stall_warning)
+
+    def _leave_for(self, ids: tuple[int, ...], sender: int, why: str):
+        """Our ring loses to (or was left by) the ring `ids`: say goodbye to ours, then join theirs."""
+        self._log("warning", "leaving our ring to join another", reason=why, theirs=list(ids), by=sender,
+                  ours=list(self._alive_ring(self.t)), round=self.t)
+        self._count("merge_join")
+        self._notice_departure(self.t + 1)
+        self._enter_join(why)
+
+    def join_timer(self, event: TimerFired):
+        if event.name not in self._timers:
+            self._count("stale_timer")
+            return
+        self._timers.discard(event.name)
+        if event.name == "join.request":
+            if self.admission is None:
+                self._hello()
+            self._set_timer("join.request", self.config.hello_period)
+        elif event.name == "join.stall":
+            self._log("warning", "still not admitted", admission=None if self.admission is None else
+                      dict(round=self.admission[0], ring=list(self.admission[1])), waiting_for=self._waiting_for())
+            self._set_timer("join.stall", self.config.stall_warning)
+        else:
+            self._count("stale_timer")
+
+    def join_peer_left(self, event: PeerLeft):
+        self.note_peer_left(event)
+        if self.admission is not None:
+            R, base, _ = self.admission
+            if event.agent_id in base and event.agent_id not in self.dead_at:
+                self.dead_at[event.agent_id] = R  # it will not send the values we wait for
+            self._join_try_place()
+
+    def _join_buffer_ok(self, r: int) -> bool:
+        """Before admission we do not know the swarm's round: keep any, but only the last few
+        rounds (bounded memory; a forged far-future round cannot make us drop real ones)."""
+        rounds = sorted(set(self.inbox_psi) | set(self.inbox_p))
+        if len(rounds) >= 4 * self._window() and r not in rounds:
+            for old in rounds[: len(rounds) - 4 * self._window() + 1]:
+                self.inbox_psi.pop(old, None)
+                self.inbox_p.pop(old, None)
+        return True
+
+    def _adopt_admission(self, msg: RingMembership, sender: int):
+        R, base = msg.round, tuple(msg.ids[:-1])
+        self.admission = (R, base, msg.env.epoch)
+        self.t = R
+        self.ring = base
+        self.dead_at = {j: R for j in base if j not in self.live}
+        for box in (self.inbox_psi, self.inbox_p):
+            for r in [r for r in box if r < R]:
+                del box[r]
+        self._cancel_timer("join.request")
+        self._log("info", "admitted", round=R, ring=list(base), by=sender)
+        self._join_try_place()
+
+    def _join_try_place(self):
+        """Once the members' values of our first round are in: take our position (our own, or
+        agent.membership.entry_position), our bar half-way across the sector we stand in, our
+        place in the ring by phase — and cover from the swarm's round on."""
+        if self.state != "join" or self.admission is None:
+            return
+        R, _, epoch = self.admission
+        members = tuple(j for j in self.ring if self.dead_at.get(j, 1 << 62) > R)
+        if not members:
+            self._enter_join("the ring we were admitted to has gone")
+            return
+        if self.config.lockstep:
+            psi_box, p_box = self.inbox_psi.get(R, {}), self.inbox_p.get(R, {})
+            if any(j not in psi_box or j not in p_box for j in members):
+                return
+            psi = {j: psi_box[j] for j in members}
+            pos = [p_box[j] for j in members]
+        else:
+            if any(j not in self.latest or self.latest[j][2] is None for j in members):
+                return
+            psi = {j: self.latest[j][1] for j in members}
+            pos = [self.latest[j][2] for j in members]
+        sc = self.scenario
+        if not self.has_position:
+            self.p_own = entry_position(self.world.domain, np.array(pos), sc.initial.seed, self.me, sc.metric.r_a)
+            self.has_position = True
+        base_psi = np.array([psi[j] for j in members])
+        psi[self.me] = entry_phase(self.world.workload.sector_of, base_psi, self.p_own)
+        self.ring = insert_by_phase(members, psi, self.me)
+        self.psi_own, self.m_last = psi[self.me], None
+        self.epoch = epoch + 1
+        self.admission = None
+        self.dead_at = {}
+        self._cancel_phase_timers("join.")
+        self._log("info", "took its place in the ring", ring=list(self.ring), psi=self.psi_own, round=R,
+                  x=float(self.p_own[0]), y=float(self.p_own[1]))
+        self._goto("cover")
+        self._metrics(R, joined_round=R, agents=len(self.ring), epoch=self.epoch)
+        self._hello()
+        self._enter_round()
+
+    def _join_give_up(self):
+        self._log("info", "the swarm is finishing: nothing left to join")
+        self._enter_terminal("converged")
+        self._left = True
+        self._emit(Stop("converged"))
+
+    # -- admission (members) -----------------------------------------------------------------
+    def _on_join_request(self, x: int):
+        """Hello "join" from x: its later values are new (FIFO link: old ones came before);
+        the coordinator — the lowest id of the ring — admits it."""
+        if x == self.me:
+            return
+        self._forget_values(x)
+        self.join_fresh.add(x)
+        if self.state != "cover":
+            return
+        if x in self.join_at:
+            notice = self.sent_admissions.get(x)
+            if notice is not None and self.join_at[x] >= self.t:
+                self._emit(Publish(keys.ring_key(self.swarm), notice))  # the joiner may have missed it
+            return
+        if x in self._alive_ring(self.t):
+            self._count("join_while_member")
+            return
+        self.join_requests.add(x)
+        self._maybe_admit()
+
+    def _forget_values(self, x: int):
+        self.latest.pop(x, None)
+        for box in (self.inbox_psi, self.inbox_p):
+            for r in box:
+                box[r].pop(x, None)
+
+    def _maybe_admit(self):
+        """Coordinator: admit one waiting joiner at a time, from round R = max(t + 2, T_ε/Δt) —
+        every member is at most one round ahead of us in lockstep and hears the notice (our link)
+        before our round-(R−1) values; after Alg. 2's anchor window the ring may change shape."""
+        if self.state != "cover" or not self.join_requests or self.join_at:
+            return
+        alive = self._alive_ring(self.t)
+        if not alive or self.me != min(alive):
+            return
+        cands = sorted(j for j in self.join_requests if j in self.live and j not in alive)
+        if not cands:
+            return
+        if len(alive) >= self.n_agents:  # the World's tables hold ranks 1…N (agent.workload)
+            self._count("ring_full")
+            self._log("warning", "ring is full: join refused", waiting=cands, capacity=self.n_agents)
+            self.join_requests.clear()
+            return
+        x = cands[0]
+        R = max(self.t + 2, self.steps)
+        self.join_requests.discard(x)
+        if R >= self.scenario.iterations:
+            self._count("join_too_late")
+            return
+        notice = RingMembership(self._env(R), ids=alive + (x,))
+        self.sent_admissions[x] = notice
+        self._admit(x, R, self.me)
+        self._emit(Publish(keys.ring_key(self.swarm), notice))
+
+    def _admit(self, x: int, R: int, by: int):
+        if x in self.join_at:
+            return
+        if R < self.t:
+            self._count("late_admission")
+            R = self.t
+        self.join_at[x] = R
+        self.join_requests.discard(x)
+        self._log("info", "peer admitted", peer=x, from_round=R, by=by)
+        self._cover_advance()
+
+    def _apply_joins(self):
+        """Place admitted joiners whose first values are in (lockstep: round t; async: latest),
+        by phase (agent.membership.insert_by_phase): the same place at every member."""
+        placed = False
+        for x, R in sorted(self.join_at.items()):
+            if R > self.t:
+                continue
+            if self.config.lockstep:
+                box = self.inbox_psi.get(self.t, {})
+                if x not in box or any(j != self.me and j not in box for j in self.ring):
+                    continue
+                psi = {j: (self.psi_own if j == self.me else box[j]) for j in self.ring}
+                psi[x] = box[x]
+            else:
+                if x not in self.latest or any(j != self.me and j not in self.latest for j in self.ring):
+                    continue
+                psi = {j: (self.psi_own if j == self.me else self.latest[j][1]) for j in self.ring}
+                psi[x] = self.latest[x][1]
+            self.ring = insert_by_phase(self.ring, psi, x)
+            del self.join_at[x]
+            self.dead_at.pop(x, None)
+            self.sent_admissions.pop(x, None)
+            self.epoch += 1
+            placed = True
+            self._log("info", "peer took its place in the ring", peer=x, ring=list(self.ring), round=self.t)
+        if placed:
+            self._maybe_admit()
+
     # -- cover -----------------------------------------------------------------------------
     def _enter_cover(self):
         self._goto("cover")
@@ -879,6 +1278,7 @@ class AgentMachine:
         self.ring = state.ids
         i = state.ids.index(self.me)
         self.psi_own, self.p_own = float(state.psi[i]), state.p[i].copy()
+        self.has_position = True
         self._log("info", "covering", k_star=self.k_star, anchor=self.anchor, anchor_phase=phase)
         self._metrics(0, k_star=self.k_star, anchor_index=self.anchor,
                       **{f"episode_cost.{k}": c for k, c in sorted(self.episode_costs.items())})
@@ -900,6 +1300,11 @@ class AgentMachine:
                     box[r].pop(j, None)
         self._emit(Publish(keys.ring_key(self.swarm), RingMembership(self._env(self.t), ids=self.ring, removed=gone)))
         self._log("warning", "ring re-linked", removed=list(gone), ring=list(self.ring), round=self.t)
+        if self.config.lockstep and self.ring == (self.me,) and self.state == "cover":
+            # alone: we may be the one who was cut off (SIGSTOP/SIGCONT); do not race through the
+            # rounds before the others re-appear and we learn which ring to be in
+            self.alone_hold = True
+            self._set_timer("cover.merge_wait", self.config.merge_wait)
 
     def _enter_round(self):
         """Start round self.t: re-link, maybe finish or park, publish ψ_i^t and p̂_i^t, try to compute."""
@@ -912,6 +1317,8 @@ class AgentMachine:
                 self._enter_terminal("converged")
                 self._publish_state(self.t)  # round `iterations`: the final state, also "I am done"
                 self._leave_when_alone()
+                if not self._left:  # re-sent until we leave: a lost copy must not hold a peer
+                    self._set_timer("converged.resend", self.config.hello_period)
                 return
             self._relink()
             if self.park_at is not None and self.t >= self.park_at:
@@ -920,14 +1327,20 @@ class AgentMachine:
                 self._log("warning", "parked by kill fault", round=self.t)
                 self._enter_terminal("stopped")
                 return
+            if self.crash_at is not None and self.t >= self.crash_at:
+                self.crash_at = None
+                self._crash()
+                return
             t = self.t
             self._publish_state(t)
+            self._maybe_admit()
             if not self.config.lockstep:
                 self._set_timer("cover.round", self.config.round_period)
                 return
             self._set_timer("cover.stall", self.config.stall_warning)
             if not self._lockstep_ready():
                 return
+            self._apply_joins()
             self._compute_round(*self._lockstep_inputs())
 
     def _publish_state(self, t: int):
@@ -936,11 +1349,14 @@ class AgentMachine:
         self._publish("position", Position(self._env(t), p_xi=self.p_own, p_s=p_s))
 
     def _lockstep_ready(self) -> bool:
+        """Round t can be computed: every member's (and every joiner placed from t on) values
+        are in, and no re-appeared peer's ring is still unknown (module docstring, Membership)."""
         members = self._alive_ring(self.t)
-        if self.me not in members:
+        if self.me not in members or self.unresolved or self.alone_hold:
             return False
+        joiners = tuple(x for x, R in self.join_at.items() if R <= self.t)
         psi, p = self.inbox_psi.get(self.t, {}), self.inbox_p.get(self.t, {})
-        return all(j == self.me or (j in psi and j in p) for j in members)
+        return all(j == self.me or (j in psi and j in p) for j in members + joiners)
 
     def _lockstep_inputs(self):
         psi_box, p_box = self.inbox_psi.get(self.t, {}), self.inbox_p.get(self.t, {})
@@ -977,6 +1393,7 @@ class AgentMachine:
             return
         self._relink()
         if self._lockstep_ready():
+            self._apply_joins()
             self._compute_round(*self._lockstep_inputs())
             self._enter_round()
 
@@ -988,6 +1405,14 @@ class AgentMachine:
             self.stall_timer(event)
             return
         self._timers.discard(event.name)
+        if event.name == "cover.merge_wait":
+            if self.unresolved or self.alone_hold:
+                self._log("warning", "going on without the views of re-appeared peers",
+                          unresolved=sorted(self.unresolved), alone=self.alone_hold)
+            self.unresolved.clear()
+            self.alone_hold = False
+            self._cover_advance()
+            return
         if event.name == "cover.resend_plan":
             if self._plan_unconfirmed():
                 self._resend_plan()
@@ -1004,6 +1429,7 @@ class AgentMachine:
             self._set_timer("cover.round", self.config.round_period)
             return
         self._relink()
+        self._apply_joins()
         psi = np.array([self.psi_own if j == self.me else self.latest[j][1] for j in self.ring])
         p = np.array([self.p_own if j == self.me else self.latest[j][2] for j in self.ring])
         ages = {j: self.t - min(self.latest[j][0], self.latest[j][3]) for j in self.ring if j != self.me}

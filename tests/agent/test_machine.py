@@ -43,8 +43,8 @@ def test_the_table_is_valid_and_complete():
     for phase in PHASES:
         for ev in mm.EVENT_TYPES:
             allowed = (phase, ev) in TRANSITIONS
-            # only a timer in a terminal phase is illegal: terminal phases cancel their timers
-            assert allowed == (not (phase in mm.TERMINAL_PHASES and ev is TimerFired)), (phase, ev)
+            # only a timer in "stopped" is illegal: it cancels its timers (converged keeps a re-send)
+            assert allowed == (not (phase == "stopped" and ev is TimerFired)), (phase, ev)
 
 
 @pytest.mark.parametrize("table,phases,message", [
