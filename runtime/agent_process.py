@@ -87,6 +87,16 @@ def core_machine(ctx: AgentContext):
     return AgentMachine(config)
 
 
+def published_round(actions) -> int | None:
+    """The round of the PartitionState among `actions` (the driver times those events: the core's
+    round computation and its publishing, per round — bench-runtime reads them from agent.json)."""
+    for a in actions:
+        m = getattr(a, "message", None)
+        if m is not None and type(m).__name__ == "PartitionState":
+            return getattr(getattr(m, "env", None), "round", None)
+    return None
+
+
 def resolve_factory(spec: str) -> Callable[[AgentContext], Any]:
     mod, _, name = spec.partition(":")
     if not name:
@@ -124,7 +134,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     try:
         transport = Transport(link, codec, events, None, swarm=swarm, agent_id=agent_id)
         driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
-                        action_handlers={"Stop": lambda _a: driver.stop_action()})
+                        action_handlers={"Stop": lambda _a: driver.stop_action()}, round_of=published_round)
         transport.sink = driver.post  # Zenoh callbacks → the driver's queue, nothing else
         if install_signals:
             def on_signal(signum, _frame):

@@ -30,6 +30,9 @@ class DriverStatistics:
     max_queue: int  # deepest queue seen when taking an event
     by_event: dict[str, int]
     unknown_actions: dict[str, int]
+    # (round, handle seconds, execute seconds) of each event whose actions publish a round (the
+    # `round_of` hook): what the core and the publishing cost per round, measured in the agent
+    rounds: list = None
 
 
 class Driver:
@@ -39,11 +42,15 @@ class Driver:
     (or anything with publish/subscribe/unsubscribe). recorder: runtime.recorder.Recorder or
     None. action_handlers: extra actions by class name (e.g. a body command) → callable(action).
     tick_interval: if set, a Tick(now) event every tick_interval seconds.
+    round_of: actions → the round they publish, or None; its events are timed in `rounds`.
     """
+
+    MAX_ROUND_RECORDS = 100_000
 
     def __init__(self, machine: core_api.Machine, transport, *, recorder=None, events=None,
                  clock: Callable[[], float] = time.monotonic, tick_interval: float | None = None,
-                 action_handlers: dict[str, Callable[[Any], None]] | None = None):
+                 action_handlers: dict[str, Callable[[Any], None]] | None = None,
+                 round_of: Callable[[list], int | None] | None = None):
         self.machine, self.transport, self.recorder = machine, transport, recorder
         self.ev = events if events is not None else core_api.events()
         self.clock = clock
@@ -70,6 +77,8 @@ class Driver:
         self._max_queue = 0
         self._by_event: Counter[str] = Counter()
         self._unknown: Counter[str] = Counter()
+        self._round_of = round_of
+        self._rounds: list[tuple[int, float, float]] = []
 
     # -- input (any thread) ------------------------------------------------------------------
     def post(self, event: Any) -> None:  # noqa: D401
@@ -146,10 +155,15 @@ class Driver:
         now = self.clock()
         t0 = time.perf_counter()
         actions = self.machine.handle(event, now)
-        self._handle_s += time.perf_counter() - t0
+        t1 = time.perf_counter()
+        self._handle_s += t1 - t0
         self._events += 1
         self._by_event[type(event).__name__] += 1
         self.execute(actions)
+        if self._round_of is not None and actions:
+            r = self._round_of(actions)
+            if r is not None and len(self._rounds) < self.MAX_ROUND_RECORDS:
+                self._rounds.append((r, t1 - t0, time.perf_counter() - t1))
 
     def execute(self, actions) -> None:
         """Carry out actions in order (driver thread, or bootstrap before it starts)."""
@@ -204,4 +218,4 @@ class Driver:
 
     def statistics(self) -> DriverStatistics:
         return DriverStatistics(self._events, self._actions, self._handle_s, self._max_queue,
-                                dict(self._by_event), dict(self._unknown))
+                                dict(self._by_event), dict(self._unknown), list(self._rounds))
