@@ -367,6 +367,7 @@ class AgentMachine:
         self.alone_hold = False  # lockstep: alone in the ring, waiting merge_wait for peers
         self.answered_views: set[tuple[int, int, int]] = set()
         self.has_position = False  # a joiner that covered before keeps its own p̂
+        self.join_target: frozenset[int] | None = None
         self.sent_admissions: dict[int, RingMembership] = {}  # coordinator: notices, re-sent on request
         self.history: list[dict] = []
         """Own per-round record (round, ψ, m (full vector), u, J_i, p̂ before the step)."""
@@ -569,7 +570,7 @@ class AgentMachine:
                 self._log("warning", "unsupported fault command", kind=cmd.kind, params=dict(cmd.params))
 
     def _crash(self):
-        self._log("warning", "crash fault: failing now", round=self.t, phase=self.state)
+        self._log("warning", "crash fault: failing now", round=self.t)
         self._emit(Crash(f"injected crash fault (agent {self.me}, phase {self.state}, round {self.t})"))
 
     def _notice_departure(self, at_round: int):
@@ -653,14 +654,17 @@ class AgentMachine:
             return
         ids = tuple(msg.ids)
         if self.state == "join":
-            if ids[-1] == self.me and self.admission is None and sender in self.live:
+            base = set(ids[:-1])
+            if (ids[-1] == self.me and not msg.removed and self.admission is None and sender in self.live and base
+                    and sender == min(base) and (self.join_target is None or base & self.join_target)):
                 self._adopt_admission(msg, sender)
             return
         if self.state != "cover":
             return
         alive = self._alive_ring(self.t)
-        if sender in alive and self.me in ids and ids[-1] not in alive and ids[-1] != self.me:
+        if self._is_admission(msg, sender, alive):
             self._admit(ids[-1], msg.round, sender)
+            self._cover_advance()
             return
         self.unresolved.discard(sender)
         if sender not in self.live:
@@ -681,6 +685,17 @@ class AgentMachine:
             self._log("warning", "ring views differ at the same epoch", peer=sender, theirs=list(ids),
                       ours=list(self.ring))
         self._cover_advance()
+
+    def _is_admission(self, msg: RingMembership, sender: int, alive: tuple[int, ...]) -> bool:
+        """An admission notice: from our coordinator (the lowest id of our ring), nothing removed,
+        our ring (lockstep: exactly) followed by one live peer that is not in it."""
+        ids = tuple(msg.ids)
+        x = ids[-1]
+        if msg.removed or not alive or sender != min(alive) or self.me not in ids:
+            return False
+        if x in alive or x == self.me or x not in self.live:
+            return False
+        return not self.config.lockstep or set(ids[:-1]) == set(alive) | set(self.join_at)
 
     def _publish_view(self):
         alive = self._alive_ring(self.t)
@@ -1061,6 +1076,7 @@ class AgentMachine:
             self._cancel_timer(name)
         self._goto("join")
         self.admission = None
+        self.join_target = None  # the ring we leave ours for (None: any that admits us)
         self.ring, self.dead_at = (), {}
         for s in (self.join_at, self.join_requests, self.join_fresh, self.unresolved, self.done_peers):
             s.clear()
@@ -1081,6 +1097,7 @@ class AgentMachine:
         self._count("merge_join")
         self._notice_departure(self.t + 1)
         self._enter_join(why)
+        self.join_target = frozenset(ids)
 
     def join_timer(self, event: TimerFired):
         if event.name not in self._timers:
@@ -1240,7 +1257,6 @@ class AgentMachine:
         self.join_at[x] = R
         self.join_requests.discard(x)
         self._log("info", "peer admitted", peer=x, from_round=R, by=by)
-        self._cover_advance()
 
     def _apply_joins(self):
         """Place admitted joiners whose first values are in (lockstep: round t; async: latest),

@@ -1,0 +1,161 @@
+"""Issue 6 / Appendix F forwards, on the in-memory bus: an agent the swarm went on without (paused
+past its lease), a healed partition, a restarted agent and a new id all end in ONE ring that
+re-balances to m̄ = M/N_A — no re-mapping (every machine keeps the World it has; a fresh one gets
+the same prebuilt World), lockstep and async alike. And a forged round cannot end or poison a run.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.inmemory import InMemorySwarm
+from agent.machine import AgentConfig, AgentMachine
+from agent.map_phase import MapResult
+from agent.scenario import scenario_from_dict
+from agent.world import COARSE
+from mapper.inverse import InverseMap
+from protocol import keys
+from protocol.messages import Command, PartitionState, Position, envelope
+from agent.events import MessageReceived
+from runtime.prepare import prepare
+
+SWARM = "mem"
+BASE = dict(agents=4, iterations=150, surface=dict(generator=dict(holes=2, vertices=1000, seed=0)),
+            gains=dict(K_star=3, T_eps=5.0), faults=[])
+TARGET = 1.005
+
+
+@pytest.fixture(scope="module")
+def shared():
+    sc = scenario_from_dict(dict(BASE, agents=4, iterations=60))  # the World does not depend on iterations
+    cmap, world = prepare(sc, resolution=COARSE)
+    return MapResult(world, InverseMap(cmap.mesh, cmap.W).to_surface)
+
+
+def machine(i, result, lockstep=True, **kw):
+    sc = scenario_from_dict(BASE)
+    return AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=result, lockstep=lockstep,
+                                    round_period=0.01, **kw))
+
+
+def swarm(result, lockstep=True, seed=0):
+    bus = InMemorySwarm({i: machine(i, result, lockstep) for i in range(1, 5)}, seed=seed)
+    bus.start()
+    return bus
+
+
+def finished(bus):
+    return all(bus.machines[i].state in ("converged", "stopped") for i in bus.alive)
+
+
+def at_round(r):
+    return lambda b: all(b.machines[i].state == "cover" and b.machines[i].t >= r
+                         for i in b.alive if b.machines[i].state not in ("join",)) and any(
+        b.machines[i].state == "cover" for i in b.alive)
+
+
+def one_ring(bus, ids):
+    """Every live agent converged, in the same ring of exactly `ids`, balanced at the end."""
+    live = [bus.machines[i] for i in sorted(bus.alive)]
+    assert all(m.state == "converged" for m in live), {m.me: m.state for m in live}
+    rings = {m.ring for m in live}
+    assert len(rings) == 1, rings
+    ring = rings.pop()
+    assert sorted(ring) == sorted(ids)
+    last = [m.history[-1] for m in live]
+    assert {h["round"] for h in last} == {BASE["iterations"] - 1}
+    m = last[0]["m"]
+    assert len(m) == len(ids) and m.max() / m.min() <= TARGET, m
+    return ring
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "async"])
+def test_paused_agent_past_its_lease_is_readmitted(shared, lockstep):
+    bus = swarm(shared, lockstep, seed=1)
+    bus.run(until=at_round(20))
+    bus.pause(4)
+    bus.run(max_time=bus.now + (3.0 if lockstep else 0.1))  # the lease (async rounds go on meanwhile)
+    bus.expire(4)
+    bus.run(until=lambda b: b.machines[1].t >= 60)
+    assert 4 not in bus.machines[1].ring  # the swarm went on without it
+    bus.resume(4)
+    bus.run(until=finished, max_time=bus.now + 120)
+    ring = one_ring(bus, (1, 2, 3, 4))
+    m4 = bus.machines[4]
+    assert m4.counters.get("merge_join") == 1
+    # it adopted the swarm's round: its history jumps from before the pause to the admission round
+    rounds = [h["round"] for h in m4.history]
+    assert rounds[-1] == BASE["iterations"] - 1 and max(np.diff(rounds)) > 30
+    # the others kept their order; 4 was inserted by phase, its bar between its neighbours
+    assert [i for i in ring if i != 4] in ([1, 2, 3], [2, 3, 1], [3, 1, 2])
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "async"])
+def test_healed_partition_merges_into_the_ring_with_precedence(shared, lockstep):
+    bus = swarm(shared, lockstep, seed=2)
+    bus.run(until=at_round(15))
+    bus.partition([(1, 2), (3, 4)])
+    bus.run(until=lambda b: b.machines[1].t >= 50 or b.machines[3].t >= 50)
+    assert bus.machines[1].ring == (1, 2) and bus.machines[3].ring == (3, 4)
+    bus.heal()
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))
+    # equal sizes: the ring holding the lowest id (1) has precedence; 3 and 4 joined it
+    assert {i for i in (1, 2, 3, 4) if bus.machines[i].counters.get("merge_join")} == {3, 4}
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "async"])
+def test_restart_with_the_same_id_and_a_new_id_are_admitted(shared, lockstep):
+    bus = swarm(shared, lockstep, seed=3)
+    bus.run(until=at_round(12))
+    bus.kill(2)
+    bus.run(until=lambda b: b.machines[1].t >= 30)
+    assert bus.machines[1].ring == (1, 3, 4)
+    bus.add(machine(2, shared, lockstep))  # restart, same id: it finds the swarm covering
+    bus.run(until=lambda b: b.machines[1].t >= 50)
+    bus.kill(3)
+    bus.run(until=lambda b: b.machines[1].t >= 70)
+    bus.add(machine(7, shared, lockstep, join=True))  # a new id
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 4, 7))
+    assert bus.machines[2].history[0]["round"] >= 30 and bus.machines[7].history[0]["round"] >= 70
+
+
+def test_a_full_ring_refuses_a_newcomer_and_it_stops_when_the_swarm_ends(shared):
+    bus = swarm(shared, True, seed=4)
+    bus.run(until=at_round(10))
+    bus.add(machine(9, shared, join=True))
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))
+    assert bus.machines[1].counters.get("ring_full", 0) >= 1
+    assert bus.machines[9].state == "converged" and bus.machines[9].history == []
+
+
+def test_crash_fault_kills_and_the_ring_relinks(shared):
+    bus = swarm(shared, True, seed=5)
+    bus.command(3, Command(envelope(SWARM, 0), action="fault", kind="crash", params={"at_round": 25}))
+    bus.run(until=finished, max_time=200)
+    assert bus.crashed == [3]
+    assert len(bus.machines[3].history) == 25
+    one_ring(bus, (1, 2, 4))
+
+
+def test_forged_rounds_neither_end_a_peer_nor_poison_async_values(shared):
+    """A forged final-state (round = iterations) or far-future round on a member's own key is
+    counted and dropped: the run is the same as without it."""
+    runs = []
+    for forge in (False, True):
+        bus = swarm(shared, False, seed=6)
+        bus.run(until=at_round(10))
+        if forge:
+            m = bus.machines[1]
+            for r in (BASE["iterations"], 10 ** 8, BASE["iterations"] + 1):
+                m.handle(MessageReceived(keys.agent_key(SWARM, 2, "partition"), PartitionState(envelope(SWARM, 2, r), psi=1.0)), bus.now)
+                m.handle(MessageReceived(keys.agent_key(SWARM, 2, "position"),
+                                         Position(envelope(SWARM, 2, r), p_xi=np.array([0.1, 0.1]))), bus.now)
+            assert 2 not in m.done_peers
+            assert m.counters["early_final"] == 2 and m.counters["future_round"] == 4
+            assert m.latest[2][0] < 10 ** 3
+        bus.run(until=finished, max_time=200)
+        runs.append(bus)
+    one_ring(runs[1], (1, 2, 3, 4))
