@@ -45,7 +45,8 @@ class AgentContext:
 def core_machine(ctx: AgentContext):
     """The real agent core (agent.machine.AgentMachine): the product path of `poricov run/agent`.
 
-    Options: lockstep=1|0 (default 1), round_period=S (async), wait_for_start=0|1, and the map:
+    Options: lockstep=1|0 (default 1), round_period=S (async), wait_for_start=0|1, join=0|1 (join a
+    covering swarm: a restart or a new id, agent.machine's join phase), and the map:
       map=PATH world=PATH  the reference map and World that `poricov run` prepared once for the
                            whole swarm (runtime.prepare.prepare_run); loaded in the map phase
                            (the distance table memory-mapped, shared by every agent);
@@ -83,7 +84,8 @@ def core_machine(ctx: AgentContext):
     config = AgentConfig(agent_id=ctx.agent_id, swarm=ctx.swarm, scenario=load_scenario(ctx.scenario_path),
                          map_builder=build_map, lockstep=o.get("lockstep", "1") not in ("0", "false"),
                          round_period=float(o.get("round_period", 0.05)),
-                         wait_for_start=o.get("wait_for_start", "0") in ("1", "true"))
+                         wait_for_start=o.get("wait_for_start", "0") in ("1", "true"),
+                         join=o.get("join", "0") in ("1", "true"))
     return AgentMachine(config)
 
 
@@ -95,6 +97,14 @@ def published_round(actions) -> int | None:
         if m is not None and type(m).__name__ == "PartitionState":
             return getattr(getattr(m, "env", None), "round", None)
     return None
+
+
+class InjectedCrash(RuntimeError):
+    """A "crash" fault (issue 6): the core asked to fail (agent.events.Crash); raised in the driver."""
+
+
+def _crash(action) -> None:
+    raise InjectedCrash(getattr(action, "reason", "injected crash"))
 
 
 def resolve_factory(spec: str) -> Callable[[AgentContext], Any]:
@@ -134,7 +144,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     try:
         transport = Transport(link, codec, events, None, swarm=swarm, agent_id=agent_id)
         driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
-                        action_handlers={"Stop": lambda _a: driver.stop_action()}, round_of=published_round)
+                        action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round)
         transport.sink = driver.post  # Zenoh callbacks → the driver's queue, nothing else
         if install_signals:
             def on_signal(signum, _frame):
