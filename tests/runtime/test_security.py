@@ -253,3 +253,89 @@ def test_a_forged_sender_is_rejected_and_counted_in_secure_mode(secure, tmp_path
     assert counters.get("sender_mismatch") == 1, counters
     assert counters.get("unknown_sender") == 1, counters
     assert r["core"]["phase"] == "discover"
+
+
+# -- per-agent certificates (deploy/certs.sh --agents N) ------------------------------------------
+
+PER_SWARM = "sec3"
+PER_PORT = 19411  # this helper's range (19000–19499)
+
+
+@pytest.fixture(scope="module")
+def per_agent(tmp_path_factory):
+    """certs of sec3 with --agents 3 and a secure router with their per-agent ACL."""
+    base = tmp_path_factory.mktemp("per-agent")
+    certs = make_certs(PER_SWARM, base / PER_SWARM, "--agents", "3", listen=f"tls/127.0.0.1:{PER_PORT}")
+    ps = Procs()
+    try:
+        router = start_router(ps, certs / "router.json5", base)
+        yield certs
+        os.killpg(router.pid, signal.SIGTERM)
+        assert router.wait(timeout=15) == 0, (base / "router.out").read_text()
+    finally:
+        ps.cleanup()
+
+
+def test_each_agent_id_gets_its_own_certificate_signed_by_the_swarm_ca(per_agent):
+    certs = per_agent
+    for name in ("agent-1", "agent-2", "agent-3", "supervisor"):
+        subprocess.run(["openssl", "verify", "-CAfile", str(certs / "ca.pem"), str(certs / f"{name}.pem")],
+                       check=True, stdout=subprocess.DEVNULL, timeout=30)
+        subject = subprocess.run(["openssl", "x509", "-in", str(certs / f"{name}.pem"), "-noout", "-subject"],
+                                 check=True, capture_output=True, text=True, timeout=30).stdout
+        assert f"CN = {name}.{PER_SWARM}.poricov" in subject.replace("CN=", "CN = ")
+        assert (certs / f"{name}.json5").exists() and oct((certs / f"{name}.key").stat().st_mode & 0o777) == "0o600"
+    acl = (certs / "router.json5").read_text()
+    assert f'"agent-2.{PER_SWARM}.poricov"' in acl and f'"poricov/{PER_SWARM}/agent/2/**"' in acl
+    # re-running keeps the keys (and adds agents)
+    before = (certs / "agent-2.key").read_bytes()
+    make_certs(PER_SWARM, certs, "--agents", "4", listen=f"tls/127.0.0.1:{PER_PORT}")
+    assert (certs / "agent-2.key").read_bytes() == before and (certs / "agent-4.pem").exists()
+    bad = subprocess.run(["bash", str(REPO / "deploy" / "certs.sh"), PER_SWARM, str(certs), "--agents", "x"],
+                         capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "--agents" in bad.stderr
+
+
+def test_an_agent_certificate_writes_only_its_own_keys(per_agent):
+    """agent-2's puts on agent/2/…, metrics/2 and the shared ring key reach a reader (agent-1);
+    its puts on agent 3's keys, and its liveliness token for id 3, never do. The supervisor's
+    certificate may command every agent."""
+    certs = per_agent
+    pre = f"poricov/{PER_SWARM}"
+    allowed = [f"{pre}/agent/2/position", f"{pre}/metrics/2", f"{pre}/ring"]
+    denied = [f"{pre}/agent/3/position", f"{pre}/metrics/3", f"{pre}/agent/1/hello"]
+    with time_limit(60):
+        with open_session(certs / "agent-1.json5") as reader, open_session(certs / "agent-2.json5") as a2, \
+                open_session(certs / "supervisor.json5") as sup:
+            got: dict[str, int] = {}
+            lock = threading.Lock()
+
+            def on(sample):
+                with lock:
+                    k = str(sample.key_expr)
+                    got[k] = got.get(k, 0) + 1
+
+            sub = reader.declare_subscriber(f"{pre}/**", on)
+            t2 = a2.liveliness().declare_token(f"{pre}/alive/2")
+            t3 = a2.liveliness().declare_token(f"{pre}/alive/3")  # impersonating agent 3's token
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                for k in allowed + denied:
+                    a2.put(k, b"x")
+                sup.put(f"{pre}/cmd/all", b"stop")
+                with lock:
+                    if all(got.get(k, 0) >= 20 for k in allowed + [f"{pre}/cmd/all"]):
+                        break
+                time.sleep(0.01)
+            for _ in range(20):
+                for k in denied:
+                    a2.put(k, b"x")
+            time.sleep(1.0)
+            with lock:
+                assert all(got.get(k, 0) >= 20 for k in allowed + [f"{pre}/cmd/all"]), got
+                assert not any(k in got for k in denied), got
+            alive = {str(r.ok.key_expr) for r in reader.liveliness().get(f"{pre}/alive/*", timeout=2)
+                     if r.ok is not None}
+            assert alive == {f"{pre}/alive/2"}
+            for x in (sub, t2, t3):
+                x.undeclare()
