@@ -120,6 +120,7 @@ class Supervisor:
         self.launcher = launcher
         self.rec = Recorder(self.out, source="supervisor")
         self.procs: dict[int, AgentProcess] = {}
+        self.past: list[AgentProcess] = []  # earlier incarnations of restarted agents
         self.link: ZenohLink | None = None
         self.events: queue.Queue = queue.Queue()
         self.rounds: dict[int, int] = {}
@@ -141,28 +142,35 @@ class Supervisor:
         ports = loopback_ports(self.base_port, self.ids)
         return str(write_loopback_config(self.out / "zenoh" / f"agent-{agent_id}.json", agent_id, ports))
 
-    def _command(self, agent_id: int, config: str, out: Path) -> list[str]:
+    def _command(self, agent_id: int, config: str, out: Path, options: dict[str, str] | None = None) -> list[str]:
         cmd = [self.python, "-m", "runtime.agent_process", "--swarm", self.swarm, "--id", str(agent_id),
                "--zenoh-config", config, "--out", str(out), "--machine", self.machine]
         if self.scenario_path is not None:
             cmd += ["--scenario", str(self.scenario_path)]
         if self.tick_interval:
             cmd += ["--tick", str(self.tick_interval)]
-        for k, v in self.options.items():
+        for k, v in {**self.options, **(options or {})}.items():
             cmd += ["--option", f"{k}={v}"]
         return cmd
 
-    def spawn(self, agent_id: int) -> AgentProcess:
-        """Start (or restart, same id) one agent process."""
+    def spawn(self, agent_id: int, options: dict[str, str] | None = None,
+              env: dict[str, str] | None = None) -> AgentProcess:
+        """Start (or restart, same id) one agent process; options/env: extra for this one.
+        A restart keeps the earlier incarnation in `past` (its exit code stays on record)."""
+        if agent_id not in self.ids:
+            self.ids.append(int(agent_id))  # a new id: its config dials every other participant
+        old = self.procs.get(agent_id)
+        if old is not None:
+            self.past.append(old)
         out = self.out / "agents" / str(agent_id)
         out.mkdir(parents=True, exist_ok=True)
         config = self._agent_config(agent_id)
-        env = dict(os.environ if self.env is None else self.env)
+        env = dict(os.environ if self.env is None else self.env, **(env or {}))
         env.setdefault("OPENBLAS_NUM_THREADS", "1")
         env.setdefault("OMP_NUM_THREADS", "1")
         env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         with open(out / "stdout.log", "ab") as so, open(out / "stderr.log", "ab") as se:
-            cmd = self._command(agent_id, config, out)
+            cmd = self._command(agent_id, config, out, options)
             if self.launcher is not None:
                 cmd = [*self.launcher(agent_id), *cmd]
             popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=so,

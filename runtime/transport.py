@@ -5,11 +5,14 @@ raised) → fault layer → sink(event). The fault layer is pass-through unless 
 FaultSettings (issue 6): loss, delay with jitter, duplication, reordering, and a partition that
 also hides the peers outside this agent's group (PeerLeft on partition, PeerJoined on heal).
 Faults act on what *this* agent receives; a link-wide fault is the same settings on every agent.
+A fault active from the very start (discovery and planning included) comes in the environment:
+PORICOV_FAULTS=<FaultSettings JSON> (the supervisor sets it when it spawns the agent).
 """
 from __future__ import annotations
 
 import heapq
 import json
+import os
 import random
 import threading
 import time
@@ -77,6 +80,10 @@ def round_of(message: Any) -> int | None:
     env = getattr(message, "env", None)
     r = getattr(env, "round", None) if env is not None else getattr(message, "round", getattr(message, "seq", None))
     return r if isinstance(r, int) else None
+
+
+FAULTS_ENV = "PORICOV_FAULTS"
+"""Environment variable with the FaultSettings JSON an agent's transport starts with."""
 
 
 def fault_control_key(swarm: str, agent_id: int) -> str:
@@ -154,6 +161,11 @@ class Transport:
         self._dropped = 0
         self._alive: set[int] = set()  # peers whose token exists (what liveliness says)
         self._cmd_prefix = f"poricov/{swarm}/cmd/"
+        initial = os.environ.get(FAULTS_ENV)
+        if initial:  # faults from the start (before any subscription delivers)
+            settings = FaultSettings.from_json(initial.encode())
+            _check_settings(settings)
+            self.set_faults(settings)
 
     # -- out --------------------------------------------------------------------------------
     def publish(self, key: str, message: Any) -> None:
@@ -273,4 +285,4 @@ class Transport:
         self.link.close()
 
 
-__all__ = ["FaultSettings", "Transport", "TransportStatistics", "fault_control_key"]
+__all__ = ["FAULTS_ENV", "FaultSettings", "Transport", "TransportStatistics", "fault_control_key"]
