@@ -47,6 +47,14 @@ def core_machine(ctx: AgentContext):
 
     Options: lockstep=1|0 (default 1), round_period=S (async), wait_for_start=0|1, join=0|1 (join a
     covering swarm: a restart or a new id, agent.machine's join phase), and the map:
+      map_source=patches   (the default unless map=PATH is given) the agents compute τ between
+                           them by the patch pipeline (agent.patch_map_phase.PatchMapPhase);
+                           the World of the agreed τ is built once per swarm in cache=DIR
+                           (default <out>/world-cache; runtime.prepare.world_cache), its
+                           distance table's rows divided between the agents (world_share=0:
+                           the first agent builds it alone), and memory-mapped by every agent;
+                           map_resend=S the re-send period;
+      map_source=reference (or map=PATH) the reference map:
       map=PATH world=PATH  the reference map and World that `poricov run` prepared once for the
                            whole swarm (runtime.prepare.prepare_run); loaded in the map phase
                            (the distance table memory-mapped, shared by every agent);
@@ -55,8 +63,8 @@ def core_machine(ctx: AgentContext):
                            World itself (runtime.prepare.prepare), ~10–60 s;
       resolution=default|coarse|q,g,l  the World's resolution when it is built here (a world
                            file carries its own and is refused for another scenario).
-    Every way yields the same World for the same scenario. The distributed patch mapping of
-    Alg. 3 (mapper/patches/) is NOT yet wired: the map phase is agent.map_phase.ReferenceMapPhase.
+    Every reference way yields the same World for the same scenario; the patches way yields
+    the World of run_pipeline's τ (`poricov simulate --map-source patches`).
     """
     from agent.machine import AgentConfig, AgentMachine
     from agent.map_phase import MapResult
@@ -81,8 +89,12 @@ def core_machine(ctx: AgentContext):
                                world=o.get("world"))
         return MapResult(world, InverseMap(cmap.mesh, cmap.W).to_surface)
 
+    source = o.get("map_source") or ("reference" if o.get("map") else "patches")
+    if source not in ("patches", "reference"):
+        raise ValueError(f"map_source={source!r}: use patches or reference.")
+    map_kw = dict(map_builder=build_map) if source == "reference" else dict(map_phase=_patch_map_phase(ctx))
     config = AgentConfig(agent_id=ctx.agent_id, swarm=ctx.swarm, scenario=load_scenario(ctx.scenario_path),
-                         map_builder=build_map, lockstep=o.get("lockstep", "1") not in ("0", "false"),
+                         **map_kw, lockstep=o.get("lockstep", "1") not in ("0", "false"),
                          round_period=float(o.get("round_period", 0.05)),
                          wait_for_start=o.get("wait_for_start", "0") in ("1", "true"),
                          join=o.get("join", "0") in ("1", "true"))
@@ -97,6 +109,39 @@ def published_round(actions) -> int | None:
         if m is not None and type(m).__name__ == "PartitionState":
             return getattr(getattr(m, "env", None), "round", None)
     return None
+
+
+def _patch_map_phase(ctx: AgentContext):
+    """PatchMapPhase with the runtime's I/O: the scenario's mesh, and the World of the agreed τ
+    from the swarm's content-addressed cache (runtime.prepare.world_cache). Records map_ready
+    with the map phase's figures (rounds, messages, payload bytes, seconds)."""
+    from agent.map_phase import MapResult
+    from agent.patch_map_phase import PatchMapPhase
+    from mapper.inverse import InverseMap
+    from runtime.prepare import resolution_from_option, scenario_mesh, world_cache
+
+    o = ctx.options
+    t: dict[str, float] = {}
+
+    def load_mesh(scenario):
+        t["begin"] = time.monotonic()
+        return scenario_mesh(scenario)
+
+    def build(scenario, cmap, stats):
+        t_tau = time.monotonic()
+        cache = o.get("cache") or str(ctx.out / "world-cache")
+        share = None if o.get("world_share", "1") in ("0", "false") else (ctx.agent_id - 1, scenario.agents)
+        world, info = world_cache(scenario, cmap, cache, resolution_from_option(o.get("resolution")), share=share)
+        if ctx.recorder is not None:
+            ctx.recorder.event("map_ready", how="patches", map_source="patches", seconds=time.monotonic() - t["begin"],
+                               map_s=t_tau - t["begin"], world_s=time.monotonic() - t_tau, rounds=stats.rounds,
+                               messages=stats.messages, bytes=stats.bytes, resends=stats.resends, replies=stats.replies,
+                               restarts=stats.restarts, attempt=stats.attempt, adopted_final=stats.adopted_final,
+                               digest=info["digest"], world_dir=info["path"], world_how=info["how"],
+                               world_rows=info["rows"])
+        return MapResult(world, InverseMap(cmap.mesh, cmap.W).to_surface)
+
+    return PatchMapPhase(load_mesh, build, resend_period=float(o.get("map_resend", 0.5)))
 
 
 class InjectedCrash(RuntimeError):

@@ -61,9 +61,11 @@ def cmd_map(args) -> int:
 def cmd_run(args) -> int:
     """Main job: the supervisor and N agent processes over Zenoh on this machine.
 
-    The map and the World's distance table are prepared once, here, into the run directory
-    (map.npz, world.npz + world.table.npy; runtime.prepare.prepare_run) and every agent loads them
-    — the distributed patch mapping of Alg. 3 (mapper/patches/) is not yet wired into the agents.
+    --map-source patches (default): the agents compute τ between them by the patch pipeline
+    (agent.patch_map_phase) and build the World of the agreed τ once per swarm (a cache in the
+    run directory, runtime.prepare.world_cache); nothing is prepared here. --map-source
+    reference: the reference map and the World are prepared once, here, into the run directory
+    (map.npz, world.npz + world.table.npy; runtime.prepare.prepare_run) and every agent loads them.
     The report is runtime.simulate's JSON rebuilt from the agents' Metrics (runtime.run_report)
     plus processes, messages, bytes. If the parser provides them: args.resolution (default|coarse;
     the default is the accurate one) and args.base_port (loopback ports; else the first free
@@ -84,12 +86,26 @@ def cmd_run(args) -> int:
     scenario_path.write_text(json.dumps(scenario.to_dict(), indent=2))
     resolution = resolution_from_option(getattr(args, "resolution", None))
     progress = None if args.json else _progress
-    cmap, world, prepared = prepare_run(scenario, out, resolution=resolution, progress=progress)
+    source = getattr(args, "map_source", None) or "patches"
+    if source == "reference":
+        cmap, world, prepared = prepare_run(scenario, out, resolution=resolution, progress=progress)
+        builder = report_builder(scenario, cmap, world)
+    else:
+        from runtime.prepare import patches_report_builder, resolution_name
+
+        cache = out / "world-cache"
+        if cache.exists():  # a World of an earlier run here is not this run's to reuse
+            import shutil
+
+            shutil.rmtree(cache)
+        prepared = {"map_source": "patches", "cache": str(cache), "resolution": resolution_name(resolution)}
+        builder = patches_report_builder(scenario, out, resolution)
     t_prepared = time.monotonic()
     options = {"lockstep": "1" if args.lockstep else "0", **prepared}
     report = run_swarm(swarm=args.swarm, out=out, n_agents=scenario.agents, scenario_path=str(scenario_path),
                        zenoh_config=args.zenoh_config, faults=scenario.faults, timeout=args.timeout, options=options,
-                       base_port=getattr(args, "base_port", None), report_builder=report_builder(scenario, cmap, world))
+                       base_port=getattr(args, "base_port", None), report_builder=builder)
+    report.setdefault("map", {"map_source": source})
     report["prepare_s"] = t_prepared - t0
     report["total_wall_s"] = time.monotonic() - t0
     (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2) + "\n")
@@ -103,6 +119,11 @@ def cmd_run(args) -> int:
         print(f"outcome: {report.get('outcome')}; processes: {len(report.get('processes', []))}; "
               f"messages: {report.get('messages')}; bytes: {report.get('bytes')}; "
               f"wall {report['total_wall_s']:.1f} s (prepare {report['prepare_s']:.1f} s)")
+        mp = report.get("map", {})
+        if mp.get("map_source") == "patches" and mp.get("rounds"):
+            print(f"map (patches, between the agents): {mp['rounds']} rounds, {mp['messages']} messages, "
+                  f"{mp['bytes'] / 1e6:.1f} MB, τ in {mp['map_s']:.1f} s, World in {mp['world_s']:.1f} s "
+                  f"(built by agent {mp['world_built_by']})")
         print(f"wrote {out}/report.json, {out}/events.jsonl")
     return 0 if report.get("outcome") == "exited" else 1
 
@@ -118,7 +139,7 @@ def cmd_agent(args) -> int:
 
     # By hand, without a run directory's map.npz/world.npz, the agent maps and builds the World
     # itself; args.map / args.world / args.resolution are honoured if the parser provides them.
-    options = {k: str(getattr(args, k)) for k in ("map", "world", "resolution") if getattr(args, k, None)}
+    options = {k: str(getattr(args, k)) for k in ("map", "world", "resolution", "map_source") if getattr(args, k, None)}
     return run_agent(swarm=args.swarm, agent_id=args.id, scenario_path=args.scenario, zenoh_config=args.zenoh_config,
                      out=args.out, options=options)
 
@@ -147,7 +168,7 @@ def cmd_simulate(args) -> int:
 
     scenario = _scenario_from_args(args)
     progress = None if args.json else _progress
-    cmap, world = prepare(scenario, progress=progress)
+    cmap, world = prepare(scenario, progress=progress, map_source=getattr(args, "map_source", None) or "reference")
     report, trace = simulate(scenario, cmap, world, progress=progress)
     if args.baseline == "voronoi":
         from runtime.baseline import voronoi_report
@@ -250,6 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     sim.add_argument("--json", action="store_true", help="print the report as one JSON object")
     sim.add_argument("--plots", metavar="DIR", help="write the paper's figures as PNG files")
+    sim.add_argument("--map-source", choices=["reference", "patches"], default="reference",
+                     help="τ: the reference map, or the patch pipeline's (what `poricov run` agents compute)")
     sim.add_argument("--baseline", choices=["voronoi"], help="also run the Euclidean-Voronoi Lloyd baseline (Fig. 9)")
     sim.set_defaults(func=cmd_simulate)
 
@@ -268,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True, help="round-synchronous execution (default on)")
     r.add_argument("--timeout", type=float, default=None, help="stop the swarm after this many seconds")
     r.add_argument("--resolution", choices=["default", "coarse"], default=None, help="cost-table resolution (default: the accurate one)")
+    r.add_argument("--map-source", choices=["patches", "reference"], default="patches",
+                   help="patches: the agents compute τ between them (default); reference: prepared once here")
     r.add_argument("--base-port", type=int, default=None, help="first loopback port (default: the first free block from 20000)")
     r.add_argument("--json", action="store_true")
     r.add_argument("--out", default="runs/default")
@@ -282,6 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--map", help="a prepared map.npz (else the agent maps the surface itself)")
     ag.add_argument("--world", help="a prepared world.npz (else the agent builds the World itself)")
     ag.add_argument("--resolution", choices=["default", "coarse"])
+    ag.add_argument("--map-source", choices=["patches", "reference"], default=None,
+                    help="patches (default without --map): map with the swarm; reference: the reference map")
     ag.set_defaults(func=cmd_agent)
 
     ro = sub.add_parser("router", help="a Zenoh router from zenoh-python (several hosts, secure mode: deploy/README.md)")

@@ -2,12 +2,20 @@
 
 Shared by `poricov simulate` and `poricov run` so both start from identical inputs.
 
-`poricov run` prepares ONCE, in the launching process, and writes the result into the run
-directory (prepare_run: map.npz via mapper.reference.save_map, world.npz + world.table.npy);
-every agent loads it (load_prepared) instead of mapping and building the distance table itself.
-An agent started by hand without those files builds them itself (prepare). The map is the
-centralized reference map: the distributed patch mapping of Alg. 3 (mapper/patches/, being
-built separately) is NOT yet wired into the agents' map phase.
+Two map sources (`--map-source`):
+  patches   (the default of `poricov run` and `poricov agent`): the agents compute τ between
+            them by the patch pipeline (agent.patch_map_phase); `poricov run` prepares nothing.
+            Each agent then needs the World of the agreed τ: world_cache builds it ONCE per
+            swarm — content-addressed by the hash of τ and of what the World depends on
+            (map_digest), the first agent that needs it takes a lock file and builds it, the
+            others wait and memory-map the same table (a builder that dies is taken over). In
+            one process (`poricov simulate --map-source patches`) the same τ comes from
+            mapper.patches.run_pipeline (bit-identical to the agents').
+  reference `poricov run` prepares ONCE, in the launching process, into the run directory
+            (prepare_run: map.npz via mapper.reference.save_map, world.npz + world.table.npy);
+            every agent loads it (load_prepared) instead of mapping and building the distance
+            table itself. An agent started by hand without those files builds them itself
+            (prepare).
 """
 from __future__ import annotations
 
@@ -45,16 +53,32 @@ def _per_vertex(scenario: Scenario, cmap: ConformalMap):
     return load_per_vertex_density(scenario.density.per_vertex, cmap.mesh.n_vertices)
 
 
+MAP_SOURCES = ("patches", "reference")
+
+
+def scenario_map(scenario: Scenario, map_source: str = "reference", progress=None) -> ConformalMap:
+    """τ of the scenario's surface: the reference map, or the patch pipeline's (run in one
+    process, decomposed for the scenario's N agents — the τ the agents compute between them)."""
+    mesh = scenario_mesh(scenario)
+    if map_source == "reference":
+        return reference_map(mesh, progress=progress)
+    if map_source == "patches":
+        from mapper.patches import run_pipeline
+
+        return run_pipeline(mesh, n_agents=scenario.agents, compare=False)[0]
+    raise ValueError(f"map source {map_source!r}: use one of {', '.join(MAP_SOURCES)}.")
+
+
 def prepare(scenario: Scenario, progress=None, resolution: Resolution = Resolution(),
-            workers: int = 1) -> tuple[ConformalMap, World]:
-    """Map the scenario's surface, check N_max (eq. Nlimit), build the World.
+            workers: int = 1, map_source: str = "reference") -> tuple[ConformalMap, World]:
+    """Map the scenario's surface (map_source: "reference" | "patches"), check N_max (eq.
+    Nlimit), build the World.
 
     workers > 1 spreads the distance table's Dijkstras over that many forked processes (the
     World is bit-identical to workers=1, i.e. to agent.world.build_world); call it only before
     this process opens a Zenoh session.
     """
-    mesh = scenario_mesh(scenario)
-    cmap = reference_map(mesh, progress=progress)
+    cmap = scenario_map(scenario, map_source, progress)
     per_vertex = _per_vertex(scenario, cmap)
     check = lambda domain, workload, rho_hat: check_n_max_bound(scenario, domain, workload, rho_hat)  # noqa: E731
     if workers <= 1:
@@ -229,10 +253,27 @@ def load_world(path: str | Path, scenario: Scenario, cmap: ConformalMap, mmap: b
             and float(workload.total_mass) == float(a["total_mass"])):
         raise ValueError(f"world file {str(path)!r} does not match the map it is loaded with "
                          "(quadrature or total mass differ): rebuild it with the same map.")
+    return World(domain, workload, metric, CostModel(_saved_table(path, a, metric, quad, mmap), weights), quad, rho_hat)
+
+
+def _saved_table(path: Path, a: dict, metric, quad, mmap: bool) -> DistanceTable:
     table = np.load(path.parent / str(a["table_file"]), mmap_mode="r" if mmap else None, allow_pickle=False)
-    dt = DistanceTable(metric, quad, float(a["lattice_step"]), int(a["half"]), a["node_row"], table,
-                       a["valid_rows"], float(a["grid_step"]), int(a["stencil_radius"]))
-    return World(domain, workload, metric, CostModel(dt, weights), quad, rho_hat)
+    return DistanceTable(metric, quad, float(a["lattice_step"]), int(a["half"]), a["node_row"], table,
+                         a["valid_rows"], float(a["grid_step"]), int(a["stencil_radius"]))
+
+
+def _with_saved_table(world: World, path: Path, scenario: Scenario, resolution: Resolution) -> World:
+    """`world` (built here, the same bits as the saved one) with its table swapped for the saved,
+    memory-mapped one: load_world without recomputing the World's other parts."""
+    with np.load(path, allow_pickle=False) as d:
+        a = {k: d[k] for k in d.files}
+    if str(a["key"]) != world_key(scenario, resolution) or not np.array_equal(a["quad_points"], world.quad_points):
+        raise ValueError(f"world file {str(path)!r} does not match the World built here.")
+    t = _saved_table(path, a, world.metric, world.quad_points, mmap=True)
+    if not np.array_equal(np.asarray(t.table), world.cost.table.table):
+        raise ValueError(f"world file {str(path)!r}: its distance table differs from the one built here.")
+    return World(world.domain, world.workload, world.metric, CostModel(t, world.cost.weights), world.quad_points,
+                 world.rho_hat)
 
 
 def load_prepared(scenario: Scenario, map_path: str | Path, world_path: str | Path | None = None,
@@ -268,3 +309,234 @@ def prepare_run(scenario: Scenario, out: str | Path, resolution: Resolution = Re
                                                       table_bytes=world.cost.table.nbytes, holes=cmap.domain.n_holes),
                                                  indent=2))
     return cmap, world, {"map": str(map_path), "world": str(world_path), "resolution": resolution_name(resolution)}
+
+
+# -- the World of an agreed τ, built once per swarm (map source "patches") --------------------
+def map_digest(scenario: Scenario, cmap: ConformalMap, resolution: Resolution) -> str:
+    """sha256 of τ (mesh, W, circle domain, normalisation) and of world_key: equal digests,
+    equal Worlds."""
+    import hashlib
+
+    h = hashlib.sha256()
+    m = cmap.mesh
+    for a in (m.vertices, m.faces, cmap.W, cmap.domain.centers, cmap.domain.radii):
+        a = np.ascontiguousarray(a)
+        h.update(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
+    h.update(repr((complex(cmap.normalisation.varsigma), float(cmap.normalisation.phi))).encode())
+    h.update(world_key(scenario, resolution).encode())
+    return h.hexdigest()[:32]
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class _SharedRowsGrid:
+    """A GeodesicGrid whose distances() is shared by the agents of a swarm through files: the
+    source rows are cut into chunks, each agent claims chunks (O_EXCL <parts>/c<call>-<j>.claim
+    holding its pid; its own first, then any still unclaimed), computes them into
+    c<call>-<j>.npy and reads the others' files — so the table's Dijkstras are divided between
+    the agents instead of repeated by each. A chunk whose claimant died is taken over. Rows are
+    independent Dijkstras, so the table is bit-identical to the sequential build."""
+
+    def __init__(self, grid: GeodesicGrid, parts: Path, index: int, workers: int, poll: float = 0.02):
+        self._grid, self._parts, self._index = grid, Path(parts), int(index)
+        self._chunks = max(1, 3 * int(workers))
+        self._poll = poll
+        self._calls = 0
+        self.computed = 0
+        self._parts.mkdir(parents=True, exist_ok=True)
+
+    def __getattr__(self, name):
+        return getattr(self._grid, name)
+
+    def _claim(self, call: int, j: int) -> bool:
+        try:
+            fd = os.open(self._parts / f"c{call}-{j}.claim", os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            return False
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        return True
+
+    def _compute(self, call, j, src, targets, lo, hi, out):
+        self._grid.distances(src[lo:hi], targets, out=out[lo:hi])
+        tmp = self._parts / f"c{call}-{j}.{os.getpid()}.tmp.npy"
+        np.save(tmp, out[lo:hi])
+        os.rename(tmp, self._parts / f"c{call}-{j}.npy")
+        self.computed += hi - lo
+
+    def distances(self, sources, targets, out=None):
+        self._calls += 1
+        call = self._calls
+        src = np.asarray(sources, dtype=float).reshape(-1, 2)
+        m, n = src.shape[0], np.asarray(targets).reshape(-1, 2).shape[0]
+        if out is None:
+            out = np.empty((m, n))
+        per = -(-m // self._chunks)
+        bounds = [(lo, min(m, lo + per)) for lo in range(0, m, max(per, 1))]
+        k = len(bounds)
+        pending = []
+        for j in [(self._index * 3 + i) % k for i in range(k)]:
+            if self._claim(call, j):
+                self._compute(call, j, src, targets, *bounds[j], out)
+            else:
+                pending.append(j)
+        while pending:
+            for j in list(pending):
+                lo, hi = bounds[j]
+                done = self._parts / f"c{call}-{j}.npy"
+                if done.exists():
+                    out[lo:hi] = np.load(done)
+                    pending.remove(j)
+                    continue
+                claim = self._parts / f"c{call}-{j}.claim"
+                try:
+                    holder = int(claim.read_text() or "0")
+                except (OSError, ValueError):
+                    holder = 0
+                if holder and not _pid_alive(holder) and not done.exists():
+                    try:
+                        claim.unlink()  # its claimant died: take it over
+                    except FileNotFoundError:
+                        pass
+                    if self._claim(call, j):
+                        self._compute(call, j, src, targets, lo, hi, out)
+                        pending.remove(j)
+            if pending:
+                time.sleep(self._poll)
+        return out
+
+
+def world_cache(scenario: Scenario, cmap: ConformalMap, cache: str | Path, resolution: Resolution = Resolution(),
+                poll: float = 0.05, wait_timeout: float = 900.0, share: tuple[int, int] | None = None) -> tuple[World, dict]:
+    """The World of `cmap` from <cache>/world-<digest>/ (world.npz + table, map.npz), built
+    if no one has. share=(index, workers): every caller builds it together with the others
+    (_SharedRowsGrid divides the distance table's rows between them), the first to take
+    <cache>/world-<digest>.lock saves it, every caller then memory-maps the saved table. Without
+    share: the first caller takes the lock (O_EXCL, holding its pid) and builds alone, the others
+    wait. A lock whose pid is gone is broken and taken over. Returns (World, info: digest,
+    how = "built" | "shared" | "loaded", path, seconds, rows computed here)."""
+    cache = Path(cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    digest = map_digest(scenario, cmap, resolution)
+    final = cache / f"world-{digest}"
+    lock = cache / f"world-{digest}.lock"
+    t0 = time.monotonic()
+    how = "loaded"
+    rows = 0
+    built = None
+    if share is not None and not (final / WORLD_FILE).exists():
+        grids = []
+
+        def factory(metric):
+            grids.append(_SharedRowsGrid(GeodesicGrid(metric, step=resolution.grid_step), cache / f"parts-{digest}",
+                                         share[0], share[1]))
+            return grids[-1]
+
+        built = build_world(scenario, cmap, _per_vertex(scenario, cmap),
+                            check=lambda d, w, r: check_n_max_bound(scenario, d, w, r), resolution=resolution,
+                            grid_factory=factory)
+        rows = sum(g.computed for g in grids)
+        how = "shared"
+    while not (final / WORLD_FILE).exists():
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                holder = int(lock.read_text() or "0")
+            except (OSError, ValueError):
+                holder = 0
+            if holder and not _pid_alive(holder) and not (final / WORLD_FILE).exists():
+                try:
+                    lock.unlink()  # its builder died: take over
+                except FileNotFoundError:
+                    pass
+                continue
+            if time.monotonic() - t0 > wait_timeout:
+                raise TimeoutError(f"waited {wait_timeout:.0f} s for the World {final} built by pid {holder}.")
+            time.sleep(poll)
+            continue
+        try:
+            os.write(fd, str(os.getpid()).encode())
+            os.close(fd)
+            if (final / WORLD_FILE).exists():
+                break
+            world = built if built is not None else build_world(
+                scenario, cmap, _per_vertex(scenario, cmap),
+                check=lambda d, w, r: check_n_max_bound(scenario, d, w, r), resolution=resolution)
+            tmp = cache / f"tmp-{digest}-{os.getpid()}"
+            tmp.mkdir(exist_ok=True)
+            save_map(tmp / MAP_FILE, cmap)
+            save_world(tmp / WORLD_FILE, scenario, world, resolution)
+            os.rename(tmp, final)
+            how = "built" if built is None else "shared+saved"
+        finally:
+            try:
+                lock.unlink()
+            except FileNotFoundError:
+                pass
+    if built is not None:
+        world = _with_saved_table(built, final / WORLD_FILE, scenario, resolution)
+        del built
+    else:
+        world = load_world(final / WORLD_FILE, scenario, cmap, mmap=True)
+    return world, dict(digest=digest, how=how, path=str(final), seconds=time.monotonic() - t0, rows=rows)
+
+
+def agreed_map(out: str | Path, ids) -> tuple[str | None, dict]:
+    """The world-<digest> directory the agents of a run agreed on (from their map_ready events
+    in <out>/agents/<id>/events.jsonl) and the map phase's figures: per agent the mapping rounds,
+    messages, bytes, map seconds; None if they disagree or none reported."""
+    from runtime.recorder import read_events
+
+    per = {}
+    for i in ids:
+        path = Path(out) / "agents" / str(i) / "events.jsonl"
+        if not path.exists():
+            continue
+        for e in read_events(path):
+            if e.get("kind") == "map_ready":
+                per[i] = e
+    paths = {e.get("world_dir") for e in per.values()}
+    digests = {e.get("digest") for e in per.values()}
+    info = dict(agents=sorted(per), digests=sorted(d for d in digests if d),
+                rounds=max((e.get("rounds", 0) for e in per.values()), default=0),
+                messages=sum(e.get("messages", 0) for e in per.values()),
+                bytes=sum(e.get("bytes", 0) for e in per.values()),
+                map_s=max((e.get("map_s", 0.0) for e in per.values()), default=None),
+                world_s=max((e.get("world_s", 0.0) for e in per.values()), default=None),
+                restarts=max((e.get("restarts", 0) for e in per.values()), default=0),
+                world_built_by=sorted(i for i, e in per.items() if e.get("world_how") in ("built", "shared+saved")),
+                world_rows={str(i): e.get("world_rows", 0) for i, e in sorted(per.items())})
+    if len(paths) != 1 or None in paths or len(digests) != 1:
+        return None, info
+    return paths.pop(), info
+
+
+def patches_report_builder(scenario: Scenario, out: str | Path, resolution: Resolution = Resolution()):
+    """run_swarm(report_builder=…) for map source "patches": the supervisor never computed τ, so
+    the map and World the agents agreed on are loaded from the swarm's world cache after the run
+    (runtime.run_report.report_builder on them); adds report["map"]: map_source, digest, mapping
+    rounds, map-phase messages/bytes (summed over agents), map and World seconds."""
+    from runtime.run_report import report_builder
+
+    def build(sup, runtime: dict) -> dict:
+        wdir, info = agreed_map(out, range(1, scenario.agents + 1))
+        info = dict(map_source="patches", **info)
+        if wdir is None:
+            return {**runtime, "map": info, "report_error": "the agents did not report one agreed map "
+                                                            f"(digests {info['digests']})."}
+        cmap = load_map(Path(wdir) / MAP_FILE)
+        world = load_world(Path(wdir) / WORLD_FILE, scenario, cmap)
+        report = report_builder(scenario, cmap, world)(sup, runtime)
+        report["map"] = info
+        return report
+
+    return build

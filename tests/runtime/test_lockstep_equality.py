@@ -1,6 +1,7 @@
 """Real agent processes over Zenoh (loopback, fixed ports, multicast off) in lockstep equal
 runtime.simulate on the same scenario — ψ, positions and workloads to 1e-9 at every round,
-mapping included (both sides hold the same reference map), a real SIGKILL of an agent at round
+mapping included (both sides hold the same reference map; or the agents compute τ between them
+by the patch pipeline and simulate uses run_pipeline's, bit-identical), a real SIGKILL of an agent at round
 40 — and `poricov run` itself exits 0 with report.json and no process left behind.
 
 The scenario is small and the World COARSE (runtime.prepare.resolution_from_option, the agents'
@@ -13,12 +14,14 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from agent.world import COARSE
-from runtime.prepare import load_prepared, prepare, prepare_run
+from mapper.reference import load_map
+from runtime.prepare import load_prepared, patches_report_builder, prepare, prepare_run
 from runtime.recorder import read_events
 from runtime.run_report import metric_rows_from_events, report_builder, trace_from_metrics
 from runtime.scenario_file import load_scenario
@@ -86,21 +89,37 @@ def _assert_equal_to_simulate(report, trace, run_report, rows):
             assert np.max(np.abs(np.array(x) - np.array(y))) <= TOL, k
 
 
-@pytest.mark.parametrize("mode, port", [("prepared", 18100), ("self-built", 18110)])
-def test_lockstep_swarm_equals_simulate(tmp_path, small, mode, port):
+@pytest.fixture(scope="module")
+def small_patches():
+    """The same scenario on the patch pipeline's τ (run_pipeline in this process)."""
+    scenario = load_scenario(None, OVERRIDES)
+    cmap, world = prepare(scenario, resolution=COARSE, map_source="patches")
+    report, trace = simulate(scenario, cmap, world)
+    return scenario, cmap, world, report, trace
+
+
+@pytest.mark.parametrize("mode, port", [("prepared", 18100), ("self-built", 18110), ("patches", 19600)])
+def test_lockstep_swarm_equals_simulate(tmp_path, small, small_patches, mode, port):
     """prepared: the agents load the run directory's map.npz/world.npz; self-built: each agent
-    maps the surface and builds the COARSE World itself (an agent started by hand)."""
-    scenario, cmap, world, report, trace = small
+    maps the surface (reference map) and builds the COARSE World itself (an agent started by
+    hand); patches: the agents compute τ between them (agent.patch_map_phase) and build the
+    World of the agreed τ together — equal to `poricov simulate --map-source patches`."""
+    scenario, cmap, world, report, trace = small_patches if mode == "patches" else small
     swarm = f"lse{port}"
     with time_limit(240):
         scenario_path = tmp_path / "scenario.json"
         scenario_path.write_text(json.dumps(scenario.to_dict()))
         options = {"lockstep": "1", "resolution": "coarse"}
+        builder = report_builder(scenario, cmap, world)
         if mode == "prepared":
             options.update(prepare_run(scenario, tmp_path, resolution=COARSE, workers=2)[2])
+        elif mode == "self-built":
+            options["map_source"] = "reference"
+        else:
+            options.update(map_source="patches", cache=str(tmp_path / "world-cache"))
+            builder = patches_report_builder(scenario, tmp_path, COARSE)
         r = run_swarm(swarm=swarm, out=tmp_path, n_agents=4, scenario_path=str(scenario_path), base_port=port,
-                      faults=scenario.faults, timeout=180, options=options,
-                      report_builder=report_builder(scenario, cmap, world))
+                      faults=scenario.faults, timeout=180, options=options, report_builder=builder)
         assert r["outcome"] == "exited"
         codes = {p["agent"]: p["exit_code"] for p in r["processes"]}
         assert codes == {1: 0, 2: -signal.SIGKILL, 3: 0, 4: 0}
@@ -108,9 +127,19 @@ def test_lockstep_swarm_equals_simulate(tmp_path, small, mode, port):
         assert r["messages"] > 0 and r["bytes"] > 0
         rows = metric_rows_from_events(read_events(tmp_path / "events.jsonl"))
         _assert_equal_to_simulate(report, trace, r, rows)
-        how = {i: next(e["how"] for e in read_events(tmp_path / "agents" / str(i) / "events.jsonl")
-                       if e["kind"] == "map_ready") for i in (1, 3, 4)}
-        assert set(how.values()) == {"loaded" if mode == "prepared" else "built"}
+        ready = {i: next(e for e in read_events(tmp_path / "agents" / str(i) / "events.jsonl")
+                         if e["kind"] == "map_ready") for i in (1, 2, 3, 4)}
+        how = {e["how"] for e in ready.values()}
+        assert how == {dict(prepared="loaded", patches="patches").get(mode, "built")}
+        if mode == "patches":
+            # one τ agreed by all four processes, the in-process run_pipeline's to the last bit
+            assert len({e["digest"] for e in ready.values()}) == 1
+            agreed = load_map(Path(ready[1]["world_dir"]) / "map.npz")
+            assert np.array_equal(agreed.W, cmap.W)
+            assert np.array_equal(agreed.domain.centers, cmap.domain.centers)
+            assert r["map"]["map_source"] == "patches" and r["map"]["rounds"] > 100
+            assert r["map"]["messages"] > 0 and r["map"]["bytes"] > 0 and r["map"]["map_s"] > 0
+            assert sum(r["map"]["world_rows"].values()) > 0 and len(r["map"]["world_built_by"]) == 1
         assert json.loads((tmp_path / "report.json").read_text())["phases"] == r["phases"]
         assert swarm_processes(swarm) == []
 
@@ -118,7 +147,8 @@ def test_lockstep_swarm_equals_simulate(tmp_path, small, mode, port):
 def test_poricov_run_exits_0_writes_the_report_and_leaves_no_process(tmp_path):
     swarm = "lsecli"
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "runtime.cli", "run", "--swarm", swarm, "--out", str(out), "--timeout", "200"]
+    cmd = [sys.executable, "-m", "runtime.cli", "run", "--swarm", swarm, "--out", str(out), "--timeout", "200",
+           "--base-port", "19650"]
     for o in OVERRIDES:
         cmd += ["--set", o]
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
@@ -139,7 +169,10 @@ def test_poricov_run_exits_0_writes_the_report_and_leaves_no_process(tmp_path):
     assert report["phases"][2]["agents"] == 3 and report["rounds_complete"] == 60
     assert {k for k in ("psi", "positions_xi", "positions_s", "safety", "history", "processes", "messages", "bytes")} <= set(report)
     assert len(report["processes"]) == 4 and report["messages"] > 0
-    assert (out / "map.npz").exists() and (out / "world.npz").exists() and (out / "world.table.npy").exists()
+    # the default map source: the agents computed τ between them; the World of it in the cache
+    assert report["map"]["map_source"] == "patches" and report["map"]["rounds"] > 100
+    assert len(report["map"]["digests"]) == 1
+    assert list((out / "world-cache").glob("world-*/map.npz")) and list((out / "world-cache").glob("world-*/world.npz"))
     assert b"outcome: exited" in stdout
     assert swarm_processes(swarm) == []
     for proc in report["processes"]:
