@@ -327,6 +327,16 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--base-port", type=int, default=None, help="Zenoh ports base … base+agents+2 (default: free ones)")
     br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(
         a.agents, a.iterations, a.raw_rounds, a.json, a.base_port))
+
+    bs = sub.add_parser("bench-secure", help="per-round time plain vs secure mode (mTLS + ACL), same scenario, side by side")
+    bs.add_argument("--scenario", default=None, help="scenario TOML (default deploy/scenarios/default.toml)")
+    bs.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    bs.add_argument("--repeats", type=int, default=2, help="interleaved runs per deployment")
+    bs.add_argument("--resolution", default=None, help="World resolution: default | coarse")
+    bs.add_argument("--base-port", type=int, default=19100)
+    bs.add_argument("--json", action="store_true")
+    bs.set_defaults(func=lambda a: __import__("runtime.bench_secure", fromlist=["main"]).main(
+        a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json))
     return p
 
 
