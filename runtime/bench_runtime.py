@@ -9,13 +9,22 @@
 3. A real lockstep swarm of `agents` processes (run_swarm, loopback, multicast off) runs the
    rounds; the supervisor's Metrics arrival times give each round's wall time (differences of
    consecutive round completions, so the constant latency to the supervisor cancels).
-4. The pure compute of a round is replayed in this process on the run's own states: exactly what
+4. The pure compute of a round is replayed on the run's own states: exactly what
    AgentMachine._compute_round does per agent (sector workloads of ψ, sector labels, the agent's
    motion, the partition step); a round's compute is the slowest agent's (they run in parallel).
-5. Overhead per round = median round wall − median round compute; printed with its ratio to the
-   raw round trip (the issue's goal: ≤ 2×). On a loaded machine the wall figure includes waiting
-   for a core, so the CPU view is printed too: CPU seconds per round of the busiest agent process
-   (/proc/<pid>/stat over a window of rounds) minus the replayed compute.
+   Twice: in this process, one agent after the other (quiet), and in `agents` spawned processes
+   at once (each replays its own agent) — the swarm's agents share the machine's cores and caches
+   the same way, which by itself slows a round's compute (measured here: two CPU-bound replays
+   at once are ~15 % slower each); that is the machine, not the runtime, so the overhead is
+   taken against the concurrent replay. Both are timed in wall and in thread CPU time.
+5. Overhead per round = median round wall − median round compute (concurrent replay); printed
+   with its ratio to the raw round trip (the issue's goal: ≤ 2×). A lockstep round has ONE
+   one-way trip on its critical path (each agent publishes, the peer receives), so comparing
+   with a full round trip is generous to the runtime. On a loaded machine the wall figure
+   includes waiting for a core, so the CPU view is printed too: CPU seconds per round of the
+   busiest agent process (/proc/<pid>/stat over a window of rounds, every thread: driver, Zenoh,
+   callbacks) minus the replayed compute's CPU time.
+6. The machine's load average before and after, since other work on the host moves every figure.
 
 A benchmark prints figures; it asserts nothing (the machine may be loaded by others; the raw
 baseline is measured in the same run so both see the same load).
@@ -55,25 +64,78 @@ def _cpu_seconds(sup) -> dict[int, float]:
     return out
 
 
-def replay_compute(world, scenario, trace) -> list[float]:
-    """Seconds of the slowest agent's round computation, per round, replayed on the trace."""
+def replay_compute(world, scenario, trace, agents: list[int] | None = None) -> dict[str, list[float]]:
+    """Per round: seconds of the slowest agent's round computation ("wall", perf_counter) and the
+    largest thread CPU time ("cpu", thread_time), replayed on the trace; `agents`: ring indices
+    to replay (default all)."""
     from agent.partition_dynamics import partition_step
     from agent.swarm import agent_motion, sector_labels
     from runtime.simulate import gains_of
 
     g = gains_of(scenario)
-    out = []
+    wall, cpu = [], []
     for rec, p in zip(trace.records, trace.positions):
-        worst = 0.0
-        for i in range(len(rec.psi)):
-            t0 = time.perf_counter()
+        worst = worst_cpu = 0.0
+        for i in (range(len(rec.psi)) if agents is None else agents):
+            c0, t0 = time.thread_time(), time.perf_counter()
             m = world.workload.sector_workloads(rec.psi)
             labels = sector_labels(world, rec.psi)
             agent_motion(world, i, p, labels, g)
             partition_step(rec.psi, m, g.k_psi, g.dt, anchor=None)
             worst = max(worst, time.perf_counter() - t0)
-        out.append(worst)
-    return out
+            worst_cpu = max(worst_cpu, time.thread_time() - c0)
+        wall.append(worst)
+        cpu.append(worst_cpu)
+    return dict(wall=wall, cpu=cpu)
+
+
+def _replay_worker(out: str, options: dict, index: int, psi: list, pos: list, start, conn) -> None:
+    """Spawned process: load the run's World, wait for the common start, replay agent `index`."""
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    from agent.world import COARSE
+    from runtime.prepare import load_prepared
+    from runtime.scenario_file import load_scenario
+    from runtime.simulate import Trace
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    scenario = load_scenario(str(Path(out) / "scenario.json"))
+    _, world = load_prepared(scenario, options["map"], options.get("world"), resolution=COARSE)
+    trace = Trace(records=[SimpleNamespace(psi=np.asarray(x)) for x in psi], positions=[np.asarray(x) for x in pos])
+    replay_compute(world, scenario, SimpleNamespace(records=trace.records[:3], positions=trace.positions[:3]),
+                   [index])  # warm-up (page in the table)
+    start.wait()
+    conn.send(replay_compute(world, scenario, trace, [index]))
+    conn.close()
+
+
+def replay_concurrently(out: Path, options: dict, trace, n: int) -> dict[str, list[float]]:
+    """replay_compute with each of the n agents in its own spawned process, all at once."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # never fork a process that has had Zenoh sessions
+    start = ctx.Event()
+    psi = [r.psi.tolist() for r in trace.records]
+    pos = [p.tolist() for p in trace.positions]
+    pipes, procs = [], []
+    for i in range(n):
+        a, b = ctx.Pipe(duplex=False)
+        pr = ctx.Process(target=_replay_worker, args=(str(out), options, i, psi, pos, start, b), daemon=True)
+        pr.start()
+        pipes.append(a)
+        procs.append(pr)
+    time.sleep(0.5)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not all(pr.is_alive() for pr in procs):
+        time.sleep(0.05)
+    time.sleep(1.0)  # let every worker load its World and reach the start line
+    start.set()
+    res = [c.recv() for c in pipes]
+    for pr in procs:
+        pr.join(10)
+    return dict(wall=[max(r["wall"][t] for r in res) for t in range(len(psi))],
+                cpu=[max(r["cpu"][t] for r in res) for t in range(len(psi))])
 
 
 def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base_port: int | None = None,
@@ -85,6 +147,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     from runtime.supervisor import Supervisor, free_base_port
 
     scenario = _scenario(agents, iterations)
+    load_before = os.getloadavg()
     tmp = None
     if out is None:
         tmp = tempfile.TemporaryDirectory(prefix="poricov-bench-")
@@ -111,24 +174,46 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
             raise RuntimeError(f"the swarm did not finish ({outcome}, {len(trace.records)} rounds)")
         ends = extra["round_end_t"]
         wall = [b - a for a, b in zip(ends[1:-1], ends[2:])]  # skip round 0 (start-up skew)
-        compute = replay_compute(world, scenario, trace)[2:]
+        quiet = replay_compute(world, scenario, trace)
+        together = replay_concurrently(out, options, trace, agents)
         summaries = sup.agent_summaries()
     finally:
         if tmp is not None:
             tmp.cleanup()
+    # in-agent view (driver.rounds in agent.json): the event that publishes round r+1 computed
+    # round r; per round the slowest agent's core time (handle) and its publishing (execute)
+    core_r: dict[int, float] = {}
+    pub_r: dict[int, float] = {}
+    for s in summaries.values():
+        for r, h, x in ((s or {}).get("driver") or {}).get("rounds") or ():
+            if r >= 1:
+                core_r[r - 1] = max(core_r.get(r - 1, 0.0), h)
+                pub_r[r - 1] = max(pub_r.get(r - 1, 0.0), x)
+    rounds_in = [r for r in range(2, len(trace.records)) if r in core_r]
+    quiet = {k: v[2:] for k, v in quiet.items()}  # the rounds `wall` covers
+    together = {k: v[2:] for k, v in together.items()}
+    compute = together["wall"]
     raw = statistics.median([raw_before["raw"]["median_us"], raw_after["raw"]["median_us"]])
     cpu_round = 1e6 * max(c1[i] - c0[i] for i in c0 if i in c1) / max(1, r1 - r0)
-    compute_mean = 1e6 * statistics.fmean(compute)
+    compute_mean = 1e6 * statistics.fmean(together["cpu"][max(0, r0 - 2):max(r0 - 1, r1 - 2)])  # the /proc window
     wall_med, comp_med = 1e6 * statistics.median(wall), 1e6 * statistics.median(compute)
     overhead = wall_med - comp_med
     return dict(
-        agents=agents, rounds=len(wall),
+        agents=agents, rounds=len(wall), load_before=load_before, load_after=os.getloadavg(),
         round_wall_median_us=wall_med, round_wall_p90_us=1e6 * sorted(wall)[int(0.9 * len(wall))],
         round_compute_median_us=comp_med,
+        round_compute_quiet_median_us=1e6 * statistics.median(quiet["wall"]),
+        round_compute_cpu_median_us=1e6 * statistics.median(together["cpu"]),
         overhead_per_round_us=overhead,
+        overhead_vs_quiet_compute_us=wall_med - 1e6 * statistics.median(quiet["wall"]),
+        core_in_agent_median_us=1e6 * statistics.median(core_r[r] for r in rounds_in) if rounds_in else None,
+        publish_in_agent_median_us=1e6 * statistics.median(pub_r[r] for r in rounds_in) if rounds_in else None,
+        outside_core_median_us=1e6 * statistics.median(wall[r - 2] - core_r[r] for r in rounds_in if r - 2 < len(wall))
+        if rounds_in else None,
         raw_rtt_median_us=raw, raw_rtt_before_us=raw_before["raw"]["median_us"],
         raw_rtt_after_us=raw_after["raw"]["median_us"],
         driver_rtt_median_us=statistics.median([raw_before["driver"]["median_us"], raw_after["driver"]["median_us"]]),
+        raw_payload_bytes=raw_before["payload_bytes"],
         overhead_over_raw=overhead / raw,
         # load-independent view: CPU seconds an agent process spends per round (from /proc, the
         # busiest agent, rounds lo…hi) minus the replayed compute — what the runtime costs in CPU
@@ -138,6 +223,9 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         wall_per_round_window_us=1e6 * (w1 - w0) / max(1, r1 - r0),
         messages_per_agent_per_round=None if not summaries else statistics.median(
             s["transport"]["published"] / max(1, len(trace.records)) for s in summaries.values() if s and "transport" in s),
+        bytes_per_message=None if not summaries else statistics.median(
+            s["transport"]["published_bytes"] / max(1, s["transport"]["published"])
+            for s in summaries.values() if s and "transport" in s),
     )
 
 
@@ -148,14 +236,22 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
     if as_json:
         print(json.dumps(r))
         return 0
-    print(f"lockstep swarm of {r['agents']} agent processes, {r['rounds']} rounds (loopback, multicast off)")
+    print(f"lockstep swarm of {r['agents']} agent processes, {r['rounds']} rounds (loopback, multicast off); "
+          f"load average {r['load_before'][0]:.2f} → {r['load_after'][0]:.2f}")
     print(f"round wall     median {r['round_wall_median_us']:9.1f} µs  p90 {r['round_wall_p90_us']:9.1f} µs")
-    print(f"round compute  median {r['round_compute_median_us']:9.1f} µs  (slowest agent, replayed in-process)")
-    print(f"overhead       {r['overhead_per_round_us']:9.1f} µs per round")
-    print(f"raw Zenoh RTT  median {r['raw_rtt_median_us']:9.1f} µs  (before {r['raw_rtt_before_us']:.1f}, after "
-          f"{r['raw_rtt_after_us']:.1f}; driver path {r['driver_rtt_median_us']:.1f})")
+    print(f"round compute  median {r['round_compute_median_us']:9.1f} µs  (slowest agent, {r['agents']} replays at once; "
+          f"quiet, one at a time: {r['round_compute_quiet_median_us']:.1f}; CPU time {r['round_compute_cpu_median_us']:.1f})")
+    print(f"overhead       {r['overhead_per_round_us']:9.1f} µs per round  (against the quiet replay: "
+          f"{r['overhead_vs_quiet_compute_us']:.1f})")
+    if r.get("core_in_agent_median_us") is not None:
+        print(f"in the agents  core handle() {r['core_in_agent_median_us']:.1f} µs per round (compute + the state machine's own "
+              f"per-round work, slowest agent), publishing {r['publish_in_agent_median_us']:.1f} µs; round wall − core "
+              f"= {r['outside_core_median_us']:.1f} µs (median per round) = {r['outside_core_median_us'] / r['raw_rtt_median_us']:.2f}× raw RTT")
+    print(f"raw Zenoh RTT  median {r['raw_rtt_median_us']:9.1f} µs  ({r['raw_payload_bytes']} B; before {r['raw_rtt_before_us']:.1f}, after "
+          f"{r['raw_rtt_after_us']:.1f}; driver path {r['driver_rtt_median_us']:.1f}); swarm messages "
+          f"{r['messages_per_agent_per_round']:.2f} per agent per round, {r['bytes_per_message']:.0f} B each")
     print(f"overhead / raw round trip = {r['overhead_over_raw']:.2f}× (goal ≤ 2×)  [wall: includes CPU contention]")
-    print(f"CPU per round  {r['cpu_per_round_us']:9.1f} µs per agent (busiest, /proc) − compute {r['round_compute_mean_us']:.1f} µs "
+    print(f"CPU per round  {r['cpu_per_round_us']:9.1f} µs per agent (busiest, /proc) − compute CPU {r['round_compute_mean_us']:.1f} µs "
           f"= {r['cpu_overhead_per_round_us']:.1f} µs = {r['cpu_overhead_over_raw']:.2f}× raw RTT")
     return 0
 
