@@ -258,11 +258,12 @@ class HostSupervisor(Supervisor):
 # -- one run, analysed ---------------------------------------------------------------------------
 def run_hosts(*, scenario, scenario_path: str, options: dict, out: str | Path, swarm: str, hosts: int = 3,
               placement: dict[int, int] | None = None, host_faults: Sequence[HostFault] = (),
-              faults: Sequence[Any] = (), timeout: float = 150.0, report_scenario=None, cmap=None,
-              world=None) -> dict:
-    """Run the scenario's agents over `hosts` namespace hosts to the end; return analyse()'s row,
-    plus "report": the simulate-shaped report (runtime.run_report) when cmap and world are given
-    (phases split by report_scenario's faults, default the scenario's)."""
+              faults: Sequence[Any] = (), timeout: float = 150.0, cmap=None, world=None) -> dict:
+    """Run the scenario's agents over `hosts` namespace hosts to the end; return analyse()'s row.
+    faults: the scenario's own schedule (e.g. SIGKILL at an iteration), fired as `poricov run` does.
+    With cmap and world, row["report"] is the simulate-shaped report (runtime.run_report) — only
+    complete when every round has every ring member's Metrics, i.e. not after a cut or partition
+    (the far side's values of the round it was cut in never arrive: report_error says so)."""
     out = Path(out)
     placement = placement or spread(range(1, scenario.agents + 1), hosts)
     t0 = time.monotonic()
@@ -287,8 +288,7 @@ def run_hosts(*, scenario, scenario_path: str, options: dict, out: str | Path, s
         from runtime.run_report import metric_rows_from_history, swarm_report
 
         try:
-            row["report"] = swarm_report(report_scenario or scenario, cmap, world,
-                                         metric_rows_from_history(history), report)
+            row["report"] = swarm_report(scenario, cmap, world, metric_rows_from_history(history), report)
         except ValueError as exc:
             row["report_error"] = str(exc)
     (out / "hosts.json").write_text(json.dumps(to_jsonable({k: v for k, v in row.items() if k != "report"}),
@@ -343,6 +343,7 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
                 first = None
         reconverge = None if first is None else first - start
     imbalance = None if r_final is None else max(float(by_round[r_final][a]["imbalance"]) for a in survivors)
+    phases = _phases(scenario, by_round, sorted(placement), survivors, start if isolated else None, r_final)
     ring_size = None if r_final is None else sorted({int(by_round[r_final][a]["agents"]) for a in survivors})
     agents = report.get("agents") or {}
     rings = sorted({tuple(s["core"]["ring"]) for s in agents.values() if s and "core" in s})
@@ -356,11 +357,60 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
     return dict(hosts=k, placement=placement, survivors=survivors, isolated=isolated,
                 faults=report.get("host_faults"), detection_s=_detection(out, host_faults, survivors, isolated),
                 reconverge=reconverge, reconverge_from_round=start, final_round=r_final, imbalance=imbalance,
-                survivor_ring_sizes=ring_size, rings=[list(r) for r in rings], isolated_agents=far,
+                survivor_ring_sizes=ring_size, rings=[list(r) for r in rings], isolated_agents=far, phases=phases,
+                history_m=[_round_m(by_round.get(r), survivors if isolated and start is not None and r >= start
+                                    else sorted(placement)) for r in range(0, (r_final or -1) + 1)],
                 crashes=crashes, exit_codes=codes, outcome=report.get("outcome"), wall_s=wall,
                 rounds=report.get("rounds"), messages=report.get("messages"), bytes=report.get("bytes"),
                 rejected=report.get("rejected"),
                 counters={a: ((s or {}).get("core") or {}).get("counters") for a, s in agents.items()})
+
+
+class _Round:
+    """What runtime.simulate.converged_after reads of a round: m and |u| per ring member."""
+
+    def __init__(self, rows: list[dict]):
+        self.m = np.array([float(v["m"]) for v in rows])
+        self.u = np.array([float(v["u"]) for v in rows])
+
+
+def _round_m(got: dict[int, dict] | None, members: Sequence[int]) -> list[float] | None:
+    """Round t's workloads in id order when every member reported it with that ring size, else None."""
+    if not got or any(a not in got or int(got[a]["agents"]) != len(members) for a in members):
+        return None
+    return [float(got[a]["m"]) for a in members]
+
+
+def _phases(scenario, by_round: dict[int, dict[int, dict]], everyone: list[int], survivors: list[int],
+            start: int | None, r_final: int | None) -> list[dict]:
+    """Phases as runtime.simulate names them, from the supervisor's Metrics: "nominal" = the
+    complete rounds with every agent before the fault (all rounds without one), "post-fault" =
+    the complete rounds of the survivors from the first round they computed alone. iterations is
+    converged_after over the phase's rounds (counted from its first round), imbalance and m̄ at its
+    last round. The round the fault cut through (the far side's values never arrived) is in none."""
+    from runtime.simulate import converged_after
+
+    out = []
+    last = r_final if r_final is not None else max(by_round, default=-1)
+    spans = [("nominal", everyone, 0, (start if start is not None else last + 1))]
+    if start is not None:
+        spans.append(("post-fault", survivors, start, last + 1))
+    for name, members, lo, hi in spans:
+        recs = []
+        for r in range(lo, hi):
+            m = _round_m(by_round.get(r), members)
+            if m is None:
+                if name == "nominal" and start is not None and r == hi - 1:
+                    continue  # the round the fault cut through
+                break
+            recs.append(_Round([by_round[r][a] for a in members]))
+        if not recs:
+            continue
+        conv = scenario.convergence
+        out.append(dict(name=name, agents=len(members), first_round=lo, rounds=len(recs),
+                        m_bar=float(recs[-1].m.mean()), imbalance=float(recs[-1].m.max() / recs[-1].m.min()),
+                        iterations=converged_after(recs, conv.imbalance, conv.u)))
+    return out
 
 
 def _crash_events(out: Path, a: int) -> int:

@@ -369,6 +369,10 @@ class VirtualNetwork:
         cap = capability()
         if not cap.tbf:
             raise RuntimeError(f"tc tbf is not available: {cap.tbf_reason}")
+        if tc_bytes(burst) < MTU_FRAME:
+            # measured: a bucket smaller than one frame drops every full-size packet for good
+            raise ValueError(f"tbf burst {burst!r} = {tc_bytes(burst):.0f} bytes cannot hold one {MTU_FRAME}-byte "
+                             f"frame: every full-size packet would be dropped; use ≥ 16kbit")
         args = ["tbf", "rate", rate, "burst", burst, "latency", latency]
         self._qdisc(h, args)
 
@@ -413,6 +417,19 @@ class VirtualNetwork:
         host = self.host(h)
         _sh(self.prefix(h) + [self._tc, "qdisc", "replace", "dev", "eth0", "root"] + args)
         _sh([self._ip, "netns", "exec", self.hub, self._tc, "qdisc", "replace", "dev", host.port, "root"] + args)
+
+
+MTU_FRAME = 1514  # bytes of a full-size Ethernet frame on the veth links (MTU 1500 + header)
+_TC_UNITS = {"": 1, "b": 1, "k": 1024, "kb": 1024, "kbit": 128, "m": 1 << 20, "mb": 1 << 20, "mbit": 1 << 17,
+             "g": 1 << 30, "gb": 1 << 30, "gbit": 1 << 27, "bit": 1 / 8}
+
+
+def tc_bytes(size: str) -> float:
+    """A tc size ("32kbit", "4kb", "1500") in bytes (tc's units: k = 1024, …bit = /8)."""
+    m = re.fullmatch(r"\s*([0-9.]+)\s*([a-zA-Z]*)\s*", str(size))
+    if m is None or m.group(2).lower() not in _TC_UNITS:
+        raise ValueError(f"not a tc size: {size!r}")
+    return float(m.group(1)) * _TC_UNITS[m.group(2).lower()]
 
 
 def skip_reason() -> str | None:

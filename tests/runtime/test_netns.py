@@ -140,9 +140,14 @@ def test_tbf_rate_limit_shapes_the_link_and_is_removed():
         assert reach(net, 1, 2, timeout=20.0, nbytes=300_000)
         sent, over = _tbf_stats(net, 2)
         assert sent >= 300_000 and over > 0
+        q = net.qdisc_stats(2)
+        assert q["ingress"]["kind"] == "tbf" and q["ingress"]["sent_bytes"] >= 300_000 and q["ingress"]["overlimits"] > 0
         net.clear_qdisc(2)
         assert "tbf" not in net.qdisc(2)
         assert reach(net, 1, 2)
+        with pytest.raises(ValueError, match="cannot hold one"):  # a bucket smaller than a frame
+            net.rate_limit(2, rate="1mbit", burst="4kbit")
+        assert netns.tc_bytes("32kbit") == 4096 and netns.tc_bytes("2kb") == 2048
 
 
 def test_netem_is_refused_with_the_kernels_reason_where_missing():
