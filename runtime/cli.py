@@ -337,6 +337,17 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=lambda a: __import__("runtime.bench_secure", fromlist=["main"]).main(
         a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json))
+
+    bh = sub.add_parser("bench-hosts", help="the same scenario on one host and across network-namespace hosts: wall time, extra, ratio, iterations, imbalance")
+    bh.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper's)")
+    bh.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    bh.add_argument("--hosts", type=int, default=3)
+    bh.add_argument("--no-cut", dest="cut", action="store_false", help="skip the row where the victims' host is cut instead of killed")
+    bh.add_argument("--resolution", choices=["default", "coarse"], default=None)
+    bh.add_argument("--out", default=None)
+    bh.add_argument("--json", action="store_true")
+    bh.set_defaults(func=lambda a: __import__("runtime.bench_hosts", fromlist=["main"]).main(
+        a.scenario, a.set or (), hosts=a.hosts, cut=a.cut, as_json=a.json, out=a.out, resolution=a.resolution))
     return p
 
 

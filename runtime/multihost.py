@@ -282,7 +282,8 @@ def run_hosts(*, scenario, scenario_path: str, options: dict, out: str | Path, s
         history = list(sup.history)
         namespaces = hs.net.namespaces()
     row = analyse(scenario, report, history, out, host_faults, hosts, wall)
-    row["network_setup_s"] = t_net
+    row["network_setup_s"] = t_net  # namespaces + routers up
+    row["sup_wall_s"] = report["wall_s"]  # the supervisor's: agents launched → last one exited
     row["namespaces"] = namespaces
     if cmap is not None and world is not None:
         from runtime.run_report import metric_rows_from_history, swarm_report
