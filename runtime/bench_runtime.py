@@ -138,6 +138,33 @@ def replay_concurrently(out: Path, options: dict, trace, n: int) -> dict[str, li
                 cpu=[max(r["cpu"][t] for r in res) for t in range(len(psi))])
 
 
+PROBE_ROUNDS, PROBE_INTERVAL = 300, 0.003
+
+
+def _start_probe(port: int | None):
+    """bench_zenoh --raw-only in a subprocess: light raw round trips (one per PROBE_INTERVAL)
+    while the swarm runs, so the raw baseline sees the swarm's own load."""
+    import subprocess
+
+    cmd = [sys.executable, "-m", "runtime.bench_zenoh", "--raw-only", "--rounds", str(PROBE_ROUNDS),
+           "--interval", str(PROBE_INTERVAL)]
+    if port is not None:
+        cmd += ["--port", str(port)]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            cwd=str(Path(__file__).resolve().parent.parent),
+                            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}, start_new_session=True)
+
+
+def _finish_probe(p) -> dict | None:
+    try:
+        out, _ = p.communicate(timeout=60)
+        return json.loads(out.strip().splitlines()[-1])
+    except Exception:  # noqa: BLE001 — the probe is a side figure; the bench goes on without it
+        p.kill()
+        p.wait()
+        return None
+
+
 def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base_port: int | None = None,
             out: str | Path | None = None) -> dict:
     from agent.world import COARSE
@@ -162,11 +189,14 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         sup = Supervisor(swarm=f"benchrt{os.getpid()}", out=out, n_agents=agents, scenario_path=str(out / "scenario.json"),
                          base_port=port, options={"lockstep": "1", **options})
         lo, hi = 5, max(6, iterations - 5)
+        probe_port = None if zport is None else zport + 2
         with sup:
             sup.wait(timeout=300, until=lambda x: x.max_round() >= lo)
             c0, w0, r0 = _cpu_seconds(sup), time.monotonic(), sup.max_round()
+            probe = _start_probe(probe_port)  # raw round trips beside the running swarm
             sup.wait(timeout=300, until=lambda x: x.max_round() >= hi)
             c1, w1, r1 = _cpu_seconds(sup), time.monotonic(), sup.max_round()
+            raw_during = _finish_probe(probe)
             outcome = sup.wait(timeout=300)
         raw_after = bench_zenoh.measure(rounds=raw_rounds, port=zport)
         trace, _, extra = trace_from_metrics(metric_rows_from_history(sup.history))
@@ -214,6 +244,8 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         raw_rtt_after_us=raw_after["raw"]["median_us"],
         driver_rtt_median_us=statistics.median([raw_before["driver"]["median_us"], raw_after["driver"]["median_us"]]),
         raw_payload_bytes=raw_before["payload_bytes"],
+        raw_rtt_during_us=None if not raw_during else raw_during["raw"]["median_us"],
+        raw_rtt_during_n=None if not raw_during else raw_during["raw"]["n"],
         overhead_over_raw=overhead / raw,
         # load-independent view: CPU seconds an agent process spends per round (from /proc, the
         # busiest agent, rounds lo…hi) minus the replayed compute — what the runtime costs in CPU
@@ -250,6 +282,10 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
     print(f"raw Zenoh RTT  median {r['raw_rtt_median_us']:9.1f} µs  ({r['raw_payload_bytes']} B; before {r['raw_rtt_before_us']:.1f}, after "
           f"{r['raw_rtt_after_us']:.1f}; driver path {r['driver_rtt_median_us']:.1f}); swarm messages "
           f"{r['messages_per_agent_per_round']:.2f} per agent per round, {r['bytes_per_message']:.0f} B each")
+    if r.get("raw_rtt_during_us"):
+        d = r["raw_rtt_during_us"]
+        print(f"raw Zenoh RTT  median {d:9.1f} µs  while the swarm runs ({r['raw_rtt_during_n']} round trips, one per "
+              f"{PROBE_INTERVAL * 1e3:.0f} ms: the swarm's load) → overhead / that = {r['overhead_per_round_us'] / d:.2f}×")
     print(f"overhead / raw round trip = {r['overhead_over_raw']:.2f}× (goal ≤ 2×)  [wall: includes CPU contention]")
     print(f"CPU per round  {r['cpu_per_round_us']:9.1f} µs per agent (busiest, /proc) − compute CPU {r['round_compute_mean_us']:.1f} µs "
           f"= {r['cpu_overhead_per_round_us']:.1f} µs = {r['cpu_overhead_over_raw']:.2f}× raw RTT")

@@ -81,9 +81,12 @@ def _pad_for(size: int) -> int:
     return pad
 
 
-def measure(rounds: int = 2000, size: int = 200, block: int = 100, port: int | None = None) -> dict:
+def measure(rounds: int = 2000, size: int = 200, block: int = 100, port: int | None = None,
+            interval: float = 0.0, raw_only: bool = False) -> dict:
     """Both measurements against a fresh process B, interleaved in blocks of `block` round trips
-    (raw, driver, raw, …) so a loaded machine slows both alike; returns the figures."""
+    (raw, driver, raw, …) so a loaded machine slows both alike; returns the figures.
+    interval: seconds of sleep after each raw round trip (a light probe that can run beside a
+    swarm, seeing its load); raw_only: skip the driver path."""
     import threading
 
     import zenoh
@@ -136,8 +139,16 @@ def measure(rounds: int = 2000, size: int = 200, block: int = 100, port: int | N
                     pub.put(payload)
                     sub.recv()
                     out.append(time.perf_counter() - t0)
+                    if interval:
+                        time.sleep(interval)
 
             raw: list[float] = []
+            if raw_only:
+                raw_block(min(block, 20), [])
+                raw_block(rounds, raw)
+                driver.stop()
+                r = _summary(raw)
+                return dict(payload_bytes=len(payload), raw=r, interval_s=interval)
             raw_block(block, [])  # warm-up, both paths
             driver_block(block)
             ping.rtts.clear()
@@ -171,6 +182,8 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=2000)
     p.add_argument("--size", type=int, default=200)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--interval", type=float, default=0.0, help="sleep after each raw round trip (s)")
+    p.add_argument("--raw-only", action="store_true", help="only the raw Zenoh round trips")
     p.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--port", type=int)
     p.add_argument("--peer", type=int)
@@ -178,8 +191,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.serve:
         return serve(a.port, a.peer, a.swarm, a.size)
-    res = measure(a.rounds, a.size, port=a.port)
-    if a.json:
+    res = measure(a.rounds, a.size, port=a.port, interval=a.interval, raw_only=a.raw_only)
+    if a.json or a.raw_only:
         print(json.dumps(res))
     else:
         r, d = res["raw"], res["driver"]
