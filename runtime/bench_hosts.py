@@ -102,7 +102,8 @@ def run_bench(scenario_path: str | None = None, overrides: Sequence[str] = (), h
             rows.append(_row(f"{hosts} hosts, host {hosts} cut @{f.at_iteration}", c["sup_wall_s"],
                              c["network_setup_s"], c.get("phases"), c.get("messages"),
                              c.get("outcome"), placement=place, detection_s=c.get("detection_s"),
-                             reconverge=c.get("reconverge"), isolated_rings=[v["ring"] for v in c["isolated_agents"].values()]))
+                             reconverge=c.get("reconverge"), isolated_rings=sorted({tuple(v["ring"] or ()) for v in c["isolated_agents"].values()}),
+                             transition_rounds=_phase(c.get("phases"), "post-fault").get("transition_rounds")))
     one = rows[0]["wall_s"]
     for row in rows[1:]:
         row["extra_wall_s"] = row["wall_s"] - one
@@ -128,8 +129,10 @@ def format_table(result: dict) -> str:
                      f"{_f(r.get('messages'), 'd'):>7}")
     for r in result["rows"]:
         if r.get("detection_s") is not None:
-            lines.append(f"{r['run']}: cut detected after {r['detection_s']:.2f} s, re-balanced in "
-                         f"{r.get('reconverge')} rounds; the cut-off host ran on as ring(s) {r.get('isolated_rings')}")
+            lines.append(f"{r['run']}: cut detected after {r['detection_s']:.2f} s (link lease), imbalance ≤ 1.005 "
+                         f"again {r.get('reconverge')} rounds after the first round without the cut-off agents "
+                         f"({r.get('transition_rounds')} round(s) cut through, in no phase); the cut-off host ran on as "
+                         f"ring(s) {[list(x) for x in r.get('isolated_rings') or []]}")
         if r.get("outcome") not in ("exited", None):
             lines.append(f"{r['run']}: outcome {r['outcome']}")
         if r.get("report_error"):

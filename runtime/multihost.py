@@ -385,32 +385,40 @@ def _round_m(got: dict[int, dict] | None, members: Sequence[int]) -> list[float]
 def _phases(scenario, by_round: dict[int, dict[int, dict]], everyone: list[int], survivors: list[int],
             start: int | None, r_final: int | None) -> list[dict]:
     """Phases as runtime.simulate names them, from the supervisor's Metrics: "nominal" = the
-    complete rounds with every agent before the fault (all rounds without one), "post-fault" =
-    the complete rounds of the survivors from the first round they computed alone. iterations is
-    converged_after over the phase's rounds (counted from its first round), imbalance and m̄ at its
-    last round. The round the fault cut through (the far side's values never arrived) is in none."""
+    complete rounds with every agent from round 0 on (before the fault), "post-fault" = the
+    complete rounds of the survivors alone from the first such round after `start` (the first
+    round a survivor computed without the isolated agents). Rounds in between — cut through by
+    the fault: a far-side agent's values never arrived, or the survivors learnt of the far-side
+    agents one lease expiry at a time — are counted as "transition_rounds", in no phase.
+    iterations is converged_after over the phase's rounds (from its first round); imbalance and
+    m̄ at its last round."""
     from runtime.simulate import converged_after
 
-    out = []
     last = r_final if r_final is not None else max(by_round, default=-1)
-    spans = [("nominal", everyone, 0, (start if start is not None else last + 1))]
-    if start is not None:
-        spans.append(("post-fault", survivors, start, last + 1))
-    for name, members, lo, hi in spans:
+    conv = scenario.convergence
+
+    def phase(name, members, lo, hi):
         recs = []
         for r in range(lo, hi):
-            m = _round_m(by_round.get(r), members)
-            if m is None:
-                if name == "nominal" and start is not None and r == hi - 1:
-                    continue  # the round the fault cut through
+            if _round_m(by_round.get(r), members) is None:
                 break
             recs.append(_Round([by_round[r][a] for a in members]))
         if not recs:
-            continue
-        conv = scenario.convergence
-        out.append(dict(name=name, agents=len(members), first_round=lo, rounds=len(recs),
-                        m_bar=float(recs[-1].m.mean()), imbalance=float(recs[-1].m.max() / recs[-1].m.min()),
-                        iterations=converged_after(recs, conv.imbalance, conv.u)))
+            return None
+        return dict(name=name, agents=len(members), first_round=lo, rounds=len(recs),
+                    m_bar=float(recs[-1].m.mean()), imbalance=float(recs[-1].m.max() / recs[-1].m.min()),
+                    iterations=converged_after(recs, conv.imbalance, conv.u))
+
+    out = []
+    nominal = phase("nominal", everyone, 0, start if start is not None else last + 1)
+    if nominal:
+        out.append(nominal)
+    if start is not None:
+        lo = next((r for r in range(start, last + 1) if _round_m(by_round.get(r), survivors) is not None), None)
+        post = None if lo is None else phase("post-fault", survivors, lo, last + 1)
+        if post:
+            post["transition_rounds"] = lo - (nominal["rounds"] if nominal else 0)
+            out.append(post)
     return out
 
 
