@@ -162,6 +162,9 @@ def _strs(max_count: int = 32, maxlen: int = 64):
     return check
 
 
+_GOOD_NAMES: set[str] = set()  # map keys that passed _NAME_RE (exact str objects only: see below)
+
+
 def _mapping(values: tuple[type, ...], max_count: int):
     def check(v, where, dims):
         if not isinstance(v, dict):
@@ -170,8 +173,11 @@ def _mapping(values: tuple[type, ...], max_count: int):
             raise RangeError(f"{where} must have ≤ {max_count} entries, got {len(v)}.")
         out = {}
         for k, x in v.items():
-            if not isinstance(k, str) or not _NAME_RE.match(k):
-                raise SchemaError(f"{where} key {k!r} must be 1–64 characters of [A-Za-z0-9_.-].")
+            if k not in _GOOD_NAMES:
+                if not isinstance(k, str) or not _NAME_RE.match(k):
+                    raise SchemaError(f"{where} key {k!r} must be 1–64 characters of [A-Za-z0-9_.-].")
+                if len(_GOOD_NAMES) < 4096:
+                    _GOOD_NAMES.add(k)  # Metrics repeat the same few names every round
             w = f"{where}[{k!r}]"
             if isinstance(x, bool):
                 if bool not in values:

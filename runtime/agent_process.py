@@ -152,6 +152,12 @@ def _crash(action) -> None:
     raise InjectedCrash(getattr(action, "reason", "injected crash"))
 
 
+def is_metrics(action) -> bool:
+    """A Publish of Metrics: only the supervisor/recorder reads it, so the driver sends the
+    round's PartitionState/Position (what peers wait for) first."""
+    return type(getattr(action, "message", None)).__name__ == "Metrics"
+
+
 def resolve_factory(spec: str) -> Callable[[AgentContext], Any]:
     mod, _, name = spec.partition(":")
     if not name:
@@ -189,7 +195,8 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     try:
         transport = Transport(link, codec, events, None, swarm=swarm, agent_id=agent_id)
         driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
-                        action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round)
+                        action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round,
+                        defer=is_metrics)
         transport.sink = driver.post  # Zenoh callbacks → the driver's queue, nothing else
         if install_signals:
             def on_signal(signum, _frame):

@@ -43,6 +43,7 @@ class Driver:
     None. action_handlers: extra actions by class name (e.g. a body command) → callable(action).
     tick_interval: if set, a Tick(now) event every tick_interval seconds.
     round_of: actions → the round they publish, or None; its events are timed in `rounds`.
+    defer: Publish action → True if it may go after the Publish actions that follow it.
     """
 
     MAX_ROUND_RECORDS = 100_000
@@ -50,7 +51,8 @@ class Driver:
     def __init__(self, machine: core_api.Machine, transport, *, recorder=None, events=None,
                  clock: Callable[[], float] = time.monotonic, tick_interval: float | None = None,
                  action_handlers: dict[str, Callable[[Any], None]] | None = None,
-                 round_of: Callable[[list], int | None] | None = None):
+                 round_of: Callable[[list], int | None] | None = None,
+                 defer: Callable[[Any], bool] | None = None):
         self.machine, self.transport, self.recorder = machine, transport, recorder
         self.ev = events if events is not None else core_api.events()
         self.clock = clock
@@ -78,6 +80,7 @@ class Driver:
         self._by_event: Counter[str] = Counter()
         self._unknown: Counter[str] = Counter()
         self._round_of = round_of
+        self._defer = defer
         self._rounds: list[tuple[int, float, float]] = []
 
     # -- input (any thread) ------------------------------------------------------------------
@@ -166,7 +169,13 @@ class Driver:
                 self._rounds.append((r, t1 - t0, time.perf_counter() - t1))
 
     def execute(self, actions) -> None:
-        """Carry out actions in order (driver thread, or bootstrap before it starts)."""
+        """Carry out actions in order (driver thread, or bootstrap before it starts) — except that
+        a Publish the `defer` hook names (e.g. Metrics, which only the recorder reads) waits for
+        the Publish actions right behind it: peers get a round's data first. Any other action
+        sends the deferred ones first, so they never cross a timer, a log or a Stop."""
+        defer = self._defer
+        if defer is not None and actions:
+            actions = self._reorder(actions, defer)
         for action in actions or ():
             name = type(action).__name__
             handler = self._handlers.get(name)
@@ -179,6 +188,19 @@ class Driver:
             self._actions += 1
             if self._stopping.is_set():
                 break
+
+    @staticmethod
+    def _reorder(actions, defer) -> list:
+        out, held = [], []
+        for a in actions:
+            if type(a).__name__ == "Publish":
+                (held if defer(a) else out).append(a)
+            else:
+                out.extend(held)
+                held.clear()
+                out.append(a)
+        out.extend(held)
+        return out
 
     # -- timers ------------------------------------------------------------------------------
     def _set_timer(self, name: str, delay: float) -> None:

@@ -132,6 +132,22 @@ def test_driver_timers_fire_in_deadline_order_and_cancel_and_rearm():
     assert fired == [("b", 100.6), ("a", 102.1)]
 
 
+def test_driver_sends_deferred_publishes_after_the_following_ones_but_never_past_other_actions():
+    """defer=is_metrics-like hook: a round's Metrics goes after the round's other Publish actions
+    (peers first), but before any SetTimer/Log/Stop that follows, and nothing is dropped."""
+    link = FakeLink()
+    tr = Transport(link, TinyCodec, events(), None, swarm="s", agent_id=1)
+    d = Driver(TimerMachine(), tr, defer=lambda a: a.key.startswith("metrics"))
+    d.execute([Publish("metrics/1", Ping(1, 0)), Publish("partition", Ping(1, 1)), Publish("position", Ping(1, 2)),
+               SetTimer("t", 5.0), Publish("metrics/1", Ping(1, 3)), Publish("partition", Ping(1, 4))])
+    assert [TinyCodec.decode(p).seq for _k, p in link.sent] == [1, 2, 0, 4, 3]
+    assert "t" in d._timers  # the timer was set between the two groups
+    plain = Driver(TimerMachine(), tr)
+    link.sent.clear()
+    plain.execute([Publish("metrics/1", Ping(1, 0)), Publish("partition", Ping(1, 1))])
+    assert [TinyCodec.decode(p).seq for _k, p in link.sent] == [0, 1]  # no hook: in order
+
+
 def test_driver_runs_on_its_thread_and_publishes():
     class Echo:
         codec = TinyCodec
