@@ -368,6 +368,7 @@ class AgentMachine:
         self.answered_views: set[tuple[int, int, int]] = set()
         self.has_position = False  # a joiner that covered before keeps its own p̂
         self.join_target: frozenset[int] | None = None
+        self.member_since = 0  # the round we (last) took our place in the ring
         self.sent_admissions: dict[int, RingMembership] = {}  # coordinator: notices, re-sent on request
         self.history: list[dict] = []
         """Own per-round record (round, ψ, m (full vector), u, J_i, p̂ before the step)."""
@@ -645,7 +646,7 @@ class AgentMachine:
     def _msg_ring(self, msg: RingMembership, sender: int):
         """Departure notices, admissions and views (module docstring, "Membership")."""
         if sender in msg.removed:  # a departure notice: the sender leaves from round msg.round on
-            if sender not in self.ring or not self._round_ok(msg.round, "ring"):
+            if (sender not in self.ring and sender not in self.join_at) or not self._round_ok(msg.round, "ring"):
                 return
             if sender not in self.dead_at or self.dead_at[sender] > msg.round:
                 self.dead_at[sender] = msg.round
@@ -667,7 +668,9 @@ class AgentMachine:
             self._cover_advance()
             return
         self.unresolved.discard(sender)
-        if sender not in self.live:
+        if msg.round < self.member_since:
+            self._count("stale_view")  # sent before we took our place (e.g. when we re-appeared)
+        elif sender not in self.live:
             self._count("view_from_gone")
         elif self.me not in ids and sender in alive:
             self._leave_for(ids, sender, "the ring went on without us")
@@ -1176,6 +1179,7 @@ class AgentMachine:
         psi[self.me] = entry_phase(self.world.workload.sector_of, base_psi, self.p_own)
         self.ring = insert_by_phase(members, psi, self.me)
         self.psi_own, self.m_last = psi[self.me], None
+        self.member_since = R
         self.epoch = epoch + 1
         self.admission = None
         self.dead_at = {}
@@ -1199,7 +1203,7 @@ class AgentMachine:
         the coordinator — the lowest id of the ring — admits it."""
         if x == self.me:
             return
-        self._forget_values(x)
+        self._forget_values(x, self.dead_at.get(x, 1 << 62) if x in self.ring else 0)
         self.join_fresh.add(x)
         if self.state != "cover":
             return
@@ -1214,11 +1218,14 @@ class AgentMachine:
         self.join_requests.add(x)
         self._maybe_admit()
 
-    def _forget_values(self, x: int):
-        self.latest.pop(x, None)
+    def _forget_values(self, x: int, from_round: int = 0):
+        """Drop x's values of rounds ≥ from_round (those it sent as a member of our ring stay)."""
+        if from_round == 0:
+            self.latest.pop(x, None)
         for box in (self.inbox_psi, self.inbox_p):
             for r in box:
-                box[r].pop(x, None)
+                if r >= from_round:
+                    box[r].pop(x, None)
 
     def _maybe_admit(self):
         """Coordinator: admit one waiting joiner at a time, from round R = max(t + 2, T_ε/Δt) —
@@ -1278,7 +1285,8 @@ class AgentMachine:
                 psi[x] = self.latest[x][1]
             self.ring = insert_by_phase(self.ring, psi, x)
             del self.join_at[x]
-            self.dead_at.pop(x, None)
+            if self.dead_at.get(x, 1 << 62) <= R:
+                del self.dead_at[x]  # its old departure (a new notice, from a later round, stays)
             self.sent_admissions.pop(x, None)
             self.epoch += 1
             placed = True

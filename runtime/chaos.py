@@ -54,23 +54,53 @@ class ChaosCase:
     chaos: Callable[[], list[ChaosFault]] = lambda: []
     lockstep: bool = True
     round_period: float = 0.05
-    victims: tuple[int, ...] = ()  # agents expected to die (SIGKILL)
+    victims: tuple[int, ...] = ()  # agents expected to be dead at the end (SIGKILL, crash)
     timeout: float = 150.0
     supervisor_kill_at: int | None = None  # supervisor SIGKILLed once this round is seen
+    overrides: tuple[str, ...] = ()  # scenario overrides of this case (e.g. a longer run)
+    expected_crashes: int = 0  # injected crash faults: counted as crashes, not a failure
+
+
+GARBAGE_TOTAL = 10_000
+"""Random payloads the matrix's garbage row sends over every key of the swarm during the run."""
+
+
+def garbage_count(total: int = GARBAGE_TOTAL, n_agents: int = 4, swarm: str = "chaos") -> int:
+    """Rounds of the garbage corpus (every key, every variant) that make at least `total` payloads."""
+    import random as _random
+
+    from runtime.faults import garbage_corpus
+
+    per = sum(1 for _ in garbage_corpus(swarm, range(1, n_agents + 1), _random.Random(0), 1))
+    return -(-total // per)
 
 
 def default_cases() -> list[ChaosCase]:
     lossy = FaultSettings(loss=0.2, delay_s=0.05, jitter_s=0.02, seed=7)
+    long = ("iterations=400",)
     return [
         ChaosCase("none (lockstep)"),
         ChaosCase("kill 2 of 4 @30 (SIGKILL)", lambda: [ChaosFault("sigkill", 30, agents=(3, 4))], victims=(3, 4)),
-        ChaosCase("pause 1 for 5 s @20", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)]),
-        ChaosCase("garbage on every key @5", lambda: [ChaosFault("garbage", 5, count=3)]),
+        ChaosCase("crash 1 of 4 @30 (exception)", lambda: [ChaosFault("crash", 30, agents=(4,))], victims=(4,),
+                  expected_crashes=1),
+        # lockstep rounds run ~100/s here: 600 leave the run going well past the resume (5 s)
+        ChaosCase("pause 1 for 5 s @20", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)],
+                  overrides=("iterations=600",), timeout=200),
+        ChaosCase(f"garbage {GARBAGE_TOTAL:,} on every key @5",
+                  lambda: [ChaosFault("garbage", 5, count=garbage_count())], overrides=("iterations=1500",),
+                  timeout=200),
         ChaosCase("none (async)", lockstep=False),
-        ChaosCase("loss 20% + 50±20 ms (async)", lambda: [ChaosFault("net", 1, settings=lossy)], lockstep=False),
+        ChaosCase("loss 20% + 50±20 ms from start (async)", lambda: [ChaosFault("net", from_start=True, settings=lossy)],
+                  lockstep=False),
         ChaosCase("partition 2|2 for 5 s @10 (async)",
                   lambda: [ChaosFault("partition", 10, groups=((1, 2), (3, 4)), duration_s=5.0)],
                   lockstep=False, round_period=0.1),
+        ChaosCase("restart 4 (same id) after SIGKILL @20 (async)",
+                  lambda: [ChaosFault("sigkill", 20, agents=(4,)), ChaosFault("restart", 40, agents=(4,))],
+                  lockstep=False, overrides=long),
+        ChaosCase("join new agent 5 after SIGKILL of 4 @20 (async)",
+                  lambda: [ChaosFault("sigkill", 20, agents=(4,)), ChaosFault("join", 40, agents=(5,))],
+                  victims=(4,), lockstep=False, overrides=long),
         ChaosCase("supervisor SIGKILL @20", supervisor_kill_at=20),
     ]
 
@@ -96,6 +126,13 @@ def run_case(case: ChaosCase, *, scenario, scenario_path: str, prepared: dict, o
              base_port: int, swarm: str) -> dict:
     out = Path(out)
     options = dict(prepared, lockstep="1" if case.lockstep else "0", round_period=str(case.round_period))
+    if case.overrides:  # same surface, density and N: the prepared map and World still fit (world_key)
+        from runtime.scenario_file import load_scenario
+
+        scenario = load_scenario(None, list(CHAOS_OVERRIDES) + list(case.overrides))
+        out.mkdir(parents=True, exist_ok=True)
+        scenario_path = str(out / "scenario.json")
+        Path(scenario_path).write_text(json.dumps(scenario.to_dict(), indent=2))
     if case.supervisor_kill_at is not None:
         return _run_supervisor_kill(case, scenario=scenario, scenario_path=scenario_path, options=options, out=out,
                                     base_port=base_port, swarm=swarm)
@@ -230,8 +267,11 @@ def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos:
     n = scenario.agents
     codes = {p["agent"]: p["exit_code"] for p in report["processes"]}
     survivors = sorted(a for a in codes if a not in case.victims)
-    crashes = sum(_crash_events(out, a) for a in codes)
-    crashes += sum(1 for a, c in codes.items() if c not in (0, None) and not (a in case.victims and c == -signal.SIGKILL))
+    # a crash: a "crash" event (the traceback) in an agent's log, or an exit code nobody asked for
+    events = {a: _crash_events(out, a) for a in codes}
+    crashes = sum(events.values())
+    crashes += sum(1 for a, c in codes.items() if c not in (0, None) and not (a in case.victims and c == -signal.SIGKILL)
+                   and not events[a])
     stuck = [a for a, c in codes.items() if c is None or (a not in case.victims and c != 0)]
     by_round: dict[int, dict[int, dict]] = {}
     for h in history:
@@ -239,10 +279,15 @@ def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos:
         if h.get("type") == "Metrics" and "imbalance" in v:
             by_round.setdefault(int(h["round"]), {})[int(h["agent"])] = v
     complete = [r for r, d in by_round.items() if all(a in d for a in survivors)]
-    r_final = (max(complete) - 1) if len(complete) > 1 else (max(complete) if complete else None)
+    complete = sorted(complete)
+    r_final = complete[-2] if len(complete) > 1 else (complete[-1] if complete else None)
     # where re-convergence is counted from
     start = 0
-    if any(f["kind"] in ("sigkill", "pause") for f in chaos):
+    joined = [int(h["values"]["joined_round"]) for h in history
+              if h.get("type") == "Metrics" and "joined_round" in (h.get("values") or {})]
+    if joined:  # re-admissions (pause, partition, restart, join): from the last one placed
+        start = max(joined)
+    elif any(f["kind"] in ("sigkill", "pause", "crash") for f in chaos):
         shrunk = [r for r, d in by_round.items() if any(int(v["agents"]) < n for a, v in d.items() if a in survivors)]
         start = min(shrunk) if shrunk else None
     elif any(f["kind"] in ("partition", "net", "garbage") for f in chaos):
@@ -276,7 +321,8 @@ def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos:
     rings = {tuple(s["core"]["ring"]) for a, s in agents.items() if s and int(a) in survivors}
     return dict(fault=case.name, mode="lockstep" if case.lockstep else "async",
                 detection_s=_detection(out, chaos, survivors), reconverge=reconverge, reconverge_from_round=start,
-                imbalance=imbalance, rmse=rmse, crashes=crashes, rejected=rejected, wall_s=wall,
+                imbalance=imbalance, rmse=rmse, crashes=crashes, expected_crashes=case.expected_crashes,
+                crash_events=events, readmitted_rounds=joined, rejected=rejected, wall_s=wall,
                 rings=len(rings), ring_views=[list(r) for r in sorted(rings)], stuck=stuck, exit_codes=codes,
                 outcome=report.get("outcome"), final_round=r_final,
                 supervisor_detected_s=[f["detected_s"] for f in report.get("faults", [])],
@@ -298,7 +344,7 @@ def _detection(out: Path, chaos: list[dict], survivors: Sequence[int]) -> float 
     """Fault → first survivor log naming a victim as gone (peer left / departure notice)."""
     lat = []
     for f in chaos:
-        if f["fired_wall"] is None or f["kind"] not in ("sigkill", "pause", "partition"):
+        if f["fired_wall"] is None or f["kind"] not in ("sigkill", "pause", "partition", "crash"):
             continue
         victims = set(f["agents"]) if f["kind"] != "partition" else {a for g in f["groups"] for a in g}
         firsts = []
@@ -377,7 +423,8 @@ def main(as_json: bool = False, out: str | Path | None = None) -> int:
     else:
         print(format_table(rows))
         print(f"wrote {out}/chaos.json")
-    bad = [r for r in rows if r.get("error") or r.get("crashes") or r.get("stuck")]
+    bad = [r for r in rows if r.get("error") or (r.get("crashes") or 0) > (r.get("expected_crashes") or 0)
+           or r.get("stuck")]
     return 1 if bad else 0
 
 

@@ -7,7 +7,19 @@
                    settings=FaultSettings(loss=0.2, delay_s=0.05, jitter_s=0.02)),
         ChaosFault("partition", at_iteration=10, groups=((1, 2), (3, 4)), duration_s=5.0),
         ChaosFault("garbage", at_iteration=5, count=200),                   # every key of the swarm
+        ChaosFault("crash", at_iteration=30, agents=(4,)),        # an exception inside agent 4
+        ChaosFault("restart", at_iteration=50, agents=(4,)),      # relaunch it, same id
+        ChaosFault("join", at_iteration=60, agents=(5,)),         # a new id mid-run
+        ChaosFault("net", from_start=True, settings=...),         # active from discovery on
     ])
+
+crash: a Command fault/"crash" to the victim; its core emits agent.events.Crash, which
+runtime.agent_process raises in the driver — the process dies with a traceback in its log and
+exit code 1 (a crash, counted). restart: the victim must have exited; it is spawned again with
+its id (postponed until it has). join: a new id is spawned with option join=1 (agent.machine's
+join phase). net with from_start: the FaultSettings go into the agent's environment
+(runtime.transport.FAULTS_ENV), so they hold from the first Hello on. load_chaos(path) reads a
+chaos TOML ([[fault]] tables with these fields; see its docstring).
 
 A ChaosFault fires when the swarm's highest round (Metrics/PartitionState seen by the
 supervisor) reaches at_iteration; with duration_s it is undone that many seconds later (SIGCONT,
@@ -41,25 +53,27 @@ import msgpack
 import numpy as np
 
 from runtime.supervisor import Supervisor
-from runtime.transport import FaultSettings, fault_control_key, round_of, sender_of
+from runtime.transport import FAULTS_ENV, FaultSettings, fault_control_key, round_of, sender_of
+from runtime.transport import _check_settings as _check_fault_settings
 
-FUTURE_ROUND = 90
-"""Round of the forged "future" PartitionState/Position: > t + 2 while the flood runs (rounds
-5–30) but < iterations — a round ≥ iterations is taken as the peer's final-state notice since
-9e73a15 (agent.machine._note_done) and silently marks that peer done: an uncounted forgery."""
+FUTURE_ROUND = 10 ** 8
+"""Round of the forged "future" PartitionState/Position: outside every agent's round window
+(agent.machine: lockstep t … t+2, async ± round_window) whenever it arrives, so always counted
+(future_round) — and above the supervisor's guard (10**7), so it cannot time the faults."""
 
-CHAOS_KINDS = ("sigkill", "pause", "net", "partition", "garbage", "crash")
+CHAOS_KINDS = ("sigkill", "pause", "net", "partition", "garbage", "crash", "restart", "join")
 
 # machine counters (agent.machine AgentMachine.counters) that only garbage can raise
 GARBAGE_MACHINE_COUNTERS = ("foreign_swarm", "sender_mismatch", "future_round", "unknown_sender", "bad_key",
-                            "wrong_type", "unsupported_fault", "bad_command")
+                            "wrong_type", "unsupported_fault", "bad_command", "early_final")
 
 
 @dataclass
 class ChaosFault:
-    """One scheduled fault. kind: sigkill | pause | net | partition | garbage.
+    """One scheduled fault. kind: sigkill | pause | net | partition | garbage | crash | restart | join.
 
-    agents: victims (sigkill, pause) or the agents whose inbound FaultSettings are set (net).
+    agents: victims (sigkill, pause, crash), the ids to (re)launch (restart, join) or the agents
+    whose inbound FaultSettings are set (net; () = all). from_start (net): from the first Hello.
     groups: partition groups (every agent of a group hears only its group).
     duration_s: undo after this long (pause → SIGCONT, net → pass-through, partition → heal).
     settings: FaultSettings for net. count: garbage payloads per (key, variant) for garbage.
@@ -73,6 +87,7 @@ class ChaosFault:
     groups: tuple[tuple[int, ...], ...] = ()
     count: int = 1
     seed: int = 0
+    from_start: bool = False
     # filled in when it fires
     fired_round: int | None = None
     fired_wall: float | None = None
@@ -85,6 +100,10 @@ class ChaosFault:
             raise ValueError(f"chaos fault kind {self.kind!r}; known: {', '.join(CHAOS_KINDS)}")
         self.agents = tuple(int(a) for a in self.agents)
         self.groups = tuple(tuple(int(a) for a in g) for g in self.groups)
+        if self.kind in ("sigkill", "pause", "crash", "restart", "join") and not self.agents:
+            raise ValueError(f"chaos fault {self.kind!r} needs agents")
+        if self.from_start and self.kind != "net":
+            raise ValueError("from_start is for net faults only")
 
 
 class ChaosSupervisor(Supervisor):
@@ -96,6 +115,18 @@ class ChaosSupervisor(Supervisor):
         self._undo: list[tuple[float, ChaosFault]] = []  # (monotonic due, fault)
         self._garbage_threads: list[threading.Thread] = []
         self.ignored_rounds = 0
+        self._pending: list[ChaosFault] = []  # restarts waiting for their victim to exit
+        for f in self.chaos:
+            if f.from_start:
+                f.fired_round, f.fired_wall = -1, time.time()
+
+    def spawn(self, agent_id: int, options=None, env=None):
+        """Agents under a from-start net fault carry its FaultSettings in their environment."""
+        env = dict(env or {})
+        for f in self.chaos:
+            if f.from_start and (not f.agents or agent_id in f.agents):
+                env[FAULTS_ENV] = (f.settings or FaultSettings()).to_json().decode()
+        return super().spawn(agent_id, options=options, env=env)
 
     # -- guard ---------------------------------------------------------------------------
     def _handle(self, item) -> None:
@@ -121,6 +152,8 @@ class ChaosSupervisor(Supervisor):
             if now >= due:
                 self._undo.remove((due, f))
                 self._undo_fault(f)
+        for f in list(self._pending):
+            self._restart(f)
         r = self.max_round()
         for f in self.chaos:
             if f.fired_wall is None and r >= f.at_iteration:
@@ -149,6 +182,38 @@ class ChaosSupervisor(Supervisor):
             t = threading.Thread(target=self._garbage, args=(f,), name="chaos-garbage", daemon=True)
             t.start()
             self._garbage_threads.append(t)
+        elif f.kind == "crash":
+            for a in f.agents:
+                self.command(a, "crash")
+        elif f.kind == "restart":
+            self._restart(f)
+        elif f.kind == "join":
+            for a in f.agents:
+                self.spawn(a, options={"join": "1"})
+
+    def _restart(self, f: ChaosFault) -> None:
+        """Relaunch every victim that has exited (same id); wait for the others."""
+        self._reap()
+        waiting = [a for a in f.agents if a in self.procs and self.procs[a].exit_code is None]
+        for a in f.agents:
+            if a not in waiting and str(a) not in f.sent:
+                self.spawn(a)
+                f.sent[str(a)] = 1
+                self.rec.event("chaos_restart", agent=a)
+        if waiting and f not in self._pending:
+            self._pending.append(f)
+        elif not waiting and f in self._pending:
+            self._pending.remove(f)
+
+    def command(self, agent_id: int, kind: str, **params) -> None:
+        """A protocol fault Command (kind, params) to one agent."""
+        from protocol import codec
+        from protocol.keys import cmd_key
+        from protocol.messages import Command, envelope
+
+        if self.link is not None:
+            cmd = Command(envelope(self.swarm, 0), action="fault", kind=kind, params=dict(params))
+            self.link.put(cmd_key(self.swarm, agent_id), codec.encode(cmd))
 
     def _undo_fault(self, f: ChaosFault) -> None:
         f.undone_wall = time.time()
@@ -191,6 +256,52 @@ class ChaosSupervisor(Supervisor):
         return [dict(kind=f.kind, at_iteration=f.at_iteration, agents=list(f.agents), groups=[list(g) for g in f.groups],
                      duration_s=f.duration_s, fired_round=f.fired_round, fired_wall=f.fired_wall,
                      undone_wall=f.undone_wall, sent=dict(f.sent)) for f in self.chaos]
+
+
+# -- chaos TOML ------------------------------------------------------------------------------
+_FAULT_FIELDS = {"kind", "at_iteration", "agents", "duration_s", "groups", "count", "seed", "from_start"}
+_NET_FIELDS = {f for f in FaultSettings.__dataclass_fields__ if f != "group"}
+
+
+def load_chaos(path) -> list[ChaosFault]:
+    """A chaos schedule from TOML: one [[fault]] table per fault, the ChaosFault fields
+    (kind, at_iteration, agents, duration_s, groups, count, seed, from_start) and, for net, the
+    FaultSettings fields (loss, delay_s, jitter_s, duplicate, reorder, reorder_s). E.g.
+
+        [[fault]]
+        kind = "crash"
+        at_iteration = 30
+        agents = [4]
+
+        [[fault]]
+        kind = "restart"
+        at_iteration = 50
+        agents = [4]
+
+    Unknown keys are refused, naming the key."""
+    import tomllib
+
+    with open(path, "rb") as fh:
+        doc = tomllib.load(fh)
+    extra = set(doc) - {"fault"}
+    if extra:
+        raise ValueError(f"{path}: unknown top-level keys {sorted(extra)}; use [[fault]] tables")
+    out = []
+    for i, t in enumerate(doc.get("fault", [])):
+        bad = set(t) - _FAULT_FIELDS - _NET_FIELDS
+        if bad:
+            raise ValueError(f"{path}: fault[{i}] has unknown keys {sorted(bad)}")
+        net = {k: t[k] for k in _NET_FIELDS if k in t}
+        if net and t.get("kind") != "net":
+            raise ValueError(f"{path}: fault[{i}]: {sorted(net)} belong to kind = \"net\"")
+        kw = {k: t[k] for k in _FAULT_FIELDS if k in t}
+        kw["agents"] = tuple(kw.get("agents", ()))
+        kw["groups"] = tuple(tuple(g) for g in kw.get("groups", ()))
+        settings = FaultSettings(**net) if t.get("kind") == "net" else None
+        if settings is not None:
+            _check_fault_settings(settings)
+        out.append(ChaosFault(settings=settings, **kw))
+    return out
 
 
 # -- the garbage corpus ------------------------------------------------------------------------
