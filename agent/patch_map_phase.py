@@ -29,7 +29,8 @@ Failure: PeerLeft of an agent while mapping restarts the script with a new patch
 lowest id on ties) under attempt = bitmask of the dead agents; messages of other attempts are kept
 apart. The result does not depend on the assignment (every computation is the same function of
 the same data), and an agent already done answers a peer of a newer attempt with its final τ,
-which the peer adopts.
+which the peer adopts. At the start every agent announces its patches (PatchAssignment on
+poricov/<swarm>/patch/<p>/assignment); a peer whose decomposition differs is refused by name.
 """
 from __future__ import annotations
 
@@ -44,7 +45,7 @@ from agent.events import Log, Publish, SetTimer
 from agent.map_phase import MapResult, MapStep
 from agent.scenario import Scenario
 from protocol import keys
-from protocol.messages import MapData, envelope
+from protocol.messages import MapData, PatchAssignment, envelope
 
 RESEND_TIMER = "map.resend"
 PART_VALUES = 1 << 16
@@ -294,6 +295,7 @@ class PatchMapStats:
     replies: int = 0
     dropped: int = 0
     adopted_final: bool = False
+    assignments_checked: int = 0
 
 
 class PatchMapPhase:
@@ -327,7 +329,8 @@ class PatchMapPhase:
 
     # -- MapPhase protocol --------------------------------------------------------------------
     def subscriptions(self, swarm: str, agent_id: int) -> list[str]:
-        return []  # agent/*/map is one of keys.AGENT_KINDS: the machine subscribes to it already
+        # agent/*/map is one of keys.AGENT_KINDS (the machine subscribes to it already)
+        return [keys.swarm_prefix(swarm) + "/patch/*/assignment"]
 
     def begin(self, swarm: str, agent_id: int, scenario: Scenario) -> MapStep:
         from mapper.patches.decomposition import decompose
@@ -339,9 +342,34 @@ class PatchMapPhase:
         self._served = [[int(p) for p in order[off[a] : off[a + 1]]] for a in range(scenario.agents)]
         out: list = [Log("info", "patch map: decomposed", dict(agent=agent_id, patches=self.dec.n_patches,
                                                                 own=self._own_patches()))]
+        out += self._announce()
         return self._start(out)
 
+    def _announce(self) -> list:
+        """PatchAssignment of our patches: peers check that they decomposed S the same way (a
+        different surface or code on another host is refused by name, not computed into noise)."""
+        owner = reassign(self.dec.patch_agent, self._served, self._dead)
+        adj = self.dec.adjacency
+        out = []
+        for p in sorted(q for q, a in owner.items() if a == self.me):
+            nb = tuple(sorted({int(v) for u, v in adj if u == p} | {int(u) for u, v in adj if v == p}))
+            out.append(Publish(keys.patch_key(self.swarm, p, "patch_assignment"),
+                               PatchAssignment(envelope(self.swarm, self.me, round=0), patch=p, owner=self.me,
+                                               vertices=self.dec.patches[p].vertices, neighbours=nb)))
+        return out
+
+    def _check_assignment(self, m: PatchAssignment) -> None:
+        p = m.patch
+        if p >= self.dec.n_patches or not np.array_equal(m.vertices, self.dec.patches[p].vertices):
+            raise RuntimeError(f"patch map: agent {m.env.sender} decomposed S differently (its patch {p} is not ours): "
+                               "every agent must map the same surface with the same code.")
+        self.stats.assignments_checked += 1
+
     def on_message(self, key: str, message) -> MapStep:
+        if isinstance(message, PatchAssignment):
+            if self.result is None and getattr(self, "dec", None) is not None:
+                self._check_assignment(message)
+            return MapStep()
         if not isinstance(message, MapData):
             return MapStep()
         out: list = []
@@ -507,6 +535,7 @@ class PatchMapPhase:
                 ready[slot] = recs
             else:
                 self._waiting = None
+                self._inbox.pop((a, seq), None)  # consumed (our own records stay in _sent)
                 self._handle(self._co.resume(ready), out)
                 continue
             break

@@ -90,6 +90,7 @@ def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phas
     rounds = {s.rounds for s in stats}
     assert len(rounds) == 1 and rounds.pop() > 300  # every agent went through the same exchanges
     assert all(s.restarts == 0 and s.dropped == 0 for s in stats)
+    assert all(s.assignments_checked >= 1 for s in stats)  # every agent saw peers' PatchAssignments
     # the per-patch work was divided: agent 6 owns no patch (N = 6 > M = 5 patches)
     owners = [m.map_phase._own_patches() for m in bus.machines.values()]
     M = bus.machines[1].map_phase.dec.n_patches
@@ -163,6 +164,24 @@ def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
     assert all(s.restarts == 1 and s.attempt == 1 << 1 for _, s in builder.maps)
     owner = reassign(bus.machines[1].map_phase.dec.patch_agent, bus.machines[1].map_phase._served, {2})
     assert 2 not in owner.values()
+
+
+def test_an_agent_with_another_surface_is_refused_by_name(default, close_phases):
+    from mapper.surface import generate_surface
+    from mapper.validate import validate_mesh
+
+    sc, mesh, _ = default
+    other = validate_mesh(*generate_surface(holes=4, vertices=1850, seed=1))
+    builder = _Builder()
+    ms = {i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc,
+                                      map_phase=PatchMapPhase(lambda s, m=(other if i == 3 else mesh): m, builder)))
+          for i in range(1, sc.agents + 1)}
+    bus = InMemorySwarm(ms, seed=0)
+    close_phases(bus)
+    bus.start()
+    with pytest.raises(RuntimeError, match="decomposed S differently"):
+        bus.run(until=_mapped, max_time=600.0)
+    assert builder.maps == []
 
 
 def test_reassign_prefers_mirrors_then_the_least_loaded():
