@@ -5,6 +5,7 @@ mapping (its patches are re-assigned)."""
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -182,6 +183,34 @@ def test_an_agent_with_another_surface_is_refused_by_name(default, close_phases)
     with pytest.raises(RuntimeError, match="decomposed S differently"):
         bus.run(until=_mapped, max_time=600.0)
     assert builder.maps == []
+
+
+SHARED_MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
+
+
+@pytest.mark.parametrize("name", ["default", "peaks_7.ply"])
+def test_the_agents_script_in_one_process_is_run_pipeline(default, name):
+    """mapper.patches.roles.map_surface with LocalExchange (one process plays every patch) gives
+    run_pipeline's τ and ledger bit for bit: the agents run the same steps. If this fails after a
+    change to mapper/patches/pipeline.py, port the change into mapper/patches/roles.py."""
+    from mapper.patches.decomposition import decompose
+    from mapper.patches.messages import Ledger
+    from mapper.patches.roles import LocalExchange, map_surface
+    from mapper.validate import load_mesh
+
+    if name == "default":
+        mesh, ref = default[1], default[2]
+    else:
+        if not (SHARED_MESHES / name).exists():
+            pytest.skip(f"{SHARED_MESHES / name} is absent")
+        mesh = load_mesh(SHARED_MESHES / name)
+        ref, _ = run_pipeline(mesh, compare=False)
+    _, rep = run_pipeline(mesh, compare=False)
+    ledger = Ledger()
+    W, dom, norm, _, _, _ = map_surface(mesh, decompose(mesh, None, None), LocalExchange(ledger))
+    assert np.array_equal(W, ref.W), "roles.map_surface no longer equals run_pipeline: port pipeline.py's change"
+    assert np.array_equal(dom.radii, ref.domain.radii) and norm == ref.normalisation
+    assert (ledger.rounds, ledger.nbytes) == (rep["pipeline_rounds"], rep["interface_bytes"])
 
 
 def test_reassign_prefers_mirrors_then_the_least_loaded():
