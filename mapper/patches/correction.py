@@ -119,11 +119,28 @@ def valid_circles(domain: CircleDomain) -> bool:
     return bool(np.all(d[np.triu_indices(len(r), 1)] > 0))
 
 
+# Newton restarts when a solve stops at its iteration cap (a start far from the minimiser, e.g.
+# the paper's steps 1–5 map, can need more than the reference's cap; the minimiser in the pinned
+# gauge is the same, so the result then matches the reference's).
+BOUNDARY_RESTARTS = 3
+
+
 def boundary_solve(prob: DecomposedBoundaryProblem, theta: np.ndarray, large: bool):
-    """Newton on the boundary problem (the reference's small- or large-mesh variant)."""
-    if large:
-        return newton_line_search(prob, theta, None, pin_first_hole=True)
-    return _newton(prob, theta, None, pin_first_hole=True)
+    """Newton on the boundary problem (the reference's small- or large-mesh variant), restarted
+    from where it stopped while it hits its iteration cap (at most BOUNDARY_RESTARTS times)."""
+    from mapper.boundary_newton import MAX_ITER as LARGE_MAX_ITER
+
+    cap = LARGE_MAX_ITER if large else constants.NEWTON_MAX_ITER
+    total = 0
+    for _ in range(BOUNDARY_RESTARTS + 1):
+        if large:
+            theta, E, it = newton_line_search(prob, theta, None, pin_first_hole=True)
+        else:
+            theta, E, it = _newton(prob, theta, None, pin_first_hole=True)
+        total += it
+        if it < cap:
+            break
+    return theta, E, total
 
 
 def circle_map_from_theta(prob: DecomposedBoundaryProblem, theta: np.ndarray, E: float, iters: int) -> CircleMap:

@@ -142,3 +142,37 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     if np.sum(area < 0) > np.sum(area > 0):
         z = z.conj()
     return z, float(np.exp(-s))
+
+
+def conformal_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(n,) complex free-boundary conformal map of a patch (any topology): the minimiser of the
+    conformal energy E_C = E_D − A (least-squares conformal map) with two boundary vertices
+    pinned at 0 and 1 (the first vertex of the longest loop and the one farthest from it).
+
+    Ours, for step 2: the disk patches that belong to no hole (M above the admissible minimum)
+    are mapped onto their own planar shape rather than onto D, so the similarities of step 4 can
+    weld them (a disk map with arc-length boundary does not agree with its neighbours up to a
+    similarity; the welding then shrinks it)."""
+    from .decomposition import boundary_loops
+
+    n = V.shape[0]
+    L = cotangent_laplacian(V, F)
+    loops, _ = boundary_loops(F)
+    rows, cols, vals = [], [], []
+    for loop in loops:  # area form A = Σ_{a→b} ½ (x_a y_b − x_b y_a), surface on the left
+        a, b = loop, np.roll(loop, -1)
+        rows += [a, b]; cols += [b, a]; vals += [np.full(a.size, 0.5), np.full(a.size, -0.5)]
+    P = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
+    H = sp.bmat([[L, -P], [P, L]]).tocsr()
+    longest = max(loops, key=len)
+    p0 = int(longest[0])
+    p1 = int(longest[np.argmax(np.linalg.norm(V[longest] - V[p0], axis=1))])
+    pins = np.array([p0, p1, n + p0, n + p1])
+    pv = np.array([0.0, 1.0, 0.0, 0.0])
+    free = np.setdiff1d(np.arange(2 * n), pins)
+    u = np.zeros(2 * n)
+    u[pins] = pv
+    A = H[free][:, free].tocsc()
+    lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    u[free] = lu.solve(-(H[free][:, pins] @ pv))
+    return u[:n] + 1j * u[n:]

@@ -24,13 +24,40 @@ from mapper.untangle import untangle
 from . import correction
 from .balance import vertex_weights
 from .decomposition import TYPE_ANNULUS, Decomposition, decompose
-from .local_maps import annulus_map, disk_map
+from .local_maps import annulus_map, conformal_map, disk_map
 from .messages import InterfaceValues, Ledger
 from .schur import DecomposedSystem, laplacian_pieces
 from .welding import compose_ring, disk_automorphism as theta_map, distributed_similarities, fit_disk_automorphism
 from .welding import normal_equations, solve_similarities
 
 Progress = Callable[[str, float], None]
+
+# What steps 4–5 weld and rectify (ours where not "paper"; measured on peaks_7, alex_3, the
+# default surface: the paper's choices leave 8–21° mean distortion and, at M = 6–12, circles that
+# overlap, so the correction could not start from them; these give 4–8° and valid circles):
+#   FREE_DISK_MAP    "conformal": a disk patch of no hole is welded with its free-boundary
+#                    conformal map (local_maps.conformal_map); "disk": its disk map h (D, arc length).
+#   ANNULUS_WELD_MAP "conformal": a hole's piece (annulus, or welded ring ϑ_k) is welded with its
+#                    free-boundary conformal map; its round annulus map and modulus are still
+#                    computed and reported; "annulus": welded with the round annulus map (paper).
+#   RECTIFY          "area": each hole's circle is the one of equal area at the loop's area
+#                    centroid, the outer loop scaled to area π about its centroid (robust for a
+#                    non-convex hole, whose least-squares circle overlaps its neighbours);
+#                    "fit": least-squares circles (paper eq. tbm as written).
+#   RING_WELD        "ring": a non-star-shaped hole's L disks weld as one piece (paper); "split":
+#                    each disk its own piece.
+FREE_DISK_MAP = "conformal"
+ANNULUS_WELD_MAP = "conformal"
+RECTIFY = "area"
+RING_WELD = "ring"
+
+
+def _area_centroid(p: np.ndarray) -> tuple[float, complex]:
+    """Signed area and area centroid of the closed polygon p (complex vertices)."""
+    q = np.roll(p, -1)
+    cr = (p.conj() * q).imag
+    a = 0.5 * cr.sum()
+    return float(a), complex(((p + q) * cr).sum() / (6 * a))
 
 
 def _interface_weights(V: np.ndarray, edges: np.ndarray, vertices: np.ndarray) -> np.ndarray:
@@ -117,9 +144,26 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ledger: Ledger, system: Dec
             if len(inner) != 1 or len(outer) != 1:
                 raise RuntimeError(f"piece {pc.id} is not an annulus around hole {pc.hole}.")
             pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0])
+            if ANNULUS_WELD_MAP == "conformal":
+                pc.f = conformal_map(V[pc.vertices], pc.F)
+        elif FREE_DISK_MAP == "conformal":
+            p = patches[pc.patches[0]]
+            pc.f, pc.r = conformal_map(V[p.vertices], p.F), 0.0
         else:
             pc.f, pc.r = h[pc.patches[0]], 0.0
     report["annulus_moduli"] = [float(pc.r) for pc in pieces if pc.hole >= 0]
+    if RING_WELD == "split":
+        split = []
+        for pc in pieces:
+            if len(pc.patches) > 1:
+                for pid in pc.patches:
+                    q = _Piece(len(split), [patches[pid]], mesh, pc.hole)
+                    q.f, q.r = conformal_map(V[q.vertices], q.F), 0.0
+                    split.append(q)
+            else:
+                pc.id = len(split)
+                split.append(pc)
+        pieces = split
     # step 4: global partial welding (eq. eg)
     pairs = {pc.id: [] for pc in pieces}
     sent = []
@@ -160,15 +204,22 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ledger: Ledger, system: Dec
         cnt[pc.vertices] += 1
     z = acc / cnt
     # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
-    c0, r0 = fit_circle(np.column_stack([z[mesh.outer].real, z[mesh.outer].imag]))
-    c0 = complex(*c0)
+    if RECTIFY == "area":
+        a0, c0 = _area_centroid(z[mesh.outer])
+        r0 = np.sqrt(abs(a0) / np.pi)
+    else:
+        c0, r0 = fit_circle(np.column_stack([z[mesh.outer].real, z[mesh.outer].imag]))
+        c0 = complex(*c0)
     z, Z = (z - c0) / r0, (Z - c0) / r0
     centers, radii = [], []
     for j, loop in enumerate(mesh.holes):
-        pc = pieces[j]
-        gj = (g[pc.id][np.searchsorted(pc.vertices, loop)] - c0) / r0
-        c, r = fit_circle(np.column_stack([gj.real, gj.imag]))
-        c = complex(*c)
+        gj = z[loop]
+        if RECTIFY == "area":
+            a, c = _area_centroid(gj)
+            r = np.sqrt(abs(a) / np.pi)
+        else:
+            c, r = fit_circle(np.column_stack([gj.real, gj.imag]))
+            c = complex(*c)
         z[loop] = c + r * (gj - c) / np.abs(gj - c)  # eq. tbm
         centers.append(c)
         radii.append(r)
