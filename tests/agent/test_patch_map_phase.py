@@ -101,6 +101,21 @@ def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phas
     assert {m.state for m in bus.machines.values()} <= {"centre", "plan", "cover"}
 
 
+def test_records_cut_into_parts_arrive_whole(default, close_phases, monkeypatch):
+    """Large records (Schur complements, solution blocks) travel as several MapData parts."""
+    import agent.patch_map_phase as pmp
+
+    monkeypatch.setattr(pmp, "PART_VALUES", 997)
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, seed=5, latency=lambda r: 0.001 + 0.02 * r.random())
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert max(m.parts for _, _, _, m in bus.published if getattr(m, "TYPE", "") == "map_data") > 10
+    _assert_same_tau(builder, ref, sc.agents)
+
+
 class _LosesFirstCopies(InMemorySwarm):
     """Drops the first copy of every MapData on every link: the re-sends must recover it."""
 
