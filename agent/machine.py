@@ -1450,6 +1450,7 @@ class AgentMachine:
         missing = [j for j in members if j != self.me and (j not in self.latest or self.latest[j][2] is None)]
         if missing:
             self._log("debug", "async round waits for first values", waiting_for=missing)
+            self._publish_state(self.t)  # ours may be the values lost on the way to them
             self._set_timer("cover.round", self.config.round_period)
             return
         self._relink()

@@ -71,8 +71,10 @@ def garbage_count(total: int = GARBAGE_TOTAL, n_agents: int = 4, swarm: str = "c
 
     from runtime.faults import garbage_corpus
 
-    per = sum(1 for _ in garbage_corpus(swarm, range(1, n_agents + 1), _random.Random(0), 1))
-    return -(-total // per)
+    ids = range(1, n_agents + 1)
+    first = sum(1 for _ in garbage_corpus(swarm, ids, _random.Random(0), 1))  # round 1 adds the oversize ones
+    per = sum(1 for _ in garbage_corpus(swarm, ids, _random.Random(0), 2)) - first
+    return 1 + max(0, -(-(total - first) // per))
 
 
 def default_cases() -> list[ChaosCase]:
@@ -319,10 +321,11 @@ def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos:
     rejected = sum(sum(counted_rejections(s).values()) for s in agents.values() if s)
     rejected += sum(supervisor_rejected.values())
     rings = {tuple(s["core"]["ring"]) for a, s in agents.items() if s and int(a) in survivors}
+    dropped = sum(((s or {}).get("transport") or {}).get("dropped_by_faults", 0) for s in agents.values())
     return dict(fault=case.name, mode="lockstep" if case.lockstep else "async",
                 detection_s=_detection(out, chaos, survivors), reconverge=reconverge, reconverge_from_round=start,
                 imbalance=imbalance, rmse=rmse, crashes=crashes, expected_crashes=case.expected_crashes,
-                crash_events=events, readmitted_rounds=joined, rejected=rejected, wall_s=wall,
+                crash_events=events, readmitted_rounds=joined, rejected=rejected, dropped_by_faults=dropped, wall_s=wall,
                 rings=len(rings), ring_views=[list(r) for r in sorted(rings)], stuck=stuck, exit_codes=codes,
                 outcome=report.get("outcome"), final_round=r_final,
                 supervisor_detected_s=[f["detected_s"] for f in report.get("faults", [])],
