@@ -10,7 +10,8 @@ a conformal, bijective one, by running the reference method's own problems domai
    Harmonic extensions (eq. thm) are per-patch back-substitutions.
 2. Area balancing (eq. tfm) with per-patch partial sums, then the boundary problem again in that
    gauge, as mapper.reference does.
-3. Untangling (mapper.untangle: moves only the vertices of flipped faces and their one-ring).
+3. Untangling per patch (mapper.patches.untangle, as mapper.untangle: only the vertices of flipped
+   faces and their one-ring move; interface vertices from neighbours' partial sums).
 4. Corner-angle correction (mapper.angle_correction's objective and Levenberg–Marquardt loop):
    the objective, gradient and Gauss–Newton matrix are sums over face corners, so every patch
    builds its own share H_p; each linear solve is the interface Schur complement of Σ_p H_p.

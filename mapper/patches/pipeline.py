@@ -19,7 +19,6 @@ from mapper.conformal import LARGE_MESH_VERTICES, CircleMap
 from mapper.mesh import SurfaceMesh
 from mapper.normalize import Normalisation, circle_image, disk_automorphism, normalise_rotation
 from mapper.quality import flipped_faces, map_quality
-from mapper.untangle import untangle
 
 from . import correction
 from .balance import vertex_weights
@@ -27,6 +26,7 @@ from .decomposition import TYPE_ANNULUS, Decomposition, decompose
 from .local_maps import annulus_map, conformal_map, disk_map
 from .messages import InterfaceValues, Ledger
 from .schur import DecomposedSystem, laplacian_pieces
+from .untangle import decomposed_untangle
 from .welding import compose_ring, disk_automorphism as theta_map, distributed_similarities, fit_disk_automorphism
 from .welding import normal_equations, solve_similarities
 
@@ -316,7 +316,7 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     theta, E, iters2 = correction.boundary_solve(prob, theta, large)
     cmap = correction.circle_map_from_theta(prob, theta, E, iters + iters2)
     say("boundary problem", 1.0)
-    W, left = untangle(mesh, cmap.W)
+    W, left = decomposed_untangle(mesh, dec, cmap.W, ledger)
     if left:
         raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
     cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
