@@ -339,3 +339,25 @@ def test_an_agent_certificate_writes_only_its_own_keys(per_agent):
             assert alive == {f"{pre}/alive/2"}
             for x in (sub, t2, t3):
                 x.undeclare()
+
+
+def test_a_lockstep_swarm_runs_to_the_end_in_secure_mode_with_per_agent_certificates(tmp_path):
+    """Three agents and the supervisor, each with its own certificate (certs.sh --agents 3),
+    through the secure router: the per-agent ACL lets through everything a whole run needs —
+    every round completes and every agent exits 0 (runtime.bench_secure's secure deployment)."""
+    from agent.world import COARSE
+    from runtime.bench_secure import make_certs as bench_certs, run_once
+    from runtime.prepare import prepare_run
+    from runtime.scenario_file import load_scenario
+
+    scenario = load_scenario(None, ["agents=3", "iterations=30", "faults=[]", "gains.K_star=1", "gains.T_eps=2",
+                                    "surface.generator.vertices=1000"])
+    with time_limit(240):
+        _, _, options = prepare_run(scenario, tmp_path, resolution=COARSE, workers=1)
+        (tmp_path / "scenario.json").write_text(json.dumps(scenario.to_dict()))
+        certs = bench_certs("sec4", tmp_path / "sec4", scenario.agents, "tls/127.0.0.1:19431")
+        r = run_once("secure", scenario, tmp_path / "secure", options, certs, 19431, timeout=180)
+    assert r["outcome"] == "exited" and r["rounds"] == 30, r
+    for i in (1, 2, 3):
+        summary = json.loads((tmp_path / "secure" / "agents" / str(i) / "agent.json").read_text())
+        assert summary["exit_code"] == 0 and summary["core"]["phase"] == "converged", summary.get("core")
