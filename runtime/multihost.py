@@ -337,7 +337,10 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
         for r in sorted(by_round):
             if r < start or r > r_final:
                 continue
-            ok = max(float(v["imbalance"]) for a, v in by_round[r].items() if a in survivors) <= IMBALANCE_TARGET
+            seen = [float(v["imbalance"]) for a, v in by_round[r].items() if a in survivors]
+            if not seen:  # only far-side agents' values for this round reached the supervisor
+                continue
+            ok = max(seen) <= IMBALANCE_TARGET
             if ok and first is None:
                 first = r
             elif not ok:
@@ -347,7 +350,7 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
     phases = _phases(scenario, by_round, sorted(placement), survivors, start if isolated else None, r_final)
     ring_size = None if r_final is None else sorted({int(by_round[r_final][a]["agents"]) for a in survivors})
     agents = report.get("agents") or {}
-    rings = sorted({tuple(s["core"]["ring"]) for s in agents.values() if s and "core" in s})
+    rings = sorted({tuple(sorted(s["core"]["ring"])) for s in agents.values() if s and "core" in s})  # memberships
     far = {}
     for a in isolated:
         s = agents.get(a) or agents.get(str(a))
@@ -359,6 +362,7 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
                 faults=report.get("host_faults"), detection_s=_detection(out, host_faults, survivors, isolated),
                 reconverge=reconverge, reconverge_from_round=start, final_round=r_final, imbalance=imbalance,
                 survivor_ring_sizes=ring_size, rings=[list(r) for r in rings], isolated_agents=far, phases=phases,
+                ring_of={int(a): sorted(s["core"]["ring"]) for a, s in agents.items() if s and "core" in s},
                 history_m=[_round_m(by_round.get(r), survivors if isolated and start is not None and r >= start
                                     else sorted(placement)) for r in range(0, (r_final or -1) + 1)],
                 crashes=crashes, exit_codes=codes, outcome=report.get("outcome"), wall_s=wall,

@@ -102,10 +102,13 @@ def test_partition_of_hosts_for_5s_then_heal_no_agent_stuck(small, tmp_path):
     assert row["imbalance"] <= IMBALANCE_TARGET  # host 1's side converged
     for a in (3, 4):  # … and so did the other side, over the ring it holds
         assert row["isolated_agents"][a]["imbalance"] <= IMBALANCE_TARGET
-    # after the heal every agent holds either the whole swarm or its side of the split — no
-    # duplicate bars inside one ring (the re-admission of a healed side is agent.machine's)
-    for ring in row["rings"]:
-        assert ring in ([1, 2, 3, 4], [1, 2], [3, 4]), row["rings"]
+    # after the heal every agent still covers: it ends in a ring that holds it, the whole swarm or
+    # its side of the split, and every member of a ring holds the same ring (no duplicate bars).
+    # (Re-admitting the healed side is agent.machine's; measured: both sides may leave their rings
+    # for each other's at the same instant and end with no ring at all — this assertion catches it.)
+    for a, ring in row["ring_of"].items():
+        assert a in ring and ring in ([1, 2, 3, 4], [1, 2], [3, 4]), row["ring_of"]
+        assert all(row["ring_of"][b] == ring for b in ring), row["ring_of"]
 
 
 def test_rate_limited_host_link_delays_lockstep_but_changes_nothing(small, tmp_path):
