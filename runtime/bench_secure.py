@@ -17,7 +17,9 @@
              certificates, access control on (what deploy/README.md calls secure mode).
 4. Per-round time of a run = median over its rounds of the differences of consecutive round
    completions (the supervisor's Metrics arrival times; a round completes when its last agent
-   reports), the first round skipped. A deployment's figure is the median over its repeats.
+   reports), the first round skipped — per ring size (the default scenario runs 6 agents, then
+   3 after its failures), over the ring sizes every run completed. A deployment's figure per
+   ring size is the median over its repeats; a ratio is taken per ring size, then the median.
 
 Prints each deployment's per-round time and the ratios secure/plain (issue 7's goal: ≤ 1.20)
 and secure/router. A benchmark prints figures; it asserts nothing.
@@ -133,10 +135,17 @@ def run_once(mode: str, scenario, out: Path, options: dict, certs: Path, port: i
             router.stop()
     trace, _, extra = trace_from_metrics(metric_rows_from_history(sup.history))
     ends = extra["round_end_t"]
-    rounds = [b - a for a, b in zip(ends[1:-1], ends[2:])]
+    # round t's time: completion of t − completion of t−1, t ≥ 2; by ring size (before and after
+    # the scenario's failures), so runs are compared over the same kind of rounds
+    sizes = [len(ids) for ids in trace.ids] if getattr(trace, "ids", None) else [scenario.agents] * len(ends)
+    per: dict[int, list[float]] = {}
+    for t in range(2, len(ends)):
+        per.setdefault(sizes[t] if t < len(sizes) else 0, []).append(ends[t] - ends[t - 1])
+    rounds = [x for v in per.values() for x in v]
     return dict(mode=mode, outcome=outcome, rounds=len(trace.records), wall_s=wall,
                 round_median_us=1e6 * statistics.median(rounds) if rounds else None,
-                round_mean_us=1e6 * statistics.fmean(rounds) if rounds else None,
+                by_agents_us={n: 1e6 * statistics.median(v) for n, v in sorted(per.items(), reverse=True)},
+                incomplete_round=extra.get("incomplete_round"),
                 cover_s=(ends[-1] - ends[0]) if len(ends) > 1 else None)
 
 
@@ -169,17 +178,23 @@ def measure(scenario_path: str | None = None, overrides: list[str] = (), repeats
     finally:
         if tmp is not None:
             tmp.cleanup()
+    # compare over the kinds of rounds (ring sizes) every run completed
+    sizes = set.intersection(*(set(r["by_agents_us"]) for r in runs)) if runs else set()
     by_mode = {}
     for mode in modes:
         rs = [r for r in runs if r["mode"] == mode and r["round_median_us"] is not None]
-        by_mode[mode] = dict(round_median_us=statistics.median(r["round_median_us"] for r in rs) if rs else None,
-                             runs=[r["round_median_us"] for r in rs],
+        per_size = {n: statistics.median(r["by_agents_us"][n] for r in rs) for n in sorted(sizes, reverse=True)}
+        by_mode[mode] = dict(round_median_us=statistics.median(per_size.values()) if per_size else None,
+                             by_agents_us=per_size,
+                             runs=[[r["by_agents_us"][n] for n in sorted(sizes, reverse=True)] for r in rs],
                              outcomes=[r["outcome"] for r in runs if r["mode"] == mode],
                              rounds=[r["rounds"] for r in runs if r["mode"] == mode])
 
     def ratio(a, b):
-        x, y = by_mode.get(a, {}).get("round_median_us"), by_mode.get(b, {}).get("round_median_us")
-        return None if not x or not y else x / y
+        x, y = by_mode.get(a, {}).get("by_agents_us"), by_mode.get(b, {}).get("by_agents_us")
+        if not x or not y:
+            return None
+        return statistics.median(x[n] / y[n] for n in x)  # per ring size, then the median
 
     return dict(scenario=scenario.name, agents=scenario.agents, iterations=scenario.iterations, repeats=repeats,
                 prepare_s=prepare_s, load_before=load_before, load_after=os.getloadavg(), modes=by_mode, runs=runs,
@@ -188,9 +203,9 @@ def measure(scenario_path: str | None = None, overrides: list[str] = (), repeats
 
 
 def main(scenario_path: str | None = None, overrides: list[str] = (), repeats: int = 2, resolution: str | None = None,
-         base_port: int = 19100, as_json: bool = False) -> int:
-    """The `poricov bench-secure` command body."""
-    r = measure(scenario_path, overrides, repeats, resolution, base_port)
+         base_port: int = 19100, as_json: bool = False, out: str | None = None) -> int:
+    """The `poricov bench-secure` command body (out: keep the run directories there)."""
+    r = measure(scenario_path, overrides, repeats, resolution, base_port, out=out)
     if as_json:
         print(json.dumps(r))
         return 0
@@ -200,12 +215,12 @@ def main(scenario_path: str | None = None, overrides: list[str] = (), repeats: i
             "router": "clients of one plain-TCP router",
             "secure": "clients of the secure router: mTLS, per-agent certificates, ACL"}
     for mode, m in r["modes"].items():
-        runs = ", ".join(f"{x / 1000:.2f}" for x in m["runs"])
-        med = "n/a" if m["round_median_us"] is None else f"{m['round_median_us'] / 1000:8.2f} ms"
-        print(f"{mode:7s} per round {med}  (runs: {runs} ms; rounds {m['rounds']}, {', '.join(m['outcomes'])})  "
+        per = "  ".join(f"{n} agents {x / 1000:6.2f} ms" for n, x in m["by_agents_us"].items()) or "n/a"
+        runs = "; ".join("/".join(f"{x / 1000:.2f}" for x in run) for run in m["runs"])
+        print(f"{mode:7s} per round  {per}   (runs: {runs} ms; rounds {m['rounds']}, {', '.join(m['outcomes'])})  "
               f"{what[mode]}")
     f = lambda x: "n/a" if x is None else f"{x:.3f}"  # noqa: E731
-    print(f"secure / plain  = {f(r['secure_over_plain'])}  (goal ≤ 1.20)")
+    print(f"secure / plain  = {f(r['secure_over_plain'])}  (goal ≤ 1.20; per ring size, then the median)")
     print(f"secure / router = {f(r['secure_over_router'])}  (TLS + access control alone);  router / plain = "
           f"{f(r['router_over_plain'])}  (the router hop)")
     return 0
@@ -219,5 +234,6 @@ if __name__ == "__main__":
     p.add_argument("--resolution", default=None, help="World resolution: default | coarse")
     p.add_argument("--base-port", type=int, default=19100)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="keep the run directories here (default: a temporary one)")
     a = p.parse_args()
-    sys.exit(main(a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json))
+    sys.exit(main(a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json, a.out))

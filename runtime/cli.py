@@ -335,8 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--resolution", default=None, help="World resolution: default | coarse")
     bs.add_argument("--base-port", type=int, default=19100)
     bs.add_argument("--json", action="store_true")
+    bs.add_argument("--out", default=None, help="keep the run directories here (default: a temporary one)")
     bs.set_defaults(func=lambda a: __import__("runtime.bench_secure", fromlist=["main"]).main(
-        a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json))
+        a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json, a.out))
 
     bh = sub.add_parser("bench-hosts", help="the same scenario on one host and across network-namespace hosts: wall time, extra, ratio, iterations, imbalance")
     bh.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper's)")
