@@ -290,7 +290,7 @@ def run_hosts(*, scenario, scenario_path: str, options: dict, out: str | Path, s
 
         try:
             row["report"] = swarm_report(scenario, cmap, world, metric_rows_from_history(history), report)
-        except ValueError as exc:
+        except (ValueError, IndexError) as exc:  # incomplete rounds; a phase without any round
             row["report_error"] = str(exc)
     (out / "hosts.json").write_text(json.dumps(to_jsonable({k: v for k, v in row.items() if k != "report"}),
                                                indent=2) + "\n")
