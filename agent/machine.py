@@ -85,6 +85,8 @@ from protocol.messages import (
 PHASES = ("discover", "map", "centre", "plan", "join", "cover", "converged", "stopped")
 INITIAL_PHASE = "discover"
 TERMINAL_PHASES = frozenset({"converged", "stopped"})
+FINAL_SLACK = 5
+"""Async: a final-state notice counts only if the sender's last ψ we hold is this near the end."""
 C_STAR = np.zeros(2)
 """The virtual centre of Ξ: the mapper normalises Ξ to the unit disk, so c* is the origin."""
 
@@ -255,7 +257,8 @@ class AgentConfig:
     join           : this agent joins a running swarm (a new id beyond scenario.agents is allowed
                      only then; a restarted agent with an old id finds out by itself).
     round_window   : async mode: values more than this many rounds from our own are refused
-                     (lockstep: rounds t … t+2 only).
+                     (lockstep: rounds t … t+2 only). Async agents drift apart: 4 agents at
+                     round_period 0.05 s on 2 loaded cores were > 20 rounds apart within 400.
     merge_wait     : lockstep: seconds a round waits for the view of a peer that re-appeared (or,
                      alone in the ring, for peers to re-appear) before going on without it.
     """
@@ -276,7 +279,7 @@ class AgentConfig:
     wait_for_start: bool = False
     metrics_every: int = 1
     join: bool = False
-    round_window: int = 20
+    round_window: int = 100
     merge_wait: float = 2.0
 
     def __post_init__(self):
@@ -767,7 +770,10 @@ class AgentMachine:
                 self.done_peers.add(sender)
                 self._join_give_up()
             return True
-        near = self.state == "converged" or (self.state in ("cover", "join") and self.t >= n - self._window())
+        if self.config.lockstep:  # a finished peer is at most one round ahead of us
+            near = self.state == "converged" or (self.state == "cover" and self.t >= n - 2)
+        else:  # async peers drift apart: the sender's own last values must be near the end
+            near = self.latest.get(sender, (-1,))[0] >= n - FINAL_SLACK
         if sender not in self.ring or not near:
             self._count("early_final")
             return True
