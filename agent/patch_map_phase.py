@@ -1,7 +1,7 @@
 """The distributed map phase: the swarm computes τ between them by the patch pipeline (Alg. 3).
 
-Every agent decomposes S the same way (mapper.patches.decomposition.decompose with N = the
-scenario's agents: same input, same decomposition) and runs the same script,
+Every agent decomposes S the same way (mapper.patches.roles.decomposition, as run_pipeline,
+with N = the scenario's agents: same input, same decomposition) and runs the same script,
 mapper.patches.roles.map_surface, with an Exchange that is the network: the per-patch work of a
 patch (disk/annulus map, private factorisation and Schur complement, reduced right-hand sides,
 back-substitution, per-patch sums) is done only by the agent the decomposition assigns the
@@ -333,11 +333,11 @@ class PatchMapPhase:
         return [keys.swarm_prefix(swarm) + "/patch/*/assignment"]
 
     def begin(self, swarm: str, agent_id: int, scenario: Scenario) -> MapStep:
-        from mapper.patches.decomposition import decompose
+        from mapper.patches.roles import decomposition
 
         self.swarm, self.me, self.scenario = swarm, agent_id, scenario
         self.mesh = self._mesh_loader(scenario)
-        self.dec = decompose(self.mesh, self._n_patches, scenario.agents)
+        self.dec = decomposition(self.mesh, self._n_patches, scenario.agents)
         off, order = self.dec.agent_patches, self.dec.agent_order
         self._served = [[int(p) for p in order[off[a] : off[a + 1]]] for a in range(scenario.agents)]
         out: list = [Log("info", "patch map: decomposed", dict(agent=agent_id, patches=self.dec.n_patches,

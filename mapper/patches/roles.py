@@ -43,13 +43,13 @@ from mapper.laplacian import face_areas
 from mapper.mesh import SurfaceMesh
 from mapper.normalize import Normalisation, circle_image, disk_automorphism, normalise_rotation
 from mapper.quality import flipped_faces, map_quality
-from mapper.untangle import untangle
-
 from . import correction
+from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
-from .local_maps import annulus_map, disk_map
+from .local_maps import annulus_map, conformal_map, disk_map
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
 from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
+from .untangle import decomposed_untangle
 from .welding import distributed_similarities, fit_disk_automorphism, normal_equations, solve_similarities
 
 
@@ -211,6 +211,20 @@ class OwnedSystem(DecomposedSystem):
         return x[:, 0] if vec else x
 
 
+def decomposition(mesh: SurfaceMesh, n_patches: int | None, n_agents: int | None, correct: bool | None = None) -> Decomposition:
+    """Step 1 as run_pipeline does it: cells that even out the unknowns of the largest per-patch
+    solve (the angle correction's when it runs, else the Laplacian's inner ones)."""
+    from .balance import vertex_weights
+    from .decomposition import decompose
+
+    if correct is None:
+        correct = mesh.n_vertices < LARGE_MESH_VERTICES
+    weight = vertex_weights(mesh.n_vertices, mesh.boundary_vertices)
+    if not correct:
+        weight = np.where(weight > 1.5, 1.0, 0.0)
+    return decompose(mesh, n_patches, n_agents, vertex_weight=weight)
+
+
 # -- the paper's steps 1–5 ------------------------------------------------------------------
 def interface_weights(V: np.ndarray, edges: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """ds(p): half the length of the interface edges at each interface vertex."""
@@ -351,8 +365,29 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
             if len(inner) != 1 or len(outer) != 1:
                 raise RuntimeError(f"piece {pc.id} is not an annulus around hole {pc.hole}.")
             pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0])
+            if _pipeline.ANNULUS_WELD_MAP == "conformal":
+                pc.f = conformal_map(V[pc.vertices], pc.F)
+        elif _pipeline.FREE_DISK_MAP == "conformal":
+            p = patches[pc.patches[0]]
+            pc.f, pc.r = conformal_map(V[p.vertices], p.F), 0.0
         else:
             pc.f, pc.r = h[pc.patches[0]], 0.0
+    moduli = {pc.id: pc.r for pc in pieces if pc.hole >= 0 and ex.owns(pc.lead)}
+    if _pipeline.RING_WELD == "split":  # each disk of a ring its own piece (pipeline.RING_WELD)
+        split = []
+        for pc in pieces:
+            if len(pc.patches) > 1:
+                for pid in pc.patches:
+                    q = Piece(len(split), [patches[pid]], mesh, pc.hole)
+                    if ex.owns(q.lead):
+                        q.f, q.r = conformal_map(V[q.vertices], q.F), 0.0
+                    split.append(q)
+            else:
+                pc.id = len(split)
+                split.append(pc)
+        pieces = split
+        kslots = [pc.id for pc in pieces]
+        kowners = [pc.lead for pc in pieces]
     # step 4: global partial welding (eq. eg): piece owners send their interface values
     pairs = {pc.id: [] for pc in pieces}
     sent = []
@@ -386,10 +421,10 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     T_direct = solve_similarities(rows, len(pieces))
     report["eg_distributed_vs_direct"] = float(np.abs(T - T_direct).max())
     report["eg_cg_iterations"] = int(cg_iters)
-    mine = [Block(pc.id, np.append(T[pc.id, 0] * pc.f + T[pc.id, 1], pc.r)) for pc in pieces if ex.owns(pc.lead)]
+    mine = [Block(pc.id, T[pc.id, 0] * pc.f + T[pc.id, 1]) for pc in pieces if ex.owns(pc.lead)]
     got = ex.replicate("global welding: welded piece maps", mine, kslots, kowners)
-    g = {k: np.asarray(v[:-1]) for k, v in got.items()}
-    report["annulus_moduli"] = [float(np.asarray(got[pc.id])[-1].real) for pc in pieces if pc.hole >= 0]
+    g = {k: np.asarray(v) for k, v in got.items()}
+    report["annulus_moduli"] = [float(r) for _, r in sorted(moduli.items())]  # this participant's pieces
     # per-face images from the face's own piece; per-vertex values averaged over pieces (by id)
     Z = np.zeros((mesh.n_faces, 3), complex)
     acc = np.zeros(mesh.n_vertices, complex)
@@ -400,15 +435,22 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
         cnt[pc.vertices] += 1
     z = acc / cnt
     # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
-    c0, r0 = fit_circle(np.column_stack([z[mesh.outer].real, z[mesh.outer].imag]))
-    c0 = complex(*c0)
+    if _pipeline.RECTIFY == "area":
+        a0, c0 = _pipeline._area_centroid(z[mesh.outer])
+        r0 = np.sqrt(abs(a0) / np.pi)
+    else:
+        c0, r0 = fit_circle(np.column_stack([z[mesh.outer].real, z[mesh.outer].imag]))
+        c0 = complex(*c0)
     z, Z = (z - c0) / r0, (Z - c0) / r0
     centers, radii = [], []
     for j, loop in enumerate(mesh.holes):
-        pc = pieces[j]
-        gj = (g[pc.id][np.searchsorted(pc.vertices, loop)] - c0) / r0
-        c, r = fit_circle(np.column_stack([gj.real, gj.imag]))
-        c = complex(*c)
+        gj = z[loop]
+        if _pipeline.RECTIFY == "area":
+            a, c = _pipeline._area_centroid(gj)
+            r = np.sqrt(abs(a) / np.pi)
+        else:
+            c, r = fit_circle(np.column_stack([gj.real, gj.imag]))
+            c = complex(*c)
         z[loop] = c + r * (gj - c) / np.abs(gj - c)  # eq. tbm
         centers.append(c)
         radii.append(r)
@@ -517,7 +559,9 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     theta = _theta_from_map(prob, np.column_stack([zz.real, zz.imag]), dom)
     theta, E, iters2 = correction.boundary_solve(prob, theta, large)
     cmap = correction.circle_map_from_theta(prob, theta, E, iters + iters2)
-    W, left = untangle(mesh, cmap.W)
+    # untangling (pipeline: mapper.patches.untangle) on the full map every participant holds,
+    # counted in one process only
+    W, left = decomposed_untangle(mesh, dec, cmap.W, ex.virtual)
     if left:
         raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
     cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)

@@ -208,9 +208,8 @@ def test_the_agents_script_in_one_process_is_run_pipeline(default, name):
     """mapper.patches.roles.map_surface with LocalExchange (one process plays every patch) gives
     run_pipeline's τ and ledger bit for bit: the agents run the same steps. If this fails after a
     change to mapper/patches/pipeline.py, port the change into mapper/patches/roles.py."""
-    from mapper.patches.decomposition import decompose
     from mapper.patches.messages import Ledger
-    from mapper.patches.roles import LocalExchange, map_surface
+    from mapper.patches.roles import LocalExchange, decomposition, map_surface
     from mapper.validate import load_mesh
 
     if name == "default":
@@ -222,7 +221,7 @@ def test_the_agents_script_in_one_process_is_run_pipeline(default, name):
         ref, _ = run_pipeline(mesh, compare=False)
     _, rep = run_pipeline(mesh, compare=False)
     ledger = Ledger()
-    W, dom, norm, _, _, _ = map_surface(mesh, decompose(mesh, None, None), LocalExchange(ledger))
+    W, dom, norm, _, _, _ = map_surface(mesh, decomposition(mesh, None, None), LocalExchange(ledger))
     assert np.array_equal(W, ref.W), "roles.map_surface no longer equals run_pipeline: port pipeline.py's change"
     assert np.array_equal(dom.radii, ref.domain.radii) and norm == ref.normalisation
     assert (ledger.rounds, ledger.nbytes) == (rep["pipeline_rounds"], rep["interface_bytes"])
