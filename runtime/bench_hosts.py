@@ -2,7 +2,7 @@
 side by side — wall time of each, the extra wall time and ratio over one host, iterations and
 imbalance of every phase (issue 7: "its extra wall time over one host is printed by a benchmark").
 
-    main(scenario_path=None, overrides=(), hosts=3, cut=True, as_json=False, out=None)
+    main(scenario_path=None, overrides=(), hosts=3, cut=True, as_json=False, out=None, repeat=1)
 
 Rows (every one lockstep, the map and World prepared once and loaded by every agent):
   one host      `poricov run`'s path: supervisor + N agents as loopback peers (ports from 16500);
@@ -42,11 +42,13 @@ def _row(name: str, wall: float, setup: float | None, phases: list[dict] | None,
 
 def run_bench(scenario_path: str | None = None, overrides: Sequence[str] = (), hosts: int = 3, cut: bool = True,
               out: str | Path | None = None, resolution: str | None = None, timeout: float = 600.0,
-              progress=None) -> dict:
-    from runtime.multihost import HostFault, run_hosts, spread
+              repeat: int = 1, progress=None) -> dict:
+    """Prepare once, then run the rows `repeat` times interleaved (one host, K hosts, K hosts cut,
+    one host, …) so load from other work falls on every row alike; each row printed is the run
+    with the median wall time, with every run's wall time in "walls"."""
+    from runtime.multihost import HostFault, phases_from_events, run_hosts, spread
     from runtime.netns import skip_reason
     from runtime.prepare import prepare_run, resolution_from_option
-    from runtime.run_report import report_builder
     from runtime.scenario_file import load_scenario
     from runtime.supervisor import free_base_port, run_swarm
 
@@ -58,58 +60,72 @@ def run_bench(scenario_path: str | None = None, overrides: Sequence[str] = (), h
     path.write_text(json.dumps(scenario.to_dict(), indent=2))
     say("preparing the map and World once")
     t0 = time.monotonic()
-    cmap, world, prepared = prepare_run(scenario, out / "prepared", resolution=resolution_from_option(resolution))
+    _, _, prepared = prepare_run(scenario, out / "prepared", resolution=resolution_from_option(resolution))
     prepare_s = time.monotonic() - t0
     options = dict(prepared, lockstep="1")
     tag = f"bh{os.getpid()}"
-    rows = []
-
-    say("one host (loopback)")
-    port = free_base_port(scenario.agents, start=16500, stop=17000)
-    rep = run_swarm(swarm=f"{tag}one", out=out / "one-host", n_agents=scenario.agents, scenario_path=str(path),
-                    base_port=port, faults=scenario.faults, options=options, timeout=timeout,
-                    report_builder=report_builder(scenario, cmap, world))
-    rows.append(_row("one host", rep["wall_s"], None, rep.get("phases"), rep.get("messages"), rep.get("outcome"),
-                     report_error=rep.get("report_error")))
-
     reason = skip_reason()
-    if reason is not None:
-        return dict(scenario=scenario.name, agents=scenario.agents, prepare_s=prepare_s, rows=rows, out=str(out),
-                    hosts_skipped=reason)
-
-    say(f"{hosts} namespace hosts")
-    placement = spread(range(1, scenario.agents + 1), hosts)
-    r = run_hosts(scenario=scenario, scenario_path=str(path), options=options, out=out / f"{hosts}-hosts",
-                  swarm=f"{tag}hosts", hosts=hosts, placement=placement, faults=scenario.faults, timeout=timeout,
-                  cmap=cmap, world=world)
-    hrep = r.get("report") or {}
-    rows.append(_row(f"{hosts} hosts", r["sup_wall_s"], r["network_setup_s"],
-                     hrep.get("phases"), r.get("messages"), r.get("outcome"), placement=placement,
-                     report_error=r.get("report_error")))
-
     kills = [f for f in scenario.faults if f.kind == "kill"]
-    if cut and kills:
+
+    def one_host(i):
+        say(f"[{i + 1}/{repeat}] one host (loopback)")
+        port = free_base_port(scenario.agents, start=16500, stop=17000)
+        run_dir = out / f"one-host-{i}"
+        rep = run_swarm(swarm=f"{tag}one{i}", out=run_dir, n_agents=scenario.agents, scenario_path=str(path),
+                        base_port=port, faults=scenario.faults, options=options, timeout=timeout)
+        killed = [a for f in rep.get("faults") or [] if f["kind"] == "kill" and f["fired_round"] is not None
+                  for a in f["agents"]]
+        phases = phases_from_events(scenario, run_dir / "events.jsonl", range(1, scenario.agents + 1), killed)
+        return _row("one host", rep["wall_s"], None, phases, rep.get("messages"), rep.get("outcome"))
+
+    def on_hosts(i):
+        say(f"[{i + 1}/{repeat}] {hosts} namespace hosts")
+        placement = spread(range(1, scenario.agents + 1), hosts)
+        r = run_hosts(scenario=scenario, scenario_path=str(path), options=options, out=out / f"{hosts}-hosts-{i}",
+                      swarm=f"{tag}hosts{i}", hosts=hosts, placement=placement, faults=scenario.faults,
+                      timeout=timeout)
+        return _row(f"{hosts} hosts", r["sup_wall_s"], r["network_setup_s"], r.get("phases"), r.get("messages"),
+                    r.get("outcome"), placement=placement)
+
+    def cut_host(i):
         f = kills[0]
         victims = sorted(f.agents)
         rest = [a for a in range(1, scenario.agents + 1) if a not in victims]
-        if hosts >= 2 and len(rest) >= hosts - 1:
-            say(f"{hosts} namespace hosts, host {hosts} cut at iteration {f.at_iteration}")
-            place = {**spread(rest, hosts - 1), **{a: hosts for a in victims}}
-            later = [g for g in scenario.faults if g is not f]
-            c = run_hosts(scenario=scenario, scenario_path=str(path), options=options, out=out / f"{hosts}-hosts-cut",
-                          swarm=f"{tag}cut", hosts=hosts, placement=place, faults=later, timeout=timeout,
-                          host_faults=[HostFault("cut", f.at_iteration, hosts=(hosts,))])
-            rows.append(_row(f"{hosts} hosts, host {hosts} cut @{f.at_iteration}", c["sup_wall_s"],
-                             c["network_setup_s"], c.get("phases"), c.get("messages"),
-                             c.get("outcome"), placement=place, detection_s=c.get("detection_s"),
-                             reconverge=c.get("reconverge"), isolated_rings=sorted({tuple(v["ring"] or ()) for v in c["isolated_agents"].values()}),
-                             transition_rounds=_phase(c.get("phases"), "post-fault").get("transition_rounds")))
+        say(f"[{i + 1}/{repeat}] {hosts} namespace hosts, host {hosts} cut at iteration {f.at_iteration}")
+        place = {**spread(rest, hosts - 1), **{a: hosts for a in victims}}
+        later = [g for g in scenario.faults if g is not f]
+        c = run_hosts(scenario=scenario, scenario_path=str(path), options=options, out=out / f"{hosts}-hosts-cut-{i}",
+                      swarm=f"{tag}cut{i}", hosts=hosts, placement=place, faults=later, timeout=timeout,
+                      host_faults=[HostFault("cut", f.at_iteration, hosts=(hosts,))])
+        return _row(f"{hosts} hosts, host {hosts} cut @{f.at_iteration}", c["sup_wall_s"], c["network_setup_s"],
+                    c.get("phases"), c.get("messages"), c.get("outcome"), placement=place,
+                    detection_s=c.get("detection_s"), reconverge=c.get("reconverge"),
+                    isolated_rings=sorted({tuple(v["ring"] or ()) for v in c["isolated_agents"].values()}),
+                    transition_rounds=_phase(c.get("phases"), "post-fault").get("transition_rounds"))
+
+    kinds = [one_host]
+    if reason is None:
+        kinds.append(on_hosts)
+        if cut and kills and hosts >= 2 and scenario.agents - len(kills[0].agents) >= hosts - 1:
+            kinds.append(cut_host)
+    runs: list[list[dict]] = [[] for _ in kinds]
+    for i in range(max(1, int(repeat))):
+        for k, kind in enumerate(kinds):
+            runs[k].append(kind(i))
+    rows = []
+    for rs in runs:
+        ordered = sorted(rs, key=lambda r: r["wall_s"])
+        row = dict(ordered[(len(ordered) - 1) // 2])
+        row["walls"] = [r["wall_s"] for r in rs]
+        row["all_same"] = len({(r["nominal_iterations"], r["post_iterations"]) for r in rs}) == 1
+        rows.append(row)
     one = rows[0]["wall_s"]
     for row in rows[1:]:
         row["extra_wall_s"] = row["wall_s"] - one
         row["ratio"] = row["wall_s"] / one if one else None
     return dict(scenario=scenario.name, agents=scenario.agents, iterations=scenario.iterations, prepare_s=prepare_s,
-                rows=rows, out=str(out))
+                repeat=max(1, int(repeat)), load_average=os.getloadavg(), rows=rows, out=str(out),
+                hosts_skipped=reason)
 
 
 def _f(v, fmt):
@@ -119,8 +135,11 @@ def _f(v, fmt):
 def format_table(result: dict) -> str:
     head = (f"{'run':<30}{'wall s':>8}{'setup s':>9}{'extra s':>9}{'ratio':>7}{'nom it':>8}{'nom imb':>10}"
             f"{'post N':>7}{'post it':>8}{'post imb':>10}{'msgs':>7}")
+    la = result.get("load_average") or (float("nan"),) * 3
     lines = [f"scenario {result['scenario']}: {result['agents']} agents, {result.get('iterations')} iterations, "
-             f"lockstep; prepared once in {result['prepare_s']:.1f} s", head, "-" * len(head)]
+             f"lockstep; prepared once in {result['prepare_s']:.1f} s; {result.get('repeat', 1)} run(s) per row "
+             f"interleaved, median wall shown; load average at the end {la[0]:.1f} {la[1]:.1f} {la[2]:.1f}",
+             head, "-" * len(head)]
     for r in result["rows"]:
         lines.append(f"{r['run']:<30}{_f(r['wall_s'], '.1f'):>8}{_f(r.get('setup_s'), '.1f'):>9}"
                      f"{_f(r.get('extra_wall_s'), '+.1f'):>9}{_f(r.get('ratio'), '.2f'):>7}"
@@ -137,6 +156,9 @@ def format_table(result: dict) -> str:
             lines.append(f"{r['run']}: outcome {r['outcome']}")
         if r.get("report_error"):
             lines.append(f"{r['run']}: {r['report_error']}")
+        if len(r.get("walls") or []) > 1:
+            lines.append(f"{r['run']}: wall s of every run {', '.join(f'{w:.1f}' for w in r['walls'])}"
+                         + ("" if r.get("all_same") else " (iterations differed between runs)"))
     if result.get("hosts_skipped"):
         lines.append(f"namespace hosts skipped: {result['hosts_skipped']}")
     for r in result["rows"][1:]:
@@ -145,10 +167,10 @@ def format_table(result: dict) -> str:
 
 
 def main(scenario_path: str | None = None, overrides: Sequence[str] = (), hosts: int = 3, cut: bool = True,
-         as_json: bool = False, out: str | None = None, resolution: str | None = None) -> int:
+         as_json: bool = False, out: str | None = None, resolution: str | None = None, repeat: int = 1) -> int:
     progress = None if as_json else (lambda s: print(f"  {s} …", file=sys.stderr, flush=True))
     result = run_bench(scenario_path, overrides, hosts=hosts, cut=cut, out=out, resolution=resolution,
-                       progress=progress)
+                       repeat=repeat, progress=progress)
     Path(result["out"], "bench-hosts.json").write_text(json.dumps(to_jsonable(result), indent=2) + "\n")
     if as_json:
         print(json.dumps(to_jsonable(result)))

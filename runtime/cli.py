@@ -346,9 +346,11 @@ def build_parser() -> argparse.ArgumentParser:
     bh.add_argument("--no-cut", dest="cut", action="store_false", help="skip the row where the victims' host is cut instead of killed")
     bh.add_argument("--resolution", choices=["default", "coarse"], default=None)
     bh.add_argument("--out", default=None)
+    bh.add_argument("--repeat", type=int, default=1, help="runs per row, interleaved; the median wall is shown")
     bh.add_argument("--json", action="store_true")
     bh.set_defaults(func=lambda a: __import__("runtime.bench_hosts", fromlist=["main"]).main(
-        a.scenario, a.set or (), hosts=a.hosts, cut=a.cut, as_json=a.json, out=a.out, resolution=a.resolution))
+        a.scenario, a.set or (), hosts=a.hosts, cut=a.cut, as_json=a.json, out=a.out, resolution=a.resolution,
+        repeat=a.repeat))
     return p
 
 

@@ -314,9 +314,13 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
     placement = {int(a): int(h) for a, h in report["placement"].items()}
     far_hosts = set().union(*(f.isolated_hosts(k) for f in host_faults)) if host_faults else set()
     isolated = sorted(a for a, h in placement.items() if h in far_hosts)
-    survivors = sorted(a for a in placement if a not in isolated)
+    killed = sorted({int(a) for f in report.get("faults") or [] if f.get("kind") == "kill" and f.get("fired_round")
+                     is not None for a in f["agents"]})  # the scenario's own SIGKILL faults
+    gone = sorted(set(isolated) | set(killed))
+    survivors = sorted(a for a in placement if a not in gone)
     codes = {p["agent"]: p["exit_code"] for p in report["processes"]}
-    crashes = sum(_crash_events(out, a) for a in codes) + sum(1 for c in codes.values() if c not in (0, None))
+    crashes = sum(_crash_events(out, a) for a in codes) + sum(
+        1 for a, c in codes.items() if c not in (0, None) and not (a in killed and c == -signal.SIGKILL))
     by_round: dict[int, dict[int, dict]] = {}
     for h in history:
         v = h.get("values") or {}
@@ -325,7 +329,7 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
     complete = sorted(r for r, d in by_round.items() if all(a in d for a in survivors))
     r_final = (complete[-2] if len(complete) > 1 else complete[-1]) if complete else None
     n = len(placement)
-    if isolated:
+    if gone:
         shrunk = [r for r, d in by_round.items() if any(int(d[a]["agents"]) < n for a in survivors if a in d)]
         start = min(shrunk) if shrunk else None
     else:
@@ -347,7 +351,7 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
                 first = None
         reconverge = None if first is None else first - start
     imbalance = None if r_final is None else max(float(by_round[r_final][a]["imbalance"]) for a in survivors)
-    phases = _phases(scenario, by_round, sorted(placement), survivors, start if isolated else None, r_final)
+    phases = _phases(scenario, by_round, sorted(placement), survivors, start if gone else None, r_final)
     ring_size = None if r_final is None else sorted({int(by_round[r_final][a]["agents"]) for a in survivors})
     agents = report.get("agents") or {}
     rings = sorted({tuple(sorted(s["core"]["ring"])) for s in agents.values() if s and "core" in s})  # memberships
@@ -358,12 +362,12 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
         m = np.array(last["m"]) if last else None
         far[a] = dict(ring=((s or {}).get("core") or {}).get("ring"), rounds=((s or {}).get("core") or {}).get("rounds"),
                       imbalance=None if m is None or m.min() <= 0 else float(m.max() / m.min()))
-    return dict(hosts=k, placement=placement, survivors=survivors, isolated=isolated,
+    return dict(hosts=k, placement=placement, survivors=survivors, isolated=isolated, killed=killed,
                 faults=report.get("host_faults"), detection_s=_detection(out, host_faults, survivors, isolated),
                 reconverge=reconverge, reconverge_from_round=start, final_round=r_final, imbalance=imbalance,
                 survivor_ring_sizes=ring_size, rings=[list(r) for r in rings], isolated_agents=far, phases=phases,
                 ring_of={int(a): sorted(s["core"]["ring"]) for a, s in agents.items() if s and "core" in s},
-                history_m=[_round_m(by_round.get(r), survivors if isolated and start is not None and r >= start
+                history_m=[_round_m(by_round.get(r), survivors if gone and start is not None and r >= start
                                     else sorted(placement)) for r in range(0, (r_final or -1) + 1)],
                 crashes=crashes, exit_codes=codes, outcome=report.get("outcome"), wall_s=wall,
                 rounds=report.get("rounds"), messages=report.get("messages"), bytes=report.get("bytes"),
@@ -424,6 +428,26 @@ def _phases(scenario, by_round: dict[int, dict[int, dict]], everyone: list[int],
             post["transition_rounds"] = lo - (nominal["rounds"] if nominal else 0)
             out.append(post)
     return out
+
+
+def phases_from_events(scenario, events_path: str | Path, agents: Sequence[int], killed: Sequence[int] = ()) -> list[dict]:
+    """_phases from a supervisor's events.jsonl (any run, e.g. `poricov run` on one host): nominal
+    with every agent, post-fault with the agents not killed, as for the namespace hosts."""
+    by_round: dict[int, dict[int, dict]] = {}
+    for e in read_events(events_path):
+        v = e.get("value") or {}
+        if e.get("kind") == "metric" and e.get("name") == "agent" and "imbalance" in v:
+            by_round.setdefault(int(e["round"]), {})[int(e["agent"])] = v
+    everyone = sorted(int(a) for a in agents)
+    survivors = [a for a in everyone if a not in set(killed)]
+    n = len(everyone)
+    start = None
+    if killed:
+        shrunk = [r for r, d in by_round.items() if any(int(d[a]["agents"]) < n for a in survivors if a in d)]
+        start = min(shrunk) if shrunk else None
+    complete = sorted(r for r, d in by_round.items() if all(a in d for a in survivors))
+    r_final = (complete[-2] if len(complete) > 1 else complete[-1]) if complete else None
+    return _phases(scenario, by_round, everyone, survivors, start, r_final)
 
 
 def _crash_events(out: Path, a: int) -> int:
