@@ -114,6 +114,8 @@ def test_partition_of_hosts_for_5s_then_heal_no_agent_stuck(small, tmp_path):
 def test_rate_limited_host_link_delays_lockstep_but_changes_nothing(small, tmp_path):
     """tc tbf at 256 kbit/s on host 3's link (both directions) from round 5 on: the shaper holds
     the swarm's packets back, and the lockstep run still equals the one-host run at every round."""
+    if not netns.capability().tbf:
+        pytest.skip(f"tc tbf unavailable: {netns.capability().tbf_reason}")
     scenario, *_, reference = small
     row = _run(small, tmp_path, "mh3", [HostFault("rate", 5, hosts=(3,), rate="256kbit", burst="32kbit",
                                                   latency="500ms")])
