@@ -76,9 +76,16 @@ def _assert_same_tau(builder, ref, n):
         assert cmap.normalisation == ref.normalisation
 
 
-@pytest.mark.parametrize("seed, spread", [(0, 0.002), (7, 0.05)])
-def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phases, seed, spread):
-    """Different seeded latencies per link: messages of one exchange arrive in other orders."""
+@pytest.mark.parametrize("seed, spread, part_values", [(0, 0.002, None), (7, 0.05, 997)])
+def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phases, monkeypatch, seed, spread,
+                                                             part_values):
+    """Different seeded latencies per link: messages of one exchange arrive in other orders; in
+    the second case every large record (Schur complements, solution blocks) travels cut into
+    many MapData parts."""
+    import agent.patch_map_phase as pmp
+
+    if part_values is not None:
+        monkeypatch.setattr(pmp, "PART_VALUES", part_values)
     sc, mesh, ref = default
     builder = _Builder()
     bus = _swarm(sc, mesh, builder, seed=seed, latency=lambda r: 0.001 + spread * r.random())
@@ -99,21 +106,8 @@ def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phas
     if M < sc.agents:
         assert owners[-1] == []
     assert {m.state for m in bus.machines.values()} <= {"centre", "plan", "cover"}
-
-
-def test_records_cut_into_parts_arrive_whole(default, close_phases, monkeypatch):
-    """Large records (Schur complements, solution blocks) travel as several MapData parts."""
-    import agent.patch_map_phase as pmp
-
-    monkeypatch.setattr(pmp, "PART_VALUES", 997)
-    sc, mesh, ref = default
-    builder = _Builder()
-    bus = _swarm(sc, mesh, builder, seed=5, latency=lambda r: 0.001 + 0.02 * r.random())
-    close_phases(bus)
-    bus.start()
-    bus.run(until=_mapped, max_time=600.0)
-    assert max(m.parts for _, _, _, m in bus.published if getattr(m, "TYPE", "") == "map_data") > 10
-    _assert_same_tau(builder, ref, sc.agents)
+    parts = max(m.parts for _, _, _, m in bus.published if getattr(m, "TYPE", "") == "map_data")
+    assert parts > 10 if part_values is not None else parts >= 1
 
 
 class _LosesFirstCopies(InMemorySwarm):
