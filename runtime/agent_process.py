@@ -158,6 +158,13 @@ def is_metrics(action) -> bool:
     return type(getattr(action, "message", None)).__name__ == "Metrics"
 
 
+def is_round_data(action) -> bool:
+    """A Publish of a round's PartitionState or Position: what the peers wait for. It may go
+    ahead of a Metrics right before it — nothing else is reordered (a departure notice after a
+    round's Metrics still follows it: the supervisor kills a parked agent on the others' rounds)."""
+    return type(getattr(action, "message", None)).__name__ in ("PartitionState", "Position")
+
+
 def resolve_factory(spec: str) -> Callable[[AgentContext], Any]:
     mod, _, name = spec.partition(":")
     if not name:
@@ -196,7 +203,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         transport = Transport(link, codec, events, None, swarm=swarm, agent_id=agent_id)
         driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
                         action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round,
-                        defer=is_metrics)
+                        defer=is_metrics, overtake=is_round_data)
         transport.sink = driver.post  # Zenoh callbacks → the driver's queue, nothing else
         if install_signals:
             def on_signal(signum, _frame):

@@ -43,7 +43,8 @@ class Driver:
     None. action_handlers: extra actions by class name (e.g. a body command) → callable(action).
     tick_interval: if set, a Tick(now) event every tick_interval seconds.
     round_of: actions → the round they publish, or None; its events are timed in `rounds`.
-    defer: Publish action → True if it may go after the Publish actions that follow it.
+    defer, overtake: Publish action → bool; a deferred Publish lets the overtaking Publish
+    actions right behind it go first (both needed; see execute).
     """
 
     MAX_ROUND_RECORDS = 100_000
@@ -52,7 +53,7 @@ class Driver:
                  clock: Callable[[], float] = time.monotonic, tick_interval: float | None = None,
                  action_handlers: dict[str, Callable[[Any], None]] | None = None,
                  round_of: Callable[[list], int | None] | None = None,
-                 defer: Callable[[Any], bool] | None = None):
+                 defer: Callable[[Any], bool] | None = None, overtake: Callable[[Any], bool] | None = None):
         self.machine, self.transport, self.recorder = machine, transport, recorder
         self.ev = events if events is not None else core_api.events()
         self.clock = clock
@@ -80,7 +81,8 @@ class Driver:
         self._by_event: Counter[str] = Counter()
         self._unknown: Counter[str] = Counter()
         self._round_of = round_of
-        self._defer = defer
+        self._defer = defer if overtake is not None else None
+        self._overtake = overtake
         self._rounds: list[tuple[int, float, float]] = []
 
     # -- input (any thread) ------------------------------------------------------------------
@@ -170,12 +172,13 @@ class Driver:
 
     def execute(self, actions) -> None:
         """Carry out actions in order (driver thread, or bootstrap before it starts) — except that
-        a Publish the `defer` hook names (e.g. Metrics, which only the recorder reads) waits for
-        the Publish actions right behind it: peers get a round's data first. Any other action
-        sends the deferred ones first, so they never cross a timer, a log or a Stop."""
+        a Publish the `defer` hook names (e.g. Metrics, which only the recorder reads) lets the
+        Publish actions right behind it that `overtake` names (a round's data, what peers wait
+        for) go first. Any other action sends the deferred ones first, so they never cross a
+        timer, a log, a Stop or another kind of publication (a departure notice, say)."""
         defer = self._defer
         if defer is not None and actions:
-            actions = self._reorder(actions, defer)
+            actions = self._reorder(actions, defer, self._overtake)
         for action in actions or ():
             name = type(action).__name__
             handler = self._handlers.get(name)
@@ -190,11 +193,14 @@ class Driver:
                 break
 
     @staticmethod
-    def _reorder(actions, defer) -> list:
+    def _reorder(actions, defer, overtake) -> list:
         out, held = [], []
         for a in actions:
-            if type(a).__name__ == "Publish":
-                (held if defer(a) else out).append(a)
+            is_pub = type(a).__name__ == "Publish"
+            if is_pub and defer(a):
+                held.append(a)
+            elif is_pub and overtake(a):
+                out.append(a)
             else:
                 out.extend(held)
                 held.clear()

@@ -133,14 +133,18 @@ def test_driver_timers_fire_in_deadline_order_and_cancel_and_rearm():
 
 
 def test_driver_sends_deferred_publishes_after_the_following_ones_but_never_past_other_actions():
-    """defer=is_metrics-like hook: a round's Metrics goes after the round's other Publish actions
-    (peers first), but before any SetTimer/Log/Stop that follows, and nothing is dropped."""
+    """defer/overtake hooks (agent_process: Metrics / PartitionState+Position): a round's Metrics
+    goes after the round's data (peers first), but before any SetTimer/Log/Stop or any other
+    publication that follows, and nothing is dropped."""
     link = FakeLink()
     tr = Transport(link, TinyCodec, events(), None, swarm="s", agent_id=1)
-    d = Driver(TimerMachine(), tr, defer=lambda a: a.key.startswith("metrics"))
+    d = Driver(TimerMachine(), tr, defer=lambda a: a.key.startswith("metrics"),
+               overtake=lambda a: a.key in ("partition", "position"))
     d.execute([Publish("metrics/1", Ping(1, 0)), Publish("partition", Ping(1, 1)), Publish("position", Ping(1, 2)),
-               SetTimer("t", 5.0), Publish("metrics/1", Ping(1, 3)), Publish("partition", Ping(1, 4))])
-    assert [TinyCodec.decode(p).seq for _k, p in link.sent] == [1, 2, 0, 4, 3]
+               SetTimer("t", 5.0), Publish("metrics/1", Ping(1, 3)), Publish("partition", Ping(1, 4)),
+               Publish("metrics/1", Ping(1, 5)), Publish("ring", Ping(1, 6)), Publish("position", Ping(1, 7))])
+    # round data overtakes a Metrics; a timer or another publication (ring) does not
+    assert [TinyCodec.decode(p).seq for _k, p in link.sent] == [1, 2, 0, 4, 3, 5, 6, 7]
     assert "t" in d._timers  # the timer was set between the two groups
     plain = Driver(TimerMachine(), tr)
     link.sent.clear()
