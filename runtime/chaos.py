@@ -411,15 +411,31 @@ def run_matrix(out: str | Path, cases: Sequence[ChaosCase] | None = None, base_p
     return rows
 
 
-def main(as_json: bool = False, out: str | Path | None = None) -> int:
-    """`poricov chaos [--json]`: run the matrix, print the table (or JSON rows). Exit 0 when no row
-    crashed, none got stuck and every row re-converged; 1 otherwise."""
+def case_from_file(path: str | Path, lockstep: bool = True) -> ChaosCase:
+    """One row from a chaos TOML (runtime.faults.load_chaos) on the matrix's small scenario:
+    victims are the SIGKILLed or crashed agents that no restart brings back."""
+    from runtime.faults import load_chaos
+
+    faults = load_chaos(path)
+    back = {a for f in faults if f.kind == "restart" for a in f.agents}
+    victims = tuple(sorted({a for f in faults if f.kind in ("sigkill", "crash") for a in f.agents} - back))
+    crashes = sum(len(f.agents) for f in faults if f.kind == "crash")
+    return ChaosCase(Path(path).stem, lambda: load_chaos(path), lockstep=lockstep, victims=victims,
+                     expected_crashes=crashes)
+
+
+def main(as_json: bool = False, out: str | Path | None = None, base_port: int | None = None,
+         faults: str | Path | None = None, lockstep: bool = True) -> int:
+    """`poricov chaos [--json] [--base-port P] [--faults FILE [--async]]`: run the matrix (or the
+    one schedule of a chaos TOML), print the table (or JSON rows). Exit 0 when no row crashed
+    beyond its injected crashes and none got stuck; 1 otherwise."""
     import tempfile
 
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="poricov-chaos-"))
     progress = None if as_json else (lambda r: print(f"  {r['fault']}: done ({_fmt(r.get('wall_s'), 'wall_s')} s)",
                                                      file=sys.stderr, flush=True))
-    rows = run_matrix(out, progress=progress)
+    cases = None if faults is None else [case_from_file(faults, lockstep)]
+    rows = run_matrix(out, cases=cases, base_port=base_port, progress=progress)
     (out / "chaos.json").write_text(json.dumps(to_jsonable(rows), indent=2) + "\n")
     if as_json:
         print(json.dumps(to_jsonable(rows)))

@@ -221,7 +221,7 @@ def cmd_bench_patches(args) -> int:
 def cmd_chaos(args) -> int:
     from runtime.chaos import main as chaos
 
-    return chaos(args.json)
+    return chaos(args.json, out=args.out, base_port=args.base_port, faults=args.faults, lockstep=not args.async_)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -260,8 +260,13 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--meshes", nargs="*", default=[], help="also these mesh files (--vertices 0: only them)")
     bp.set_defaults(func=cmd_bench_patches)
 
-    ch = sub.add_parser("chaos", help="fault-injection matrix: one table row per fault (kill, pause, garbage, loss, partition, supervisor killed)")
+    ch = sub.add_parser("chaos", help="fault-injection matrix: one table row per fault (kill, crash, pause, garbage, "
+                                      "loss, partition, restart, join, supervisor killed)")
     ch.add_argument("--json", action="store_true")
+    ch.add_argument("--out", help="run directory (default: a new temporary one)")
+    ch.add_argument("--base-port", type=int, default=None, help="Zenoh ports from here, 10 per row (default: free ones)")
+    ch.add_argument("--faults", help="chaos TOML ([[fault]] tables, runtime.faults.load_chaos): run this one schedule")
+    ch.add_argument("--async", dest="async_", action="store_true", help="with --faults: async rounds (default lockstep)")
     ch.set_defaults(func=cmd_chaos)
 
     sim = sub.add_parser("simulate", help="the whole swarm in one process (the reference run)")
