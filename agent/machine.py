@@ -48,6 +48,32 @@ Command(action="fault", kind="kill", params={"at_round": R}) to the victim: it p
 start of round R (publishes its notice and Metrics {"parked_round": R}, enters stopped) and the
 supervisor then SIGKILLs it — so the failure lands exactly where runtime.simulate puts it,
 whatever the delivery order.
+Membership (Appendix F read forwards; agent.membership has the rules). A ring changes shape
+without re-mapping in both directions:
+  * join phase — an agent that finds the swarm covering (a "cover" Hello while discovering: a
+    restart with an old id, or config.join for a new id) maps (loads the same map) and joins; so
+    does a covering agent that learns its ring lost: a view (RingMembership, nothing removed)
+    from a member of its ring that leaves it out ("the ring went on without us": a SIGSTOPped
+    agent after its lease), or from a disjoint ring with precedence (agent.membership.view_key:
+    more members, then the lower smallest id — a healed partition). It says goodbye to its ring
+    (departure notice), then sends Hello "join" every hello_period.
+  * admission — the coordinator (the lowest id of the ring) admits one joiner at a time:
+    RingMembership(round R, ids = its ring + (joiner,)) with R = max(t + 2, T_ε/Δt) (every member
+    hears it before it can enter round R: FIFO behind our round-(R−1) values). The joiner adopts
+    round R and the swarm's state: from the members' round-R values (async: their latest) it takes
+    its position (its own p̂, or agent.membership.entry_position), its bar half-way across the
+    sector it stands in, and its place in the ring by phase; every member places it the same way
+    from the same ψ^R. Its values count only after its "join" Hello (older ones were sent before).
+    The World's tables hold N bars: a full ring refuses joiners (ring_full).
+  * lockstep holds — a round waits (≤ merge_wait) while a peer that re-appeared has not told us
+    its ring, or while we are alone after losing every peer (so a resumed agent does not race
+    through the rounds alone before it learns it was left behind).
+Round windows (forged or stale input): round values are kept only within t … t+2 (lockstep) or
+t ± round_window (async); a final-state notice (round = iterations) only from a member near the
+end (lockstep: our t ≥ iterations − 2; async: its own last ψ within FINAL_SLACK of the end); a
+departure notice only within the window. Rejects are counted per reason: future_round,
+stale_round, early_final, before_admission, not_member, stale_view.
+A "crash" fault (Command fault/crash, at once or at_round) emits agent.events.Crash.
 Subscriptions: every agent's partition and position (agent/*/…), not only the ring neighbours':
 the lockstep computation needs the full ψ^t (the buffer radii of Alg. 1 rank all bars, and
 swarm_round computes m from the whole vector) and every p̂^t (safe_step and σ_i use all other

@@ -45,8 +45,8 @@ def test_ccw_gap_wraps():
 def test_entry_phase_is_the_midpoint_of_the_sector_holding_the_point():
     psi = np.array([0.5, 2.0, 4.0])
     assert entry_phase(lambda p, s: np.array([1]), psi, np.zeros(2)) == pytest.approx(3.0)
-    assert entry_phase(lambda p, s: np.array([0]), np.array([5.0, 1.0]), np.zeros(2)) == \
-        pytest.approx(np.mod(5.0 + (1.0 + 2 * np.pi - 5.0) / 2, 2 * np.pi))  # wraps past 2π
+    assert entry_phase(lambda p, s: np.array([0]), np.array([6.0, 1.0]), np.zeros(2)) == \
+        pytest.approx((6.0 + (1.0 + 2 * np.pi - 6.0) / 2) - 2 * np.pi)  # the midpoint wraps past 2π
     # the last sector runs through 2π: from 4.0 to 0.5 + 2π
     assert entry_phase(lambda p, s: np.array([2]), psi, np.zeros(2)) == pytest.approx((4.0 + 0.5 + 2 * np.pi) / 2)
     # outside Ξ (−1): the widest sector
