@@ -9,8 +9,8 @@ Two map sources (`--map-source`):
             swarm — content-addressed by the hash of τ and of what the World depends on
             (map_digest), the first agent that needs it takes a lock file and builds it, the
             others wait and memory-map the same table (a builder that dies is taken over). In
-            one process (`poricov simulate --map-source patches`) the same τ comes from
-            mapper.patches.run_pipeline (bit-identical to the agents').
+            one process (`poricov simulate --map-source patches`) the same τ comes from the
+            agents' script played alone (mapper.patches.roles.patch_map, = run_pipeline's).
   reference `poricov run` prepares ONCE, in the launching process, into the run directory
             (prepare_run: map.npz via mapper.reference.save_map, world.npz + world.table.npy);
             every agent loads it (load_prepared) instead of mapping and building the distance
@@ -57,15 +57,16 @@ MAP_SOURCES = ("patches", "reference")
 
 
 def scenario_map(scenario: Scenario, map_source: str = "reference", progress=None) -> ConformalMap:
-    """τ of the scenario's surface: the reference map, or the patch pipeline's (run in one
-    process, decomposed for the scenario's N agents — the τ the agents compute between them)."""
+    """τ of the scenario's surface: the reference map, or the patch pipeline's — the agents'
+    own script (mapper.patches.roles) played by this one process for the scenario's N agents, so
+    it is the τ a swarm computes between them to the last bit (and run_pipeline's)."""
     mesh = scenario_mesh(scenario)
     if map_source == "reference":
         return reference_map(mesh, progress=progress)
     if map_source == "patches":
-        from mapper.patches import run_pipeline
+        from mapper.patches.roles import patch_map
 
-        return run_pipeline(mesh, n_agents=scenario.agents, compare=False)[0]
+        return patch_map(mesh, n_agents=scenario.agents)[0]
     raise ValueError(f"map source {map_source!r}: use one of {', '.join(MAP_SOURCES)}.")
 
 

@@ -577,3 +577,16 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     report["angle_correction"] = bool(correct)
     report["newton_iterations"] = int(cmap.iterations)
     return W, dom, Normalisation(s, rot), cmap, report, system
+
+
+def patch_map(mesh: SurfaceMesh, n_patches: int | None = None, n_agents: int | None = None, start: str = "paper",
+              correct: bool | None = None):
+    """The agents' script played by one process (LocalExchange): the τ a swarm of n_agents
+    computes between them, as a mapper.reference.ConformalMap, and the Ledger of its exchanges.
+    Equal to run_pipeline's τ bit for bit (tests/agent/test_patch_map_phase.py guards it)."""
+    from mapper.reference import ConformalMap
+
+    ledger = Ledger()
+    dec = decomposition(mesh, n_patches, n_agents, correct)
+    W, dom, norm, _, _, _ = map_surface(mesh, dec, LocalExchange(ledger), start, correct)
+    return ConformalMap(mesh, W, dom, norm, 0.0), ledger

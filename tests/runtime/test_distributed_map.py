@@ -1,6 +1,7 @@
 """Real agent processes computing τ between them (agent.patch_map_phase over Zenoh): an agent
 SIGKILLed while the swarm is mapping has its patches re-assigned, the survivors still agree on
-run_pipeline's τ to the last bit, and the run goes on without it. (Lockstep equality with
+the τ of their script played by one process (mapper.patches.roles.patch_map, which is
+run_pipeline's) to the last bit, and the run goes on without it. (Lockstep equality with
 `poricov simulate --map-source patches`: tests/runtime/test_lockstep_equality.py.)"""
 from __future__ import annotations
 
@@ -10,9 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mapper.patches import run_pipeline
 from mapper.reference import load_map
-from runtime.prepare import scenario_mesh
+from runtime.prepare import scenario_map
 from runtime.recorder import read_events
 from runtime.scenario_file import load_scenario
 from runtime.supervisor import Supervisor
@@ -29,7 +29,7 @@ def _events(out: Path, i: int) -> list[dict]:
 
 def test_an_agent_killed_while_mapping_is_replaced(tmp_path):
     scenario = load_scenario(None, OVERRIDES)
-    ref, _ = run_pipeline(scenario_mesh(scenario), n_agents=scenario.agents, compare=False)
+    ref = scenario_map(scenario, "patches")  # the agents' script in this one process (= run_pipeline's τ)
     scenario_path = tmp_path / "scenario.json"
     scenario_path.write_text(json.dumps(scenario.to_dict()))
     options = {"lockstep": "1", "resolution": "coarse", "map_source": "patches", "cache": str(tmp_path / "world-cache")}

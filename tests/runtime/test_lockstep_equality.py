@@ -91,7 +91,7 @@ def _assert_equal_to_simulate(report, trace, run_report, rows):
 
 @pytest.fixture(scope="module")
 def small_patches():
-    """The same scenario on the patch pipeline's τ (run_pipeline in this process)."""
+    """The same scenario on the patch pipeline's τ (the agents' script played by this process, = run_pipeline's)."""
     scenario = load_scenario(None, OVERRIDES)
     cmap, world = prepare(scenario, resolution=COARSE, map_source="patches")
     report, trace = simulate(scenario, cmap, world)
@@ -132,7 +132,7 @@ def test_lockstep_swarm_equals_simulate(tmp_path, small, small_patches, mode, po
         how = {e["how"] for e in ready.values()}
         assert how == {dict(prepared="loaded", patches="patches").get(mode, "built")}
         if mode == "patches":
-            # one τ agreed by all four processes, the in-process run_pipeline's to the last bit
+            # one τ agreed by all four processes, the in-process one (= run_pipeline's) to the last bit
             assert len({e["digest"] for e in ready.values()}) == 1
             agreed = load_map(Path(ready[1]["world_dir"]) / "map.npz")
             assert np.array_equal(agreed.W, cmap.W)
