@@ -106,17 +106,38 @@ def _cut_offsets(F: np.ndarray, n: int, inner: np.ndarray, outer: np.ndarray, V:
     return off
 
 
-def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarray) -> tuple[np.ndarray, float]:
+def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarray,
+                parts: list | None = None, stats: dict | None = None) -> tuple[np.ndarray, float]:
     """((n,) complex f(p), r) of an annulus patch onto r < |z| < 1 (paper eq. annulus).
 
     V (n,3), F (m,3) local; inner : the hole loop (→ |z| = r), outer : the other loop (→ |z| = 1).
     r is the discrete conformal modulus exp(−2π/Q), Q the flux of the harmonic measure u.
+    parts : for a welded ring ϑ_k, the (local) face ids of each of its patches: the two Laplace
+            solves then go patch by patch (mapper.patches.schur), no solve larger than one
+            patch's private block.
+    stats : if given, stats["largest_solve_unknowns"] is raised to this map's largest solve.
     """
     n = V.shape[0]
     inner, outer = np.asarray(inner), np.asarray(outer)
     L = cotangent_laplacian(V, F)
     fixed = np.concatenate([inner, outer])
-    u = _solve_dirichlet(L, fixed, np.concatenate([np.zeros(inner.size), np.ones(outer.size)]))
+    system = None
+    if parts is not None and len(parts) > 1:
+        from .schur import DecomposedSystem
+
+        dofs, mats = [], []
+        for fs in parts:
+            d = np.unique(F[fs])
+            dofs.append(d)
+            mats.append(cotangent_laplacian(V[d], np.searchsorted(d, F[fs])))
+        system = DecomposedSystem(n, dofs, mats, kept=np.concatenate([fixed, [0]]), stage="ring annulus map")
+        u = system.solve(np.zeros(n), fixed, np.concatenate([np.zeros(inner.size), np.ones(outer.size)]))
+        largest = system.largest_patch_unknowns
+    else:
+        u = _solve_dirichlet(L, fixed, np.concatenate([np.zeros(inner.size), np.ones(outer.size)]))
+        largest = n - 1
+    if stats is not None:
+        stats["largest_solve_unknowns"] = max(stats.get("largest_solve_unknowns", 0), int(largest))
     Q = float(u @ (L @ u))
     s = 2 * np.pi / Q
     off = 2 * np.pi * _cut_offsets(F, n, inner, outer, V)
@@ -130,11 +151,14 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
         d = w[:, k] * (off[:, i] - off[:, j])
         np.add.at(r, F[:, i], d)
         np.add.at(r, F[:, j], -d)
-    free = np.arange(1, n)
-    theta = np.zeros(n)
-    lu = spla.splu(L[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                   options=dict(SymmetricMode=True))
-    theta[free] = lu.solve(-r[free])
+    if system is not None:
+        theta = system.solve(-r, np.array([0]), np.zeros(1))
+    else:
+        free = np.arange(1, n)
+        theta = np.zeros(n)
+        lu = spla.splu(L[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options=dict(SymmetricMode=True))
+        theta[free] = lu.solve(-r[free])
     z = np.exp(s * (u - 1.0) + 1j * theta)
     # orientation: the patch's faces must keep their sense (θ might run clockwise)
     a, b, c = z[F[:, 0]], z[F[:, 1]], z[F[:, 2]]
@@ -176,3 +200,68 @@ def conformal_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
     u[free] = lu.solve(-(H[free][:, pins] @ pv))
     return u[:n] + 1j * u[n:]
+
+
+def conformal_energy_matrix(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """(2n, 2n) H with E_C(u) = E_D − A = ½ uᵀ H u, u = (x, y): the cotangent Laplacian on both
+    coordinates and the signed area Σ_faces ½ (x_a y_b − x_b y_a) over each face's half-edges."""
+    n = V.shape[0]
+    L = cotangent_laplacian(V, F)
+    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    P = sp.coo_matrix((np.full(a.size, 0.5), (a, b)), shape=(n, n)).tocsr()
+    P = P - P.T  # x_Bᵀ P y_B = A with P[a, b] = ½ per half-edge, antisymmetrised
+    return sp.bmat([[L, -P], [P, L]]).tocsr()
+
+
+class SchwarzSmoother:
+    """Overlapping multiplicative Schwarz sweeps on the free-boundary conformal energy (ours,
+    after the global welding of step 4): each patch, grown by `overlap` rings of faces, minimises
+    E_C over its vertices whose faces all lie in it, the rest held at the current map; patches go
+    in ascending id, each seeing the latest values. Every subdomain factorises once. overlap = 1:
+    a patch solves for exactly its own vertices (interface included), its one-ring held."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray, patches, overlap: int = 3):
+        n = V.shape[0]
+        vf_rows = np.repeat(np.arange(F.shape[0]), 3)
+        VF = sp.coo_matrix((np.ones(vf_rows.size), (F.ravel(), vf_rows)), shape=(n, F.shape[0])).tocsr()
+        self.subs = []
+        for p in patches:
+            faces = np.asarray(p.faces)
+            for _ in range(overlap):
+                mark = np.zeros(n)
+                mark[np.unique(F[faces])] = 1.0
+                faces = np.flatnonzero(VF.T @ mark > 0)
+            verts = np.unique(F[faces])
+            Fl = np.searchsorted(verts, F[faces])
+            inside = np.zeros(F.shape[0], bool)
+            inside[faces] = True
+            # a vertex is free when every face at it is in the subdomain
+            outside_faces = np.asarray(VF[verts] @ (~inside).astype(float)).ravel() > 0
+            free = np.flatnonzero(~outside_faces)
+            fixed = np.flatnonzero(outside_faces)
+            H = conformal_energy_matrix(V[verts], Fl)
+            ns = verts.size
+            fr = np.concatenate([free, ns + free])
+            fx = np.concatenate([fixed, ns + fixed])
+            lu = spla.splu(H[fr][:, fr].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options=dict(SymmetricMode=True))
+            self.subs.append((verts, free, fixed, lu, H[fr][:, fx].tocsr()))
+        self.largest_solve_unknowns = max(2 * sub[1].size for sub in self.subs)
+
+    def sweep(self, z: np.ndarray, sweeps: int = 1, ledger=None) -> np.ndarray:
+        """z after `sweeps` sweeps; a subdomain's held values are what its neighbours send it
+        (one round per subdomain solve, counted in `ledger` if given)."""
+        from .messages import InterfaceValues
+
+        z = np.array(z, dtype=complex, copy=True)
+        for _ in range(sweeps):
+            for sid, (verts, free, fixed, lu, H_fx) in enumerate(self.subs):
+                zf = z[verts[fixed]]
+                if ledger is not None:
+                    ledger.exchange("Schwarz sweeps (ours): held values",
+                                    [InterfaceValues(-1, sid, verts[fixed], np.column_stack([zf.real, zf.imag]), np.zeros(0))])
+                u = lu.solve(-(H_fx @ np.concatenate([zf.real, zf.imag])))
+                k = free.size
+                z[verts[free]] = u[:k] + 1j * u[k:]
+        return z

@@ -23,7 +23,7 @@ from mapper.quality import flipped_faces, map_quality
 from . import correction
 from .balance import vertex_weights
 from .decomposition import TYPE_ANNULUS, Decomposition, decompose
-from .local_maps import annulus_map, conformal_map, disk_map
+from .local_maps import SchwarzSmoother, annulus_map, conformal_map, disk_map
 from .messages import InterfaceValues, Ledger
 from .schur import DecomposedSystem, laplacian_pieces
 from .untangle import decomposed_untangle
@@ -32,24 +32,36 @@ from .welding import normal_equations, solve_similarities
 
 Progress = Callable[[str, float], None]
 
-# What steps 4–5 weld and rectify (ours where not "paper"; measured on peaks_7, alex_3, the
-# default surface: the paper's choices leave 8–21° mean distortion and, at M = 6–12, circles that
-# overlap, so the correction could not start from them; these give 4–8° and valid circles):
-#   FREE_DISK_MAP    "conformal": a disk patch of no hole is welded with its free-boundary
-#                    conformal map (local_maps.conformal_map); "disk": its disk map h (D, arc length).
-#   ANNULUS_WELD_MAP "conformal": a hole's piece (annulus, or welded ring ϑ_k) is welded with its
-#                    free-boundary conformal map; its round annulus map and modulus are still
-#                    computed and reported; "annulus": welded with the round annulus map (paper).
-#   RECTIFY          "area": each hole's circle is the one of equal area at the loop's area
-#                    centroid, the outer loop scaled to area π about its centroid (robust for a
-#                    non-convex hole, whose least-squares circle overlaps its neighbours);
-#                    "fit": least-squares circles (paper eq. tbm as written).
-#   RING_WELD        "ring": a non-star-shaped hole's L disks weld as one piece (paper); "split":
-#                    each disk its own piece.
-FREE_DISK_MAP = "conformal"
-ANNULUS_WELD_MAP = "conformal"
-RECTIFY = "area"
-RING_WELD = "ring"
+# What steps 2–5 weld and rectify. "paper" choices as the paper writes them; the others ours,
+# measured on peaks_7, alex_3, lion_5 and the default surface, where the paper's choices leave
+# 8–21° mean distortion and, at M = 6–12, hole circles that overlap (the correction then cannot
+# start from them); ours give 4–10° and valid circles on all of those but lion_5 at M = 6.
+# Below LARGE_MESH_VERTICES (module constant SMALL) / from it on (LARGE):
+#   free_disk   "conformal": a disk patch of no hole is welded with its free-boundary conformal
+#               map (local_maps.conformal_map); "disk": with its disk map h (D, arc length).
+#   hole_piece  "conformal": an annulus patch is welded with its free-boundary conformal map (its
+#               round annulus map and modulus still computed and reported); "annulus": with the
+#               round annulus map (paper).
+#   ring        "split": the L disks of a non-star-shaped hole weld as separate pieces with their
+#               conformal maps (the ring's annulus map ϑ_k → f_k still computed, patch by patch,
+#               for its modulus); "ring": as one piece with f_k (paper).
+#   rectify     "area": each hole's circle the one of equal area at the loop's area centroid, the
+#               outer loop scaled to area π about its centroid (a non-convex hole's least-squares
+#               circle overlaps its neighbours); "fit": least-squares circles (eq. tbm as written).
+#   schwarz     sweeps of multiplicative Schwarz on E_C after the welding (local_maps.
+#               SchwarzSmoother; each patch solves for its own vertices, its one-ring held), which
+#               smooth the seams the similarities leave.
+# At 200k vertices the reference's largest solve is the Laplacian (one unknown per vertex), so a
+# conformal map (two per vertex) would be twice 1/M of it: there the paper's maps are kept (the
+# correction starts from them there).
+SMALL = dict(free_disk="conformal", hole_piece="conformal", ring="split", rectify="area", schwarz=20)
+LARGE = dict(free_disk="disk", hole_piece="annulus", ring="ring", rectify="area", schwarz=0)
+
+
+def _conformal(V: np.ndarray, F: np.ndarray, sizes: dict) -> np.ndarray:
+    """local_maps.conformal_map, its solve size (2 unknowns per vertex, 4 pinned) recorded."""
+    sizes["largest_solve_unknowns"] = max(sizes.get("largest_solve_unknowns", 0), 2 * V.shape[0] - 4)
+    return conformal_map(V, F)
 
 
 def _area_centroid(p: np.ndarray) -> tuple[float, complex]:
@@ -133,7 +145,12 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ledger: Ledger, system: Dec
         # round annulus map f_k is computed on the ring's own mesh (an annulus), as for Type II.
         pc.U = {pid: theta_map(h[pid], *t) for pid, t in zip(pc.patches, U)}
     report["lwe_mean_residual"] = float(np.mean(lwe)) if lwe else 0.0
-    # step 2/3 (§3.C): annulus maps of every ring, free disks keep their disk map
+    # step 2/3 (§3.C): annulus maps of every hole's piece (a ring's patch by patch)
+    opt = SMALL if mesh.n_vertices < LARGE_MESH_VERTICES else LARGE
+    sizes: dict = {}
+    for p in patches:  # the disk maps h above
+        if p.kind != TYPE_ANNULUS:
+            sizes["largest_solve_unknowns"] = max(sizes.get("largest_solve_unknowns", 0), p.vertices.size - len(p.loops[0]))
     for pc in pieces:
         if pc.hole >= 0:
             loops = _piece_loops(pc)
@@ -143,22 +160,27 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ledger: Ledger, system: Dec
             outer = [l for l in loops if set(l.tolist()) != hole_set]
             if len(inner) != 1 or len(outer) != 1:
                 raise RuntimeError(f"piece {pc.id} is not an annulus around hole {pc.hole}.")
-            pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0])
-            if ANNULUS_WELD_MAP == "conformal":
-                pc.f = conformal_map(V[pc.vertices], pc.F)
-        elif FREE_DISK_MAP == "conformal":
+            parts, off = [], 0
+            for pid in pc.patches:
+                nf = patches[pid].faces.size
+                parts.append(np.arange(off, off + nf))
+                off += nf
+            pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0], parts=parts, stats=sizes)
+            if opt["hole_piece"] == "conformal" and len(pc.patches) == 1:
+                pc.f = _conformal(V[pc.vertices], pc.F, sizes)
+        elif opt["free_disk"] == "conformal":
             p = patches[pc.patches[0]]
-            pc.f, pc.r = conformal_map(V[p.vertices], p.F), 0.0
+            pc.f, pc.r = _conformal(V[p.vertices], p.F, sizes), 0.0
         else:
             pc.f, pc.r = h[pc.patches[0]], 0.0
     report["annulus_moduli"] = [float(pc.r) for pc in pieces if pc.hole >= 0]
-    if RING_WELD == "split":
+    if opt["ring"] == "split":
         split = []
         for pc in pieces:
             if len(pc.patches) > 1:
                 for pid in pc.patches:
                     q = _Piece(len(split), [patches[pid]], mesh, pc.hole)
-                    q.f, q.r = conformal_map(V[q.vertices], q.F), 0.0
+                    q.f, q.r = _conformal(V[q.vertices], q.F, sizes), 0.0
                     split.append(q)
             else:
                 pc.id = len(split)
@@ -203,8 +225,14 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ledger: Ledger, system: Dec
         acc[pc.vertices] += g[pc.id]
         cnt[pc.vertices] += 1
     z = acc / cnt
+    if opt["schwarz"]:
+        smoother = SchwarzSmoother(V, F, dec.patches, overlap=1)
+        z = smoother.sweep(z, opt["schwarz"], ledger)
+        Z = z[F]
+        sizes["largest_solve_unknowns"] = max(sizes["largest_solve_unknowns"], smoother.largest_solve_unknowns)
+    report["local_largest_solve_unknowns"] = int(sizes["largest_solve_unknowns"])
     # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
-    if RECTIFY == "area":
+    if opt["rectify"] == "area":
         a0, c0 = _area_centroid(z[mesh.outer])
         r0 = np.sqrt(abs(a0) / np.pi)
     else:
@@ -214,7 +242,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ledger: Ledger, system: Dec
     centers, radii = [], []
     for j, loop in enumerate(mesh.holes):
         gj = z[loop]
-        if RECTIFY == "area":
+        if opt["rectify"] == "area":
             a, c = _area_centroid(gj)
             r = np.sqrt(abs(a) / np.pi)
         else:
