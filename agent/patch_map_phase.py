@@ -48,6 +48,7 @@ from protocol import keys
 from protocol.messages import MapData, PatchAssignment, envelope
 
 RESEND_TIMER = "map.resend"
+RESTART_TIMER = "map.restart"
 PART_VALUES = 1 << 16
 """Largest header/data cut per MapData (64 Ki values = 512 KiB, under the codec's 1 MiB)."""
 
@@ -403,6 +404,8 @@ class PatchMapPhase:
         return self._advance(out)
 
     def on_timer(self, name: str) -> MapStep:
+        if name == RESTART_TIMER and self.result is None:
+            return self._start([])
         if name != RESEND_TIMER or self.result is not None:
             return MapStep()
         out: list = []
@@ -422,7 +425,15 @@ class PatchMapPhase:
         if self._co is not None:
             self._co.abort()
         self.stats.restarts += 1
-        return self._start(out)
+        self.stats.attempt = self._attempt()
+        self._waiting = None
+        # the restart runs from a timer: a map step that ends the phase must come from a message
+        # or a timer (the machine's transition table), never from PeerLeft
+        out.append(SetTimer(RESTART_TIMER, 0.0))
+        return MapStep(out)
+
+    def _attempt(self) -> int:
+        return sum(1 << (j - 1) for j in self._dead) if max(self._dead, default=0) <= 62 else len(self._dead)
 
     def close(self) -> None:
         """End the script's worker thread if it is still waiting (a machine being discarded)."""
@@ -437,7 +448,7 @@ class PatchMapPhase:
     def _start(self, out: list) -> MapStep:
         from mapper.patches.roles import map_surface
 
-        self.stats.attempt = sum(1 << (j - 1) for j in self._dead) if max(self._dead, default=0) <= 62 else len(self._dead)
+        self.stats.attempt = self._attempt()
         owner = reassign(self.dec.patch_agent, self._served, self._dead)
         self._waiting = None
         self._seq = 0
@@ -582,6 +593,9 @@ class PatchMapPhase:
         dom = CircleDomain(np.asarray(r.centers).reshape(-1, 2), np.asarray(r.radii))
         norm = Normalisation(complex(r.norm[0], r.norm[1]), float(r.norm[2]))
         self.cmap = ConformalMap(self.mesh, np.asarray(r.W), dom, norm, 0.0)
+        from mapper.conformal import CircleMap
+
+        self._final = (self.cmap.W, dom, norm, CircleMap(self.cmap.W, dom, float(r.norm[3]), int(r.norm[4])))
         self.stats.adopted_final = True
         self._waiting = None
         out.append(Log("warning", "patch map: adopted a finished peer's τ", dict(agent=self.me)))

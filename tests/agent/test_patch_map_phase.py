@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.events import PeerJoined
 from agent.inmemory import InMemorySwarm
 from agent.machine import AgentConfig, AgentMachine
 from agent.map_phase import MapResult
@@ -219,6 +220,44 @@ def test_the_agents_script_in_one_process_is_run_pipeline(default, name):
     assert np.array_equal(W, ref.W), "roles.map_surface no longer equals run_pipeline: port pipeline.py's change"
     assert np.array_equal(dom.radii, ref.domain.radii) and norm == ref.normalisation
     assert (ledger.rounds, ledger.nbytes) == (rep["pipeline_rounds"], rep["interface_bytes"])
+
+
+def _replace_machine(bus, machine):
+    """SIGKILL agent `machine.me` and start `machine` in its place (a restarted process)."""
+    i = machine.me
+    bus.kill(i)
+    bus.machines[i] = machine
+    bus.subs[i] = set()
+    bus.alive.add(i)
+    bus._execute(i, machine.start(bus.now))
+    for j in sorted(bus.alive - {i}):
+        bus._link(i, j, PeerJoined(i))
+        bus._link(j, i, PeerJoined(j))
+
+
+@pytest.mark.parametrize("how", ["replay", "final"])
+def test_a_restarted_agent_gets_tau_from_peers_done_mapping(default, close_phases, how):
+    """Agent 2 restarts after the swarm has mapped: its peers (already covering) answer its
+    exchanges one by one (replay: it recomputes τ from their re-sent records), or — when it maps
+    under another attempt (here: it believes agent 5 dead) — send their final τ, which it adopts."""
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, seed=2)
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert _mapped(bus)
+    phase = PatchMapPhase(lambda s: mesh, builder)
+    if how == "final":
+        phase._dead = {5}
+    fresh = AgentMachine(AgentConfig(agent_id=2, swarm=SWARM, scenario=sc, map_phase=phase))
+    _replace_machine(bus, fresh)
+    bus.run(until=lambda b: fresh.state not in ("discover", "map"), max_time=bus.now + 600.0)
+    assert fresh.state not in ("discover", "map")
+    _assert_same_tau(builder, ref, sc.agents + 1)
+    assert phase.stats.adopted_final == (how == "final")
+    if how == "replay":
+        assert phase.stats.rounds > 300 and phase.stats.resends > 0
 
 
 def test_reassign_prefers_mirrors_then_the_least_loaded():
