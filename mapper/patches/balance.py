@@ -166,7 +166,10 @@ class _Regions:
     """Face labels with per-vertex counts of each cell's faces (and of each group's: the L disk
     cells of one hole form a group whose union must stay an annulus)."""
 
-    def __init__(self, F, nb, lab, group, n):
+    def __init__(self, F, nb, lab, group, n, boundary):
+        star = np.bincount(np.asarray(F).ravel(), minlength=n)
+        star[np.asarray(boundary, dtype=np.int64)] = -1  # a boundary vertex's fan never closes
+        self.star = star.tolist()  # faces around each vertex (−1 on the boundary)
         self.F = F.tolist()
         self.nb = nb.tolist()
         self.lab = lab.tolist()
@@ -260,13 +263,13 @@ class _Regions:
         self._count(f, g, 1)
 
 
-def grow(F, nb, seed_lab, group, cost_of, fw, cap, n):
+def grow(F, nb, seed_lab, group, cost_of, fw, cap, n, boundary):
     """Topology-preserving region growing from `seed_lab` in priority order cost_of(g, f).
 
     Faces a full cell (weight ≥ cap) would take are held back until no cell below capacity can
     reach more; then they go to whoever can take them, in priority order. Raises Stuck if a face
     cannot be placed."""
-    R = _Regions(F, nb, seed_lab, group, n)
+    R = _Regions(F, nb, seed_lab, group, n, boundary)
     k = len(group)
     W = np.bincount(seed_lab[seed_lab >= 0], weights=fw[seed_lab >= 0], minlength=k).tolist()
     fwl = fw.tolist()
@@ -412,9 +415,6 @@ def balanced_labels(mesh, G, gens, vweight: np.ndarray | None = None) -> np.ndar
         gid.setdefault(key, len(gid))
         group.append(gid[key])
     cap = fw.sum() / k
-    R, W = grow(F, nb, seed, group, cost_of, fw, cap, n)
-    star = np.bincount(F.ravel(), minlength=n)
-    star[mesh.boundary_vertices] = -1  # a boundary vertex's fan never closes
-    R.star = star.tolist()
+    R, W = grow(F, nb, seed, group, cost_of, fw, cap, n, mesh.boundary_vertices)
     diffuse(R, fw, cost_of, cap, seed >= 0)
     return np.asarray(R.lab, dtype=np.int64)

@@ -4,9 +4,13 @@ Generators: each star-shaped hole's boundary loop (its cell is an annulus, Type 
 is not star-shaped gets L ≥ 2 arcs of its loop as generators (L disk cells around it, Type I,
 welded in step 3); extra point generators by farthest-point sampling bring the count up to M
 (disk cells, Type I). Distances are graph geodesics on the mesh edges (scipy.sparse.csgraph).
-Ours, not the paper's: faces take the majority label of their vertices, stray fragments of a
-cell are merged into the neighbour they touch most, and admissibility is *checked* per patch
-(Euler characteristic, boundary loops, manifold vertices) rather than assumed.
+Ours, not the paper's: the cells are balanced (mapper.patches.balance: capacity offsets on the
+geodesic distance fields, then region growing and diffusion balancing that only ever move a face
+when both cells keep their topology), so every patch's private unknowns are at most 1/M of the
+whole; if that growth gets stuck, the plain cells (faces take the majority label of their
+vertices, stray fragments merged into the neighbour they touch most). Admissibility is *checked*
+per patch (Euler characteristic, boundary loops, manifold vertices, and for a non-star-shaped
+hole the union of its L disks an annulus around it) rather than assumed.
 """
 from __future__ import annotations
 

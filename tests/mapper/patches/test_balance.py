@@ -135,10 +135,7 @@ def test_face_moves_keep_every_cell_topology(surface):
         key = ("h", p.hole) if p.hole >= 0 else ("p", p.id)
         gid.setdefault(key, len(gid))
         group.append(gid[key])
-    R = _Regions(F, nb, dec.face_patch.copy(), group, surface.n_vertices)
-    star = np.bincount(F.ravel(), minlength=surface.n_vertices)
-    star[surface.boundary_vertices] = -1
-    R.star = star.tolist()
+    R = _Regions(F, nb, dec.face_patch.copy(), group, surface.n_vertices, surface.boundary_vertices)
     on_hole = np.isin(F, np.concatenate(surface.holes)).any(axis=1)
     rng = np.random.default_rng(0)
     accepted = 0
