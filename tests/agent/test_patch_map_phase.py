@@ -36,8 +36,9 @@ def default():
 class _Builder:
     """result_builder: the World once per distinct τ (COARSE), every agent's τ kept."""
 
+    worlds: dict[str, object] = {}  # shared by the module's tests (same τ, same World)
+
     def __init__(self):
-        self.worlds: dict[str, object] = {}
         self.maps: list = []
 
     def __call__(self, scenario, cmap, stats):
