@@ -49,8 +49,9 @@ from protocol.messages import MapData, PatchAssignment, envelope
 
 RESEND_TIMER = "map.resend"
 RESTART_TIMER = "map.restart"
-PART_VALUES = 1 << 16
-"""Largest header/data cut per MapData (64 Ki values = 512 KiB, under the codec's 1 MiB)."""
+PART_VALUES = 1 << 15
+"""Largest header/data cut per MapData: 32 Ki values = 256 KiB each, so a part's header and data
+together stay well under the codec's 1 MiB (MAX_MESSAGE_BYTES)."""
 
 
 # -- records ↔ (header, data) ----------------------------------------------------------------

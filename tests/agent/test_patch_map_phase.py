@@ -272,6 +272,18 @@ def test_reassign_prefers_mirrors_then_the_least_loaded():
         reassign(patch_agent, served, {1, 2, 3, 4})
 
 
+def test_the_largest_part_fits_a_message():
+    from protocol import codec
+    from protocol.messages import MapData, envelope
+
+    import agent.patch_map_phase as pmp
+
+    n = pmp.PART_VALUES
+    m = MapData(envelope("s", 1), attempt=0, seq=0, stage="x" * 128, slot=1, reply=False, part=0, parts=1,
+                header=np.full(n, -(1 << 40)), data=np.full(n, np.pi))
+    assert len(codec.encode(m)) < codec.MAX_MESSAGE_BYTES
+
+
 def test_records_round_trip_bit_exactly():
     recs = [InterfaceValues(1, 2, np.array([3, 9]), np.array([[0.1, -0.0], [1e-300, 2.0]]), np.array([0.5, 0.25])),
             NormalEquations(0, np.array([[0, 1]]), np.arange(8.0).reshape(1, 8), np.arange(4.0)),
