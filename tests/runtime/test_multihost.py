@@ -99,16 +99,13 @@ def test_partition_of_hosts_for_5s_then_heal_no_agent_stuck(small, tmp_path):
     assert f["fired_wall"] is not None and f["undone_wall"] - f["fired_wall"] >= 5.0 and f["error"] is None
     assert row["survivors"] == [1, 2] and row["isolated"] == [3, 4]
     assert row["detection_s"] is not None and row["detection_s"] < 6.0
-    assert row["imbalance"] <= IMBALANCE_TARGET  # host 1's side converged
-    for a in (3, 4):  # … and so did the other side, over the ring it holds
+    assert row["imbalance"] <= IMBALANCE_TARGET  # host 1's agents, at the end
+    for a in (3, 4):  # … and the other side's, over the ring they hold
         assert row["isolated_agents"][a]["imbalance"] <= IMBALANCE_TARGET
-    # after the heal every agent still covers: it ends in a ring that holds it, the whole swarm or
-    # its side of the split, and every member of a ring holds the same ring (no duplicate bars).
-    # (Re-admitting the healed side is agent.machine's; measured: both sides may leave their rings
-    # for each other's at the same instant and end with no ring at all — this assertion catches it.)
-    for a, ring in row["ring_of"].items():
-        assert a in ring and ring in ([1, 2, 3, 4], [1, 2], [3, 4]), row["ring_of"]
-        assert all(row["ring_of"][b] == ring for b in ring), row["ring_of"]
+    # after the heal the two sides are one swarm again: every agent re-admitted into one ring
+    # (agent.machine's membership), re-balanced over it, no duplicate bars, no agent stuck
+    assert row["ring_of"] == {a: [1, 2, 3, 4] for a in (1, 2, 3, 4)}, row["ring_of"]
+    assert row["reconverge"] is not None
 
 
 def test_rate_limited_host_link_delays_lockstep_but_changes_nothing(small, tmp_path):
