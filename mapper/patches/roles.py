@@ -46,7 +46,7 @@ from mapper.quality import flipped_faces, map_quality
 from . import correction
 from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
-from .local_maps import annulus_map, conformal_map, disk_map
+from .local_maps import SchwarzSmoother, annulus_map, disk_map
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
 from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
 from .untangle import decomposed_untangle
@@ -226,6 +226,11 @@ def decomposition(mesh: SurfaceMesh, n_patches: int | None, n_agents: int | None
 
 
 # -- the paper's steps 1–5 ------------------------------------------------------------------
+def _options(mesh: SurfaceMesh) -> dict:
+    """pipeline.SMALL / pipeline.LARGE: what steps 2–5 weld and rectify (run_pipeline's choice)."""
+    return _pipeline.SMALL if mesh.n_vertices < LARGE_MESH_VERTICES else _pipeline.LARGE
+
+
 def interface_weights(V: np.ndarray, edges: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """ds(p): half the length of the interface edges at each interface vertex."""
     w = np.zeros(vertices.size)
@@ -352,7 +357,13 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
                 thetas.append((phi, a))
                 lwe.append(res / max(w.sum(), 1e-300))
     report["lwe_mean_residual"] = float(np.mean(lwe)) if lwe else 0.0
-    # step 2/3 (§3.C): annulus maps of every ring (piece owners), free disks keep their disk map
+    # step 2/3 (§3.C): annulus maps of every hole's piece (a ring's patch by patch), by piece
+    # owners; what is welded and how it is rectified: pipeline.SMALL / pipeline.LARGE
+    opt = _options(mesh)
+    sizes: dict = {}
+    for p in patches:  # the disk maps h above
+        if p.kind != TYPE_ANNULUS:
+            sizes["largest_solve_unknowns"] = max(sizes.get("largest_solve_unknowns", 0), p.vertices.size - len(p.loops[0]))
     for pc in pieces:
         if not ex.owns(pc.lead):
             continue
@@ -364,23 +375,28 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
             outer = [l for l in loops if set(l.tolist()) != hole_set]
             if len(inner) != 1 or len(outer) != 1:
                 raise RuntimeError(f"piece {pc.id} is not an annulus around hole {pc.hole}.")
-            pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0])
-            if _pipeline.ANNULUS_WELD_MAP == "conformal":
-                pc.f = conformal_map(V[pc.vertices], pc.F)
-        elif _pipeline.FREE_DISK_MAP == "conformal":
+            parts, off = [], 0
+            for pid in pc.patches:
+                nf = patches[pid].faces.size
+                parts.append(np.arange(off, off + nf))
+                off += nf
+            pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0], parts=parts, stats=sizes)
+            if opt["hole_piece"] == "conformal" and len(pc.patches) == 1:
+                pc.f = _pipeline._conformal(V[pc.vertices], pc.F, sizes)
+        elif opt["free_disk"] == "conformal":
             p = patches[pc.patches[0]]
-            pc.f, pc.r = conformal_map(V[p.vertices], p.F), 0.0
+            pc.f, pc.r = _pipeline._conformal(V[p.vertices], p.F, sizes), 0.0
         else:
             pc.f, pc.r = h[pc.patches[0]], 0.0
     moduli = {pc.id: pc.r for pc in pieces if pc.hole >= 0 and ex.owns(pc.lead)}
-    if _pipeline.RING_WELD == "split":  # each disk of a ring its own piece (pipeline.RING_WELD)
+    if opt["ring"] == "split":  # each disk of a ring its own piece
         split = []
         for pc in pieces:
             if len(pc.patches) > 1:
                 for pid in pc.patches:
                     q = Piece(len(split), [patches[pid]], mesh, pc.hole)
                     if ex.owns(q.lead):
-                        q.f, q.r = conformal_map(V[q.vertices], q.F), 0.0
+                        q.f, q.r = _pipeline._conformal(V[q.vertices], q.F, sizes), 0.0
                     split.append(q)
             else:
                 pc.id = len(split)
@@ -434,8 +450,17 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
         acc[pc.vertices] += g[pc.id]
         cnt[pc.vertices] += 1
     z = acc / cnt
+    if opt["schwarz"]:
+        # Schwarz sweeps (pipeline, ours): multiplicative, so patch after patch on the welded
+        # map every participant holds — played by every participant alike (counted in one
+        # process only), the same bits
+        smoother = SchwarzSmoother(V, mesh.faces, dec.patches, overlap=1)
+        z = smoother.sweep(z, opt["schwarz"], ex.virtual)
+        Z = z[mesh.faces]
+        sizes["largest_solve_unknowns"] = max(sizes["largest_solve_unknowns"], smoother.largest_solve_unknowns)
+    report["local_largest_solve_unknowns"] = int(sizes["largest_solve_unknowns"])
     # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
-    if _pipeline.RECTIFY == "area":
+    if opt["rectify"] == "area":
         a0, c0 = _pipeline._area_centroid(z[mesh.outer])
         r0 = np.sqrt(abs(a0) / np.pi)
     else:
@@ -445,7 +470,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     centers, radii = [], []
     for j, loop in enumerate(mesh.holes):
         gj = z[loop]
-        if _pipeline.RECTIFY == "area":
+        if opt["rectify"] == "area":
             a, c = _pipeline._area_centroid(gj)
             r = np.sqrt(abs(a) / np.pi)
         else:
