@@ -398,6 +398,7 @@ class AgentMachine:
         self.has_position = False  # a joiner that covered before keeps its own p̂
         self.join_target: frozenset[int] | None = None
         self.member_since = 0  # the round we (last) took our place in the ring
+        self.out_of_step: set[int] = set()  # ring members whose round values fell outside our window
         self.sent_admissions: dict[int, RingMembership] = {}  # coordinator: notices, re-sent on request
         self.history: list[dict] = []
         """Own per-round record (round, ψ, m (full vector), u, J_i, p̂ before the step)."""
@@ -685,7 +686,7 @@ class AgentMachine:
         ids = tuple(msg.ids)
         if self.state == "join":
             base = set(ids[:-1])
-            if (ids[-1] == self.me and not msg.removed and self.admission is None and sender in self.live and base
+            if (ids[-1] == self.me and not msg.removed and self.admission is None and base
                     and sender == min(base) and (self.join_target is None or base & self.join_target)):
                 self._adopt_admission(msg, sender)
             return
@@ -697,11 +698,15 @@ class AgentMachine:
             self._cover_advance()
             return
         self.unresolved.discard(sender)
-        if msg.round < self.member_since:
+        # (no liveliness check: a view can arrive before the token of its sender)
+        if msg.removed:
+            pass  # a re-link notice: what the sender removed, not a ring to compare with ours (a
+            # partition removes on both sides alike); the views that decide are sent on re-appearance
+        elif msg.round < self.member_since:
             self._count("stale_view")  # sent before we took our place (e.g. when we re-appeared)
-        elif sender not in self.live:
-            self._count("view_from_gone")
-        elif self.me not in ids and sender in alive:
+        elif self.me not in ids and (sender in alive or set(ids) & self.out_of_step):
+            # the sender — or a member of ours whose rounds are out of our window — is in a ring
+            # without us: ours is stale (a member's own word, or two pieces of evidence)
             self._leave_for(ids, sender, "the ring went on without us")
             return
         elif sender not in alive and set(ids).isdisjoint(alive):
@@ -720,12 +725,12 @@ class AgentMachine:
 
     def _is_admission(self, msg: RingMembership, sender: int, alive: tuple[int, ...]) -> bool:
         """An admission notice: from our coordinator (the lowest id of our ring), nothing removed,
-        our ring (lockstep: exactly) followed by one live peer that is not in it."""
+        our ring (lockstep: exactly) followed by one peer that is not in it."""
         ids = tuple(msg.ids)
         x = ids[-1]
         if msg.removed or not alive or sender != min(alive) or self.me not in ids:
             return False
-        if x in alive or x == self.me or x not in self.live:
+        if x in alive or x == self.me:
             return False
         return not self.config.lockstep or set(ids[:-1]) == set(alive) | set(self.join_at)
 
@@ -837,7 +842,18 @@ class AgentMachine:
 
     def _cover_accepts(self, msg, sender: int) -> bool:
         """Round values we keep: from members (or admitted joiners, once their "join" Hello is in),
-        inside the round window (lockstep: t … t+2 — no peer can be 2 rounds ahead)."""
+        inside the round window (lockstep: t … t+2 — no peer can be 2 rounds ahead). A member
+        whose values fall outside the window is noted out of step (evidence we were left behind)."""
+        ok = self._cover_accepts_(msg, sender)
+        if not ok and self.state == "cover" and sender in self.ring and not self._round_ok_quiet(msg.round):
+            self.out_of_step.add(sender)
+        return ok
+
+    def _round_ok_quiet(self, r: int) -> bool:
+        t, w = self.t, self._window()
+        return t - w <= r <= t + w
+
+    def _cover_accepts_(self, msg, sender: int) -> bool:
         if self.state == "join" and self.admission is None:
             return self._join_buffer_ok(msg.round)
         if sender in self.join_at:
@@ -1173,7 +1189,7 @@ class AgentMachine:
         self.admission = (R, base, msg.env.epoch)
         self.t = R
         self.ring = base
-        self.dead_at = {j: R for j in base if j not in self.live}
+        self.dead_at = {}  # (not from liveliness: a member's token can reach us after its notice)
         for box in (self.inbox_psi, self.inbox_p):
             for r in [r for r in box if r < R]:
                 del box[r]
@@ -1212,6 +1228,7 @@ class AgentMachine:
         self.ring = insert_by_phase(members, psi, self.me)
         self.psi_own, self.m_last = psi[self.me], None
         self.member_since = R
+        self.out_of_step.clear()
         self.epoch = epoch + 1
         self.admission = None
         self.dead_at = {}

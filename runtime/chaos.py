@@ -166,7 +166,7 @@ def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict) -> di
         got = counted_rejections(s)
         per[int(a)] = dict(expected=want, counted=sum(got.values()), by_reason=got)
     return dict(sent=sum(sum(f.sent.values()) for f in g), sent_by_counter={k: v for f in g for k, v in f.sent.items()},
-                agents=per)
+                keys=len({key for f in g for key, _ in f.sent_by_key}), agents=per)
 
 
 SUPERVISOR_SCRIPT = """
@@ -441,6 +441,12 @@ def main(as_json: bool = False, out: str | Path | None = None, base_port: int | 
         print(json.dumps(to_jsonable(rows)))
     else:
         print(format_table(rows))
+        for r in rows:
+            g = r.get("garbage")
+            if g:
+                each = ", ".join(f"{a}: {v['counted']:,}/{v['expected']:,}" for a, v in sorted(g["agents"].items()))
+                print(f"{r['fault']}: {g['sent']:,} payloads sent on {g['keys']} keys; "
+                      f"rejected by each agent (counted/expected) {each}")
         print(f"wrote {out}/chaos.json")
     bad = [r for r in rows if r.get("error") or (r.get("crashes") or 0) > (r.get("expected_crashes") or 0)
            or r.get("stuck")]
