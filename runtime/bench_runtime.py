@@ -287,6 +287,11 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
         print(f"raw Zenoh RTT  median {d:9.1f} µs  while the swarm runs ({r['raw_rtt_during_n']} round trips, one per "
               f"{PROBE_INTERVAL * 1e3:.0f} ms: the swarm's load) → overhead / that = {r['overhead_per_round_us'] / d:.2f}×")
     print(f"overhead / raw round trip = {r['overhead_over_raw']:.2f}× (goal ≤ 2×)  [wall: includes CPU contention]")
+    stretch = r["round_compute_median_us"] / max(1e-9, r["round_compute_cpu_median_us"])
+    if stretch > 1.5:
+        print(f"WARNING the replay's wall time is {stretch:.1f}× its CPU time: the host is loaded by other work "
+              f"(load {r['load_before'][0]:.1f} → {r['load_after'][0]:.1f} on {os.cpu_count()} CPUs), so the wall "
+              f"overhead above is not meaningful; read the in-agent (same-moment) and CPU views")
     print(f"CPU per round  {r['cpu_per_round_us']:9.1f} µs per agent (busiest, /proc) − compute CPU {r['round_compute_mean_us']:.1f} µs "
           f"= {r['cpu_overhead_per_round_us']:.1f} µs = {r['cpu_overhead_over_raw']:.2f}× raw RTT")
     return 0
