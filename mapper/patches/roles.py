@@ -1,5 +1,5 @@
-"""Algorithm 3 patch by patch as ONE script that a single process (run_pipeline) and a swarm of
-agents (agent.patch_map_phase) both run: every step split into per-patch work, done only by the
+"""Algorithm 3 patch by patch as ONE script that a single process (pipeline.run_pipeline, through
+LocalExchange) and a swarm of agents (agent.patch_map_phase) both run — the steps live here: every step split into per-patch work, done only by the
 patch's owner, and exchanges, done through an `Exchange`.
 
 Who does what (the same code path either way):
@@ -543,7 +543,7 @@ def correct_angles(mesh: SurfaceMesh, dec: Decomposition, cmap: CircleMap, ex: E
 
 
 def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str = "paper",
-                correct: bool | None = None):
+                correct: bool | None = None, progress=None):
     """Algorithm 3 patch by patch, then the correction (run_pipeline's steps) through `ex`.
 
     Returns (W (n, 2), CircleDomain, Normalisation, CircleMap energy/iterations, report fields,
@@ -551,6 +551,7 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     """
     from mapper.conformal import _initial_theta, _theta_from_map
 
+    say = progress or (lambda stage, frac: None)
     report: dict = {}
     V, F = mesh.vertices, mesh.faces
     B = mesh.boundary_vertices
@@ -559,6 +560,7 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     system = OwnedSystem(mesh.n_vertices, dofs, mats, ex, kept=B, stage="laplacian")
     report["patch_factor_seconds"] = [f.seconds for f in system.factors if f is not None]
     tau, domain = paper_map(mesh, dec, ex, system, report)
+    say("paper steps 1-5", 1.0)
     large = mesh.n_vertices >= LARGE_MESH_VERTICES
     prob = correction.DecomposedBoundaryProblem(mesh, system, barrier=1e-6)
     ex.local_only("boundary problem: S gathered", [], rounds=0)
@@ -584,6 +586,7 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     theta = _theta_from_map(prob, np.column_stack([zz.real, zz.imag]), dom)
     theta, E, iters2 = correction.boundary_solve(prob, theta, large)
     cmap = correction.circle_map_from_theta(prob, theta, E, iters + iters2)
+    say("boundary problem", 1.0)
     # untangling (pipeline: mapper.patches.untangle) on the full map every participant holds,
     # counted in one process only
     W, left = decomposed_untangle(mesh, dec, cmap.W, ex.virtual)
@@ -595,6 +598,7 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
         correct = mesh.n_vertices < LARGE_MESH_VERTICES
     if correct:
         cmap = correct_angles(mesh, dec, cmap, ex, stats)
+    say("angle correction", 1.0)
     W, dom, rot = normalise_rotation(cmap.W, cmap.domain, int(mesh.outer[0]))
     if flipped_faces(W, F):
         raise RuntimeError("normalisation flipped a face.")
@@ -608,7 +612,7 @@ def patch_map(mesh: SurfaceMesh, n_patches: int | None = None, n_agents: int | N
               correct: bool | None = None):
     """The agents' script played by one process (LocalExchange): the τ a swarm of n_agents
     computes between them, as a mapper.reference.ConformalMap, and the Ledger of its exchanges.
-    Equal to run_pipeline's τ bit for bit (tests/agent/test_patch_map_phase.py guards it)."""
+    run_pipeline's τ (it runs this script too)."""
     from mapper.reference import ConformalMap
 
     ledger = Ledger()
