@@ -97,6 +97,7 @@ from agent.events import (
 )
 from agent.map_phase import MAP_MESSAGE_TYPES, MapPhase, MapResult, MapStep, ReferenceMapPhase
 from agent.membership import entry_phase, entry_position, insert_by_phase, view_key
+from agent.partition import unwrap_ring
 from agent.partition_dynamics import partition_step
 from agent.planning import anchored, run_episode
 from agent.scenario import Scenario
@@ -834,6 +835,11 @@ class AgentMachine:
                 self.latest[sender] = (r, psi, msg.p_xi, msg.round)
             self._values_in()
 
+    def _has_latest(self, j: int) -> bool:
+        """Async: both a ψ and a p̂ of j are held (a Position alone leaves ψ a placeholder)."""
+        v = self.latest.get(j)
+        return v is not None and v[0] >= 0 and v[2] is not None
+
     def _values_in(self):
         if self.state == "join":
             self._join_try_place()
@@ -1215,7 +1221,7 @@ class AgentMachine:
             psi = {j: psi_box[j] for j in members}
             pos = [p_box[j] for j in members]
         else:
-            if any(j not in self.latest or self.latest[j][2] is None for j in members):
+            if not all(self._has_latest(j) for j in members):
                 return
             psi = {j: self.latest[j][1] for j in members}
             pos = [self.latest[j][2] for j in members]
@@ -1328,7 +1334,7 @@ class AgentMachine:
                 psi = {j: (self.psi_own if j == self.me else box[j]) for j in self.ring}
                 psi[x] = box[x]
             else:
-                if x not in self.latest or any(j != self.me and j not in self.latest for j in self.ring):
+                if not self._has_latest(x) or not all(j == self.me or self._has_latest(j) for j in self.ring):
                     continue
                 psi = {j: (self.psi_own if j == self.me else self.latest[j][1]) for j in self.ring}
                 psi[x] = self.latest[x][1]
@@ -1496,7 +1502,7 @@ class AgentMachine:
             return
         # async: the latest values held from every member, whatever their round
         members = self._alive_ring(self.t)
-        missing = [j for j in members if j != self.me and (j not in self.latest or self.latest[j][2] is None)]
+        missing = [j for j in members if j != self.me and not self._has_latest(j)]
         if missing:
             self._log("debug", "async round waits for first values", waiting_for=missing)
             self._publish_state(self.t)  # ours may be the values lost on the way to them
@@ -1504,7 +1510,17 @@ class AgentMachine:
             return
         self._relink()
         self._apply_joins()
+        if not all(j == self.me or self._has_latest(j) for j in self.ring):
+            self._set_timer("cover.round", self.config.round_period)
+            return
         psi = np.array([self.psi_own if j == self.me else self.latest[j][1] for j in self.ring])
+        try:
+            unwrap_ring(psi)
+        except ValueError:  # values of different ages can put bars out of order: wait for fresher
+            self._count("async_disorder")
+            self._publish_state(self.t)
+            self._set_timer("cover.round", self.config.round_period)
+            return
         p = np.array([self.p_own if j == self.me else self.latest[j][2] for j in self.ring])
         ages = {j: self.t - min(self.latest[j][0], self.latest[j][3]) for j in self.ring if j != self.me}
         self._compute_round(psi, p, ages)

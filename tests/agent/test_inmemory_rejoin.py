@@ -159,3 +159,28 @@ def test_forged_rounds_neither_end_a_peer_nor_poison_async_values(shared):
         bus.run(until=finished, max_time=200)
         runs.append(bus)
     one_ring(runs[1], (1, 2, 3, 4))
+
+
+class _Lossy(InMemorySwarm):
+    """Drops a seeded 20 % of every message from the first Hello on (liveliness is not lost)."""
+
+    def __init__(self, *a, loss=0.2, **kw):
+        super().__init__(*a, **kw)
+        self.loss, self.dropped = loss, 0
+
+    def _link(self, src, dst, event):
+        if isinstance(event, MessageReceived) and self.rng.random() < self.loss:
+            self.dropped += 1
+            return
+        super()._link(src, dst, event)
+
+
+def test_async_with_20pc_loss_from_the_start_converges(shared):
+    """Discovery, planning, the first values (a Position without its PartitionState must not
+    stand in for ψ) and the final-state notices all lose messages; every agent finishes."""
+    ms = {i: machine(i, shared, lockstep=False) for i in range(1, 5)}
+    bus = _Lossy(ms, seed=8, latency=lambda r: 0.03 + 0.04 * r.random())
+    bus.start()
+    bus.run(until=finished, max_time=300)
+    assert bus.dropped > 1000
+    one_ring(bus, (1, 2, 3, 4))
