@@ -299,8 +299,11 @@ def decompose(
     balance     : balanced admissible cells (mapper.patches.balance, ours): every cell about 1/M
                   of the unknowns, grown so each stays a disk or an annulus around its hole; if
                   that growth gets stuck, the plain Voronoi cells. False: the plain cells.
-    vertex_weight : (n,) unknowns per vertex the balance evens out (default 2 inside, 1 on the
-                  boundary: the angle correction's unknowns).
+    vertex_weight : (n,) weight per vertex the balance evens out (default 1 each, the vertex
+                  count: keeps the private Schur blocks — Laplacian or angle correction — and the
+                  local maps' solves, interface included, nearest 1/M, measured on peaks_7,
+                  alex_3, lion_5 and the 200k surface; balance.vertex_weights gives the angle
+                  correction's unknowns, 2 inside and 1 on the boundary).
     Raises ValueError if a cell comes out neither a disk nor an annulus around one hole.
     """
     if split < 2:
@@ -319,7 +322,8 @@ def decompose(
     patches, balanced = None, False
     if balance:
         try:
-            label = balanced_labels(mesh, G, gens, vertex_weight)
+            weight = np.ones(mesh.n_vertices) if vertex_weight is None else vertex_weight
+            label = balanced_labels(mesh, G, gens, weight)
             patches = _build_patches(mesh, gens, label, star)
             balanced = True
         except ValueError:

@@ -81,7 +81,7 @@ def test_default_surface_admissible_and_balanced(surface, M):
     dec = decompose(surface, M)
     assert dec.balanced
     check_admissible(surface, dec)
-    check_balanced(surface, dec, vertex_weights(surface.n_vertices, surface.boundary_vertices))
+    check_balanced(surface, dec, np.ones(surface.n_vertices))
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -92,7 +92,7 @@ def test_generated_surfaces_admissible_and_balanced(seed, holes, extra):
     dec = decompose(mesh, base + extra)
     assert dec.balanced and dec.n_patches == base + extra
     check_admissible(mesh, dec)
-    check_balanced(mesh, dec, vertex_weights(mesh.n_vertices, mesh.boundary_vertices))
+    check_balanced(mesh, dec, np.ones(mesh.n_vertices))
 
 
 def test_laplacian_weights_balance_the_inner_unknowns():
@@ -107,15 +107,20 @@ def test_laplacian_weights_balance_the_inner_unknowns():
 @pytest.mark.skipif(not MESHES.exists(), reason="shared meshes absent")
 @pytest.mark.parametrize("name", ["peaks_7", "alex_3", "lion_5", "amoeba2"])
 def test_shared_meshes_admissible_and_balanced(name):
+    """Admissible and balanced: with the default (vertex-count) weights and with the angle
+    correction's (2 unknowns per inner vertex, 1 per boundary one) — the run_pipeline ones —
+    the private block is at most 1/M of the whole."""
     mesh = load_mesh(MESHES / f"{name}.ply")
-    w = vertex_weights(mesh.n_vertices, mesh.boundary_vertices)
-    for M in sorted({decompose(mesh).n_patches, 6, 12}):
-        if M < decompose(mesh).n_patches:
+    lm = vertex_weights(mesh.n_vertices, mesh.boundary_vertices)
+    base = decompose(mesh).n_patches
+    for M in sorted({base, 6, 12}):
+        if M < base:
             continue
-        dec = decompose(mesh, M)
-        assert dec.balanced
-        check_admissible(mesh, dec)
-        check_balanced(mesh, dec, w)
+        for w in (None, lm):
+            dec = decompose(mesh, M, vertex_weight=w)
+            assert dec.balanced
+            check_admissible(mesh, dec)
+            check_balanced(mesh, dec, np.ones(mesh.n_vertices) if w is None else lm)
 
 
 def test_deterministic(surface):
