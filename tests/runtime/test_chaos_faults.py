@@ -70,7 +70,9 @@ def test_pause_5s_then_resume_is_readmitted_into_one_ring(small, tmp_path):
 
 def test_garbage_on_every_key_is_counted_per_reason_and_the_run_converges(small, tmp_path):
     # (`poricov chaos` sends 10,000; two rounds of the corpus keep this test short)
-    case = ChaosCase("garbage", lambda: [ChaosFault("garbage", 5, count=2)], timeout=100)
+    # 400 lockstep rounds: the run outlasts the flood, so every payload meets a running agent
+    case = ChaosCase("garbage", lambda: [ChaosFault("garbage", 5, count=2)], overrides=("iterations=400",),
+                     timeout=100)
     row = _run(small, tmp_path, case, 16110, "h6garb")
     assert set(row["exit_codes"].values()) == {0}
     g = row["garbage"]
