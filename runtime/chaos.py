@@ -364,7 +364,7 @@ def _detection(out: Path, chaos: list[dict], survivors: Sequence[int]) -> float 
 
 
 # -- the matrix ----------------------------------------------------------------------------------
-COLUMNS = [("fault", "fault", 36), ("mode", "mode", 9), ("detect s", "detection_s", 9), ("reconv", "reconverge", 7),
+COLUMNS = [("fault", "fault", 50), ("mode", "mode", 9), ("detect s", "detection_s", 9), ("reconv", "reconverge", 7),
            ("imbalance", "imbalance", 10), ("RMSE", "rmse", 9), ("crashes", "crashes", 8), ("rejected", "rejected", 9),
            ("rings", "rings", 6), ("wall s", "wall_s", 7)]
 
