@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -359,8 +360,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stop_on_sigterm(signum, frame) -> None:
+    # SIGTERM unwinds like Ctrl-C, so every `with Supervisor(...)` stops its agents on the way out
+    # (poricov run installs its own handler for the run; benchmarks and chaos rely on this one).
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _stop_on_sigterm)
     try:
         return args.func(args)
     except ValueError as exc:  # MeshError, ScenarioError, DensityError … all say what to do

@@ -92,3 +92,19 @@ def test_ctrl_c_of_the_supervisor_process_leaves_no_orphans(tmp_path, procs):
         assert swarm_processes("sv3") == []
         report = json.loads((tmp_path / "report.json").read_text())
         assert [q["exit_code"] for q in report["processes"]] == [0, 0, 0]
+
+
+def test_sigterm_of_a_benchmark_stops_its_swarm(tmp_path, procs):
+    """Benchmarks drive a Supervisor themselves (not run_swarm): a SIGTERM to `poricov
+    bench-runtime` must still unwind through the supervisor and stop its agent processes."""
+    with time_limit(150):
+        p = procs.popen([sys.executable, "-m", "runtime.cli", "bench-runtime", "--agents", "2",
+                         "--iterations", "1000000", "--base-port", "16990"], stdout=subprocess.PIPE,
+                        stderr=subprocess.STDOUT, text=True)
+        swarm = f"benchrt{p.pid}"
+        wait_for(lambda: len(swarm_processes(swarm)) == 2, 120, "2 benchmark agent processes")
+        time.sleep(1.0)  # let them discover each other and start their rounds
+        p.send_signal(signal.SIGTERM)
+        p.communicate(timeout=30)
+        assert p.returncode != 0  # interrupted, not a finished benchmark
+        wait_for(lambda: swarm_processes(swarm) == [], 15, "no agent process left")
