@@ -62,7 +62,8 @@ class ChaosCase:
 
 
 GARBAGE_TOTAL = 10_000
-"""Random payloads the matrix's garbage row sends over every key of the swarm during the run."""
+"""Random payloads the matrix's garbage row sends in all, spread over every key of the swarm (2–21 per
+key per corpus round; issue 6 asks 10,000 per key, ~3 M payloads: not run by the matrix)."""
 
 
 def garbage_count(total: int = GARBAGE_TOTAL, n_agents: int = 4, swarm: str = "chaos") -> int:
@@ -88,7 +89,7 @@ def default_cases() -> list[ChaosCase]:
         # lockstep rounds run ~100/s here: 600 leave the run going well past the resume (5 s)
         ChaosCase("pause 1 for 5 s @20", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)],
                   overrides=("iterations=600",), timeout=200),
-        ChaosCase(f"garbage {GARBAGE_TOTAL:,} on every key @5",
+        ChaosCase(f"garbage {GARBAGE_TOTAL:,} spread over every key @5",
                   lambda: [ChaosFault("garbage", 5, count=garbage_count())], overrides=("iterations=1500",),
                   timeout=200),
         ChaosCase("none (async)", lockstep=False),
