@@ -1424,7 +1424,10 @@ class AgentMachine:
 
     def _publish_state(self, t: int):
         self._publish("partition", PartitionState(self._env(t), psi=self.psi_own, m=self.m_last))
-        p_s = None if self.to_surface is None else np.asarray(self.to_surface(self.p_own[None]))[0]
+        # p_i = τ⁻¹(p̂_i) only with the final state: no peer reads it (rounds use p̂), and the
+        # point location of τ⁻¹ every round cost ~100–400 µs on the round's critical path
+        final = t >= self.scenario.iterations
+        p_s = None if self.to_surface is None or not final else np.asarray(self.to_surface(self.p_own[None]))[0]
         self._publish("position", Position(self._env(t), p_xi=self.p_own, p_s=p_s))
 
     def _lockstep_ready(self) -> bool:

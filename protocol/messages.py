@@ -256,7 +256,8 @@ class Position(_Message):
     p_xi: np.ndarray
     """(2,) float64 p̂_i^t in Ξ (|p̂| ≤ 1)."""
     p_s: np.ndarray | None = None
-    """(3,) float64 p_i^t = τ⁻¹(p̂_i^t) on S, or None when the agent has no inverse map."""
+    """(3,) float64 p_i^t = τ⁻¹(p̂_i^t) on S — sent with the final state (round = iterations) only;
+    None in the per-round messages (peers use p̂) and when the agent has no inverse map."""
 
 
 # -- Algorithm 2 ---------------------------------------------------------------------------

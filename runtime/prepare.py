@@ -259,6 +259,9 @@ def load_world(path: str | Path, scenario: Scenario, cmap: ConformalMap, mmap: b
 
 def _saved_table(path: Path, a: dict, metric, quad, mmap: bool) -> DistanceTable:
     table = np.load(path.parent / str(a["table_file"]), mmap_mode="r" if mmap else None, allow_pickle=False)
+    # a plain ndarray view of the mapping (still mapped, shared page cache): an np.memmap makes
+    # every slice and gather of a round go through memmap.__array_finalize__ (~100–200 µs CPU a round)
+    table = np.asarray(table)
     return DistanceTable(metric, quad, float(a["lattice_step"]), int(a["half"]), a["node_row"], table,
                          a["valid_rows"], float(a["grid_step"]), int(a["stencil_radius"]))
 

@@ -48,7 +48,8 @@ def test_prepared_files_give_the_built_world_bit_for_bit(tmp_path, small):
     assert options["resolution"] == "coarse"
     cmap2, world2 = load_prepared(scenario, options["map"], options["world"])
     assert np.array_equal(cmap2.W, cmap.W)
-    assert isinstance(world2.cost.table.table, np.memmap)  # shared by every agent through the page cache
+    t = world2.cost.table.table  # shared by every agent through the page cache: still the mapping,
+    assert type(t) is np.ndarray and isinstance(t.base, np.memmap)  # seen as a plain ndarray (no memmap overhead)
     assert np.array_equal(np.asarray(world2.cost.table.table), world.cost.table.table)
     psi = np.array([0.3, 1.9, 3.4, 5.0])
     assert np.array_equal(world2.workload.sector_workloads(psi), world.workload.sector_workloads(psi))
