@@ -32,7 +32,7 @@ Phases (the TRANSITIONS table below; validated when this module is imported):
               the peer would then finish its last round without it.
   stopped   — Command "stop", or parked by a "kill" fault (terminal).
 
-Lockstep round t (config.lockstep): publish PartitionState(ψ_i^t) and Position(p̂_i^t); when
+Lockstep round t (config.lockstep): publish PartitionState(ψ_i^t, p̂_i^t) (one message); when
 the round-t values of every ring member are held, compute exactly what swarm_round computes for
 this agent — m^t = workload of the full ψ^t, Ĵ_i and u_i from agent_motion on the full p^t,
 ψ_i^{t+1} = partition_step(ψ^t, m^t)[i] with Alg. 2's anchor held for t < T_ε/Δt — and move to
@@ -822,7 +822,12 @@ class AgentMachine:
             self.inbox_psi.setdefault(msg.round, {})[sender] = msg.psi
             r, psi, p, pr = self.latest.get(sender, (-1, 0.0, None, -1))
             if msg.round >= r:
-                self.latest[sender] = (msg.round, msg.psi, p, pr)
+                r, psi = msg.round, msg.psi
+            if msg.p_xi is not None:  # p̂ in the same message (what _msg_position does with a Position)
+                self.inbox_p.setdefault(msg.round, {})[sender] = msg.p_xi
+                if msg.round >= pr:
+                    p, pr = msg.p_xi, msg.round
+            self.latest[sender] = (r, psi, p, pr)
             self._values_in()
 
     def _msg_position(self, msg: Position, sender: int):
@@ -1423,12 +1428,14 @@ class AgentMachine:
             self._compute_round(*self._lockstep_inputs())
 
     def _publish_state(self, t: int):
-        self._publish("partition", PartitionState(self._env(t), psi=self.psi_own, m=self.m_last))
-        # p_i = τ⁻¹(p̂_i) only with the final state: no peer reads it (rounds use p̂), and the
-        # point location of τ⁻¹ every round cost ~100–400 µs on the round's critical path
-        final = t >= self.scenario.iterations
-        p_s = None if self.to_surface is None or not final else np.asarray(self.to_surface(self.p_own[None]))[0]
-        self._publish("position", Position(self._env(t), p_xi=self.p_own, p_s=p_s))
+        """Round t's ψ and p̂ in ONE PartitionState (one publication, one decode at each peer per
+        round). The final state (t = iterations) also sends a Position with p_i = τ⁻¹(p̂_i): no
+        peer reads p_s during the rounds, and τ⁻¹'s point location every round cost ~100–400 µs
+        on the round's critical path."""
+        self._publish("partition", PartitionState(self._env(t), psi=self.psi_own, m=self.m_last, p_xi=self.p_own))
+        if t >= self.scenario.iterations:
+            p_s = None if self.to_surface is None else np.asarray(self.to_surface(self.p_own[None]))[0]
+            self._publish("position", Position(self._env(t), p_xi=self.p_own, p_s=p_s))
 
     def _lockstep_ready(self) -> bool:
         """Round t can be computed: every member's (and every joiner placed from t on) values

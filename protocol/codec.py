@@ -6,7 +6,8 @@ numpy arrays travel as [dtype, shape, raw bytes] with dtype one of '<f8', '<i8',
 (little-endian, C order), so floats arrive bit-identical — lockstep equality depends on it.
 
 Decoding checks, in order: size (≤ MAX_MESSAGE_BYTES, and msgpack container limits), msgpack
-well-formedness, version, type tag, the exact field set, then every field's type, array
+well-formedness, version, type tag, the exact field set (OMITTABLE fields may be absent: None),
+then every field's type, array
 dtype/shape (shared dimensions agree), finiteness and range. Every failure raises a subclass of
 DecodeError(ValueError) whose `reason` is a short machine-readable tag, for per-reason drop
 counters:
@@ -302,7 +303,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                  "header": _array("<i8", ("h",)), "data": _array("<f8", ("d",))},
     "centre": {"value": _array("<f8", (2,)), "residual": _float(0.0), "leader": _bool, "done": _bool},
     "ring": {"ids": _ints(1, 100_000, distinct=True, nonempty=True), "removed": _ints(1, 100_000, distinct=True)},
-    "partition": {"psi": _float(0.0, TWO_PI, hi_open=True), "m": _optional(_float(0.0))},
+    "partition": {"psi": _float(0.0, TWO_PI, hi_open=True), "m": _optional(_float(0.0)),
+                  "p_xi": _optional(_array("<f8", (2,), max_norm=1.0 + 1e-9))},
     "position": {"p_xi": _array("<f8", (2,), max_norm=1.0 + 1e-9), "p_s": _optional(_array("<f8", (3,)))},
     "episode_cost": {"k": _id, "K": _id, "cost": _cost},
     "episode_choice": {"k_star": _id, "K": _id, "cost": _cost},
@@ -327,14 +329,21 @@ _ENVELOPE = (("swarm", _str(64, pattern=_SWARM_RE, allow_empty=False)), ("sender
              ("epoch", _int(0)), ("round", _int(0)))
 
 
+OMITTABLE: dict[str, frozenset[str]] = {"partition": frozenset({"p_xi"})}
+"""Optional fields that may be absent from the wire body: decoded as None, and left out by encode
+when None (PartitionState.p_xi joined the message later; a body without it is still exact)."""
+
+
 def _check_body(tag: str, raw: dict[str, Any], where: str, encoding: bool = False) -> dict[str, Any]:
     schema = SCHEMAS[tag]
     if raw.keys() != schema.keys():
-        missing = [k for k in schema if k not in raw]
+        omit = OMITTABLE.get(tag, ())
+        missing = [k for k in schema if k not in raw and k not in omit]
         extra = [k for k in raw if k not in schema]
-        raise SchemaError(f"{where}: missing fields {missing}, unknown fields {extra}.")
+        if missing or extra:
+            raise SchemaError(f"{where}: missing fields {missing}, unknown fields {extra}.")
     dims: dict[str, int] = {_ENCODING: 0} if encoding else {}
-    body = {k: spec(raw[k], f"{where}.{k}", dims) for k, spec in schema.items()}
+    body = {k: spec(raw.get(k), f"{where}.{k}", dims) for k, spec in schema.items()}
     _cross_checks(tag, body)
     return body
 
@@ -367,7 +376,9 @@ def encode(message) -> bytes:
         raise EncodeError(f"{tag}.env must be an Envelope, got {type(env).__name__}.")
     if env.version != PROTOCOL_VERSION:
         raise EncodeError(f"{tag}.env.version = {env.version!r}; this codec speaks version {PROTOCOL_VERSION}.")
-    body = {f.name: _wire(getattr(message, f.name)) for f in fields(message) if f.name != "env"}
+    omit = OMITTABLE.get(tag, ())
+    body = {f.name: _wire(getattr(message, f.name)) for f in fields(message)
+            if f.name != "env" and not (f.name in omit and getattr(message, f.name) is None)}
     e = [_wire(getattr(env, name)) for name, _ in _ENVELOPE]
     try:
         for (name, spec), v in zip(_ENVELOPE, e):

@@ -236,14 +236,19 @@ class RingMembership(_Message):
 
 @dataclass(frozen=True, eq=False)
 class PartitionState(_Message):
-    """ψ_i^t, the sender's bar phase at round t = env.round."""
+    """ψ_i^t, the sender's bar phase at round t = env.round — and, from agents that send both in
+    one message (one publication per round instead of two), its position p̂_i^t."""
 
     TYPE: ClassVar[str] = "partition"
+    ARRAYS: ClassVar[dict[str, str]] = {"p_xi": "<f8"}
     env: Envelope
     psi: float
     """ψ_i^t in [0, 2π)."""
     m: float | None = None
     """m_i^{t−1}: the sector workload the sender measured in the previous round (None at t = 0); ≥ 0."""
+    p_xi: np.ndarray | None = None
+    """(2,) float64 p̂_i^t in Ξ (|p̂| ≤ 1), the same value a Position of this round carries; None
+    (absent on the wire) when the position travels in its own Position message."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -182,5 +182,5 @@ def test_async_with_20pc_loss_from_the_start_converges(shared):
     bus = _Lossy(ms, seed=8, latency=lambda r: 0.03 + 0.04 * r.random())
     bus.start()
     bus.run(until=finished, max_time=300)
-    assert bus.dropped > 1000
+    assert bus.dropped > 500  # 20 % of the messages (one PartitionState a round carries ψ and p̂)
     one_ring(bus, (1, 2, 3, 4))

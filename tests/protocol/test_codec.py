@@ -44,6 +44,7 @@ def examples():
         RingMembership(ENV, ids=(1, 2, 3, 5, 6), removed=(4,)),
         PartitionState(ENV, psi=math.nextafter(2 * math.pi, 0), m=1.0477),
         PartitionState(envelope("s", 1), psi=0.0, m=None),
+        PartitionState(ENV, psi=1.5, m=0.25, p_xi=np.array([0.3, -0.5])),
         Position(ENV, p_xi=np.array([0.3, -0.5]), p_s=np.array([1.0, 2.0, 3.0])),
         Position(ENV, p_xi=np.array([0.0, 1.0]), p_s=None),
         EpisodeCost(ENV, k=3, K=30, cost=0.9307357948547086),
@@ -277,3 +278,25 @@ def test_map_data_ranges():
             raw["b"][k] = codec._wire(np.asarray(v, dtype=float)) if k == "data" else v
         with pytest.raises(error):
             decode(msgpack.packb(raw, use_bin_type=True))
+
+
+def test_partition_position_field_is_optional_on_the_wire_and_validated():
+    """PartitionState.p_xi (ψ and p̂ in one message): left out of the body when None, a body
+    without it decodes (p_xi None); when present it is checked like Position.p_xi."""
+    plain = _raw(PartitionState(ENV, psi=1.0, m=0.5))
+    assert set(plain["b"]) == {"psi", "m"}
+    assert decode(_pack(plain)).p_xi is None
+    both = PartitionState(ENV, psi=1.0, m=0.5, p_xi=np.array([0.1, -0.2]))
+    raw = _raw(both)
+    assert set(raw["b"]) == {"psi", "m", "p_xi"}
+    got = decode(encode(both))
+    assert got == both and got.p_xi.tobytes() == np.array([0.1, -0.2]).tobytes()
+    for bad, error in ((["<f8", [2], np.array([0.9, 0.9]).tobytes()], RangeError),
+                       (["<f8", [2], np.array([np.inf, 0.0]).tobytes()], NonFiniteError),
+                       (["<f8", [3], np.zeros(3).tobytes()], ShapeError), ("x", SchemaError)):
+        with pytest.raises(error):
+            decode(_pack(dict(raw, b=dict(raw["b"], p_xi=bad))))
+    with pytest.raises(EncodeError):
+        encode(PartitionState(ENV, psi=1.0, p_xi=np.array([2.0, 0.0])))
+    with pytest.raises(SchemaError, match="missing"):  # only OMITTABLE fields may be absent
+        decode(_pack(dict(plain, b={"psi": 1.0})))
