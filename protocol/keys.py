@@ -4,8 +4,8 @@
   ------------------------------------------  --------------------  ------------------------------
   poricov/<swarm>/agent/<id>/hello            Hello                 agent <id> (start, timer, reply)
   poricov/<swarm>/agent/<id>/centre           CentreConsensus       agent <id>, each consensus round
-  poricov/<swarm>/agent/<id>/partition        PartitionState        agent <id>, each coverage round
-  poricov/<swarm>/agent/<id>/position         Position              agent <id>, each coverage round
+  poricov/<swarm>/agent/<id>/partition        PartitionState        agent <id>, each coverage round (ψ, p̂)
+  poricov/<swarm>/agent/<id>/position         Position              agent <id>, its final state (p̂, p on S)
   poricov/<swarm>/agent/<id>/episode/cost     EpisodeCost           agent <id>, per episode it evaluates
   poricov/<swarm>/agent/<id>/episode/choice   EpisodeChoice         agent <id>, once (min-consensus)
   poricov/<swarm>/agent/<id>/map             MapData               agent <id>, each patch-pipeline exchange
