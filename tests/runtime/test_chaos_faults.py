@@ -56,9 +56,9 @@ def test_kill_two_of_four_survivors_rebalance_within_100_rounds(small, tmp_path)
 
 
 def test_pause_5s_then_resume_is_readmitted_into_one_ring(small, tmp_path):
-    # 800 lockstep rounds: the run still goes on when agent 4 resumes (5 s after the pause)
+    # 3000 lockstep rounds (~10–30 s here): the run still goes on when agent 4 resumes (5 s after the pause)
     case = ChaosCase("pause", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)],
-                     overrides=("iterations=800",), timeout=110)
+                     overrides=("iterations=3000",), timeout=110)
     row = _run(small, tmp_path, case, 16100, "h6pause")
     assert row["outcome"] == "exited"  # every agent finished: no deadlock
     assert set(row["exit_codes"].values()) == {0}
