@@ -16,22 +16,19 @@ a conformal, bijective one, by running the reference method's own problems domai
    the objective, gradient and Gauss–Newton matrix are sums over face corners, so every patch
    builds its own share H_p; each linear solve is the interface Schur complement of Σ_p H_p.
 The result equals mapper.reference.reference_map to rounding and Newton/LM tolerances.
+This module holds the boundary-problem pieces; steps 2 and 4 run over an Exchange in
+mapper.patches.roles (area_balancing, the decomposed angle correction).
 """
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.optimize import minimize
 
 from mapper import constants
-from mapper.angle_correction import ANGLE_BARRIER, L1_SMOOTHING, correct_map
 from mapper.boundary_newton import newton_line_search
 from mapper.circles import CircleDomain
-from mapper.conformal import LARGE_MESH_VERTICES, CircleMap, _BoundaryProblem, _initial_theta, _newton, _theta_from_map
-from mapper.laplacian import face_areas
+from mapper.conformal import CircleMap, _BoundaryProblem, _newton, _theta_from_map
 from mapper.mesh import SurfaceMesh
 
-from .messages import Ledger, PartialSums, sorted_by_sender
 from .schur import DecomposedSystem
 
 
@@ -151,83 +148,3 @@ def circle_map_from_theta(prob: DecomposedBoundaryProblem, theta: np.ndarray, E:
     W[prob.I] = prob.interior(u_B)
     hp = theta[prob.nB :].reshape(prob.k, 3)
     return CircleMap(W=W, domain=CircleDomain(hp[:, :2].copy(), hp[:, 2].copy()), energy=float(E), iterations=iters)
-
-
-def decomposed_area_balancing(W: np.ndarray, mesh: SurfaceMesh, decomposition, ledger: Ledger | None = None,
-                              face_images: np.ndarray | None = None) -> complex:
-    """ς* of eq. tfm as mapper.normalize.area_balancing_parameter reads it (variance of
-    log det J_{M∘τ}, S-area weighted), each objective evaluation one round of per-patch sums
-    (Σ w, Σ w l, Σ w l²). face_images : (m, 3) complex face corners, if not W[F]."""
-    F, V = mesh.faces, mesh.vertices
-    Z = (W[:, 0] + 1j * W[:, 1])[F] if face_images is None else face_images
-    zc = Z.mean(axis=1)
-    a_img = 0.5 * np.abs(((Z[:, 1] - Z[:, 0]).conj() * (Z[:, 2] - Z[:, 0])).imag)
-    a_src = face_areas(V, F)
-    log_ratio = np.log(np.maximum(a_img, 1e-300) / a_src)
-    w = a_src / a_src.sum()
-    faces_of = [p.faces for p in decomposition.patches]
-
-    def objective(p):
-        s = complex(p[0], p[1])
-        if abs(s) >= 0.98:
-            return 1e6 * (1 + abs(s))
-        msgs = []
-        for pid, fs in enumerate(faces_of):
-            l = log_ratio[fs] + 2 * np.log((1 - abs(s) ** 2) / np.abs(1 - np.conj(s) * zc[fs]) ** 2)
-            msgs.append(PartialSums(pid, np.array([np.sum(w[fs]), np.sum(w[fs] * l), np.sum(w[fs] * l * l)])))
-        if ledger is not None:
-            msgs = ledger.exchange("area balancing (eq. tfm)", msgs)
-        tot = np.zeros(3)
-        for m in sorted_by_sender(msgs):
-            tot += m.values
-        return float(tot[2] - tot[1] ** 2 / tot[0])
-
-    best = minimize(objective, x0=[0.0, 0.0], method="Nelder-Mead", options=dict(xatol=1e-9, fatol=1e-14, maxiter=2000))
-    return complex(best.x[0], best.x[1])
-
-
-def decomposed_correct_map(mesh: SurfaceMesh, decomposition, cmap: CircleMap, ledger: Ledger | None = None,
-                           iterations: int = 8, refactor_every: int = 4, rtol: float = 1e-4,
-                           smoothing: float = L1_SMOOTHING, barrier: float = ANGLE_BARRIER, stats: dict | None = None) -> CircleMap:
-    """mapper.angle_correction.correct_map with every Gauss–Newton solve done patch by patch.
-
-    Same objective, damping, chord steps and acceptance rules; H = Σ_p H_p with H_p built from
-    the corners of patch p's faces, solved by the interface Schur complement. Objective sums are
-    per-patch partial sums (one reduction round per evaluation)."""
-    corners_of = [(3 * p.faces[:, None] + np.arange(3)).ravel() for p in decomposition.patches]
-    stats = {} if stats is None else stats
-    stats.setdefault("lm_largest_patch_unknowns", 0)
-    stats.setdefault("lm_interface_unknowns", 0)
-
-    def reduce(stage, per_patch):
-        msgs = [PartialSums(p, np.atleast_1d(np.asarray(v, float))) for p, v in enumerate(per_patch)]
-        if ledger is not None:
-            msgs = ledger.exchange(stage, msgs)
-        tot = np.zeros_like(msgs[0].values)
-        for m in sorted_by_sender(msgs):
-            tot = tot + m.values
-        return tot
-
-    def objective_sum(term):
-        return float(reduce("angle correction: objective sums", [np.sum(term[c]) for c in corners_of])[0])
-
-    def factor(Jt, h_alpha, lam):
-        dofs, mats = [], []
-        for c in corners_of:
-            Jp = Jt[c]
-            d = np.unique(Jp.indices)
-            Jp = Jp[:, d]
-            dofs.append(d)
-            mats.append((Jp.T @ sp.diags(h_alpha[c]) @ Jp).tocsr())
-        n = Jt.shape[1]
-        diag = np.zeros(n)
-        for d, A in zip(dofs, mats):  # ascending patch id: the global diagonal, summed
-            diag[d] += A.diagonal()
-        shift = lam * diag + 1e-14 * diag.max()
-        system = DecomposedSystem(n, dofs, mats, ledger=ledger, stage="angle correction: Gauss–Newton solve", shift=shift)
-        stats["lm_largest_patch_unknowns"] = max(stats["lm_largest_patch_unknowns"], system.largest_patch_unknowns)
-        stats["lm_interface_unknowns"] = max(stats["lm_interface_unknowns"], system.interface_unknowns)
-        return system.solve
-
-    return correct_map(mesh, cmap, iterations, refactor_every, rtol, smoothing, barrier,
-                       factor=factor, objective_sum=objective_sum)

@@ -289,7 +289,7 @@ def _piece_loops(pc):
 
 def area_balancing(W: np.ndarray, mesh: SurfaceMesh, dec: Decomposition, ex: Exchange,
                    face_images: np.ndarray | None = None) -> complex:
-    """ς* of eq. tfm (mapper.patches.correction.decomposed_area_balancing), each objective
+    """ς* of eq. tfm (as mapper.normalize.area_balancing_parameter reads it), each objective
     evaluation one exchange of the owners' per-patch sums (Σ w, Σ w l, Σ w l²)."""
     F, V = mesh.faces, mesh.vertices
     Z = (W[:, 0] + 1j * W[:, 1])[F] if face_images is None else face_images
@@ -496,7 +496,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
 
 # -- step 6 (ours): the correction -----------------------------------------------------------
 def correct_angles(mesh: SurfaceMesh, dec: Decomposition, cmap: CircleMap, ex: Exchange, stats: dict):
-    """mapper.patches.correction.decomposed_correct_map with each Gauss–Newton matrix built and
+    """mapper.angle_correction.correct_map with each Gauss–Newton matrix built and
     factorised by the patches' owners (their corners' share H_p) and each objective a sum of the
     owners' per-patch sums."""
     from mapper.angle_correction import ANGLE_BARRIER, L1_SMOOTHING, correct_map
