@@ -113,24 +113,8 @@ class OwnedSystem(DecomposedSystem):
 
     def __init__(self, n: int, patch_dofs, patch_mats, ex: Exchange, kept: np.ndarray | None = None,
                  stage: str = "schur", shift: np.ndarray | None = None):
-        self.n = n
         self.ex = ex
-        self.patch_dofs = [np.asarray(d, dtype=np.int64) for d in patch_dofs]
-        count = np.zeros(n, np.int64)
-        for d in self.patch_dofs:
-            count[d] += 1
-        if np.any(count == 0):
-            raise ValueError("every unknown must belong to at least one patch.")
-        shared = count > 1
-        if kept is not None:
-            shared[np.asarray(kept, dtype=np.int64)] = True
-        self.shared = shared
-        self.gamma = np.flatnonzero(shared)
-        self.gamma_pos = np.full(n, -1, np.int64)
-        self.gamma_pos[self.gamma] = np.arange(self.gamma.size)
-        self.owner = np.full(n, -1, np.int64)
-        for p in range(len(self.patch_dofs) - 1, -1, -1):
-            self.owner[self.patch_dofs[p]] = p
+        shared = self.shared = self._layout(n, patch_dofs, kept)
         self.ledger = None
         self.stage = stage
         P = len(self.patch_dofs)
@@ -325,7 +309,6 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     """Steps 2–5 of the paper: the rectified harmonic map τ (n, 2) and its circle domain."""
     V = mesh.vertices
     patches = dec.patches
-    pslots = list(range(len(patches)))
     # step 2: local maps (owners)
     h = {}
     for p in patches:

@@ -96,23 +96,7 @@ class DecomposedSystem:
 
     def __init__(self, n: int, patch_dofs, patch_mats, kept: np.ndarray | None = None, ledger: Ledger | None = None,
                  stage: str = "schur", shift: np.ndarray | None = None):
-        self.n = n
-        self.patch_dofs = [np.asarray(d, dtype=np.int64) for d in patch_dofs]
-        count = np.zeros(n, np.int64)
-        for d in self.patch_dofs:
-            count[d] += 1
-        if np.any(count == 0):
-            raise ValueError("every unknown must belong to at least one patch.")
-        shared = count > 1
-        if kept is not None:
-            shared[np.asarray(kept, dtype=np.int64)] = True
-        self.gamma = np.flatnonzero(shared)  # interface unknowns, ascending
-        self.gamma_pos = np.full(n, -1, np.int64)
-        self.gamma_pos[self.gamma] = np.arange(self.gamma.size)
-        # the owner of a shared unknown (lowest patch id) carries its right-hand side
-        self.owner = np.full(n, -1, np.int64)
-        for p in range(len(self.patch_dofs) - 1, -1, -1):
-            self.owner[self.patch_dofs[p]] = p
+        shared = self._layout(n, patch_dofs, kept)
         self.ledger = ledger
         self.stage = stage
         if shift is not None:
@@ -126,6 +110,27 @@ class DecomposedSystem:
         if shift is not None:
             self.sigma[np.diag_indices_from(self.sigma)] += shift[self.gamma]
         self._chol = {}
+
+    def _layout(self, n: int, patch_dofs, kept) -> np.ndarray:
+        """Set n, patch_dofs, gamma (interface unknowns, ascending), gamma_pos and owner (the
+        lowest patch id holding an unknown carries its right-hand side); returns the shared mask."""
+        self.n = n
+        self.patch_dofs = [np.asarray(d, dtype=np.int64) for d in patch_dofs]
+        count = np.zeros(n, np.int64)
+        for d in self.patch_dofs:
+            count[d] += 1
+        if np.any(count == 0):
+            raise ValueError("every unknown must belong to at least one patch.")
+        shared = count > 1
+        if kept is not None:
+            shared[np.asarray(kept, dtype=np.int64)] = True
+        self.gamma = np.flatnonzero(shared)
+        self.gamma_pos = np.full(n, -1, np.int64)
+        self.gamma_pos[self.gamma] = np.arange(self.gamma.size)
+        self.owner = np.full(n, -1, np.int64)
+        for p in range(len(self.patch_dofs) - 1, -1, -1):
+            self.owner[self.patch_dofs[p]] = p
+        return shared
 
     def _assemble_matrix(self, msgs) -> np.ndarray:
         g = self.gamma.size
