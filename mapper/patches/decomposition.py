@@ -169,13 +169,7 @@ def patch_topology(F: np.ndarray) -> tuple[int, int, bool]:
 def _face_components(F: np.ndarray) -> tuple[int, np.ndarray]:
     """Edge-connected components of a face set."""
     m = F.shape[0]
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    fid = np.tile(np.arange(m), 3)
-    key = np.sort(he, axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
-    k = key[order]
-    same = np.all(k[1:] == k[:-1], axis=1)
-    a, b = fid[order][:-1][same], fid[order][1:][same]
+    a, b = _face_adjacency(F)
     A = sp.coo_matrix((np.ones(a.size), (a, b)), shape=(m, m))
     return connected_components(A, directed=False)
 
