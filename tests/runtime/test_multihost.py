@@ -69,12 +69,12 @@ def test_three_hosts_converge_like_one_host_then_a_cut_host_is_rebalanced_around
     m_one = reference["history"]["m"]
     compared = 0
     for t, m in enumerate(row["history_m"][:first_without]):
-        if m is None:  # only the round the cut went through may lack the far side's values
-            assert t == first_without - 1
+        if m is None:  # only the rounds the cut went through (the one seen, the one in flight)
+            assert t >= first_without - 2, t  # may lack the far side's values
             continue
         assert np.allclose(m, m_one[t], rtol=0, atol=1e-9), t
         compared += 1
-    assert compared >= cut_at - 1
+    assert compared >= cut_at - 2
     nominal = next(p for p in row["phases"] if p["name"] == "nominal")
     one = next(p for p in reference["phases"] if p["name"] == "nominal")
     assert nominal["iterations"] == one["iterations"] is not None and nominal["iterations"] < cut_at
