@@ -29,7 +29,9 @@ def benchmark(vertices: int = 200_000, holes: int = 5, patch_counts=(3, 6, 12), 
     reference_largest_solve_unknowns, largest_ratio (largest patch solve × M / the reference's
     largest solve: ≤ 1 means the work divides by M), interface_unknowns (of that solve),
     local_largest_solve_unknowns / local_ratio (the largest solve of steps 2–5's local maps and
-    Schwarz sweeps, which include the patch's interface vertices),
+    Schwarz sweeps, which include the patch's interface vertices), local_interface_unknowns /
+    local_ratio_without_interface (the largest of those solves once its interface unknowns are
+    taken off, the goal's "(plus interface)", and the interface unknowns it has),
     pipeline_rounds, interface_bytes, flipped_faces, angle_distortion_mean_deg,
     correction_start (+ distance_to_reference when compare).
     """
@@ -65,7 +67,10 @@ def _run(name, mesh, M, m_min, compare, out) -> dict:
                largest_patch_unknowns=big, reference_largest_solve_unknowns=ref,
                largest_ratio=big * rep["patches"] / ref, interface_unknowns=iface,
                local_largest_solve_unknowns=rep["local_largest_solve_unknowns"],
-               local_ratio=rep["local_largest_solve_unknowns"] * rep["patches"] / ref,
+               local_ratio=rep["local_ratio"],
+               local_private_unknowns=rep["local_largest_private_unknowns"],
+               local_interface_unknowns=rep["local_interface_unknowns"],
+               local_ratio_without_interface=rep["local_ratio_without_interface"],
                pipeline_rounds=rep["pipeline_rounds"], interface_bytes=rep["interface_bytes"],
                flipped_faces=q["flipped_faces"], angle_distortion_mean_deg=q["angle_distortion_mean_deg"],
                correction_start=rep["correction_start"])
@@ -76,7 +81,9 @@ def _run(name, mesh, M, m_min, compare, out) -> dict:
     out(f"  M={used}{note}: total {total:.1f} s; per-patch solve {pf.min():.2f}–{pf.max():.2f} s "
         f"(mean {pf.mean():.2f}); largest patch solve {big} unknowns (reference {ref}, 1/M = {ref / used:.0f}, "
         f"ratio {row['largest_ratio']:.3f}; interface {iface}); largest local-map solve "
-        f"{row['local_largest_solve_unknowns']} (ratio {row['local_ratio']:.3f}, interface included); "
+        f"{row['local_largest_solve_unknowns']} (ratio {row['local_ratio']:.3f}, interface included; "
+        f"{row['local_private_unknowns']} + interface {row['local_interface_unknowns']}, "
+        f"ratio {row['local_ratio_without_interface']:.4f} without it); "
         f"rounds {row['pipeline_rounds']}; interface bytes {row['interface_bytes']:,}; "
         f"flips {row['flipped_faces']}; mean angle distortion {row['angle_distortion_mean_deg']:.3f}°; "
         f"start {row['correction_start']}"

@@ -19,6 +19,22 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from mapper.laplacian import cotangent_laplacian
 
 
+def record_solve(stats: dict | None, unknowns: int, interface: int = 0) -> None:
+    """Count one local solve in `stats` (steps 2–5's local maps and Schwarz sweeps):
+    largest_solve_unknowns  the largest solve, its interface unknowns included;
+    largest_private_unknowns / interface_unknowns  the largest solve once its interface unknowns
+                            (those at vertices the patch shares with another patch) are taken
+                            off, and the interface unknowns that solve has.
+    The goal's "at most 1/M of the reference's largest solve (plus interface)" is the second."""
+    if stats is None:
+        return
+    unknowns, interface = int(unknowns), int(interface)
+    stats["largest_solve_unknowns"] = max(stats.get("largest_solve_unknowns", 0), unknowns)
+    if unknowns - interface > stats.get("largest_private_unknowns", -1):
+        stats["largest_private_unknowns"] = unknowns - interface
+        stats["interface_unknowns"] = interface
+
+
 def _solve_dirichlet(L, fixed, values):
     n = L.shape[0]
     free = np.setdiff1d(np.arange(n), fixed)
@@ -107,7 +123,8 @@ def _cut_offsets(F: np.ndarray, n: int, inner: np.ndarray, outer: np.ndarray, V:
 
 
 def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarray,
-                parts: list | None = None, stats: dict | None = None) -> tuple[np.ndarray, float]:
+                parts: list | None = None, stats: dict | None = None,
+                shared: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """((n,) complex f(p), r) of an annulus patch onto r < |z| < 1 (paper eq. annulus).
 
     V (n,3), F (m,3) local; inner : the hole loop (→ |z| = r), outer : the other loop (→ |z| = 1).
@@ -115,7 +132,9 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     parts : for a welded ring ϑ_k, the (local) face ids of each of its patches: the two Laplace
             solves then go patch by patch (mapper.patches.schur), no solve larger than one
             patch's private block.
-    stats : if given, stats["largest_solve_unknowns"] is raised to this map's largest solve.
+    stats : if given, this map's solves are counted in it (record_solve).
+    shared : (n,) bool, the vertices the patch shares with other patches (for the interface
+            unknowns of the angle solve, whose unknowns are all vertices but one).
     """
     n = V.shape[0]
     inner, outer = np.asarray(inner), np.asarray(outer)
@@ -132,12 +151,14 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
             mats.append(cotangent_laplacian(V[d], np.searchsorted(d, F[fs])))
         system = DecomposedSystem(n, dofs, mats, kept=np.concatenate([fixed, [0]]), stage="ring annulus map")
         u = system.solve(np.zeros(n), fixed, np.concatenate([np.zeros(inner.size), np.ones(outer.size)]))
-        largest = system.largest_patch_unknowns
+        # private blocks only; a ring patch meets the patches outside the ring on the outer loop,
+        # which is fixed, so no interface unknown is in them
+        record_solve(stats, system.largest_patch_unknowns, 0)
     else:
         u = _solve_dirichlet(L, fixed, np.concatenate([np.zeros(inner.size), np.ones(outer.size)]))
-        largest = n - 1
-    if stats is not None:
-        stats["largest_solve_unknowns"] = max(stats.get("largest_solve_unknowns", 0), int(largest))
+        record_solve(stats, n - inner.size - outer.size, 0)  # u: both loops fixed
+        # θ: every vertex but vertex 0 (its Neumann loops free), interface vertices included
+        record_solve(stats, n - 1, 0 if shared is None else int(np.count_nonzero(shared[1:])))
     Q = float(u @ (L @ u))
     s = 2 * np.pi / Q
     off = 2 * np.pi * _cut_offsets(F, n, inner, outer, V)
@@ -168,7 +189,8 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     return z, float(np.exp(-s))
 
 
-def conformal_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+def conformal_map(V: np.ndarray, F: np.ndarray, stats: dict | None = None,
+                  shared: np.ndarray | None = None) -> np.ndarray:
     """(n,) complex free-boundary conformal map of a patch (any topology): the minimiser of the
     conformal energy E_C = E_D − A (least-squares conformal map) with two boundary vertices
     pinned at 0 and 1 (the first vertex of the longest loop and the one farthest from it).
@@ -176,7 +198,11 @@ def conformal_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     Ours, for step 2: the disk patches that belong to no hole (M above the admissible minimum)
     are mapped onto their own planar shape rather than onto D, so the similarities of step 4 can
     weld them (a disk map with arc-length boundary does not agree with its neighbours up to a
-    similarity; the welding then shrinks it)."""
+    similarity; the welding then shrinks it).
+
+    stats, shared : if given, the solve is counted in stats (record_solve): 2n − 4 unknowns
+    (both coordinates of every vertex, boundary included, but the 4 pinned values), of which the
+    ones at `shared` vertices ((n,) bool: shared with other patches) are interface unknowns."""
     from .decomposition import boundary_loops
 
     n = V.shape[0]
@@ -194,6 +220,9 @@ def conformal_map(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     pins = np.array([p0, p1, n + p0, n + p1])
     pv = np.array([0.0, 1.0, 0.0, 0.0])
     free = np.setdiff1d(np.arange(2 * n), pins)
+    if stats is not None:
+        at_shared = np.zeros(2 * n, bool) if shared is None else np.tile(np.asarray(shared, bool), 2)
+        record_solve(stats, free.size, int(np.count_nonzero(at_shared[free])))
     u = np.zeros(2 * n)
     u[pins] = pv
     A = H[free][:, free].tocsc()
@@ -219,15 +248,27 @@ class SchwarzSmoother:
     after the global welding of step 4): each patch, grown by `overlap` rings of faces, minimises
     E_C over its vertices whose faces all lie in it, the rest held at the current map; patches go
     in ascending id, each seeing the latest values. Every subdomain factorises once. overlap = 1:
-    a patch solves for exactly its own vertices (interface included), its one-ring held."""
+    a patch solves for exactly its own vertices (interface included), its one-ring held.
+
+    Solve sizes: largest_solve_unknowns (2 per free vertex), and largest_private_unknowns with
+    its interface_unknowns: the free vertices that are not the patch's own private vertices
+    (shared with another patch, or another patch's) taken off; record(stats) counts them."""
 
     def __init__(self, V: np.ndarray, F: np.ndarray, patches, overlap: int = 3):
         n = V.shape[0]
+        patches = list(patches)
+        members = np.zeros(n, np.int64)
+        for p in patches:
+            members[np.unique(F[np.asarray(p.faces)])] += 1
+        self.sizes: list[tuple[int, int]] = []  # per subdomain (unknowns, interface unknowns)
         vf_rows = np.repeat(np.arange(F.shape[0]), 3)
         VF = sp.coo_matrix((np.ones(vf_rows.size), (F.ravel(), vf_rows)), shape=(n, F.shape[0])).tocsr()
         self.subs = []
         for p in patches:
             faces = np.asarray(p.faces)
+            own = np.zeros(n, bool)
+            own[np.unique(F[faces])] = True
+            private = own & (members == 1)
             for _ in range(overlap):
                 mark = np.zeros(n)
                 mark[np.unique(F[faces])] = 1.0
@@ -247,7 +288,13 @@ class SchwarzSmoother:
             lu = spla.splu(H[fr][:, fr].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options=dict(SymmetricMode=True))
             self.subs.append((verts, free, fixed, lu, H[fr][:, fx].tocsr()))
-        self.largest_solve_unknowns = max(2 * sub[1].size for sub in self.subs)
+            self.sizes.append((2 * free.size, 2 * int(np.count_nonzero(~private[verts[free]]))))
+        self.largest_solve_unknowns = max(u for u, _ in self.sizes)
+
+    def record(self, stats: dict) -> None:
+        """Count every subdomain solve in stats (record_solve)."""
+        for unknowns, interface in self.sizes:
+            record_solve(stats, unknowns, interface)
 
     def sweep(self, z: np.ndarray, sweeps: int = 1, ledger=None) -> np.ndarray:
         """z after `sweeps` sweeps; a subdomain's held values are what its neighbours send it

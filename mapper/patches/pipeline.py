@@ -58,10 +58,10 @@ SMALL = dict(free_disk="conformal", hole_piece="conformal", ring="split", rectif
 LARGE = dict(free_disk="disk", hole_piece="annulus", ring="ring", rectify="area", schwarz=0)
 
 
-def _conformal(V: np.ndarray, F: np.ndarray, sizes: dict) -> np.ndarray:
-    """local_maps.conformal_map, its solve size (2 unknowns per vertex, 4 pinned) recorded."""
-    sizes["largest_solve_unknowns"] = max(sizes.get("largest_solve_unknowns", 0), 2 * V.shape[0] - 4)
-    return conformal_map(V, F)
+def _conformal(V: np.ndarray, F: np.ndarray, sizes: dict, shared: np.ndarray | None = None) -> np.ndarray:
+    """local_maps.conformal_map, its solve size (2 unknowns per vertex, 4 pinned; those at the
+    `shared` vertices its interface unknowns) recorded in sizes (local_maps.record_solve)."""
+    return conformal_map(V, F, stats=sizes, shared=shared)
 
 
 def _area_centroid(p: np.ndarray) -> tuple[float, complex]:
@@ -90,7 +90,10 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     start     : "paper" (the correction starts from the steps 1–5 map, unless its circles do not
                 form a circle domain) or "free-boundary" (the reference's initial guess).
     Report: patches, pipeline_rounds, interface_bytes, distance_to_reference, largest patch and
-    interface unknowns, per-stage rounds/bytes, the paper map's own flips and distortion.
+    interface unknowns, per-stage rounds/bytes, the paper map's own flips and distortion, and the
+    local maps' largest solve: local_largest_solve_unknowns (interface included),
+    local_largest_private_unknowns with its local_interface_unknowns (interface taken off),
+    local_ratio / local_ratio_without_interface (× M / reference_largest_solve_unknowns).
     """
     from mapper.reference import ConformalMap
 
@@ -127,6 +130,11 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
         angle_correction=bool(correct_angles),
         newton_iterations=int(cmap.iterations),
     )
+    # steps 2–5's local solves against 1/M of the reference's largest solve: with the solve's
+    # interface unknowns (local_ratio) and without them (the goal's "plus interface")
+    ref_m = report["reference_largest_solve_unknowns"] / dec.n_patches
+    report["local_ratio"] = report["local_largest_solve_unknowns"] / ref_m
+    report["local_ratio_without_interface"] = report["local_largest_private_unknowns"] / ref_m
     if compare:
         from mapper.reference import reference_map
 

@@ -46,7 +46,7 @@ from mapper.quality import flipped_faces, map_quality
 from . import correction
 from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
-from .local_maps import SchwarzSmoother, annulus_map, disk_map
+from .local_maps import SchwarzSmoother, annulus_map, disk_map, record_solve
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
 from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
 from .untangle import decomposed_untangle
@@ -344,9 +344,14 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     # owners; what is welded and how it is rectified: pipeline.SMALL / pipeline.LARGE
     opt = _options(mesh)
     sizes: dict = {}
-    for p in patches:  # the disk maps h above
+    # a local solve's interface unknowns: those at vertices its patch shares with another patch
+    members = np.zeros(mesh.n_vertices, np.int64)
+    for p in patches:
+        members[p.vertices] += 1
+    shared = members > 1
+    for p in patches:  # the disk maps h above: the patch's boundary fixed, interface included
         if p.kind != TYPE_ANNULUS:
-            sizes["largest_solve_unknowns"] = max(sizes.get("largest_solve_unknowns", 0), p.vertices.size - len(p.loops[0]))
+            record_solve(sizes, p.vertices.size - len(p.loops[0]), 0)
     for pc in pieces:
         if not ex.owns(pc.lead):
             continue
@@ -363,12 +368,13 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
                 nf = patches[pid].faces.size
                 parts.append(np.arange(off, off + nf))
                 off += nf
-            pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0], parts=parts, stats=sizes)
+            pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0], parts=parts, stats=sizes,
+                                     shared=shared[pc.vertices])
             if opt["hole_piece"] == "conformal" and len(pc.patches) == 1:
-                pc.f = _pipeline._conformal(V[pc.vertices], pc.F, sizes)
+                pc.f = _pipeline._conformal(V[pc.vertices], pc.F, sizes, shared[pc.vertices])
         elif opt["free_disk"] == "conformal":
             p = patches[pc.patches[0]]
-            pc.f, pc.r = _pipeline._conformal(V[p.vertices], p.F, sizes), 0.0
+            pc.f, pc.r = _pipeline._conformal(V[p.vertices], p.F, sizes, shared[p.vertices]), 0.0
         else:
             pc.f, pc.r = h[pc.patches[0]], 0.0
     moduli = {pc.id: pc.r for pc in pieces if pc.hole >= 0 and ex.owns(pc.lead)}
@@ -379,7 +385,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
                 for pid in pc.patches:
                     q = Piece(len(split), [patches[pid]], mesh, pc.hole)
                     if ex.owns(q.lead):
-                        q.f, q.r = _pipeline._conformal(V[q.vertices], q.F, sizes), 0.0
+                        q.f, q.r = _pipeline._conformal(V[q.vertices], q.F, sizes, shared[q.vertices]), 0.0
                     split.append(q)
             else:
                 pc.id = len(split)
@@ -440,8 +446,12 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
         smoother = SchwarzSmoother(V, mesh.faces, dec.patches, overlap=1)
         z = smoother.sweep(z, opt["schwarz"], ex.virtual)
         Z = z[mesh.faces]
-        sizes["largest_solve_unknowns"] = max(sizes["largest_solve_unknowns"], smoother.largest_solve_unknowns)
+        smoother.record(sizes)
+    # the largest local solve, interface included, and the largest once its interface unknowns
+    # are taken off (with that solve's interface unknowns)
     report["local_largest_solve_unknowns"] = int(sizes["largest_solve_unknowns"])
+    report["local_largest_private_unknowns"] = int(sizes["largest_private_unknowns"])
+    report["local_interface_unknowns"] = int(sizes["interface_unknowns"])
     # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
     if opt["rectify"] == "area":
         a0, c0 = _pipeline._area_centroid(z[mesh.outer])
