@@ -61,6 +61,27 @@ def vertex_weights(n: int, boundary: np.ndarray) -> np.ndarray:
     return w
 
 
+def largest_solve_weights(n: int, boundary: np.ndarray, free_boundary: bool, angle_correction: bool) -> np.ndarray:
+    """Unknowns a vertex brings to the largest per-patch solve of the pipeline, which the cells
+    even out (mapper.patches.roles.decomposition):
+
+    free_boundary    : steps 2–5 run free-boundary conformal maps of the pieces and Schwarz
+                       sweeps on E_C (pipeline.SMALL): 2 per vertex, boundary included. That
+                       solve dominates the angle correction's (2 inside, 1 on the boundary) and
+                       the Laplacian's (1 inside) on every patch, so evening it out bounds all.
+    angle_correction : else the angle correction's Gauss–Newton solve (vertex_weights);
+    neither          : the Laplacian's interior unknowns (1 inside, 0 on the boundary).
+
+    Balanced on the angle correction's count instead, a patch with many boundary vertices gets
+    more vertices, and its free-boundary solves (boundary counted twice) reached 1.010–1.023 ×
+    1/M of the reference's largest solve without their interface on peaks_7 and lion_5; with
+    these weights 0.974–0.994 (alex_3 at M = 3 aside: see mapper.patches.pipeline)."""
+    if free_boundary:
+        return np.full(n, 2.0)
+    w = vertex_weights(n, boundary)
+    return w if angle_correction else np.where(w > 1.5, 1.0, 0.0)
+
+
 def face_weights(F: np.ndarray, vweight: np.ndarray) -> np.ndarray:
     """Each vertex's weight shared out equally among its faces; Σ_f = Σ_v."""
     nf = np.bincount(F.ravel(), minlength=vweight.size).astype(float)

@@ -197,15 +197,17 @@ class OwnedSystem(DecomposedSystem):
 
 def decomposition(mesh: SurfaceMesh, n_patches: int | None, n_agents: int | None, correct: bool | None = None) -> Decomposition:
     """Step 1 as run_pipeline does it: cells that even out the unknowns of the largest per-patch
-    solve (the angle correction's when it runs, else the Laplacian's inner ones)."""
-    from .balance import vertex_weights
+    solve (balance.largest_solve_weights: the free-boundary local maps' 2 per vertex, boundary
+    included, below LARGE_MESH_VERTICES; else the angle correction's when it runs, else the
+    Laplacian's inner ones)."""
+    from .balance import largest_solve_weights
     from .decomposition import decompose
 
     if correct is None:
         correct = mesh.n_vertices < LARGE_MESH_VERTICES
-    weight = vertex_weights(mesh.n_vertices, mesh.boundary_vertices)
-    if not correct:
-        weight = np.where(weight > 1.5, 1.0, 0.0)
+    opt = _options(mesh)
+    free_boundary = bool(opt["schwarz"]) or "conformal" in (opt["free_disk"], opt["hole_piece"])
+    weight = largest_solve_weights(mesh.n_vertices, mesh.boundary_vertices, free_boundary, correct)
     return decompose(mesh, n_patches, n_agents, vertex_weight=weight)
 
 
