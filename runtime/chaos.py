@@ -38,7 +38,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from runtime.faults import ChaosFault, ChaosSupervisor, counted_rejections, expected_rejections
+from runtime.faults import ChaosFault, ChaosSupervisor, counted_rejections, expected_by_reason
 from runtime.recorder import read_events, to_jsonable
 from runtime.transport import FaultSettings
 
@@ -61,21 +61,14 @@ class ChaosCase:
     expected_crashes: int = 0  # injected crash faults: counted as crashes, not a failure
 
 
-GARBAGE_TOTAL = 10_000
-"""Random payloads the matrix's garbage row sends in all, spread over every key of the swarm (2–21 per
-key per corpus round; issue 6 asks 10,000 per key, ~3 M payloads: not run by the matrix)."""
-
-
-def garbage_count(total: int = GARBAGE_TOTAL, n_agents: int = 4, swarm: str = "chaos") -> int:
-    """Rounds of the garbage corpus (every key, every variant) that make at least `total` payloads."""
-    import random as _random
-
-    from runtime.faults import garbage_corpus
-
-    ids = range(1, n_agents + 1)
-    first = sum(1 for _ in garbage_corpus(swarm, ids, _random.Random(0), 1))  # round 1 adds the oversize ones
-    per = sum(1 for _ in garbage_corpus(swarm, ids, _random.Random(0), 2)) - first
-    return 1 + max(0, -(-(total - first) // per))
+GARBAGE_PER_KEY = 10_000
+"""Random payloads the matrix's garbage row sends on EVERY key of the swarm (issue 6): 47 keys for
+4 agents, 470,000 payloads, each key cycling through its variants (runtime.faults.garbage_corpus),
+sent unpaced and lossless (ChaosSupervisor._garbage: BLOCK publishers)."""
+GARBAGE_ITERATIONS = 1500
+"""Lockstep rounds of the garbage row: the flood (fired at round 5) slows rounds to ~10–20/s while
+it lasts and is over by round ~400 here; the run must outlast it (every payload meets a running
+agent — the row's `garbage.done_round` shows where it ended)."""
 
 
 def default_cases() -> list[ChaosCase]:
@@ -89,8 +82,8 @@ def default_cases() -> list[ChaosCase]:
         # lockstep rounds run ~100/s here: 600 leave the run going well past the resume (5 s)
         ChaosCase("pause 1 for 5 s @20", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)],
                   overrides=("iterations=600",), timeout=200),
-        ChaosCase(f"garbage {GARBAGE_TOTAL:,} spread over every key @5",
-                  lambda: [ChaosFault("garbage", 5, count=garbage_count())], overrides=("iterations=1500",),
+        ChaosCase(f"garbage {GARBAGE_PER_KEY:,} on every key @5",
+                  lambda: [ChaosFault("garbage", 5, count=GARBAGE_PER_KEY)], overrides=(f"iterations={GARBAGE_ITERATIONS}",),
                   timeout=200),
         ChaosCase("none (async)", lockstep=False),
         ChaosCase("loss 20% + 50±20 ms from start (async)", lambda: [ChaosFault("net", from_start=True, settings=lossy)],
@@ -156,18 +149,36 @@ def run_case(case: ChaosCase, *, scenario, scenario_path: str, prepared: dict, o
 
 
 def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict) -> dict | None:
+    """Sent vs counted: per agent, the payloads on keys it hears (expected_by_reason) against what
+    it counted (counted_rejections), reason by reason; `exact` when every reason matches."""
     g = [f for f in chaos if f.kind == "garbage"]
     if not g:
         return None
+    sent_by_key: dict[tuple[str, str], int] = {}
+    for f in g:
+        for k, v in f.sent_by_key.items():
+            sent_by_key[k] = sent_by_key.get(k, 0) + v
+    per_key: dict[str, int] = {}
+    for (key, _), v in sent_by_key.items():
+        per_key[key] = per_key.get(key, 0) + v
     per = {}
     for a, s in agents.items():
         if s is None:
             continue
-        want = sum(expected_rejections(swarm, int(a), f.sent_by_key) for f in g)
+        want = expected_by_reason(swarm, int(a), sent_by_key)
         got = counted_rejections(s)
-        per[int(a)] = dict(expected=want, counted=sum(got.values()), by_reason=got)
-    return dict(sent=sum(sum(f.sent.values()) for f in g), sent_by_counter={k: v for f in g for k, v in f.sent.items()},
-                keys=len({key for f in g for key, _ in f.sent_by_key}), agents=per)
+        diff = {r: got.get(r, 0) - want.get(r, 0) for r in sorted(set(want) | set(got)) if got.get(r, 0) != want.get(r, 0)}
+        per[int(a)] = dict(expected=sum(want.values()), counted=sum(got.values()), by_reason=got,
+                           expected_by_reason=want, exact=not diff, diff=diff)
+    sent_by_counter: dict[str, int] = {}
+    for f in g:
+        for k, v in f.sent.items():
+            sent_by_counter[k] = sent_by_counter.get(k, 0) + v
+    return dict(sent=sum(sent_by_counter.values()), sent_by_counter=sent_by_counter, keys=len(per_key),
+                per_key_min=min(per_key.values(), default=0), per_key_max=max(per_key.values(), default=0),
+                send_s=sum(f.garbage_s or 0.0 for f in g), done_round=max((f.garbage_done_round or 0) for f in g),
+                complete=all(f.garbage_s is not None for f in g) and min(per_key.values(), default=0) >= max(f.count for f in g),
+                exact=bool(per) and all(v["exact"] for v in per.values()), agents=per)
 
 
 SUPERVISOR_SCRIPT = """
@@ -426,16 +437,23 @@ def case_from_file(path: str | Path, lockstep: bool = True) -> ChaosCase:
 
 
 def main(as_json: bool = False, out: str | Path | None = None, base_port: int | None = None,
-         faults: str | Path | None = None, lockstep: bool = True) -> int:
-    """`poricov chaos [--json] [--base-port P] [--faults FILE [--async]]`: run the matrix (or the
-    one schedule of a chaos TOML), print the table (or JSON rows). Exit 0 when no row crashed
-    beyond its injected crashes and none got stuck; 1 otherwise."""
+         faults: str | Path | None = None, lockstep: bool = True, only: str | None = None) -> int:
+    """`poricov chaos [--json] [--base-port P] [--faults FILE [--async]] [--only SUBSTRING]`: run
+    the matrix (or its rows whose fault name contains SUBSTRING, or the one schedule of a chaos
+    TOML), print the table (or JSON rows). Exit 0 when no row crashed beyond its injected
+    crashes, none got stuck and every garbage row's accounting is exact; 1 otherwise."""
     import tempfile
 
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="poricov-chaos-"))
     progress = None if as_json else (lambda r: print(f"  {r['fault']}: done ({_fmt(r.get('wall_s'), 'wall_s')} s)",
                                                      file=sys.stderr, flush=True))
-    cases = None if faults is None else [case_from_file(faults, lockstep)]
+    cases = default_cases() if faults is None else [case_from_file(faults, lockstep)]
+    if only is not None:
+        cases = [c for c in cases if only.lower() in c.name.lower()]
+        if not cases:
+            print(f"poricov chaos: no row's fault name contains {only!r}; rows: "
+                  + "; ".join(c.name for c in default_cases()), file=sys.stderr)
+            return 2
     rows = run_matrix(out, cases=cases, base_port=base_port, progress=progress)
     (out / "chaos.json").write_text(json.dumps(to_jsonable(rows), indent=2) + "\n")
     if as_json:
@@ -445,12 +463,19 @@ def main(as_json: bool = False, out: str | Path | None = None, base_port: int | 
         for r in rows:
             g = r.get("garbage")
             if g:
-                each = ", ".join(f"{a}: {v['counted']:,}/{v['expected']:,}" for a, v in sorted(g["agents"].items()))
-                print(f"{r['fault']}: {g['sent']:,} payloads sent on {g['keys']} keys; "
-                      f"rejected by each agent (counted/expected) {each}")
+                each = ", ".join(f"{a}: {v['counted']:,}/{v['expected']:,}{'' if v['exact'] else ' NOT EXACT ' + str(v['diff'])}"
+                                 for a, v in sorted(g["agents"].items()))
+                print(f"{r['fault']}: {g['sent']:,} payloads sent on {g['keys']} keys ({g['per_key_min']:,}–"
+                      f"{g['per_key_max']:,} per key) in {g['send_s']:.1f} s, flood over at round "
+                      f"{g.get('done_round')}; rejected by each agent (counted/expected) {each}; "
+                      f"per reason {'exact' if g['exact'] else 'NOT exact'}")
+                if g["agents"]:
+                    first = g["agents"][min(g["agents"])]["by_reason"]
+                    print("  agent %d by reason: %s" % (min(g["agents"]), ", ".join(
+                        f"{k} {v:,}" for k, v in sorted(first.items()))))
         print(f"wrote {out}/chaos.json")
     bad = [r for r in rows if r.get("error") or (r.get("crashes") or 0) > (r.get("expected_crashes") or 0)
-           or r.get("stuck")]
+           or r.get("stuck") or (r.get("garbage") and not (r["garbage"]["exact"] and r["garbage"]["complete"]))]
     return 1 if bad else 0
 
 

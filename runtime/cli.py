@@ -222,7 +222,8 @@ def cmd_bench_patches(args) -> int:
 def cmd_chaos(args) -> int:
     from runtime.chaos import main as chaos
 
-    return chaos(args.json, out=args.out, base_port=args.base_port, faults=args.faults, lockstep=not args.async_)
+    return chaos(args.json, out=args.out, base_port=args.base_port, faults=args.faults, lockstep=not args.async_,
+                 only=args.only)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -268,6 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     ch.add_argument("--base-port", type=int, default=None, help="Zenoh ports from here, 10 per row (default: free ones)")
     ch.add_argument("--faults", help="chaos TOML ([[fault]] tables, runtime.faults.load_chaos): run this one schedule")
     ch.add_argument("--async", dest="async_", action="store_true", help="with --faults: async rounds (default lockstep)")
+    ch.add_argument("--only", metavar="SUBSTRING", help="run only the matrix rows whose fault name contains SUBSTRING")
     ch.set_defaults(func=cmd_chaos)
 
     sim = sub.add_parser("simulate", help="the whole swarm in one process (the reference run)")

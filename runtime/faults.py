@@ -6,7 +6,7 @@
         ChaosFault("net", at_iteration=0, agents=(1, 2, 3, 4),
                    settings=FaultSettings(loss=0.2, delay_s=0.05, jitter_s=0.02)),
         ChaosFault("partition", at_iteration=10, groups=((1, 2), (3, 4)), duration_s=5.0),
-        ChaosFault("garbage", at_iteration=5, count=200),                   # every key of the swarm
+        ChaosFault("garbage", at_iteration=5, count=200),                   # 200 on every key of the swarm
         ChaosFault("crash", at_iteration=30, agents=(4,)),        # an exception inside agent 4
         ChaosFault("restart", at_iteration=50, agents=(4,)),      # relaunch it, same id
         ChaosFault("join", at_iteration=60, agents=(5,)),         # a new id mid-run
@@ -76,7 +76,7 @@ class ChaosFault:
     whose inbound FaultSettings are set (net; () = all). from_start (net): from the first Hello.
     groups: partition groups (every agent of a group hears only its group).
     duration_s: undo after this long (pause → SIGCONT, net → pass-through, partition → heal).
-    settings: FaultSettings for net. count: garbage payloads per (key, variant) for garbage.
+    settings: FaultSettings for net. count: garbage payloads per key (every key of the swarm).
     """
 
     kind: str
@@ -94,6 +94,9 @@ class ChaosFault:
     undone_wall: float | None = None
     sent: dict[str, int] = field(default_factory=dict)  # garbage: per expected counter
     sent_by_key: dict[tuple[str, str], int] = field(default_factory=dict)  # garbage: (key, counter) → n
+    garbage_started: float | None = None  # garbage: monotonic start of the flood
+    garbage_s: float | None = None  # garbage: seconds the flood took to send
+    garbage_done_round: int | None = None  # garbage: the swarm's highest round when the last one was sent
 
     def __post_init__(self):
         if self.kind not in CHAOS_KINDS:
@@ -234,18 +237,60 @@ class ChaosSupervisor(Supervisor):
         if self.link is not None:
             self.link.put(fault_control_key(self.swarm, agent_id), settings.to_json())
 
+    GARBAGE_THREADS = 2  # sender threads (Publisher.put leaves the GIL while Zenoh queues)
+
     def _garbage(self, f: ChaosFault) -> None:
-        rng = random.Random(f.seed)
-        for key, payload, reason in garbage_corpus(self.swarm, self.ids, rng, f.count):
-            if self._stopped or self.link is None:
-                return
+        """Send the garbage corpus, lossless: one Publisher per key with congestion control BLOCK
+        (a full transmit queue waits instead of dropping: the default DROP loses thousands of a
+        flood) at priority DATA_LOW (its own queue: the supervisor's commands and fault settings,
+        DATA, never wait behind the flood). GARBAGE_THREADS threads, each its share of the keys."""
+        import zenoh
+
+        if self.link is None:
+            return
+        corpus = list(garbage_corpus(self.swarm, self.ids, random.Random(f.seed), f.count))
+        keys_in_order = list(dict.fromkeys(k for k, _, _ in corpus))
+        try:
+            pubs = {k: self.link.session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                           priority=zenoh.Priority.DATA_LOW)
+                    for k in keys_in_order}
+        except Exception:  # noqa: BLE001 — session closing under us
+            return
+        thread_of = {k: i % self.GARBAGE_THREADS for i, k in enumerate(keys_in_order)}
+        shares: list[list] = [[] for _ in range(self.GARBAGE_THREADS)]
+        for item in corpus:
+            shares[thread_of[item[0]]].append(item)
+        del corpus
+        counts: list[dict] = [{} for _ in shares]
+        f.garbage_started = time.monotonic()
+
+        def send(share: list, sent_by_key: dict) -> None:
+            for key, payload, reason in share:
+                if self._stopped:
+                    return
+                try:
+                    pubs[key].put(payload)
+                except Exception:  # noqa: BLE001 — session closing under us
+                    return
+                sent_by_key[(key, reason)] = sent_by_key.get((key, reason), 0) + 1
+
+        threads = [threading.Thread(target=send, args=(sh, c), name=f"chaos-garbage-{i}", daemon=True)
+                   for i, (sh, c) in enumerate(zip(shares, counts))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        f.garbage_s = time.monotonic() - f.garbage_started
+        f.garbage_done_round = self.max_round()
+        for c in counts:
+            for (key, reason), v in c.items():
+                f.sent_by_key[(key, reason)] = f.sent_by_key.get((key, reason), 0) + v
+                f.sent[reason] = f.sent.get(reason, 0) + v
+        for pub in pubs.values():
             try:
-                self.link.put(key, payload)
-            except Exception:  # noqa: BLE001 — session closing under us
-                return
-            f.sent[reason] = f.sent.get(reason, 0) + 1
-            f.sent_by_key[(key, reason)] = f.sent_by_key.get((key, reason), 0) + 1
-            time.sleep(0.0005)  # a paced flood: Zenoh's default put drops under congestion
+                pub.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
 
     def garbage_done(self, timeout: float = 60.0) -> bool:
         for t in self._garbage_threads:
@@ -335,6 +380,27 @@ def expected_rejections(swarm: str, agent_id: int, sent_by_key: dict[tuple[str, 
     return n
 
 
+def expected_by_reason(swarm: str, agent_id: int, sent_by_key: dict[tuple[str, str], int]) -> dict[str, int]:
+    """expected_rejections per counter, named as counted_rejections names them (control.faults
+    is the transport's fault_settings)."""
+    from protocol import keys
+    from protocol.keys import key_matches
+
+    exprs = [keys.agent_wildcard(swarm, k) for k in keys.AGENT_KINDS]
+    exprs += [keys.ring_key(swarm), keys.cmd_key(swarm, "all"), keys.cmd_key(swarm, agent_id),
+              fault_control_key(swarm, agent_id)]
+    own = f"{keys.swarm_prefix(swarm)}/agent/{agent_id}/"
+    out: dict[str, int] = {}
+    for (key, reason), c in sent_by_key.items():
+        if not any(key_matches(e, key) for e in exprs):
+            continue
+        if reason == "machine.future_round" and key.startswith(own):
+            continue
+        r = "transport.fault_settings" if reason == "control.faults" else reason
+        out[r] = out.get(r, 0) + c
+    return out
+
+
 def counted_rejections(agent_summary: dict) -> dict[str, int]:
     """Per-reason rejections of one agent from its agent.json: the transport's DecodeError
     reasons, the fault-settings key's bad payloads, and the machine's garbage-only counters."""
@@ -348,72 +414,113 @@ def counted_rejections(agent_summary: dict) -> dict[str, int]:
     return out
 
 
-def garbage_corpus(swarm: str, ids: Sequence[int], rng: random.Random, count: int = 1
-                   ) -> Iterator[tuple[str, bytes, str]]:
-    """(key, payload, expected counter) for every key of the swarm, `count` rounds of variants.
+def _key_variants(swarm: str, key: str, kind: str, a: int | None, n: int) -> list:
+    """The garbage variants of one key, in send order: (payload bytes | callable(rng) -> bytes,
+    expected counter)."""
+    env_ok = [swarm, a or 1, 0, 0]
+    tag = {"cmd": "command"}.get(kind, kind)
+    valid_psi = {"psi": 1.0, "m": None}
+    truncated = _pack("partition", env_ok, valid_psi)
+    v: list = [
+        (lambda rng: rng.randbytes(rng.randint(1, 200)), "transport.any"),  # random bytes
+        (lambda rng: truncated[: rng.randint(1, 20)], "transport.malformed"),
+        (_pack(tag, env_ok, {}, version=2), "transport.version"),
+        (_pack("no_such_type", env_ok, {}), "transport.type"),
+        (_pack("partition", env_ok, {"psi": float("nan"), "m": None}), "transport.nonfinite"),
+        (_pack("partition", env_ok, {"psi": 99.0, "m": None}), "transport.range"),
+        (_pack("partition", env_ok, {"psi": "x", "m": None}), "transport.schema"),
+    ]
+    # valid messages, wrong envelope or key
+    if kind == "partition":
+        v += [(_pack("partition", ["other-swarm", a, 0, 0], valid_psi), "machine.foreign_swarm"),
+              (_pack("partition", [swarm, a % n + 1, 0, 0], valid_psi), "machine.sender_mismatch"),
+              (_pack("partition", [swarm, a, 0, FUTURE_ROUND], valid_psi), "machine.future_round")]
+    elif kind == "position":
+        v += [(_pack("position", [swarm, a, 0, FUTURE_ROUND], {"p_xi": _arr([0.1, 0.1]), "p_s": None}),
+               "machine.future_round")]
+    elif kind == "hello":
+        v += [(_pack("hello", ["other-swarm", a, 0, 0], {"role": "agent", "capabilities": []}),
+               "machine.foreign_swarm")]
+    elif kind == "ring":
+        v += [(_pack("ring", ["other-swarm", 1, 0, 0], {"ids": [1], "removed": [1]}), "machine.foreign_swarm"),
+              (_pack("partition", [swarm, 1, 0, 0], valid_psi), "machine.wrong_type")]
+    elif kind == "cmd":
+        v += [(_pack("command", [swarm, 0, 0, 0], {"action": "fault", "kind": "no-such-fault", "params": {}}),
+               "machine.unsupported_fault"),
+              # refused by the transport itself (a command of another swarm never reaches the core)
+              (_pack("command", ["other-swarm", 0, 0, 0], {"action": "stop", "kind": "", "params": {}}),
+               "transport.foreign_swarm")]
+    elif kind == "unknown":  # a sender no agent has, on its own key: valid, unknown
+        v = [(_pack("partition", [swarm, a, 0, 0], valid_psi), "machine.unknown_sender")]
+    elif kind == "unheard":
+        v = [(lambda rng: rng.randbytes(rng.randint(1, 200)), "unheard")]
+    elif kind == "metrics":
+        v = [(lambda rng: rng.randbytes(rng.randint(1, 64)), "supervisor"),
+             (_pack("metrics", [swarm, a, 0, 10 ** 9], {"values": {"x": 1}}), "supervisor")]
+    elif kind == "faults":
+        v = [(lambda rng: rng.randbytes(rng.randint(1, 64)), "control.faults"),
+             (b'{"loss": "lots"}', "control.faults")]
+    return v
 
-    Expected counters: transport.<DecodeError reason> or machine.<counter>; "control.faults"
-    for the runtime's fault-settings key; "supervisor" for metrics keys (only the supervisor
-    and recorders listen there); "unheard" for keys no agent subscribes to (patch, welding,
-    rectification: the reference map phase has no subscriptions).
-    """
+
+def garbage_keys(swarm: str, ids: Sequence[int]) -> list[tuple[str, str, int | None]]:
+    """Every key of the swarm the garbage goes to: (key, kind, agent id or None)."""
     from protocol import keys
 
     ids = list(ids)
+    fake = max(ids) + 7  # an id no agent has
+    out = [(keys.agent_key(swarm, a, kind), kind, a) for a in ids for kind in keys.AGENT_KINDS]
+    out += [(keys.ring_key(swarm), "ring", None), (keys.cmd_key(swarm, "all"), "cmd", None)]
+    out += [(keys.cmd_key(swarm, a), "cmd", a) for a in ids]
+    out += [(keys.agent_key(swarm, fake, "partition"), "unknown", fake)]
+    out += [(k, "unheard", None) for k in (keys.patch_key(swarm, 0, "patch_assignment"),
+                                           keys.patch_key(swarm, 1, "patch_interface"),
+                                           keys.welding_key(swarm, 0), keys.rectification_key(swarm))]
+    out += [(keys.metrics_key(swarm, a), "metrics", fake) for a in ids]
+    out += [(fault_control_key(swarm, a), "faults", a) for a in ids]
+    return out
+
+
+def _resolve(payload: bytes, reason: str) -> str:
+    """transport.any (random bytes) → the DecodeError reason the codec gives them."""
+    if reason != "transport.any":
+        return reason
+    from protocol import codec
+
+    try:
+        codec.decode(payload)
+    except codec.DecodeError as exc:
+        return f"transport.{exc.reason}"
+    return reason  # (never seen: random bytes that are a valid message)
+
+
+def garbage_corpus(swarm: str, ids: Sequence[int], rng: random.Random, count: int = 1
+                   ) -> Iterator[tuple[str, bytes, str]]:
+    """(key, payload, expected counter): `count` payloads on EVERY key of the swarm (garbage_keys),
+    keys interleaved (payload j of every key, then payload j+1 …), each key cycling through its
+    variants (_key_variants); the first payload of an agent's partition key is a 1 MiB one
+    (oversize, once per key: 10,000 of them would be 10 GB).
+
+    Expected counters: transport.<DecodeError reason> (random bytes: the reason the codec gives
+    them) or machine.<counter>; "control.faults" for the runtime's fault-settings key (the
+    transport counts it as fault_settings); "supervisor" for metrics keys (only the supervisor
+    and recorders listen there); "unheard" for keys no agent subscribes to (patch, welding,
+    rectification: the reference map phase has no subscriptions).
+    """
+    ids = list(ids)
     n = max(ids)
-    fake = n + 7  # an id no agent has
-    agent_keys = [(keys.agent_key(swarm, a, kind), kind, a) for a in ids for kind in keys.AGENT_KINDS]
-    other = [(keys.ring_key(swarm), "ring", None), (keys.cmd_key(swarm, "all"), "cmd", None)]
-    other += [(keys.cmd_key(swarm, a), "cmd", a) for a in ids]
-    unheard = [keys.patch_key(swarm, 0, "patch_assignment"), keys.patch_key(swarm, 1, "patch_interface"),
-               keys.welding_key(swarm, 0), keys.rectification_key(swarm)]
-    metrics = [keys.metrics_key(swarm, a) for a in ids]
+    plan = [(key, _key_variants(swarm, key, kind, a, n)) for key, kind, a in garbage_keys(swarm, ids)]
     big = b"\xc6" + (1 << 20).to_bytes(4, "big") + b"\0" * (1 << 20)  # bin32 of 1 MiB: > MAX_MESSAGE_BYTES
-    valid_psi = {"psi": 1.0, "m": None}
-    for i in range(count):
-        for key, kind, a in agent_keys + other:
-            env_ok = [swarm, a or 1, 0, 0]
-            tag = {"cmd": "command"}.get(kind, kind)
-            yield key, rng.randbytes(rng.randint(1, 200)), "transport.any"  # random bytes
-            yield key, _pack("partition", env_ok, valid_psi)[: rng.randint(1, 20)], "transport.malformed"
-            yield key, _pack(tag, env_ok, {}, version=2), "transport.version"
-            yield key, _pack("no_such_type", env_ok, {}), "transport.type"
-            yield key, _pack("partition", env_ok, {"psi": float("nan"), "m": None}), "transport.nonfinite"
-            yield key, _pack("partition", env_ok, {"psi": 99.0, "m": None}), "transport.range"
-            yield key, _pack("partition", [swarm, a or 1, 0, 0], {"psi": "x", "m": None}), "transport.schema"
-            if i == 0 and key.endswith("/partition"):
+    for j in range(count):
+        for key, variants in plan:
+            if j == 0 and key.endswith("/partition") and "/agent/" in key and variants[0][1] == "transport.any":
                 yield key, big, "transport.oversize"
-            # valid messages, wrong envelope or key
-            if kind == "partition":
-                yield key, _pack("partition", ["other-swarm", a, 0, 0], valid_psi), "machine.foreign_swarm"
-                yield key, _pack("partition", [swarm, a % n + 1, 0, 0], valid_psi), "machine.sender_mismatch"
-                yield key, _pack("partition", [swarm, a, 0, FUTURE_ROUND], valid_psi), "machine.future_round"
-            elif kind == "position":
-                yield key, _pack("position", [swarm, a, 0, FUTURE_ROUND], {"p_xi": _arr([0.1, 0.1]), "p_s": None}), \
-                    "machine.future_round"
-            elif kind == "hello":
-                yield key, _pack("hello", ["other-swarm", a, 0, 0], {"role": "agent", "capabilities": []}), \
-                    "machine.foreign_swarm"
-            elif kind == "ring":
-                yield key, _pack("ring", ["other-swarm", 1, 0, 0], {"ids": [1], "removed": [1]}), \
-                    "machine.foreign_swarm"
-                yield key, _pack("partition", [swarm, 1, 0, 0], valid_psi), "machine.wrong_type"
-            elif kind == "cmd":
-                yield key, _pack("command", [swarm, 0, 0, 0], {"action": "fault", "kind": "no-such-fault",
-                                                              "params": {}}), "machine.unsupported_fault"
-                yield key, _pack("command", ["other-swarm", 0, 0, 0], {"action": "stop", "kind": "", "params": {}}), \
-                    "machine.foreign_swarm"
-        # a sender no agent has, on its own key: valid, unknown
-        yield keys.agent_key(swarm, fake, "partition"), _pack("partition", [swarm, fake, 0, 0], valid_psi), \
-            "machine.unknown_sender"
-        for key in unheard:
-            yield key, rng.randbytes(rng.randint(1, 200)), "unheard"
-        for key in metrics:
-            yield key, rng.randbytes(rng.randint(1, 64)), "supervisor"
-            yield key, _pack("metrics", [swarm, fake, 0, 10 ** 9], {"values": {"x": 1}}), "supervisor"
-        for a in ids:
-            yield fault_control_key(swarm, a), rng.randbytes(rng.randint(1, 64)), "control.faults"
-            yield fault_control_key(swarm, a), b'{"loss": "lots"}', "control.faults"
+                continue
+            payload, reason = variants[j % len(variants)]
+            if callable(payload):
+                payload = payload(rng)
+                reason = _resolve(payload, reason)
+            yield key, payload, reason
 
 
 def expected_counts(sent_keys: dict[str, int]) -> dict[str, int]:

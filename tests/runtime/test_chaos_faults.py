@@ -69,19 +69,22 @@ def test_pause_5s_then_resume_is_readmitted_into_one_ring(small, tmp_path):
 
 
 def test_garbage_on_every_key_is_counted_per_reason_and_the_run_converges(small, tmp_path):
-    # (`poricov chaos` sends 10,000; two rounds of the corpus keep this test short)
+    # (`poricov chaos` sends 10,000 on every key; 20 per key — every variant of every key at least
+    # twice — keep this test short; tests/runtime/test_garbage_flood.py floods 2,000 per key)
     # 400 lockstep rounds: the run outlasts the flood, so every payload meets a running agent
-    case = ChaosCase("garbage", lambda: [ChaosFault("garbage", 5, count=2)], overrides=("iterations=400",),
+    case = ChaosCase("garbage", lambda: [ChaosFault("garbage", 5, count=20)], overrides=("iterations=400",),
                      timeout=100)
     row = _run(small, tmp_path, case, 16110, "h6garb")
     assert set(row["exit_codes"].values()) == {0}
     g = row["garbage"]
-    assert g["sent"] > 400
+    assert g["complete"] and g["per_key_min"] == g["per_key_max"] == 20 and g["keys"] >= 40, g
     for a, acc in g["agents"].items():
         assert acc["counted"] == acc["expected"], (a, acc)  # every one counted, none fatal
+        assert acc["exact"], (a, acc["diff"])  # … each under its expected reason
         reasons = {k.split(".", 1)[1] for k in acc["by_reason"]}
         assert {"malformed", "version", "type", "schema", "nonfinite", "range", "oversize", "fault_settings",
-                "foreign_swarm", "sender_mismatch", "wrong_type", "unsupported_fault", "future_round"} <= reasons, reasons
+                "foreign_swarm", "sender_mismatch", "wrong_type", "unsupported_fault", "future_round",
+                "unknown_sender"} <= reasons, reasons
     assert row["imbalance"] <= 1.005 and row["rings"] == 1
 
 
