@@ -204,6 +204,9 @@ TRANSITIONS: dict[tuple[str, type[Event]], Transition] = {
 
 REQUIRED_EVERYWHERE = (MessageReceived, PeerJoined, PeerLeft, CommandReceived)
 """Network-driven events: legal in every phase (peer join/leave handled everywhere)."""
+PRE_COVER = ("discover", "map")
+"""Phases where a peer whose token vanished and came back is forgiven (no round has been played
+without it; the map phase re-assigns patches on its own, agent.patch_map_phase)."""
 
 
 def validate_table(table: dict, phases=PHASES, initial=INITIAL_PHASE, terminal=TERMINAL_PHASES,
@@ -528,6 +531,10 @@ class AgentMachine:
         if j in self.dead_at:
             self._count("peer_returned")
             self._log("info", "peer re-appeared after leaving", peer=j)
+            if self.state in PRE_COVER and self.dead_at[j] == 0:
+                del self.dead_at[j]  # back before any round was played without it: a flap, not a failure
+        if self.state == "map" and hasattr(self.map_phase, "on_peer_joined"):
+            self._map_step(self.map_phase.on_peer_joined(j))
         self._hello()  # let the newcomer learn us even if it missed earlier Hellos
         if self.state == "cover":
             # it may hold another view of the ring (a healed partition, a resumed agent): tell it

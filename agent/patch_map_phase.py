@@ -24,16 +24,22 @@ Loss: while waiting at exchange s an agent re-publishes its own exchange-s recor
 `resend_period` (timer "map.resend"); an agent that is past s (or done mapping — the machine
 keeps forwarding map messages after the map phase) and hears such a re-send answers with its own
 exchange-s records (reply=True; replies are never answered). So a lost message costs one period.
-Failure: PeerLeft of an agent while mapping restarts the script with a new patch assignment
-(the dead agents' patches dealt to the live agents — their mirrors first, then the least loaded,
-lowest id on ties) under attempt = bitmask of the dead agents; messages of other attempts are kept
-apart. The result does not depend on the assignment (every computation is the same function of
-the same data), and an agent already done answers a peer of a newer attempt with its final τ,
-which the peer adopts. At the start every agent announces its patches (PatchAssignment on
-poricov/<swarm>/patch/<p>/assignment); a peer whose decomposition differs is refused by name.
+Failure: PeerLeft of an agent while mapping makes it a suspect; if its liveliness token is not
+back within `restart_grace` seconds (timer "map.restart": a loaded host's tokens flap), the
+script restarts with a new patch assignment (the left-out agents' patches dealt to the others —
+their mirrors first, then the least loaded, lowest id on ties) under attempt = attempt_of(the
+left-out set). Agents need not see the same failures: every MapData carries the sender's
+left-out set, a receiver takes the union and restarts under it, so the whole swarm ends on one
+attempt (the union only grows; an agent left out by the others' view while alive just owns no
+patch and keeps following the script). The result does not depend on the assignment (every
+computation is the same function of the same data), and an agent already done answers a peer
+of another attempt with its final τ, which the peer adopts. At the start every agent announces
+its patches (PatchAssignment on poricov/<swarm>/patch/<p>/assignment); a peer whose
+decomposition differs is refused by name.
 """
 from __future__ import annotations
 
+import hashlib
 import queue
 import threading
 from dataclasses import dataclass, fields
@@ -283,6 +289,21 @@ def reassign(patch_agent: np.ndarray, served: list[list[int]], dead: set[int]) -
     return owner
 
 
+def left_out(excluded: set[int], n_agents: int) -> set[int]:
+    """The agents an attempt maps without: `excluded`, except that somebody must map — when every
+    agent is excluded (each saw the others leave) the lowest id stays in. Same input, same set."""
+    if n_agents >= 1 and set(range(1, n_agents + 1)) <= excluded:
+        return set(excluded) - {1}
+    return set(excluded)
+
+
+def attempt_of(dead: set[int]) -> int:
+    """The attempt id of a left-out set: 0 for none, else a 56-bit digest of the sorted ids."""
+    if not dead:
+        return 0
+    return 1 + int.from_bytes(hashlib.blake2b(repr(sorted(dead)).encode(), digest_size=7).digest(), "big")
+
+
 # -- the phase ---------------------------------------------------------------------------------
 @dataclass
 class PatchMapStats:
@@ -308,19 +329,23 @@ class PatchMapPhase:
                                              runtime builds or loads it; tests pass a builder).
     n_patches     : M for the decomposition (None: the fewest admissible, as run_pipeline).
     resend_period : seconds between re-sends while waiting at an exchange.
+    restart_grace : seconds a peer that left may take to come back before its patches are
+                    re-assigned (a token that flaps on a loaded host costs no restart).
     """
 
     def __init__(self, mesh_loader: Callable, result_builder: Callable, n_patches: int | None = None,
-                 resend_period: float = 0.5):
+                 resend_period: float = 0.5, restart_grace: float = 1.0):
         self._mesh_loader = mesh_loader
         self._builder = result_builder
         self._n_patches = n_patches
         self.resend_period = float(resend_period)
+        self.restart_grace = float(restart_grace)
         self.stats = PatchMapStats()
         self.cmap = None
         self.result: MapResult | None = None
         self._co: _Coroutine | None = None
-        self._dead: set[int] = set()
+        self._excluded: set[int] = set()  # every failure seen here or heard of (only grows)
+        self._suspects: set[int] = set()  # left, within restart_grace
         self._waiting = None  # (seq, stage, expect)
         self._seq = 0
         self._sent: dict[tuple[int, int], list[MapData]] = {}  # (attempt, seq) → own messages
@@ -389,10 +414,17 @@ class PatchMapPhase:
             if rec is not None:
                 return self._adopt_final(rec, out)
             return MapStep(out)
+        extra = set(message.excluded) - self._excluded
+        if extra and getattr(self, "dec", None) is not None:
+            # the sender has seen failures we have not: map without them too (the union)
+            self._excluded |= extra
+            self._suspects -= self._excluded
+            out.append(Log("warning", "patch map: a peer left more agents out; restarting with them",
+                           dict(agent=self.me, peer=sender, left_out=sorted(self._dead))))
+            self._restart(out)
         if message.attempt != self.stats.attempt:
-            if message.attempt < self.stats.attempt or not self._co:
-                self.stats.dropped += 1
-                return MapStep(out)
+            self.stats.dropped += 1  # an older attempt: its sender takes our union when it hears us
+            return self._advance(out)
         a, s = message.attempt, message.seq
         if not message.reply and message.part == 0 and a == self.stats.attempt and (a, s) in self._sent \
                 and (self._waiting is None or s < self._waiting[0]):
@@ -406,7 +438,15 @@ class PatchMapPhase:
 
     def on_timer(self, name: str) -> MapStep:
         if name == RESTART_TIMER and self.result is None:
-            return self._start([])
+            gone = self._suspects - self._excluded
+            self._suspects.clear()
+            if not gone:
+                return MapStep()
+            self._excluded |= gone
+            out = [Log("warning", "patch map: peer gone; restarting with its patches re-assigned",
+                       dict(agent=self.me, peers=sorted(gone), left_out=sorted(self._dead)))]
+            self._restart(out)
+            return self._advance(out)
         if name != RESEND_TIMER or self.result is not None:
             return MapStep()
         out: list = []
@@ -417,24 +457,39 @@ class PatchMapPhase:
         return MapStep(out)
 
     def on_peer_left(self, agent_id: int) -> MapStep:
-        """A peer's liveliness token vanished while mapping: restart with a new assignment."""
-        if self.result is not None or agent_id in self._dead or agent_id == self.me:
+        """A peer's liveliness token vanished while mapping: a suspect until restart_grace ends."""
+        if self.result is not None or agent_id in self._excluded or agent_id == self.me:
             return MapStep()
-        self._dead.add(agent_id)
-        out = [Log("warning", "patch map: peer left; restarting with its patches re-assigned",
-                   dict(agent=self.me, peer=agent_id, dead=sorted(self._dead)))]
-        if self._co is not None:
-            self._co.abort()
-        self.stats.restarts += 1
-        self.stats.attempt = self._attempt()
-        self._waiting = None
+        self._suspects.add(agent_id)
         # the restart runs from a timer: a map step that ends the phase must come from a message
         # or a timer (the machine's transition table), never from PeerLeft
-        out.append(SetTimer(RESTART_TIMER, 0.0))
-        return MapStep(out)
+        return MapStep([Log("warning", "patch map: peer left", dict(agent=self.me, peer=agent_id,
+                                                                      grace_s=self.restart_grace)),
+                        SetTimer(RESTART_TIMER, self.restart_grace)])
+
+    def on_peer_joined(self, agent_id: int) -> MapStep:
+        """A suspect's token is back within the grace: no restart for it."""
+        if agent_id in self._suspects:
+            self._suspects.discard(agent_id)
+            return MapStep([Log("info", "patch map: peer back within the grace; no restart",
+                                dict(agent=self.me, peer=agent_id))])
+        return MapStep()
+
+    @property
+    def _dead(self) -> set[int]:
+        """The agents this attempt maps without (left_out of every failure seen or heard of)."""
+        return left_out(self._excluded, self.scenario.agents)
+
+    def _restart(self, out: list) -> None:
+        if self._co is not None:
+            self._co.abort()
+            self._co = None
+        self.stats.restarts += 1
+        self._waiting = None
+        self._start(out)
 
     def _attempt(self) -> int:
-        return sum(1 << (j - 1) for j in self._dead) if max(self._dead, default=0) <= 62 else len(self._dead)
+        return attempt_of(self._dead)
 
     def close(self) -> None:
         """End the script's worker thread if it is still waiting (a machine being discarded)."""
@@ -496,7 +551,8 @@ class PatchMapPhase:
         env = envelope(self.swarm, self.me, round=seq)
         return [MapData(env, attempt=attempt, seq=seq, stage=stage[:128], slot=slot, reply=False, part=k, parts=parts,
                         header=header[k * PART_VALUES : (k + 1) * PART_VALUES],
-                        data=data[k * PART_VALUES : (k + 1) * PART_VALUES]) for k in range(parts)]
+                        data=data[k * PART_VALUES : (k + 1) * PART_VALUES],
+                        excluded=tuple(sorted(self._excluded))) for k in range(parts)]
 
     def _republish(self, attempt: int, seq: int, reply: bool) -> list:
         import dataclasses

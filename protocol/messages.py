@@ -184,7 +184,8 @@ class MapData(_Message):
     ARRAYS: ClassVar[dict[str, str]] = {"header": "<i8", "data": "<f8"}
     env: Envelope
     attempt: int
-    """Map attempt (≥ 0): +1 whenever the mapping restarts with a new patch assignment."""
+    """Map attempt (≥ 0): 0 with every agent mapping, else a digest of the agents left out
+    (agent.patch_map_phase.attempt_of); messages of other attempts are kept apart."""
     seq: int
     """Exchange number (≥ 0) in the pipeline's fixed sequence of exchanges."""
     stage: str
@@ -201,6 +202,9 @@ class MapData(_Message):
     """(h,) int64 layout and integer fields of the record (this part's cut)."""
     data: np.ndarray
     """(d,) float64 float fields of the record (this part's cut), finite."""
+    excluded: tuple[int, ...] = ()
+    """Agent ids (≥ 1) whose patches the sender's attempt deals to others: every failure the
+    sender has seen or heard of (receivers take the union, so the swarm agrees on one attempt)."""
 
 
 # -- virtual centre (Prop. 3.1) ------------------------------------------------------------

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.events import PeerJoined
+from agent.events import PeerJoined, PeerLeft
 from agent.inmemory import InMemorySwarm
 from agent.machine import AgentConfig, AgentMachine
 from agent.map_phase import MapResult
-from agent.patch_map_phase import PatchMapPhase, decode_records, encode_records, reassign
+from agent.patch_map_phase import PatchMapPhase, attempt_of, decode_records, encode_records, left_out, reassign
 from agent.scenario import scenario_from_dict
 from agent.world import COARSE, build_world
 from mapper.patches import run_pipeline
@@ -49,9 +49,9 @@ class _Builder:
         return MapResult(self.worlds[h], None)
 
 
-def _swarm(sc, mesh, builder, bus_cls=InMemorySwarm, seed=0, latency=None):
+def _swarm(sc, mesh, builder, bus_cls=InMemorySwarm, seed=0, latency=None, grace=1.0):
     ms = {i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc,
-                                      map_phase=PatchMapPhase(lambda s: mesh, builder)))
+                                      map_phase=PatchMapPhase(lambda s: mesh, builder, restart_grace=grace)))
           for i in range(1, sc.agents + 1)}
     return bus_cls(ms, seed=seed, latency=latency)
 
@@ -173,9 +173,73 @@ def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
     assert bus.killed and _mapped(bus), bus.states()
     assert 2 not in bus.alive
     _assert_same_tau(builder, ref, sc.agents - 1)  # the re-assigned swarm computes the same bits
-    assert all(s.restarts == 1 and s.attempt == 1 << 1 for _, s in builder.maps)
+    assert all(s.restarts == 1 and s.attempt == attempt_of({2}) for _, s in builder.maps)
     owner = reassign(bus.machines[1].map_phase.dec.patch_agent, bus.machines[1].map_phase._served, {2})
     assert 2 not in owner.values()
+
+
+class _Flaps(InMemorySwarm):
+    """After `after` map messages of agent `watcher`, it alone sees agent `peer`'s token vanish
+    (PeerLeft) — and, when `back` is set, come back `back` seconds later — while `peer` lives on:
+    a liveliness flap on a loaded host, seen by one agent only."""
+
+    watcher, peer, after, back = 1, 2, 60, None
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.count = 0
+        self.flapped = False
+
+    def _execute(self, src, actions):
+        super()._execute(src, actions)
+        if src == self.watcher and not self.flapped:
+            self.count += sum(1 for a in actions if getattr(getattr(a, "message", None), "TYPE", "") == "map_data")
+            if self.count >= self.after:
+                self.flapped, self.flapped_at = True, self.now
+                self._push(self.now, self.watcher, PeerLeft(self.peer))
+                if self.back is not None:
+                    self._push(self.now + self.back, self.watcher, PeerJoined(self.peer))
+
+
+def test_a_flap_within_the_grace_costs_no_restart(default, close_phases):
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, bus_cls=_Flaps, seed=3, grace=0.2)
+    bus.back = 0.1  # < restart_grace
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert bus.flapped and _mapped(bus), bus.states()
+    _assert_same_tau(builder, ref, sc.agents)
+    assert bus.now - bus.flapped_at > 0.2  # the map phase outlived the grace: a restart had time
+    assert all(s.restarts == 0 and s.attempt == 0 for _, s in builder.maps)
+    assert 2 not in bus.machines[1].dead_at  # forgiven: agent 2 stays in agent 1's ring
+
+
+def test_one_agents_view_of_a_failure_becomes_the_swarms(default, close_phases):
+    """Only agent 1 sees agent 2 leave (for good, past the grace) while 2 is alive and mapping:
+    agent 1's MapData carry {2} as left out, every other agent — agent 2 included — takes the
+    union and restarts under it, so all end on one attempt, with run_pipeline's τ."""
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, bus_cls=_Flaps, seed=4, grace=0.02)
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert bus.flapped and _mapped(bus), bus.states()
+    assert 2 in bus.alive
+    _assert_same_tau(builder, ref, sc.agents)
+    assert {s.attempt for _, s in builder.maps} == {attempt_of({2})}
+    assert all(s.restarts == 1 for _, s in builder.maps)
+    assert bus.machines[2].map_phase._own_patches() == []  # left out while alive: it owned nothing
+
+
+def test_left_out_keeps_someone_mapping():
+    assert left_out(set(), 3) == set()
+    assert left_out({2, 3}, 3) == {2, 3}
+    assert left_out({1, 2, 3}, 3) == {2, 3}  # everyone saw everyone leave: the lowest id maps
+    assert attempt_of(set()) == 0
+    assert attempt_of({2, 5}) == attempt_of({5, 2}) != attempt_of({2}) > 0
 
 
 def test_an_agent_with_another_surface_is_refused_by_name(default, close_phases):
@@ -250,7 +314,7 @@ def test_a_restarted_agent_gets_tau_from_peers_done_mapping(default, close_phase
     assert _mapped(bus)
     phase = PatchMapPhase(lambda s: mesh, builder)
     if how == "final":
-        phase._dead = {5}
+        phase._excluded = {5}
     fresh = AgentMachine(AgentConfig(agent_id=2, swarm=SWARM, scenario=sc, map_phase=phase))
     _replace_machine(bus, fresh)
     bus.run(until=lambda b: fresh.state not in ("discover", "map"), max_time=bus.now + 600.0)
