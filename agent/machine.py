@@ -64,7 +64,16 @@ without re-mapping in both directions:
     its position (its own p̂, or agent.membership.entry_position), its bar half-way across the
     sector it stands in, and its place in the ring by phase; every member places it the same way
     from the same ψ^R. Its values count only after its "join" Hello (older ones were sent before).
-    The World's tables hold N bars: a full ring refuses joiners (ring_full).
+    It keeps its own p̂ only when clear of the members (agent.membership.keeps_position). For
+    merge_wait after taking its place it ignores views of members that leave it out: async
+    members' rounds say nothing about when they heard of the admission, and one that had not
+    yet placed us sends such a view (stale_view). A departure notice from an admitted joiner not
+    yet placed cancels its admission (the coordinator admits it again when it asks). The World's
+    tables hold N bars: a full ring refuses joiners (ring_full).
+  * views — a covering agent publishes its view when a peer re-appears and again every
+    hello_period while a live peer is outside its ring: a view published the moment a healed
+    link brings the token can be lost (routes are re-declared after it), and two rings that
+    never hear each other's view never merge.
   * lockstep holds — a round waits (≤ merge_wait) while a peer that re-appeared has not told us
     its ring, or while we are alone after losing every peer (so a resumed agent does not race
     through the rounds alone before it learns it was left behind).
@@ -96,7 +105,7 @@ from agent.events import (
     Publish, SetTimer, Stop, Subscribe, Tick, TimerFired,
 )
 from agent.map_phase import MAP_MESSAGE_TYPES, MapPhase, MapResult, MapStep, ReferenceMapPhase
-from agent.membership import entry_phase, entry_position, insert_by_phase, view_key
+from agent.membership import entry_phase, entry_position, insert_by_phase, keeps_position, view_key
 from agent.partition import unwrap_ring
 from agent.partition_dynamics import partition_step
 from agent.planning import anchored, run_episode
@@ -404,6 +413,7 @@ class AgentMachine:
         self.member_since = 0  # the round we (last) took our place in the ring
         self.out_of_step: set[int] = set()  # ring members whose round values fell outside our window
         self.sent_admissions: dict[int, RingMembership] = {}  # coordinator: notices, re-sent on request
+        self.fresh_member = False  # merge_wait after taking our place: members' views may predate it
         self.history: list[dict] = []
         """Own per-round record (round, ψ, m (full vector), u, J_i, p̂ before the step)."""
 
@@ -540,6 +550,8 @@ class AgentMachine:
             # it may hold another view of the ring (a healed partition, a resumed agent): tell it
             # ours, and in lockstep let no round pass until we know which ring it is in
             self._publish_view()
+            if "cover.views" not in self._timers:
+                self._set_timer("cover.views", self.config.hello_period)
             if self.config.lockstep and j not in self._alive_ring(self.t):
                 self.unresolved.add(j)
                 self._set_timer("cover.merge_wait", self.config.merge_wait)
@@ -551,13 +563,18 @@ class AgentMachine:
         self.unresolved.discard(j)
         self.join_fresh.discard(j)
         if j in self.join_at:
-            del self.join_at[j]  # admitted but gone before it took its place
-            self._log("warning", "admitted peer left before taking its place", peer=j)
+            self._cancel_admission(j)  # admitted but gone before it took its place
         if j != self.me and j in self.ring and j not in self.dead_at:
             self.dead_at[j] = self._departure_round(j)
             self._log("warning", "peer left", peer=j, from_round=self.dead_at[j])
         if self.state == "map" and j != self.me and hasattr(self.map_phase, "on_peer_left"):
             self._map_step(self.map_phase.on_peer_left(j))  # e.g. re-assign its patches
+
+    def _cancel_admission(self, j: int):
+        del self.join_at[j]
+        self.sent_admissions.pop(j, None)
+        self._log("warning", "admitted peer left before taking its place", peer=j)
+        self._maybe_admit()
 
     def _is_peer(self, j: int) -> bool:
         """A sender we may hear: a scenario id, a ring member, or a peer whose token we hold."""
@@ -686,6 +703,11 @@ class AgentMachine:
         if sender in msg.removed:  # a departure notice: the sender leaves from round msg.round on
             if (sender not in self.ring and sender not in self.join_at) or not self._round_ok(msg.round, "ring"):
                 return
+            if sender in self.join_at:  # admitted, not placed: a dead_at of its own is from before
+                self._cancel_admission(sender)
+                if sender not in self.ring:
+                    self._advance()
+                    return
             if sender not in self.dead_at or self.dead_at[sender] > msg.round:
                 self.dead_at[sender] = msg.round
                 self._log("info", "departure notice", peer=sender, at_round=msg.round)
@@ -714,9 +736,13 @@ class AgentMachine:
             self._count("stale_view")  # sent before we took our place (e.g. when we re-appeared)
         elif self.me not in ids and (sender in alive or set(ids) & self.out_of_step):
             # the sender — or a member of ours whose rounds are out of our window — is in a ring
-            # without us: ours is stale (a member's own word, or two pieces of evidence)
-            self._leave_for(ids, sender, "the ring went on without us")
-            return
+            # without us: ours is stale (a member's own word, or two pieces of evidence) — unless we
+            # have only just taken our place: then it may not have placed us yet
+            if self.fresh_member:
+                self._count("stale_view")
+            else:
+                self._leave_for(ids, sender, "the ring went on without us")
+                return
         elif sender not in alive and set(ids).isdisjoint(alive):
             if view_key(ids) > view_key(alive):
                 self._leave_for(ids, sender, "another ring has precedence")
@@ -1149,7 +1175,7 @@ class AgentMachine:
         self.ring, self.dead_at = (), {}
         for s in (self.join_at, self.join_requests, self.join_fresh, self.unresolved, self.done_peers):
             s.clear()
-        self.alone_hold = False
+        self.alone_hold = self.fresh_member = False
         self.inbox_psi.clear()
         self.inbox_p.clear()
         self.latest.clear()
@@ -1238,7 +1264,11 @@ class AgentMachine:
             psi = {j: self.latest[j][1] for j in members}
             pos = [self.latest[j][2] for j in members]
         sc = self.scenario
-        if not self.has_position:
+        if not self.has_position or not keeps_position(self.p_own, np.array(pos), sc.metric.r_a):
+            if self.has_position:
+                self._count("entry_moved")
+                self._log("info", "own position too near a member: taking an entry position",
+                          x=float(self.p_own[0]), y=float(self.p_own[1]))
             self.p_own = entry_position(self.world.domain, np.array(pos), sc.initial.seed, self.me, sc.metric.r_a)
             self.has_position = True
         base_psi = np.array([psi[j] for j in members])
@@ -1254,6 +1284,8 @@ class AgentMachine:
         self._log("info", "took its place in the ring", ring=list(self.ring), psi=self.psi_own, round=R,
                   x=float(self.p_own[0]), y=float(self.p_own[1]))
         self._goto("cover")
+        self.fresh_member = True
+        self._set_timer("cover.probation", self.config.merge_wait)
         self._metrics(R, joined_round=R, agents=len(self.ring), epoch=self.epoch)
         self._hello()
         self._enter_round()
@@ -1508,6 +1540,15 @@ class AgentMachine:
             self.unresolved.clear()
             self.alone_hold = False
             self._cover_advance()
+            return
+        if event.name == "cover.probation":
+            self.fresh_member = False
+            return
+        if event.name == "cover.views":
+            alive = self._alive_ring(self.t)
+            if self.live - set(alive) - set(self.join_at):  # a peer outside our ring: it may be in another
+                self._publish_view()
+                self._set_timer("cover.views", self.config.hello_period)
             return
         if event.name == "cover.resend_plan":
             if self._plan_unconfirmed():

@@ -14,7 +14,11 @@ to M/(N_A + 1) — again without touching τ or η̂. The machine (agent.machine
     that holds its position, so it takes over the part of that sector it stands in;
   * insertion by phase — the ring stays in counter-clockwise order of ψ;
   * entry position — a fresh process (restart, new id) has no position of its own: a seeded
-    point of Ξ with the clearance of agent.swarm.initial_state, away from every member.
+    point of Ξ with the clearance of agent.swarm.initial_state, away from every member. So does
+    a joiner whose own p̂ is not clear of the members (keeps_position): the two sides of a healed
+    partition each covered all of Ξ, and equal halves run the same dynamics to nearly the same
+    points — an agent 0.016 from a member (< 2 r_a) made safe_step raise (measured, 3 namespace
+    hosts: the joiner crashed and stayed out of the ring).
 """
 from __future__ import annotations
 
@@ -65,10 +69,20 @@ def insert_by_phase(ring: tuple[int, ...], psi: dict[int, float], new: int) -> t
     return ring + (new,)  # x equals a member's phase: after the last one (never for a midpoint)
 
 
+ENTRY_GAP = 8
+"""A joiner keeps its own p̂ only ≥ ENTRY_GAP · r_a from every member (entry_position's gap)."""
+
+
+def keeps_position(p: np.ndarray, others: np.ndarray, r_a: float) -> bool:
+    """May a joiner at p (2,) keep its position among the members at others (k, 2)?"""
+    others = np.asarray(others, dtype=float).reshape(-1, 2)
+    return not len(others) or float(np.min(np.hypot(*(others - np.asarray(p, dtype=float)).T))) >= ENTRY_GAP * r_a
+
+
 def entry_position(domain, others: np.ndarray, seed: int, agent_id: int, r_a: float,
                    tries: int = 10_000) -> np.ndarray:
     """A seeded start in Ξ for a process that has no position: |p̂| ≤ 0.9, clearance ≥ 0.08 from
-    every hole (as agent.swarm.initial_state), ≥ 8 r_a from every member (others (k, 2))."""
+    every hole (as agent.swarm.initial_state), ≥ 8 r_a from every member (others (k, 2); ENTRY_GAP)."""
     rng = np.random.default_rng([int(seed), int(agent_id), 7919])
     others = np.asarray(others, dtype=float).reshape(-1, 2)
     best, best_d = None, -1.0
@@ -77,7 +91,7 @@ def entry_position(domain, others: np.ndarray, seed: int, agent_id: int, r_a: fl
         if np.hypot(*q) > 0.9 or domain.hole_clearance(q[None])[0] < 0.08:
             continue
         d = float(np.min(np.hypot(*(others - q).T))) if len(others) else np.inf
-        if d >= 8 * r_a:
+        if d >= ENTRY_GAP * r_a:
             return q
         if d > best_d:
             best, best_d = q, d

@@ -92,8 +92,6 @@ def test_three_hosts_converge_like_one_host_then_a_cut_host_is_rebalanced_around
     assert [1, 2, 3] in row["rings"] and [4] in row["rings"]
 
 
-@pytest.mark.xfail(strict=False, reason="intermittent (issue 6, open): after a 5 s host partition heals, "
-                   "re-admission sometimes leaves agents outside one ring (1 of 3 fresh-clone runs)")
 def test_partition_of_hosts_for_5s_then_heal_no_agent_stuck(small, tmp_path):
     row = _run(small, tmp_path, "mh2", [HostFault("partition", 10, groups=((1,), (2, 3)), duration_s=5.0)],
                lockstep=False, round_period=0.1)
