@@ -190,7 +190,7 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
 
 
 def conformal_map(V: np.ndarray, F: np.ndarray, stats: dict | None = None,
-                  shared: np.ndarray | None = None) -> np.ndarray:
+                  shared: np.ndarray | None = None, parts: list | None = None) -> np.ndarray:
     """(n,) complex free-boundary conformal map of a patch (any topology): the minimiser of the
     conformal energy E_C = E_D − A (least-squares conformal map) with two boundary vertices
     pinned at 0 and 1 (the first vertex of the longest loop and the one farthest from it).
@@ -202,33 +202,82 @@ def conformal_map(V: np.ndarray, F: np.ndarray, stats: dict | None = None,
 
     stats, shared : if given, the solve is counted in stats (record_solve): 2n − 4 unknowns
     (both coordinates of every vertex, boundary included, but the 4 pinned values), of which the
-    ones at `shared` vertices ((n,) bool: shared with other patches) are interface unknowns."""
+    ones at `shared` vertices ((n,) bool: shared with other patches) are interface unknowns.
+
+    parts : (local) face ids of two or more parts of the patch (e.g. _halves): the solve then
+            goes part by part through the interface Schur complement (mapper.patches.schur),
+            each part factorising only its private unknowns — the same map to rounding, no
+            solve larger than one part's private block."""
     from .decomposition import boundary_loops
 
     n = V.shape[0]
     L = cotangent_laplacian(V, F)
     loops, _ = boundary_loops(F)
+    pins = _conformal_pins(V, loops)
     rows, cols, vals = [], [], []
     for loop in loops:  # area form A = Σ_{a→b} ½ (x_a y_b − x_b y_a), surface on the left
         a, b = loop, np.roll(loop, -1)
         rows += [a, b]; cols += [b, a]; vals += [np.full(a.size, 0.5), np.full(a.size, -0.5)]
     P = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
     H = sp.bmat([[L, -P], [P, L]]).tocsr()
-    longest = max(loops, key=len)
-    p0 = int(longest[0])
-    p1 = int(longest[np.argmax(np.linalg.norm(V[longest] - V[p0], axis=1))])
-    pins = np.array([p0, p1, n + p0, n + p1])
     pv = np.array([0.0, 1.0, 0.0, 0.0])
+    if parts is not None and len(parts) > 1:
+        from .schur import DecomposedSystem
+
+        dofs, mats = [], []
+        for fs in parts:
+            d = np.unique(F[fs])
+            dofs.append(np.concatenate([d, n + d]))
+            mats.append(conformal_energy_matrix(V[d], np.searchsorted(d, F[fs])))
+        system = DecomposedSystem(2 * n, dofs, mats, kept=pins, stage="conformal map by parts")
+        at_shared = np.zeros(2 * n, bool) if shared is None else np.tile(np.asarray(shared, bool), 2)
+        for f in system.factors:  # a part's private block; at shared vertices: interface
+            record_solve(stats, f.P_idx.size, int(np.count_nonzero(at_shared[f.dofs[f.P_idx]])))
+        u = system.solve(np.zeros(2 * n), pins, pv)
+        return u[:n] + 1j * u[n:]
     free = np.setdiff1d(np.arange(2 * n), pins)
     if stats is not None:
-        at_shared = np.zeros(2 * n, bool) if shared is None else np.tile(np.asarray(shared, bool), 2)
-        record_solve(stats, free.size, int(np.count_nonzero(at_shared[free])))
+        record_solve(stats, *conformal_solve_size(V, F, shared, loops))
     u = np.zeros(2 * n)
     u[pins] = pv
     A = H[free][:, free].tocsc()
     lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
     u[free] = lu.solve(-(H[free][:, pins] @ pv))
     return u[:n] + 1j * u[n:]
+
+
+def _conformal_pins(V: np.ndarray, loops) -> np.ndarray:
+    """conformal_map's 4 pinned unknowns: x and y of the first vertex of the longest loop and of
+    the loop vertex farthest from it."""
+    n = V.shape[0]
+    longest = max(loops, key=len)
+    p0 = int(longest[0])
+    p1 = int(longest[np.argmax(np.linalg.norm(V[longest] - V[p0], axis=1))])
+    return np.array([p0, p1, n + p0, n + p1])
+
+
+def conformal_solve_size(V: np.ndarray, F: np.ndarray, shared: np.ndarray | None = None, loops=None) -> tuple[int, int]:
+    """(unknowns, interface unknowns) of conformal_map's solve: 2n − 4, of which those at the
+    `shared` vertices ((n,) bool) are interface unknowns."""
+    from .decomposition import boundary_loops
+
+    n = V.shape[0]
+    if loops is None:
+        loops, _ = boundary_loops(F)
+    free = np.setdiff1d(np.arange(2 * n), _conformal_pins(V, loops))
+    at_shared = np.zeros(2 * n, bool) if shared is None else np.tile(np.asarray(shared, bool), 2)
+    return int(free.size), int(np.count_nonzero(at_shared[free]))
+
+
+def _halves(V: np.ndarray, F: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
+    """faces cut in two halves of equal face count across the principal axis of their centroids
+    (sign fixed, ties by face id): deterministic."""
+    c = V[F[faces]].mean(axis=1)
+    _, _, vt = np.linalg.svd(c - c.mean(axis=0), full_matrices=False)
+    axis = vt[0] * np.sign(vt[0][np.argmax(np.abs(vt[0]))])
+    order = faces[np.lexsort((faces, (c - c.mean(axis=0)) @ axis))]
+    k = order.size // 2
+    return [np.sort(order[:k]), np.sort(order[k:])]
 
 
 def conformal_energy_matrix(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
@@ -252,9 +301,12 @@ class SchwarzSmoother:
 
     Solve sizes: largest_solve_unknowns (2 per free vertex), and largest_private_unknowns with
     its interface_unknowns: the free vertices that are not the patch's own private vertices
-    (shared with another patch, or another patch's) taken off; record(stats) counts them."""
+    (shared with another patch, or another patch's) taken off; record(stats) counts them.
+    bound : with overlap 1, a patch with more than bound/2 private vertices is swept as two
+            halves (split across its principal axis; self.split lists them), so no sweep solve
+            has more than about bound unknowns besides its interface ones."""
 
-    def __init__(self, V: np.ndarray, F: np.ndarray, patches, overlap: int = 3):
+    def __init__(self, V: np.ndarray, F: np.ndarray, patches, overlap: int = 3, bound: float | None = None):
         n = V.shape[0]
         patches = list(patches)
         members = np.zeros(n, np.int64)
@@ -264,11 +316,21 @@ class SchwarzSmoother:
         vf_rows = np.repeat(np.arange(F.shape[0]), 3)
         VF = sp.coo_matrix((np.ones(vf_rows.size), (F.ravel(), vf_rows)), shape=(n, F.shape[0])).tocsr()
         self.subs = []
+        self.split = []  # ids of the patches swept in halves
+        parts = []
         for p in patches:
             faces = np.asarray(p.faces)
             own = np.zeros(n, bool)
             own[np.unique(F[faces])] = True
             private = own & (members == 1)
+            # bound (overlap 1): a patch whose solve, interface taken off, would have more
+            # unknowns (2 per private vertex) is swept as two halves, one after the other
+            if bound is not None and overlap == 1 and 2 * np.count_nonzero(private) > bound:
+                self.split.append(int(p.id))
+                parts += [(f, private) for f in _halves(V, F, faces)]
+            else:
+                parts.append((faces, private))
+        for faces, private in parts:
             for _ in range(overlap):
                 mark = np.zeros(n)
                 mark[np.unique(F[faces])] = 1.0

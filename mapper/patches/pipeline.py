@@ -58,10 +58,12 @@ SMALL = dict(free_disk="conformal", hole_piece="conformal", ring="split", rectif
 LARGE = dict(free_disk="disk", hole_piece="annulus", ring="ring", rectify="area", schwarz=0)
 
 
-def _conformal(V: np.ndarray, F: np.ndarray, sizes: dict, shared: np.ndarray | None = None) -> np.ndarray:
+def _conformal(V: np.ndarray, F: np.ndarray, sizes: dict, shared: np.ndarray | None = None,
+               parts: list | None = None) -> np.ndarray:
     """local_maps.conformal_map, its solve size (2 unknowns per vertex, 4 pinned; those at the
-    `shared` vertices its interface unknowns) recorded in sizes (local_maps.record_solve)."""
-    return conformal_map(V, F, stats=sizes, shared=shared)
+    `shared` vertices its interface unknowns) recorded in sizes (local_maps.record_solve);
+    parts: solved part by part (the same map to rounding)."""
+    return conformal_map(V, F, stats=sizes, shared=shared, parts=parts)
 
 
 def _area_centroid(p: np.ndarray) -> tuple[float, complex]:

@@ -46,7 +46,7 @@ from mapper.quality import flipped_faces, map_quality
 from . import correction
 from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
-from .local_maps import SchwarzSmoother, annulus_map, disk_map, record_solve
+from .local_maps import SchwarzSmoother, _halves, annulus_map, conformal_solve_size, disk_map, record_solve
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
 from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
 from .untangle import decomposed_untangle
@@ -307,8 +307,21 @@ def area_balancing(W: np.ndarray, mesh: SurfaceMesh, dec: Decomposition, ex: Exc
     return complex(best.x[0], best.x[1])
 
 
-def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: DecomposedSystem, report: dict):
-    """Steps 2–5 of the paper: the rectified harmonic map τ (n, 2) and its circle domain."""
+def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: DecomposedSystem, report: dict,
+              bound: float | None = None):
+    """Steps 2–5 of the paper: the rectified harmonic map τ (n, 2) and its circle domain.
+
+    bound : the most unknowns a local solve may have besides its interface ones (map_surface:
+            1/M of the reference's largest solve). A piece whose free-boundary conformal map
+            (pipeline.SMALL) would have more is solved in two halves through their Schur
+            complement (local_maps.conformal_map parts: the same map to rounding), and a patch
+            whose Schwarz solve would have more is swept in two halves
+            (local_maps.SchwarzSmoother); those pieces (by lead patch) and patches are
+            reported in local_bound_fallbacks. Needed where the patches'
+            private vertices are more than half the reference's unknowns, 2 (n − |Γ|) > 2n − b
+            + 3k − 3 (|Γ| vertices shared by patches, b boundary vertices, k holes): then some
+            patch has more than 1/M of them and 2 unknowns per vertex exceed the bound —
+            alex_3 at M = 3 (n = 13969, b = 636, |Γ| = 249: 27440 > 27308)."""
     V = mesh.vertices
     patches = dec.patches
     # step 2: local maps (owners)
@@ -354,6 +367,17 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     for p in patches:  # the disk maps h above: the patch's boundary fixed, interface included
         if p.kind != TYPE_ANNULUS:
             record_solve(sizes, p.vertices.size - len(p.loops[0]), 0)
+    fallbacks: dict = dict(pieces=[], schwarz=[])
+
+    def conformal(pid, verts, F_local):
+        """The piece's free-boundary conformal map; in two halves (Schur) above the bound."""
+        parts = None
+        if bound is not None:
+            unknowns, interface = conformal_solve_size(V[verts], F_local, shared[verts])
+            if unknowns - interface > bound:
+                fallbacks["pieces"].append(int(pid))
+                parts = _halves(V[verts], F_local, np.arange(F_local.shape[0]))
+        return _pipeline._conformal(V[verts], F_local, sizes, shared[verts], parts)
     for pc in pieces:
         if not ex.owns(pc.lead):
             continue
@@ -373,10 +397,10 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
             pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0], parts=parts, stats=sizes,
                                      shared=shared[pc.vertices])
             if opt["hole_piece"] == "conformal" and len(pc.patches) == 1:
-                pc.f = _pipeline._conformal(V[pc.vertices], pc.F, sizes, shared[pc.vertices])
+                pc.f = conformal(pc.lead, pc.vertices, pc.F)
         elif opt["free_disk"] == "conformal":
             p = patches[pc.patches[0]]
-            pc.f, pc.r = _pipeline._conformal(V[p.vertices], p.F, sizes, shared[p.vertices]), 0.0
+            pc.f, pc.r = conformal(p.id, p.vertices, p.F), 0.0
         else:
             pc.f, pc.r = h[pc.patches[0]], 0.0
     moduli = {pc.id: pc.r for pc in pieces if pc.hole >= 0 and ex.owns(pc.lead)}
@@ -387,7 +411,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
                 for pid in pc.patches:
                     q = Piece(len(split), [patches[pid]], mesh, pc.hole)
                     if ex.owns(q.lead):
-                        q.f, q.r = _pipeline._conformal(V[q.vertices], q.F, sizes, shared[q.vertices]), 0.0
+                        q.f, q.r = conformal(q.lead, q.vertices, q.F), 0.0
                     split.append(q)
             else:
                 pc.id = len(split)
@@ -445,7 +469,8 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
         # Schwarz sweeps (pipeline, ours): multiplicative, so patch after patch on the welded
         # map every participant holds — played by every participant alike (counted in one
         # process only), the same bits
-        smoother = SchwarzSmoother(V, mesh.faces, dec.patches, overlap=1)
+        smoother = SchwarzSmoother(V, mesh.faces, dec.patches, overlap=1, bound=bound)
+        fallbacks["schwarz"] = smoother.split
         z = smoother.sweep(z, opt["schwarz"], ex.virtual)
         Z = z[mesh.faces]
         smoother.record(sizes)
@@ -454,6 +479,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     report["local_largest_solve_unknowns"] = int(sizes["largest_solve_unknowns"])
     report["local_largest_private_unknowns"] = int(sizes["largest_private_unknowns"])
     report["local_interface_unknowns"] = int(sizes["interface_unknowns"])
+    report["local_bound_fallbacks"] = dict(pieces=sorted(fallbacks["pieces"]), schwarz=list(fallbacks["schwarz"]))
     # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
     if opt["rectify"] == "area":
         a0, c0 = _pipeline._area_centroid(z[mesh.outer])
@@ -554,7 +580,11 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     mats = [A if ex.owns(p) else None for p, A in enumerate(mats)]
     system = OwnedSystem(mesh.n_vertices, dofs, mats, ex, kept=B, stage="laplacian")
     report["patch_factor_seconds"] = [f.seconds for f in system.factors if f is not None]
-    tau, domain = paper_map(mesh, dec, ex, system, report)
+    if correct is None:
+        correct = mesh.n_vertices < LARGE_MESH_VERTICES
+    # no local solve larger than 1/M of the reference's largest solve besides its interface
+    reference = 2 * (mesh.n_vertices - B.size) + B.size + 3 * mesh.n_holes - 3 if correct else mesh.n_vertices - B.size
+    tau, domain = paper_map(mesh, dec, ex, system, report, bound=reference / dec.n_patches)
     say("paper steps 1-5", 1.0)
     large = mesh.n_vertices >= LARGE_MESH_VERTICES
     prob = correction.DecomposedBoundaryProblem(mesh, system, barrier=1e-6)
@@ -589,8 +619,6 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
         raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
     cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
     stats: dict = dict(lm_largest_patch_unknowns=0, lm_interface_unknowns=0)
-    if correct is None:
-        correct = mesh.n_vertices < LARGE_MESH_VERTICES
     if correct:
         cmap = correct_angles(mesh, dec, cmap, ex, stats)
     say("angle correction", 1.0)

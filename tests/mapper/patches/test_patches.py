@@ -198,3 +198,44 @@ def test_pipeline_matches_reference_on_peaks():
     q = cmap.quality()
     assert q["flipped_faces"] == 0 and q["angle_distortion_mean_deg"] <= 2.6
     assert report["distance_to_reference"] <= 1e-3
+    _check_largest_solves(report)
+
+
+def _check_largest_solves(report):
+    """Every per-patch solve at most 1/M of the reference's largest solve: the Schur private
+    blocks outright, the local maps' solves once their interface unknowns are taken off."""
+    ref_m = report["reference_largest_solve_unknowns"] / report["patches"]
+    assert report["largest_patch_unknowns"] <= ref_m
+    assert report["local_largest_private_unknowns"] <= ref_m, (report["local_largest_private_unknowns"], ref_m)
+    assert report["local_ratio_without_interface"] <= 1.0
+    assert report["local_largest_solve_unknowns"] == report["local_largest_private_unknowns"] or \
+        report["local_interface_unknowns"] > 0
+
+
+@pytest.mark.skipif(not MESHES.exists(), reason="shared meshes absent")
+@pytest.mark.parametrize("name, M", [("peaks_7", 12), ("alex_3", 3)])
+def test_local_map_solves_at_most_one_mth_of_the_reference(name, M):
+    """alex_3 at M = 3: its 3 patches' private vertices are more than half the reference's
+    unknowns (2 (n − |Γ|) = 27440 > 27308), so a free-boundary solve over a whole patch cannot
+    stay within 1/M; the pipeline solves those in halves (local_bound_fallbacks)."""
+    mesh = load_mesh(MESHES / f"{name}.ply")
+    cmap, report = run_pipeline(mesh, M, compare=False)
+    assert cmap.quality()["flipped_faces"] == 0
+    _check_largest_solves(report)
+    if name == "alex_3":
+        assert report["local_bound_fallbacks"]["schwarz"] and report["local_bound_fallbacks"]["pieces"]
+        assert report["correction_start"] == "paper"
+
+
+def test_conformal_map_by_halves_equals_the_whole_solve():
+    from mapper.patches.local_maps import _halves, conformal_map, record_solve
+
+    known = known_planar(vertices=800)
+    V, F = known.vertices, known.faces
+    whole, parts = {}, {}
+    z = conformal_map(V, F, stats=whole)
+    halves = _halves(V, F, np.arange(F.shape[0]))
+    z2 = conformal_map(V, F, stats=parts, parts=halves)
+    assert np.abs(z - z2).max() < 1e-9 * np.abs(z).max()
+    assert whole["largest_solve_unknowns"] == 2 * V.shape[0] - 4
+    assert parts["largest_solve_unknowns"] < 0.6 * whole["largest_solve_unknowns"]
