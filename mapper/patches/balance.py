@@ -75,7 +75,7 @@ def largest_solve_weights(n: int, boundary: np.ndarray, free_boundary: bool, ang
     Balanced on the angle correction's count instead, a patch with many boundary vertices gets
     more vertices, and its free-boundary solves (boundary counted twice) reached 1.010–1.023 ×
     1/M of the reference's largest solve without their interface on peaks_7 and lion_5; with
-    these weights 0.974–0.994 (alex_3 at M = 3 aside: see mapper.patches.pipeline)."""
+    these weights 0.974–0.995 (alex_3 at M = 3 aside: see mapper.patches.roles.paper_map)."""
     if free_boundary:
         return np.full(n, 2.0)
     w = vertex_weights(n, boundary)
