@@ -55,6 +55,8 @@ from protocol.messages import MapData, PatchAssignment, envelope
 
 RESEND_TIMER = "map.resend"
 RESTART_TIMER = "map.restart"
+FINAL_REQUEST = "final map request"
+"""Stage of a follower's request for the final τ (slot −1, no record): a done agent answers it."""
 PART_VALUES = 1 << 15
 """Largest header/data cut per MapData: 32 Ki values = 256 KiB each, so a part's header and data
 together stay well under the codec's 1 MiB (MAX_MESSAGE_BYTES)."""
@@ -318,6 +320,7 @@ class PatchMapStats:
     replies: int = 0
     dropped: int = 0
     adopted_final: bool = False
+    followed: bool = False  # owned no patch in some attempt (waited for the owners' τ)
     assignments_checked: int = 0
 
 
@@ -353,6 +356,7 @@ class PatchMapPhase:
         self._parts: dict[tuple, dict[int, MapData]] = {}
         self._inbox: dict[tuple[int, int], dict[int, tuple[int, str, list]]] = {}
         self._final = None
+        self.following = False  # no patch of ours in this attempt: waiting for the owners' τ
 
     # -- MapPhase protocol --------------------------------------------------------------------
     def subscriptions(self, swarm: str, agent_id: int) -> list[str]:
@@ -401,6 +405,10 @@ class PatchMapPhase:
             return MapStep()
         out: list = []
         sender = message.env.sender
+        if message.stage == FINAL_REQUEST:
+            if self._final is not None and message.part == 0:
+                out += self._publish_final()  # one publication answers every follower
+            return MapStep(out)
         if self.result is not None or self._final is not None:
             # done: answer a peer still mapping — our records of its exchange, or our final τ
             if not message.reply and message.part == 0:
@@ -453,6 +461,9 @@ class PatchMapPhase:
         if self._waiting is not None:
             self.stats.resends += 1
             out += self._republish(self.stats.attempt, self._waiting[0], reply=False)
+        elif self.following:
+            self.stats.resends += 1
+            out += self._request_final()
         out.append(SetTimer(RESEND_TIMER, self.resend_period))
         return MapStep(out)
 
@@ -508,6 +519,15 @@ class PatchMapPhase:
         owner = reassign(self.dec.patch_agent, self._served, self._dead)
         self._waiting = None
         self._seq = 0
+        self.following = self.me not in owner.values()
+        if self.following:
+            # no patch of ours in this attempt: nobody waits for us, so we do not run the script
+            # (the owners' global steps would be repeated here for nothing) — we wait for the
+            # owners' final τ, asking again every resend_period; a restart may make us an owner
+            self.stats.followed = True
+            out += self._request_final()
+            out.append(SetTimer(RESEND_TIMER, self.resend_period))
+            return MapStep(out, self.result)
 
         def script(suspend):
             return map_surface(self.mesh, self.dec, _NetExchange(owner, self.me, suspend))
@@ -517,6 +537,11 @@ class PatchMapPhase:
         if self.result is None and self._final is None:
             out.append(SetTimer(RESEND_TIMER, self.resend_period))
         return self._advance(out)
+
+    def _request_final(self) -> list:
+        msgs = self._messages(self.stats.attempt, 0, FINAL_REQUEST, -1, [])
+        self.stats.messages += len(msgs)
+        return [Publish(keys.agent_key(self.swarm, self.me, "map_data"), m) for m in msgs]
 
     def _handle(self, reply, out: list):
         kind, value = reply
@@ -621,6 +646,9 @@ class PatchMapPhase:
         out.append(Log("info", "patch map: τ computed", dict(agent=self.me, rounds=self.stats.rounds,
                                                                messages=self.stats.messages, bytes=self.stats.bytes,
                                                                restarts=self.stats.restarts)))
+        owners = set(reassign(self.dec.patch_agent, self._served, self._dead).values())
+        if owners != set(range(1, self.scenario.agents + 1)) - self._dead:
+            out += self._publish_final()  # followers are waiting for it
         self._result_now()
 
     def _result_now(self):

@@ -97,8 +97,11 @@ def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phas
     assert _mapped(bus), bus.states()
     _assert_same_tau(builder, ref, sc.agents)
     stats = [s for _, s in builder.maps]
-    rounds = {s.rounds for s in stats}
-    assert len(rounds) == 1 and rounds.pop() > 300  # every agent went through the same exchanges
+    owning = [s for s in stats if not s.followed]
+    rounds = {s.rounds for s in owning}
+    assert len(rounds) == 1 and rounds.pop() > 300  # every patch owner went through the same exchanges
+    # an agent without a patch ran no exchange: it waited for the owners' final τ
+    assert all(s.rounds == 0 and s.adopted_final for s in stats if s.followed)
     assert all(s.restarts == 0 and s.dropped == 0 for s in stats)
     assert all(s.assignments_checked >= 1 for s in stats)  # every agent saw peers' PatchAssignments
     # the per-patch work was divided: agent 6 owns no patch (N = 6 > M = 5 patches)
@@ -106,7 +109,7 @@ def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phas
     M = bus.machines[1].map_phase.dec.n_patches
     assert sorted(p for o in owners for p in o) == list(range(M))
     if M < sc.agents:
-        assert owners[-1] == []
+        assert owners[-1] == [] and bus.machines[sc.agents].map_phase.stats.followed
     assert {m.state for m in bus.machines.values()} <= {"centre", "plan", "cover"}
     parts = max(m.parts for _, _, _, m in bus.published if getattr(m, "TYPE", "") == "map_data")
     assert parts > 10 if part_values is not None else parts >= 1
