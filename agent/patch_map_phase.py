@@ -357,6 +357,7 @@ class PatchMapPhase:
         self._inbox: dict[tuple[int, int], dict[int, tuple[int, str, list]]] = {}
         self._final = None
         self.following = False  # no patch of ours in this attempt: waiting for the owners' τ
+        self._responder = 0  # the lowest-id owner of this attempt: it alone answers FINAL_REQUEST
 
     # -- MapPhase protocol --------------------------------------------------------------------
     def subscriptions(self, swarm: str, agent_id: int) -> list[str]:
@@ -405,8 +406,8 @@ class PatchMapPhase:
             return MapStep()
         out: list = []
         sender = message.env.sender
-        if message.stage == FINAL_REQUEST:
-            if self._final is not None and message.part == 0:
+        if message.stage == FINAL_REQUEST and self._final is not None:
+            if message.part == 0 and self.me == self._responder:
                 out += self._publish_final()  # one publication answers every follower
             return MapStep(out)
         if self.result is not None or self._final is not None:
@@ -430,6 +431,8 @@ class PatchMapPhase:
             out.append(Log("warning", "patch map: a peer left more agents out; restarting with them",
                            dict(agent=self.me, peer=sender, left_out=sorted(self._dead))))
             self._restart(out)
+        if message.stage == FINAL_REQUEST:
+            return self._advance(out)  # we are mapping: the request is answered once we are done
         if message.attempt != self.stats.attempt:
             self.stats.dropped += 1  # an older attempt: its sender takes our union when it hears us
             return self._advance(out)
@@ -520,6 +523,7 @@ class PatchMapPhase:
         self._waiting = None
         self._seq = 0
         self.following = self.me not in owner.values()
+        self._responder = min(owner.values())  # the one owner that answers followers' requests
         if self.following:
             # no patch of ours in this attempt: nobody waits for us, so we do not run the script
             # (the owners' global steps would be repeated here for nothing) — we wait for the
@@ -647,7 +651,7 @@ class PatchMapPhase:
                                                                messages=self.stats.messages, bytes=self.stats.bytes,
                                                                restarts=self.stats.restarts)))
         owners = set(reassign(self.dec.patch_agent, self._served, self._dead).values())
-        if owners != set(range(1, self.scenario.agents + 1)) - self._dead:
+        if self.me == self._responder and owners != set(range(1, self.scenario.agents + 1)) - self._dead:
             out += self._publish_final()  # followers are waiting for it
         self._result_now()
 
