@@ -47,7 +47,7 @@ from typing import Callable
 
 import numpy as np
 
-from agent.events import Log, Publish, SetTimer
+from agent.events import Log, Publish, SetTimer, Subscribe, Unsubscribe
 from agent.map_phase import MapResult, MapStep
 from agent.scenario import Scenario
 from protocol import keys
@@ -57,6 +57,14 @@ RESEND_TIMER = "map.resend"
 RESTART_TIMER = "map.restart"
 FINAL_REQUEST = "final map request"
 """Stage of a follower's request for the final τ (slot −1, no record): a done agent answers it."""
+BEACON = "attempt"
+"""Stage of an owner's attempt beacon (slot −1, no record, every resend period while mapping):
+followers, which do not hear the exchanges, learn the left-out set from it."""
+BUILD_TIMER = "map.build"
+"""Fired right after τ is computed: the World is built after the τ has been published."""
+FINAL_KIND = "map_final"
+"""Key kind (agent/<id>/map/final) of final τ, requests and beacons: all an agent without a
+patch subscribes to while the owners exchange on agent/<id>/map."""
 PART_VALUES = 1 << 15
 """Largest header/data cut per MapData: 32 Ki values = 256 KiB each, so a part's header and data
 together stay well under the codec's 1 MiB (MAX_MESSAGE_BYTES)."""
@@ -357,6 +365,7 @@ class PatchMapPhase:
         self._inbox: dict[tuple[int, int], dict[int, tuple[int, str, list]]] = {}
         self._final = None
         self.following = False  # no patch of ours in this attempt: waiting for the owners' τ
+        self._hearing = True  # subscribed to agent/*/map (the machine subscribes at start)
         self._responder = 0  # the lowest-id owner of this attempt: it alone answers FINAL_REQUEST
 
     # -- MapPhase protocol --------------------------------------------------------------------
@@ -406,6 +415,8 @@ class PatchMapPhase:
             return MapStep()
         out: list = []
         sender = message.env.sender
+        if message.stage == BEACON and (self.result is not None or self._final is not None):
+            return MapStep(out)
         if message.stage == FINAL_REQUEST and self._final is not None:
             if message.part == 0 and self.me == self._responder:
                 out += self._publish_final()  # one publication answers every follower
@@ -431,8 +442,8 @@ class PatchMapPhase:
             out.append(Log("warning", "patch map: a peer left more agents out; restarting with them",
                            dict(agent=self.me, peer=sender, left_out=sorted(self._dead))))
             self._restart(out)
-        if message.stage == FINAL_REQUEST:
-            return self._advance(out)  # we are mapping: the request is answered once we are done
+        if message.stage in (FINAL_REQUEST, BEACON):
+            return self._advance(out)  # requests are answered once we are done; beacons carry only the union
         if message.attempt != self.stats.attempt:
             self.stats.dropped += 1  # an older attempt: its sender takes our union when it hears us
             return self._advance(out)
@@ -448,7 +459,10 @@ class PatchMapPhase:
         return self._advance(out)
 
     def on_timer(self, name: str) -> MapStep:
-        if name == RESTART_TIMER and self.result is None:
+        if name == BUILD_TIMER and self.result is None and self._final is not None:
+            self._result_now()
+            return MapStep([], self.result)
+        if name == RESTART_TIMER and self.result is None and self._final is None:
             gone = self._suspects - self._excluded
             self._suspects.clear()
             if not gone:
@@ -464,6 +478,7 @@ class PatchMapPhase:
         if self._waiting is not None:
             self.stats.resends += 1
             out += self._republish(self.stats.attempt, self._waiting[0], reply=False)
+            out += self._beacon()
         elif self.following:
             self.stats.resends += 1
             out += self._request_final()
@@ -472,7 +487,7 @@ class PatchMapPhase:
 
     def on_peer_left(self, agent_id: int) -> MapStep:
         """A peer's liveliness token vanished while mapping: a suspect until restart_grace ends."""
-        if self.result is not None or agent_id in self._excluded or agent_id == self.me:
+        if self.result is not None or self._final is not None or agent_id in self._excluded or agent_id == self.me:
             return MapStep()
         self._suspects.add(agent_id)
         # the restart runs from a timer: a map step that ends the phase must come from a message
@@ -524,14 +539,25 @@ class PatchMapPhase:
         self._seq = 0
         self.following = self.me not in owner.values()
         self._responder = min(owner.values())  # the one owner that answers followers' requests
+        wildcard = keys.agent_wildcard(self.swarm, "map_data")
         if self.following:
             # no patch of ours in this attempt: nobody waits for us, so we do not run the script
-            # (the owners' global steps would be repeated here for nothing) — we wait for the
-            # owners' final τ, asking again every resend_period; a restart may make us an owner
+            # (the owners' global steps would be repeated here for nothing) nor hear its
+            # exchanges — we wait for the owners' final τ on agent/*/map/final, asking again every
+            # resend_period; a restart (our own, or an owner's beacon) may make us an owner
             self.stats.followed = True
+            if self._hearing:
+                out.append(Unsubscribe(wildcard))
+                self._hearing = False
             out += self._request_final()
             out.append(SetTimer(RESEND_TIMER, self.resend_period))
             return MapStep(out, self.result)
+
+        if not self._hearing:
+            out.append(Subscribe(wildcard))
+            self._hearing = True
+        if self.stats.restarts:
+            out += self._beacon()  # followers learn the new attempt (and whether they own a patch now)
 
         def script(suspend):
             return map_surface(self.mesh, self.dec, _NetExchange(owner, self.me, suspend))
@@ -543,9 +569,18 @@ class PatchMapPhase:
         return self._advance(out)
 
     def _request_final(self) -> list:
-        msgs = self._messages(self.stats.attempt, 0, FINAL_REQUEST, -1, [])
+        return self._final_key(self._messages(self.stats.attempt, 0, FINAL_REQUEST, -1, []))
+
+    def _beacon(self) -> list:
+        import dataclasses
+
+        return self._final_key([dataclasses.replace(m, reply=True)
+                                for m in self._messages(self.stats.attempt, 0, BEACON, -1, [])])
+
+    def _final_key(self, msgs: list) -> list:
         self.stats.messages += len(msgs)
-        return [Publish(keys.agent_key(self.swarm, self.me, "map_data"), m) for m in msgs]
+        self.stats.bytes += sum(m.header.nbytes + m.data.nbytes for m in msgs)
+        return [Publish(keys.agent_key(self.swarm, self.me, FINAL_KIND), m) for m in msgs]
 
     def _handle(self, reply, out: list):
         kind, value = reply
@@ -653,7 +688,7 @@ class PatchMapPhase:
         owners = set(reassign(self.dec.patch_agent, self._served, self._dead).values())
         if self.me == self._responder and owners != set(range(1, self.scenario.agents + 1)) - self._dead:
             out += self._publish_final()  # followers are waiting for it
-        self._result_now()
+        out.append(SetTimer(BUILD_TIMER, 0.0))  # the World after these are out (it takes a while)
 
     def _result_now(self):
         self.result = self._builder(self.scenario, self.cmap, self.stats)
@@ -664,9 +699,7 @@ class PatchMapPhase:
         W, dom, norm, cmap = self._final
         rec = _Final(0, W, dom.centers, dom.radii,
                      np.array([norm.varsigma.real, norm.varsigma.imag, norm.phi, cmap.energy, cmap.iterations], float))
-        msgs = self._messages(self.stats.attempt, 0, "final map", -1, [rec])
-        self.stats.messages += len(msgs)
-        return [Publish(keys.agent_key(self.swarm, self.me, "map_data"), m) for m in msgs]
+        return self._final_key(self._messages(self.stats.attempt, 0, "final map", -1, [rec]))
 
     def _adopt_final(self, recs, out: list) -> MapStep:
         from mapper.circles import CircleDomain

@@ -9,6 +9,7 @@
   poricov/<swarm>/agent/<id>/episode/cost     EpisodeCost           agent <id>, per episode it evaluates
   poricov/<swarm>/agent/<id>/episode/choice   EpisodeChoice         agent <id>, once (min-consensus)
   poricov/<swarm>/agent/<id>/map             MapData               agent <id>, each patch-pipeline exchange
+  poricov/<swarm>/agent/<id>/map/final       MapData               agent <id>: final τ, requests, attempt beacons
   poricov/<swarm>/patch/<patch>/assignment    PatchAssignment       patch owner / supervisor
   poricov/<swarm>/patch/<patch>/interface     PatchInterface        owner of <patch>
   poricov/<swarm>/welding/<patch>             WeldingParams         owner of <patch>
@@ -40,13 +41,16 @@ AGENT_KINDS = {
     "episode_cost": "episode/cost",
     "episode_choice": "episode/choice",
     "map_data": "map",
+    "map_final": "map/final",
 }
-"""Kind name → key suffix under agent/<id>/; the kind names equal the message TYPE tags."""
+"""Kind name → key suffix under agent/<id>/; the kind names equal the message TYPE tags, except
+map_final (MapData too: the few messages an agent without a patch still listens to)."""
 PATCH_KINDS = {"patch_assignment": "assignment", "patch_interface": "interface"}
 
 KIND_MESSAGE = {
     "hello": "hello", "centre": "centre", "partition": "partition", "position": "position",
     "episode_cost": "episode_cost", "episode_choice": "episode_choice", "map_data": "map_data",
+    "map_final": "map_data",
     "patch_assignment": "patch_assignment", "patch_interface": "patch_interface",
     "welding": "welding_params", "rectification": "rectification_params", "ring": "ring",
     "cmd": "command", "metrics": "metrics", "alive": None,

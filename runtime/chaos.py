@@ -62,8 +62,8 @@ class ChaosCase:
 
 
 GARBAGE_PER_KEY = 10_000
-"""Random payloads the matrix's garbage row sends on EVERY key of the swarm (issue 6): 47 keys for
-4 agents, 470,000 payloads, each key cycling through its variants (runtime.faults.garbage_corpus),
+"""Random payloads the matrix's garbage row sends on EVERY key of the swarm (issue 6): 51 keys for
+4 agents, 510,000 payloads, each key cycling through its variants (runtime.faults.garbage_corpus),
 sent unpaced and lossless (ChaosSupervisor._garbage: BLOCK publishers)."""
 GARBAGE_ITERATIONS = 1500
 """Lockstep rounds of the garbage row: the flood (fired at round 5) slows rounds to ~10–20/s while

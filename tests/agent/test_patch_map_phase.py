@@ -110,6 +110,11 @@ def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phas
     assert sorted(p for o in owners for p in o) == list(range(M))
     if M < sc.agents:
         assert owners[-1] == [] and bus.machines[sc.agents].map_phase.stats.followed
+        from protocol import keys
+
+        # it stopped hearing the owners' exchanges (the final τ comes on agent/*/map/final)
+        assert keys.agent_wildcard(SWARM, "map_data") not in bus.subs[sc.agents]
+        assert keys.agent_wildcard(SWARM, "map_final") in bus.subs[sc.agents]
     assert {m.state for m in bus.machines.values()} <= {"centre", "plan", "cover"}
     parts = max(m.parts for _, _, _, m in bus.published if getattr(m, "TYPE", "") == "map_data")
     assert parts > 10 if part_values is not None else parts >= 1

@@ -33,7 +33,10 @@ def test_every_kind_names_a_message_type():
     for kind, tag in keys.KIND_MESSAGE.items():
         assert tag is None or tag in MESSAGE_TYPES, kind
     for kind in keys.AGENT_KINDS:
-        assert parse_key(keys.agent_key("x", 1, kind)).message_type == kind
+        pk = parse_key(keys.agent_key("x", 1, kind))
+        assert pk.kind == kind and pk.message_type == ("map_data" if kind == "map_final" else kind)
+    # agent/*/map does not match agent/<id>/map/final: an agent may hear one without the other
+    assert not keys.key_matches(keys.agent_wildcard("x", "map_data"), keys.agent_key("x", 1, "map_final"))
 
 
 def test_table_example_keys():
