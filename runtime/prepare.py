@@ -419,14 +419,18 @@ class _SharedRowsGrid:
 
 
 def world_cache(scenario: Scenario, cmap: ConformalMap, cache: str | Path, resolution: Resolution = Resolution(),
-                poll: float = 0.05, wait_timeout: float = 900.0, share: tuple[int, int] | None = None) -> tuple[World, dict]:
+                poll: float = 0.05, wait_timeout: float = 900.0, share: tuple[int, int] | None = None,
+                builders: int | None = None) -> tuple[World, dict]:
     """The World of `cmap` from <cache>/world-<digest>/ (world.npz + table, map.npz), built
-    if no one has. share=(index, workers): every caller builds it together with the others
-    (_SharedRowsGrid divides the distance table's rows between them), the first to take
-    <cache>/world-<digest>.lock saves it, every caller then memory-maps the saved table. Without
-    share: the first caller takes the lock (O_EXCL, holding its pid) and builds alone, the others
-    wait. A lock whose pid is gone is broken and taken over. Returns (World, info: digest,
-    how = "built" | "shared" | "loaded", path, seconds, rows computed here)."""
+    if no one has. share=(index, workers): the first `builders` callers (default: as many as
+    the host has cores — more only repeat the World's per-process parts and fight for the same
+    cores) claim a builder slot (<cache>/parts-<digest>/builder-<j>, O_EXCL, holding the pid)
+    and build it together (_SharedRowsGrid divides the distance table's rows between them); the
+    other callers wait for it, taking a slot over if every slot holder has died. The first to
+    take <cache>/world-<digest>.lock saves it, every caller then memory-maps the saved table.
+    Without share: the first caller takes the lock (O_EXCL, holding its pid) and builds alone,
+    the others wait. A lock whose pid is gone is broken and taken over. Returns (World, info:
+    digest, how = "built" | "shared" | "shared+saved" | "loaded", path, seconds, rows computed here)."""
     cache = Path(cache)
     cache.mkdir(parents=True, exist_ok=True)
     digest = map_digest(scenario, cmap, resolution)
@@ -436,12 +440,16 @@ def world_cache(scenario: Scenario, cmap: ConformalMap, cache: str | Path, resol
     how = "loaded"
     rows = 0
     built = None
+    slot = None
     if share is not None and not (final / WORLD_FILE).exists():
+        n_slots = max(1, min(int(share[1]), builders if builders is not None else (os.cpu_count() or 1)))
+        parts = cache / f"parts-{digest}"
+        slot = _builder_slot(parts, n_slots, final / WORLD_FILE, poll, t0 + wait_timeout)
+    if slot is not None:
         grids = []
 
         def factory(metric):
-            grids.append(_SharedRowsGrid(GeodesicGrid(metric, step=resolution.grid_step), cache / f"parts-{digest}",
-                                         share[0], share[1]))
+            grids.append(_SharedRowsGrid(GeodesicGrid(metric, step=resolution.grid_step), parts, slot, n_slots))
             return grids[-1]
 
         built = build_world(scenario, cmap, _per_vertex(scenario, cmap),
@@ -492,6 +500,36 @@ def world_cache(scenario: Scenario, cmap: ConformalMap, cache: str | Path, resol
     else:
         world = load_world(final / WORLD_FILE, scenario, cmap, mmap=True)
     return world, dict(digest=digest, how=how, path=str(final), seconds=time.monotonic() - t0, rows=rows)
+
+
+def _builder_slot(parts: Path, n_slots: int, done: Path, poll: float, deadline: float) -> int | None:
+    """A builder slot j < n_slots claimed for this process (parts/builder-<j> holding its pid),
+    or None once `done` exists. Waits while every slot is held by a live process; a slot whose
+    holder died is freed and claimed."""
+    parts.mkdir(parents=True, exist_ok=True)
+    while not done.exists():
+        for j in range(n_slots):
+            path = parts / f"builder-{j}"
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                try:
+                    holder = int(path.read_text() or "0")
+                except (OSError, ValueError):
+                    holder = 0
+                if holder and not _pid_alive(holder) and not done.exists():
+                    try:
+                        path.unlink()  # its builder died: free the slot (claimed on the next pass)
+                    except FileNotFoundError:
+                        pass
+                continue
+            os.write(fd, str(os.getpid()).encode())
+            os.close(fd)
+            return j
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"waited for the World {done.parent} built by the holders of {parts}/builder-*.")
+        time.sleep(poll)
+    return None
 
 
 def agreed_map(out: str | Path, ids) -> tuple[str | None, dict]:
