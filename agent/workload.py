@@ -297,6 +297,27 @@ class WorkloadField:
         self._tables_flat = tables.reshape(-1)
         self.ring_masses = tables[:, :, 0].copy() if K else np.zeros((0, N))
 
+    # -- saved state (a World file restores the field without integrating ρ̂ again) ----------
+    def state(self) -> dict[str, np.ndarray]:
+        """The field's tables as arrays (everything but the geometry, which from_state rebuilds
+        from domain, N, β, c): what the mass integrals computed, bit for bit."""
+        return {k: np.asarray(v) for k, v in vars(self).items() if k not in ("geometry", "_tables_flat")}
+
+    @classmethod
+    def from_state(cls, domain: CircleDomain, n_agents: int, beta: float, state: dict,
+                   c: tuple[float, float] | np.ndarray = (0.0, 0.0)) -> "WorkloadField":
+        """The field whose state() this is, on the same domain, N, β and c."""
+        self = cls.__new__(cls)
+        self.geometry = PartitionGeometry(domain, beta, n_agents, c)
+        for k, v in state.items():
+            v = np.asarray(v)
+            setattr(self, k, v.item() if v.ndim == 0 else v)
+        self._tables_flat = self._tables.reshape(-1)
+        if self._tables.shape[:2] != (self.geometry.centers.shape[0], self.geometry.n_bars):
+            raise ValueError(f"saved workload tables {self._tables.shape[:2]} do not fit "
+                             f"{self.geometry.centers.shape[0]} holes × {self.geometry.n_bars} bars.")
+        return self
+
     # -- queries ---------------------------------------------------------------------------------
     @property
     def n_agents(self) -> int:

@@ -233,8 +233,30 @@ def save_world(path: str | Path, scenario: Scenario, world: World, resolution: R
     np.savez(path, key=np.array(world_key(scenario, resolution)), table_file=np.array(table_name),
              quad_points=world.quad_points, quad_weights=world.cost.weights, lattice_step=np.array(t.lattice_step),
              half=np.array(t._half), node_row=t._node_row, valid_rows=t.valid_rows, grid_step=np.array(t.grid_step),
-             stencil_radius=np.array(t.stencil_radius), total_mass=np.array(world.total_mass))
+             stencil_radius=np.array(t.stencil_radius), total_mass=np.array(world.total_mass),
+             **{WORKLOAD_PREFIX + k: v for k, v in world.workload.state().items()})
     return path
+
+
+WORKLOAD_PREFIX = "workload__"
+"""world.npz entries holding WorkloadField.state(): a loader restores the field instead of
+integrating ρ̂ again (~2 s of CPU per agent process)."""
+
+
+def _loaded_parts(a: dict, scenario: Scenario, cmap: ConformalMap, resolution: Resolution):
+    """world_parts from a saved world.npz: the workload restored, the cheap parts recomputed."""
+    from agent.length_metric import LengthMetric
+    from agent.workload import WorkloadField
+    from agent.world import cost_quadrature, xi_density
+
+    domain = cmap.domain
+    rho_hat, _ = xi_density(scenario, cmap, _per_vertex(scenario, cmap))
+    state = {k[len(WORKLOAD_PREFIX):]: v for k, v in a.items() if k.startswith(WORKLOAD_PREFIX)}
+    workload = WorkloadField.from_state(domain, scenario.agents, scenario.gains.beta, state)
+    check_n_max_bound(scenario, domain, workload, rho_hat)
+    metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
+    quad, weights = cost_quadrature(domain, rho_hat, resolution.quad_step)
+    return domain, workload, metric, quad, weights, rho_hat
 
 
 def load_world(path: str | Path, scenario: Scenario, cmap: ConformalMap, mmap: bool = True) -> World:
@@ -248,8 +270,12 @@ def load_world(path: str | Path, scenario: Scenario, cmap: ConformalMap, mmap: b
     if str(a["key"]) != world_key(scenario, resolution):
         raise ValueError(f"world file {str(path)!r} was built for another scenario or resolution "
                          f"({str(a['key'])}); rebuild it (poricov run does) or drop the world option.")
-    domain, workload, metric, quad, weights, rho_hat = world_parts(
-        scenario, cmap, _per_vertex(scenario, cmap), lambda d, w, r: check_n_max_bound(scenario, d, w, r), resolution)
+    if any(k.startswith(WORKLOAD_PREFIX) for k in a):
+        domain, workload, metric, quad, weights, rho_hat = _loaded_parts(a, scenario, cmap, resolution)
+    else:  # a file from before the workload was saved
+        domain, workload, metric, quad, weights, rho_hat = world_parts(
+            scenario, cmap, _per_vertex(scenario, cmap), lambda d, w, r: check_n_max_bound(scenario, d, w, r),
+            resolution)
     if not (np.array_equal(quad, a["quad_points"]) and np.array_equal(weights, a["quad_weights"])
             and float(workload.total_mass) == float(a["total_mass"])):
         raise ValueError(f"world file {str(path)!r} does not match the map it is loaded with "

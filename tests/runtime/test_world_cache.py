@@ -55,3 +55,19 @@ def test_a_dead_builders_slot_is_taken_over(small, tmp_path):
     world, info = world_cache(sc, cmap, tmp_path, COARSE, share=(5, 6), builders=2, wait_timeout=120)
     assert info["how"] == "shared+saved" and info["rows"] > 0
     assert (parts / "builder-0").read_text() != str(pid)
+
+
+def test_a_loaded_world_has_the_built_workload_bit_for_bit(small, tmp_path):
+    """load_world restores the WorkloadField from world.npz instead of integrating ρ̂ again:
+    the same tables, the same sector workloads."""
+    from runtime.prepare import WORLD_FILE, load_world
+
+    sc, cmap = small
+    built, info = world_cache(sc, cmap, tmp_path, COARSE)
+    assert info["how"] == "built"
+    loaded = load_world(tmp_path / f"world-{info['digest']}" / WORLD_FILE, sc, cmap)
+    a, b = built.workload.state(), loaded.workload.state()
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    psi = np.sort(np.random.default_rng(0).uniform(0, 2 * np.pi, sc.agents))
+    assert np.array_equal(built.workload.sector_workloads(psi), loaded.workload.sector_workloads(psi))
+    assert np.array_equal(built.workload.detour_masses(psi), loaded.workload.detour_masses(psi))
