@@ -215,7 +215,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     core_r: dict[int, float] = {}
     pub_r: dict[int, float] = {}
     for s in summaries.values():
-        for r, h, x in ((s or {}).get("driver") or {}).get("rounds") or ():
+        for r, h, x, *_ in ((s or {}).get("driver") or {}).get("rounds") or ():
             if r >= 1:
                 core_r[r - 1] = max(core_r.get(r - 1, 0.0), h)
                 pub_r[r - 1] = max(pub_r.get(r - 1, 0.0), x)

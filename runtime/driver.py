@@ -83,7 +83,7 @@ class Driver:
         self._round_of = round_of
         self._defer = defer if overtake is not None else None
         self._overtake = overtake
-        self._rounds: list[tuple[int, float, float]] = []
+        self._rounds: list[tuple[int, float, float, float]] = []  # (round, handle s, execute s, start: perf_counter)
 
     # -- input (any thread) ------------------------------------------------------------------
     def post(self, event: Any) -> None:  # noqa: D401
@@ -168,7 +168,7 @@ class Driver:
         if self._round_of is not None and actions:
             r = self._round_of(actions)
             if r is not None and len(self._rounds) < self.MAX_ROUND_RECORDS:
-                self._rounds.append((r, t1 - t0, time.perf_counter() - t1))
+                self._rounds.append((r, t1 - t0, time.perf_counter() - t1, t0))
 
     def execute(self, actions) -> None:
         """Carry out actions in order (driver thread, or bootstrap before it starts) — except that
