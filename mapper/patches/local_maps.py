@@ -124,7 +124,8 @@ def _cut_offsets(F: np.ndarray, n: int, inner: np.ndarray, outer: np.ndarray, V:
 
 def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarray,
                 parts: list | None = None, stats: dict | None = None,
-                shared: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+                shared: np.ndarray | None = None, measure_parts: list | None = None,
+                angle_parts: list | None = None) -> tuple[np.ndarray, float]:
     """((n,) complex f(p), r) of an annulus patch onto r < |z| < 1 (paper eq. annulus).
 
     V (n,3), F (m,3) local; inner : the hole loop (→ |z| = r), outer : the other loop (→ |z| = 1).
@@ -135,6 +136,12 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     stats : if given, this map's solves are counted in it (record_solve).
     shared : (n,) bool, the vertices the patch shares with other patches (for the interface
             unknowns of the angle solve, whose unknowns are all vertices but one).
+    measure_parts, angle_parts : for a single patch (parts None or one part), (local) face ids
+            of two or more parts of it (e.g. _halves): the harmonic measure's / the angle's
+            solve then goes part by part through the interface Schur complement
+            (mapper.patches.schur), each part factorising only its private unknowns — the same
+            map to rounding, no solve larger than one part's private block (ours: the bound of
+            roles.paper_map; annulus_solve_sizes gives the whole solves' sizes to decide it).
     """
     n = V.shape[0]
     inner, outer = np.asarray(inner), np.asarray(outer)
@@ -155,10 +162,14 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
         # which is fixed, so no interface unknown is in them
         record_solve(stats, system.largest_patch_unknowns, 0)
     else:
-        u = _solve_dirichlet(L, fixed, np.concatenate([np.zeros(inner.size), np.ones(outer.size)]))
-        record_solve(stats, n - inner.size - outer.size, 0)  # u: both loops fixed
-        # θ: every vertex but vertex 0 (its Neumann loops free), interface vertices included
-        record_solve(stats, n - 1, 0 if shared is None else int(np.count_nonzero(shared[1:])))
+        u_values = np.concatenate([np.zeros(inner.size), np.ones(outer.size)])
+        if measure_parts is not None and len(measure_parts) > 1:
+            by_parts = _parts_system(V, F, measure_parts, fixed, "annulus map by parts: harmonic measure")
+            _record_parts(stats, by_parts, shared)
+            u = by_parts.solve(np.zeros(n), fixed, u_values)
+        else:
+            u = _solve_dirichlet(L, fixed, u_values)
+            record_solve(stats, *annulus_solve_sizes(n, inner, outer, shared)["measure"])  # both loops fixed
     Q = float(u @ (L @ u))
     s = 2 * np.pi / Q
     off = 2 * np.pi * _cut_offsets(F, n, inner, outer, V)
@@ -174,7 +185,14 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
         np.add.at(r, F[:, j], -d)
     if system is not None:
         theta = system.solve(-r, np.array([0]), np.zeros(1))
+    elif angle_parts is not None and len(angle_parts) > 1:
+        # only vertex 0 kept: the interface system is the parts' cut (plus vertex 0)
+        by_parts = _parts_system(V, F, angle_parts, np.array([0]), "annulus map by parts: angle")
+        _record_parts(stats, by_parts, shared)
+        theta = by_parts.solve(-r, np.array([0]), np.zeros(1))
     else:
+        # θ: every vertex but vertex 0 (its Neumann loops free), interface vertices included
+        record_solve(stats, *annulus_solve_sizes(n, inner, outer, shared)["angle"])
         free = np.arange(1, n)
         theta = np.zeros(n)
         lu = spla.splu(L[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
@@ -187,6 +205,46 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     if np.sum(area < 0) > np.sum(area > 0):
         z = z.conj()
     return z, float(np.exp(-s))
+
+
+def annulus_solve_sizes(n: int, inner: np.ndarray, outer: np.ndarray, shared: np.ndarray | None = None) -> dict:
+    """(unknowns, interface unknowns) of annulus_map's two whole solves on one patch of n vertices:
+    measure  the harmonic measure u, both loops fixed: n − |inner| − |outer|, no interface
+             unknown (the loops are where a hole patch meets its neighbours);
+    angle    θ, only vertex 0 fixed (natural boundary conditions on both loops): n − 1, of which
+             those at `shared` vertices ((n,) bool) are interface unknowns — the hole loop's are
+             not (it is surface boundary), so this solve has |inner| − 1 more private unknowns
+             than the reference's Laplacian counts for the patch's vertices.
+
+    Why the angle solve is split (roles.paper_map): at 200k (pipeline.LARGE, no angle
+    correction) the reference's largest solve is its Laplacian, n − b unknowns (b boundary
+    vertices), and the cells are balanced on it, 1 per non-boundary vertex, so an annulus patch
+    holds about (n − b)/M of them: its angle solve has those plus its hole loop minus one, and
+    the 200k surface's largest at M = 6 was counted at 33,327 private unknowns = 1.0070 ×
+    (n − b)/M (0.9953 at M = 12). Solved in two halves (_halves) each half factorises about half
+    of them, and the interface system is only the halves' cut."""
+    inner, outer = np.asarray(inner), np.asarray(outer)
+    angle_interface = 0 if shared is None else int(np.count_nonzero(np.asarray(shared, bool)[1:]))
+    return dict(measure=(int(n - inner.size - outer.size), 0), angle=(int(n - 1), angle_interface))
+
+
+def _parts_system(V: np.ndarray, F: np.ndarray, parts: list, kept: np.ndarray, stage: str):
+    """The cotangent Laplacian of (V, F) as a DecomposedSystem over `parts` (local face ids)."""
+    from .schur import DecomposedSystem
+
+    dofs, mats = [], []
+    for fs in parts:
+        d = np.unique(F[fs])
+        dofs.append(d)
+        mats.append(cotangent_laplacian(V[d], np.searchsorted(d, F[fs])))
+    return DecomposedSystem(V.shape[0], dofs, mats, kept=kept, stage=stage)
+
+
+def _record_parts(stats: dict | None, system, shared: np.ndarray | None) -> None:
+    """Count each part's private block (at shared vertices: interface unknowns) in stats."""
+    at_shared = np.zeros(system.n, bool) if shared is None else np.asarray(shared, bool)
+    for f in system.factors:
+        record_solve(stats, f.P_idx.size, int(np.count_nonzero(at_shared[f.dofs[f.P_idx]])))
 
 
 def conformal_map(V: np.ndarray, F: np.ndarray, stats: dict | None = None,

@@ -46,7 +46,8 @@ from mapper.quality import flipped_faces, map_quality
 from . import correction
 from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
-from .local_maps import SchwarzSmoother, _halves, annulus_map, conformal_solve_size, disk_map, record_solve
+from .local_maps import (SchwarzSmoother, _halves, annulus_map, annulus_solve_sizes, conformal_solve_size,
+                         disk_map, record_solve)
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
 from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
 from .untangle import decomposed_untangle
@@ -321,7 +322,12 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
             private vertices are more than half the reference's unknowns, 2 (n − |Γ|) > 2n − b
             + 3k − 3 (|Γ| vertices shared by patches, b boundary vertices, k holes): then some
             patch has more than 1/M of them and 2 unknowns per vertex exceed the bound —
-            alex_3 at M = 3 (n = 13969, b = 636, |Γ| = 249: 27440 > 27308)."""
+            alex_3 at M = 3 (n = 13969, b = 636, |Γ| = 249: 27440 > 27308). Likewise a hole's
+            single annulus patch whose angle (or harmonic-measure) solve would exceed it is
+            solved in two halves (local_maps.annulus_map angle_parts / measure_parts; listed
+            under pieces): the angle solve counts the hole loop too, which the reference's
+            Laplacian does not — at 200k, M = 6, 33,327 private unknowns = 1.0070 × (n − b)/M
+            (local_maps.annulus_solve_sizes)."""
     V = mesh.vertices
     patches = dec.patches
     # step 2: local maps (owners)
@@ -394,8 +400,17 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
                 nf = patches[pid].faces.size
                 parts.append(np.arange(off, off + nf))
                 off += nf
+            by_halves = {}
+            if bound is not None and len(parts) == 1:
+                # a hole's single annulus patch: a solve above the bound goes in two halves
+                whole = annulus_solve_sizes(pc.vertices.size, inner[0], outer[0], shared[pc.vertices])
+                over = [k for k, (unknowns, interface) in whole.items() if unknowns - interface > bound]
+                if over:
+                    fallbacks["pieces"].append(int(pc.lead))
+                    halves = _halves(V[pc.vertices], pc.F, np.arange(pc.F.shape[0]))
+                    by_halves = {k + "_parts": halves for k in over}
             pc.f, pc.r = annulus_map(V[pc.vertices], pc.F, inner[0], outer[0], parts=parts, stats=sizes,
-                                     shared=shared[pc.vertices])
+                                     shared=shared[pc.vertices], **by_halves)
             if opt["hole_piece"] == "conformal" and len(pc.patches) == 1:
                 pc.f = conformal(pc.lead, pc.vertices, pc.F)
         elif opt["free_disk"] == "conformal":
@@ -479,7 +494,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     report["local_largest_solve_unknowns"] = int(sizes["largest_solve_unknowns"])
     report["local_largest_private_unknowns"] = int(sizes["largest_private_unknowns"])
     report["local_interface_unknowns"] = int(sizes["interface_unknowns"])
-    report["local_bound_fallbacks"] = dict(pieces=sorted(fallbacks["pieces"]), schwarz=list(fallbacks["schwarz"]))
+    report["local_bound_fallbacks"] = dict(pieces=sorted(set(fallbacks["pieces"])), schwarz=list(fallbacks["schwarz"]))
     # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
     if opt["rectify"] == "area":
         a0, c0 = _pipeline._area_centroid(z[mesh.outer])

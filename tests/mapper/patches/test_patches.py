@@ -239,3 +239,33 @@ def test_conformal_map_by_halves_equals_the_whole_solve():
     assert np.abs(z - z2).max() < 1e-9 * np.abs(z).max()
     assert whole["largest_solve_unknowns"] == 2 * V.shape[0] - 4
     assert parts["largest_solve_unknowns"] < 0.6 * whole["largest_solve_unknowns"]
+
+
+def test_annulus_map_by_halves_equals_the_whole_solve():
+    """A hole's annulus patch above the bound (at 200k: its angle solve counts the hole loop)
+    is solved in two halves through their Schur complement: the same map to rounding, each
+    half's private block about half the whole solve."""
+    from mapper.known_meshes import circle_domain_mesh
+    from mapper.patches.decomposition import boundary_loops
+    from mapper.patches.local_maps import _halves, annulus_solve_sizes
+
+    V, F = circle_domain_mesh(np.array([[0.1, 0.05]]), np.array([0.35]), 2500, 0)
+    loops, _ = boundary_loops(F)
+    inner, outer = sorted(loops, key=lambda l: np.abs(V[l, 0]).max())
+    shared = np.zeros(V.shape[0], bool)
+    shared[outer] = True  # as where a hole's patch meets its neighbours
+    whole, parts = {}, {}
+    z, r = annulus_map(V, F, inner, outer, stats=whole, shared=shared)
+    halves = _halves(V, F, np.arange(F.shape[0]))
+    for kw in (dict(angle_parts=halves), dict(angle_parts=halves, measure_parts=halves)):
+        parts = {}
+        z2, r2 = annulus_map(V, F, inner, outer, stats=parts, shared=shared, **kw)
+        assert abs(r - r2) < 1e-12
+        assert np.abs(z - z2).max() < 1e-9
+        if "measure_parts" in kw:  # both solves in halves
+            assert parts["largest_private_unknowns"] < 0.6 * whole["largest_private_unknowns"]
+        else:  # the angle in halves: the largest left is the whole harmonic measure's solve
+            assert parts["largest_private_unknowns"] == V.shape[0] - inner.size - outer.size
+    sizes = annulus_solve_sizes(V.shape[0], inner, outer, shared)
+    assert sizes["angle"] == (V.shape[0] - 1, outer.size - (1 if shared[0] else 0))
+    assert whole["largest_private_unknowns"] == sizes["angle"][0] - sizes["angle"][1]
