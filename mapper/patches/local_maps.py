@@ -220,7 +220,7 @@ def annulus_solve_sizes(n: int, inner: np.ndarray, outer: np.ndarray, shared: np
     correction) the reference's largest solve is its Laplacian, n − b unknowns (b boundary
     vertices), and the cells are balanced on it, 1 per non-boundary vertex, so an annulus patch
     holds about (n − b)/M of them: its angle solve has those plus its hole loop minus one, and
-    the 200k surface's largest at M = 6 was counted at 33,327 private unknowns = 1.0070 ×
+    the 200k surface's largest at M = 6 was 33,328 private unknowns = 1.0071 ×
     (n − b)/M (0.9953 at M = 12). Solved in two halves (_halves) each half factorises about half
     of them, and the interface system is only the halves' cut."""
     inner, outer = np.asarray(inner), np.asarray(outer)

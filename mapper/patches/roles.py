@@ -326,7 +326,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
             single annulus patch whose angle (or harmonic-measure) solve would exceed it is
             solved in two halves (local_maps.annulus_map angle_parts / measure_parts; listed
             under pieces): the angle solve counts the hole loop too, which the reference's
-            Laplacian does not — at 200k, M = 6, 33,327 private unknowns = 1.0070 × (n − b)/M
+            Laplacian does not — at 200k, M = 6, 33,328 private unknowns = 1.0071 × (n − b)/M
             (local_maps.annulus_solve_sizes)."""
     V = mesh.vertices
     patches = dec.patches
