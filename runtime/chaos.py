@@ -77,6 +77,8 @@ def default_cases() -> list[ChaosCase]:
     return [
         ChaosCase("none (lockstep)"),
         ChaosCase("kill 2 of 4 @30 (SIGKILL)", lambda: [ChaosFault("sigkill", 30, agents=(3, 4))], victims=(3, 4)),
+        ChaosCase("kill 3 of 4 @30 (SIGKILL, k = N-1)", lambda: [ChaosFault("sigkill", 30, agents=(2, 3, 4))],
+                  victims=(2, 3, 4)),
         ChaosCase("crash 1 of 4 @30 (exception)", lambda: [ChaosFault("crash", 30, agents=(4,))], victims=(4,),
                   expected_crashes=1),
         # lockstep rounds run ~100/s here: 600 leave the run going well past the resume (5 s)
@@ -85,6 +87,13 @@ def default_cases() -> list[ChaosCase]:
         ChaosCase(f"garbage {GARBAGE_PER_KEY:,} on every key @5",
                   lambda: [ChaosFault("garbage", 5, count=GARBAGE_PER_KEY)], overrides=(f"iterations={GARBAGE_ITERATIONS}",),
                   timeout=200),
+        # a restarted process needs a few seconds to start: 1500 lockstep rounds outlast it
+        ChaosCase("restart 4 (same id) after SIGKILL @20", lambda: [ChaosFault("sigkill", 20, agents=(4,)),
+                                                                  ChaosFault("restart", 40, agents=(4,))],
+                  overrides=("iterations=1500",), timeout=200),
+        ChaosCase("join new agent 5 after SIGKILL of 4 @20",
+                  lambda: [ChaosFault("sigkill", 20, agents=(4,)), ChaosFault("join", 40, agents=(5,))],
+                  victims=(4,), overrides=("iterations=1500",), timeout=200),
         ChaosCase("none (async)", lockstep=False),
         ChaosCase("loss 20% + 50±20 ms from start (async)", lambda: [ChaosFault("net", from_start=True, settings=lossy)],
                   lockstep=False),

@@ -121,19 +121,25 @@ def test_crash_is_an_exception_in_the_agent_logged_counted_and_survived(small, t
     _one_ring(row, (1, 2, 3))
 
 
-def test_a_killed_agent_restarted_with_its_id_is_readmitted(small, tmp_path):
+# lockstep rounds run ~100/s: 1500 of them outlast a restarted process's start-up (a few seconds)
+MODES = [pytest.param(False, "iterations=400", id="async"), pytest.param(True, "iterations=1500", id="lockstep")]
+
+
+@pytest.mark.parametrize("lockstep, iterations", MODES)
+def test_a_killed_agent_restarted_with_its_id_is_readmitted(small, tmp_path, lockstep, iterations):
     case = ChaosCase("restart", lambda: [ChaosFault("sigkill", 20, agents=(4,)), ChaosFault("restart", 40, agents=(4,))],
-                     lockstep=False, overrides=("iterations=400",), timeout=110)
-    row = _run(small, tmp_path, case, 16150, "h6rest")
+                     lockstep=lockstep, overrides=(iterations,), timeout=110)
+    row = _run(small, tmp_path, case, 16200 if lockstep else 16150, "h6rest" + "ls"[:2 * lockstep])
     assert row["exit_codes"] == {1: 0, 2: 0, 3: 0, 4: 0}  # the restarted incarnation finished
     assert len(row["readmitted_rounds"]) == 1 and row["readmitted_rounds"][0] > 40
     _one_ring(row, (1, 2, 3, 4))
 
 
-def test_a_new_agent_joins_mid_run(small, tmp_path):
+@pytest.mark.parametrize("lockstep, iterations", MODES)
+def test_a_new_agent_joins_mid_run(small, tmp_path, lockstep, iterations):
     case = ChaosCase("join", lambda: [ChaosFault("sigkill", 20, agents=(4,)), ChaosFault("join", 40, agents=(5,))],
-                     victims=(4,), lockstep=False, overrides=("iterations=400",), timeout=110)
-    row = _run(small, tmp_path, case, 16160, "h6join")
+                     victims=(4,), lockstep=lockstep, overrides=(iterations,), timeout=110)
+    row = _run(small, tmp_path, case, 16210 if lockstep else 16160, "h6join" + "ls"[:2 * lockstep])
     assert row["exit_codes"] == {1: 0, 2: 0, 3: 0, 4: -signal.SIGKILL, 5: 0}
     assert len(row["readmitted_rounds"]) == 1 and row["readmitted_rounds"][0] > 40
     _one_ring(row, (1, 2, 3, 5))
