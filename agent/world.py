@@ -89,14 +89,17 @@ def cost_quadrature(domain: CircleDomain, rho_hat, step: float = COST_QUADRATURE
 
 def world_parts(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None,
                 check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None,
-                resolution: Resolution = Resolution()):
+                resolution: Resolution = Resolution(), workload_state: dict | None = None):
     """Everything of the World but the distance table: (domain, workload, metric, quad points,
     quad weights, ρ̂). check(domain, workload, rho_hat) runs before the metric and quadrature, so
-    a scenario that must be refused (e.g. N above N_max) fails fast."""
+    a scenario that must be refused (e.g. N above N_max) fails fast. workload_state: a saved
+    WorkloadField.state() restored instead of integrating ρ̂ again (the costly part)."""
     domain = cmap.domain
     rho_hat, face_mass = xi_density(scenario, cmap, per_vertex)
     n, beta = scenario.agents, scenario.gains.beta
-    if face_mass is None:
+    if workload_state is not None:
+        workload = WorkloadField.from_state(domain, n, beta, workload_state)
+    elif face_mass is None:
         workload = WorkloadField(domain, rho_hat, n, beta)
     else:
         centroids = cmap.W[cmap.mesh.faces].mean(axis=1)

@@ -243,22 +243,6 @@ WORKLOAD_PREFIX = "workload__"
 integrating ρ̂ again (~2 s of CPU per agent process)."""
 
 
-def _loaded_parts(a: dict, scenario: Scenario, cmap: ConformalMap, resolution: Resolution):
-    """world_parts from a saved world.npz: the workload restored, the cheap parts recomputed."""
-    from agent.length_metric import LengthMetric
-    from agent.workload import WorkloadField
-    from agent.world import cost_quadrature, xi_density
-
-    domain = cmap.domain
-    rho_hat, _ = xi_density(scenario, cmap, _per_vertex(scenario, cmap))
-    state = {k[len(WORKLOAD_PREFIX):]: v for k, v in a.items() if k.startswith(WORKLOAD_PREFIX)}
-    workload = WorkloadField.from_state(domain, scenario.agents, scenario.gains.beta, state)
-    check_n_max_bound(scenario, domain, workload, rho_hat)
-    metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
-    quad, weights = cost_quadrature(domain, rho_hat, resolution.quad_step)
-    return domain, workload, metric, quad, weights, rho_hat
-
-
 def load_world(path: str | Path, scenario: Scenario, cmap: ConformalMap, mmap: bool = True) -> World:
     """The World of save_world, rebuilt for `scenario` on `cmap`; refuses a file built for
     another scenario or resolution (world_key), or whose quadrature or mass no longer match."""
@@ -270,12 +254,10 @@ def load_world(path: str | Path, scenario: Scenario, cmap: ConformalMap, mmap: b
     if str(a["key"]) != world_key(scenario, resolution):
         raise ValueError(f"world file {str(path)!r} was built for another scenario or resolution "
                          f"({str(a['key'])}); rebuild it (poricov run does) or drop the world option.")
-    if any(k.startswith(WORKLOAD_PREFIX) for k in a):
-        domain, workload, metric, quad, weights, rho_hat = _loaded_parts(a, scenario, cmap, resolution)
-    else:  # a file from before the workload was saved
-        domain, workload, metric, quad, weights, rho_hat = world_parts(
-            scenario, cmap, _per_vertex(scenario, cmap), lambda d, w, r: check_n_max_bound(scenario, d, w, r),
-            resolution)
+    state = {k[len(WORKLOAD_PREFIX):]: v for k, v in a.items() if k.startswith(WORKLOAD_PREFIX)}
+    domain, workload, metric, quad, weights, rho_hat = world_parts(
+        scenario, cmap, _per_vertex(scenario, cmap), lambda d, w, r: check_n_max_bound(scenario, d, w, r),
+        resolution, workload_state=state or None)  # a file from before the workload was saved: integrated again
     if not (np.array_equal(quad, a["quad_points"]) and np.array_equal(weights, a["quad_weights"])
             and float(workload.total_mass) == float(a["total_mass"])):
         raise ValueError(f"world file {str(path)!r} does not match the map it is loaded with "
@@ -367,6 +349,37 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _claim(path: Path) -> bool:
+    """Create `path` exclusively (O_EXCL) holding our pid: True if it was ours to take."""
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        return False
+    os.write(fd, str(os.getpid()).encode())
+    os.close(fd)
+    return True
+
+
+def _holder(path: Path) -> int:
+    """The pid a claim file holds (0 if unreadable or still empty)."""
+    try:
+        return int(path.read_text() or "0")
+    except (OSError, ValueError):
+        return 0
+
+
+def _free_if_dead(path: Path, done: Path) -> bool:
+    """Remove the claim `path` if its holder died before `done` appeared: True if freed."""
+    holder = _holder(path)
+    if not holder or _pid_alive(holder) or done.exists():
+        return False
+    try:
+        path.unlink()
+    except FileNotFoundError:
+        pass
+    return True
+
+
 class _SharedRowsGrid:
     """A GeodesicGrid whose distances() is shared by the agents of a swarm through files: the
     source rows are cut into chunks, each agent claims chunks (O_EXCL <parts>/c<call>-<j>.claim
@@ -387,13 +400,7 @@ class _SharedRowsGrid:
         return getattr(self._grid, name)
 
     def _claim(self, call: int, j: int) -> bool:
-        try:
-            fd = os.open(self._parts / f"c{call}-{j}.claim", os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            return False
-        os.write(fd, str(os.getpid()).encode())
-        os.close(fd)
-        return True
+        return _claim(self._parts / f"c{call}-{j}.claim")
 
     def _compute(self, call, j, src, targets, lo, hi, out):
         self._grid.distances(src[lo:hi], targets, out=out[lo:hi])
@@ -426,16 +433,7 @@ class _SharedRowsGrid:
                     out[lo:hi] = np.load(done)
                     pending.remove(j)
                     continue
-                claim = self._parts / f"c{call}-{j}.claim"
-                try:
-                    holder = int(claim.read_text() or "0")
-                except (OSError, ValueError):
-                    holder = 0
-                if holder and not _pid_alive(holder) and not done.exists():
-                    try:
-                        claim.unlink()  # its claimant died: take it over
-                    except FileNotFoundError:
-                        pass
+                if _free_if_dead(self._parts / f"c{call}-{j}.claim", done):  # its claimant died: take it over
                     if self._claim(call, j):
                         self._compute(call, j, src, targets, lo, hi, out)
                         pending.remove(j)
@@ -484,26 +482,14 @@ def world_cache(scenario: Scenario, cmap: ConformalMap, cache: str | Path, resol
         rows = sum(g.computed for g in grids)
         how = "shared"
     while not (final / WORLD_FILE).exists():
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            try:
-                holder = int(lock.read_text() or "0")
-            except (OSError, ValueError):
-                holder = 0
-            if holder and not _pid_alive(holder) and not (final / WORLD_FILE).exists():
-                try:
-                    lock.unlink()  # its builder died: take over
-                except FileNotFoundError:
-                    pass
-                continue
+        if not _claim(lock):
+            if _free_if_dead(lock, final / WORLD_FILE):
+                continue  # its builder died: take over
             if time.monotonic() - t0 > wait_timeout:
-                raise TimeoutError(f"waited {wait_timeout:.0f} s for the World {final} built by pid {holder}.")
+                raise TimeoutError(f"waited {wait_timeout:.0f} s for the World {final} built by pid {_holder(lock)}.")
             time.sleep(poll)
             continue
         try:
-            os.write(fd, str(os.getpid()).encode())
-            os.close(fd)
             if (final / WORLD_FILE).exists():
                 break
             world = built if built is not None else build_world(
@@ -535,23 +521,9 @@ def _builder_slot(parts: Path, n_slots: int, done: Path, poll: float, deadline: 
     parts.mkdir(parents=True, exist_ok=True)
     while not done.exists():
         for j in range(n_slots):
-            path = parts / f"builder-{j}"
-            try:
-                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                try:
-                    holder = int(path.read_text() or "0")
-                except (OSError, ValueError):
-                    holder = 0
-                if holder and not _pid_alive(holder) and not done.exists():
-                    try:
-                        path.unlink()  # its builder died: free the slot (claimed on the next pass)
-                    except FileNotFoundError:
-                        pass
-                continue
-            os.write(fd, str(os.getpid()).encode())
-            os.close(fd)
-            return j
+            if _claim(parts / f"builder-{j}"):
+                return j
+            _free_if_dead(parts / f"builder-{j}", done)  # its builder died: claimed on the next pass
         if time.monotonic() > deadline:
             raise TimeoutError(f"waited for the World {done.parent} built by the holders of {parts}/builder-*.")
         time.sleep(poll)
