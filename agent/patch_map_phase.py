@@ -367,6 +367,7 @@ class PatchMapPhase:
         self.following = False  # no patch of ours in this attempt: waiting for the owners' τ
         self._hearing = True  # subscribed to agent/*/map (the machine subscribes at start)
         self._responder = 0  # the lowest-id owner of this attempt: it alone answers FINAL_REQUEST
+        self._followers = False  # some live agent owns no patch in this attempt
 
     # -- MapPhase protocol --------------------------------------------------------------------
     def subscriptions(self, swarm: str, agent_id: int) -> list[str]:
@@ -514,11 +515,7 @@ class PatchMapPhase:
             self._co.abort()
             self._co = None
         self.stats.restarts += 1
-        self._waiting = None
         self._start(out)
-
-    def _attempt(self) -> int:
-        return attempt_of(self._dead)
 
     def close(self) -> None:
         """End the script's worker thread if it is still waiting (a machine being discarded)."""
@@ -533,12 +530,14 @@ class PatchMapPhase:
     def _start(self, out: list) -> MapStep:
         from mapper.patches.roles import map_surface
 
-        self.stats.attempt = self._attempt()
+        self.stats.attempt = attempt_of(self._dead)
         owner = reassign(self.dec.patch_agent, self._served, self._dead)
         self._waiting = None
         self._seq = 0
-        self.following = self.me not in owner.values()
-        self._responder = min(owner.values())  # the one owner that answers followers' requests
+        owners = set(owner.values())
+        self.following = self.me not in owners
+        self._responder = min(owners)  # the one owner that answers followers' requests
+        self._followers = bool(set(range(1, self.scenario.agents + 1)) - self._dead - owners)
         wildcard = keys.agent_wildcard(self.swarm, "map_data")
         if self.following:
             # no patch of ours in this attempt: nobody waits for us, so we do not run the script
@@ -685,8 +684,7 @@ class PatchMapPhase:
         out.append(Log("info", "patch map: τ computed", dict(agent=self.me, rounds=self.stats.rounds,
                                                                messages=self.stats.messages, bytes=self.stats.bytes,
                                                                restarts=self.stats.restarts)))
-        owners = set(reassign(self.dec.patch_agent, self._served, self._dead).values())
-        if self.me == self._responder and owners != set(range(1, self.scenario.agents + 1)) - self._dead:
+        if self.me == self._responder and self._followers:
             out += self._publish_final()  # followers are waiting for it
         out.append(SetTimer(BUILD_TIMER, 0.0))  # the World after these are out (it takes a while)
 
