@@ -152,23 +152,35 @@ def test_lost_map_messages_are_re_sent(default, close_phases):
     assert sum(s.resends for _, s in builder.maps) > 0 and sum(s.replies for _, s in builder.maps) > 0
 
 
-class _KillsMidMap(InMemorySwarm):
-    """SIGKILLs agent `victim` once it has published `after` map messages."""
+class _AfterMapMessages(InMemorySwarm):
+    """Calls fire() once agent `src_id` has published `after` map messages."""
 
-    victim, after = 2, 40
+    src_id, after = 1, 40
 
     def __init__(self, *a, **kw):
         super().__init__(*a, **kw)
         self.count = 0
-        self.killed = False
+        self.fired_at = None
 
     def _execute(self, src, actions):
         super()._execute(src, actions)
-        if src == self.victim and not self.killed:
+        if src == self.src_id and self.fired_at is None:
             self.count += sum(1 for a in actions if getattr(getattr(a, "message", None), "TYPE", "") == "map_data")
             if self.count >= self.after:
-                self.killed = True
-                self.kill(src)
+                self.fired_at = self.now
+                self.fire()
+
+    def fire(self):
+        raise NotImplementedError
+
+
+class _KillsMidMap(_AfterMapMessages):
+    """SIGKILLs agent 2 once it has published 40 map messages."""
+
+    src_id, after = 2, 40
+
+    def fire(self):
+        self.kill(self.src_id)
 
 
 def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
@@ -178,7 +190,7 @@ def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
     close_phases(bus)
     bus.start()
     bus.run(until=_mapped, max_time=600.0)
-    assert bus.killed and _mapped(bus), bus.states()
+    assert bus.fired_at is not None and _mapped(bus), bus.states()
     assert 2 not in bus.alive
     _assert_same_tau(builder, ref, sc.agents - 1)  # the re-assigned swarm computes the same bits
     assert all(s.restarts == 1 and s.attempt == attempt_of({2}) for _, s in builder.maps)
@@ -186,27 +198,17 @@ def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
     assert 2 not in owner.values()
 
 
-class _Flaps(InMemorySwarm):
-    """After `after` map messages of agent `watcher`, it alone sees agent `peer`'s token vanish
-    (PeerLeft) — and, when `back` is set, come back `back` seconds later — while `peer` lives on:
-    a liveliness flap on a loaded host, seen by one agent only."""
+class _Flaps(_AfterMapMessages):
+    """After 60 map messages of agent 1, it alone sees agent `peer`'s token vanish (PeerLeft) —
+    and, when `back` is set, come back `back` seconds later — while `peer` lives on: a liveliness
+    flap on a loaded host, seen by one agent only."""
 
-    watcher, peer, after, back = 1, 2, 60, None
+    src_id, after, peer, back = 1, 60, 2, None
 
-    def __init__(self, *a, **kw):
-        super().__init__(*a, **kw)
-        self.count = 0
-        self.flapped = False
-
-    def _execute(self, src, actions):
-        super()._execute(src, actions)
-        if src == self.watcher and not self.flapped:
-            self.count += sum(1 for a in actions if getattr(getattr(a, "message", None), "TYPE", "") == "map_data")
-            if self.count >= self.after:
-                self.flapped, self.flapped_at = True, self.now
-                self._push(self.now, self.watcher, PeerLeft(self.peer))
-                if self.back is not None:
-                    self._push(self.now + self.back, self.watcher, PeerJoined(self.peer))
+    def fire(self):
+        self._push(self.now, self.src_id, PeerLeft(self.peer))
+        if self.back is not None:
+            self._push(self.now + self.back, self.src_id, PeerJoined(self.peer))
 
 
 def test_a_flap_within_the_grace_costs_no_restart(default, close_phases):
@@ -217,9 +219,9 @@ def test_a_flap_within_the_grace_costs_no_restart(default, close_phases):
     close_phases(bus)
     bus.start()
     bus.run(until=_mapped, max_time=600.0)
-    assert bus.flapped and _mapped(bus), bus.states()
+    assert bus.fired_at is not None and _mapped(bus), bus.states()
     _assert_same_tau(builder, ref, sc.agents)
-    assert bus.now - bus.flapped_at > 0.2  # the map phase outlived the grace: a restart had time
+    assert bus.now - bus.fired_at > 0.2  # the map phase outlived the grace: a restart had time
     assert all(s.restarts == 0 and s.attempt == 0 for _, s in builder.maps)
     assert 2 not in bus.machines[1].dead_at  # forgiven: agent 2 stays in agent 1's ring
 
@@ -234,7 +236,7 @@ def test_one_agents_view_of_a_failure_becomes_the_swarms(default, close_phases):
     close_phases(bus)
     bus.start()
     bus.run(until=_mapped, max_time=600.0)
-    assert bus.flapped and _mapped(bus), bus.states()
+    assert bus.fired_at is not None and _mapped(bus), bus.states()
     assert 2 in bus.alive
     _assert_same_tau(builder, ref, sc.agents)
     assert {s.attempt for _, s in builder.maps} == {attempt_of({2})}

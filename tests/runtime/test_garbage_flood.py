@@ -14,6 +14,10 @@ from runtime.faults import ChaosFault, garbage_corpus
 from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
 PER_KEY = 2_000
+N_KEYS = 4 * (len(keys.AGENT_KINDS) + 3) + 1 + 1 + 1 + 4
+"""Keys of a 4-agent swarm: per agent its AGENT_KINDS keys, cmd/<id>, metrics/<id>, fault control;
+plus ring, cmd/all, an unknown sender's partition key and the 4 nobody hears (patch ×2, welding,
+rectification)."""
 LIMIT = 150  # seconds, start-up included (two loaded cores)
 
 
@@ -28,9 +32,7 @@ def test_corpus_has_count_payloads_on_every_key():
     sent: dict[str, int] = {}
     for key, _payload, _reason in garbage_corpus("s", [1, 2, 3, 4], random.Random(0), 30):
         sent[key] = sent.get(key, 0) + 1
-    # per agent: its AGENT_KINDS keys, cmd/<id>, metrics/<id>, fault control; plus ring, cmd/all,
-    # an unknown sender's partition key and the 4 keys nobody hears (patch ×2, welding, rectification)
-    assert len(sent) == 4 * (len(keys.AGENT_KINDS) + 3) + 1 + 1 + 1 + 4 and set(sent.values()) == {30}
+    assert len(sent) == N_KEYS and set(sent.values()) == {30}
 
 
 def test_garbage_flood_on_every_key_counted_exactly_and_the_run_converges(small, tmp_path):
@@ -44,9 +46,8 @@ def test_garbage_flood_on_every_key_counted_exactly_and_the_run_converges(small,
     assert swarm_processes("h6flood") == []
     assert row["crashes"] == 0 and row["stuck"] == [] and set(row["exit_codes"].values()) == {0}, row
     g = row["garbage"]
-    n_keys = 4 * (len(keys.AGENT_KINDS) + 3) + 7  # as in test_corpus_has_count_payloads_on_every_key
-    assert g["complete"] and g["per_key_min"] == PER_KEY and g["keys"] == n_keys, g
-    assert g["sent"] == n_keys * PER_KEY
+    assert g["complete"] and g["per_key_min"] == PER_KEY and g["keys"] == N_KEYS, g
+    assert g["sent"] == N_KEYS * PER_KEY
     assert g["done_round"] < 1000  # the flood was over while the agents still ran
     for a, acc in g["agents"].items():
         assert acc["exact"] and acc["counted"] == acc["expected"], (a, acc["diff"])
