@@ -148,21 +148,14 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     L = cotangent_laplacian(V, F)
     fixed = np.concatenate([inner, outer])
     system = None
+    u_values = np.concatenate([np.zeros(inner.size), np.ones(outer.size)])
     if parts is not None and len(parts) > 1:
-        from .schur import DecomposedSystem
-
-        dofs, mats = [], []
-        for fs in parts:
-            d = np.unique(F[fs])
-            dofs.append(d)
-            mats.append(cotangent_laplacian(V[d], np.searchsorted(d, F[fs])))
-        system = DecomposedSystem(n, dofs, mats, kept=np.concatenate([fixed, [0]]), stage="ring annulus map")
-        u = system.solve(np.zeros(n), fixed, np.concatenate([np.zeros(inner.size), np.ones(outer.size)]))
+        system = _parts_system(V, F, parts, np.concatenate([fixed, [0]]), "ring annulus map")
+        u = system.solve(np.zeros(n), fixed, u_values)
         # private blocks only; a ring patch meets the patches outside the ring on the outer loop,
         # which is fixed, so no interface unknown is in them
         record_solve(stats, system.largest_patch_unknowns, 0)
     else:
-        u_values = np.concatenate([np.zeros(inner.size), np.ones(outer.size)])
         if measure_parts is not None and len(measure_parts) > 1:
             by_parts = _parts_system(V, F, measure_parts, fixed, "annulus map by parts: harmonic measure")
             _record_parts(stats, by_parts, shared)
@@ -288,9 +281,7 @@ def conformal_map(V: np.ndarray, F: np.ndarray, stats: dict | None = None,
             dofs.append(np.concatenate([d, n + d]))
             mats.append(conformal_energy_matrix(V[d], np.searchsorted(d, F[fs])))
         system = DecomposedSystem(2 * n, dofs, mats, kept=pins, stage="conformal map by parts")
-        at_shared = np.zeros(2 * n, bool) if shared is None else np.tile(np.asarray(shared, bool), 2)
-        for f in system.factors:  # a part's private block; at shared vertices: interface
-            record_solve(stats, f.P_idx.size, int(np.count_nonzero(at_shared[f.dofs[f.P_idx]])))
+        _record_parts(stats, system, None if shared is None else np.tile(np.asarray(shared, bool), 2))
         u = system.solve(np.zeros(2 * n), pins, pv)
         return u[:n] + 1j * u[n:]
     free = np.setdiff1d(np.arange(2 * n), pins)
