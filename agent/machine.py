@@ -704,6 +704,11 @@ class AgentMachine:
             if (sender not in self.ring and sender not in self.join_at) or not self._round_ok(msg.round, "ring"):
                 return
             if sender in self.join_at:  # admitted, not placed: a dead_at of its own is from before
+                if sender not in self.ring and set(msg.ids).isdisjoint(self._alive_ring(self.t)):
+                    # the goodbye to the ring it left to join ours (a healed partition), overtaken
+                    # by our admission of it: senders are not ordered with each other
+                    self._count("old_ring_departure")
+                    return
                 self._cancel_admission(sender)
                 if sender not in self.ring:
                     self._advance()

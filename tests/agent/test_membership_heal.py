@@ -114,3 +114,19 @@ def test_departure_notice_of_an_admitted_joiner_cancels_its_admission(shared):
     notice = RingMembership(envelope(SWARM, 3, round=R + 1, epoch=9), ids=(1, 2), removed=(3,))
     m1.handle(MessageReceived(keys.ring_key(SWARM), notice), bus.now)
     assert 3 not in m1.join_at and 3 not in m1.ring and 3 not in m1.sent_admissions
+
+
+def test_goodbye_to_the_old_ring_arriving_after_the_admission_does_not_cancel_it(shared):
+    """CI, 2026-12-12: 3 said goodbye to ring (3, 4) at round 58 and was admitted by 1 at round
+    60; member 2 heard the admission first (senders are not ordered with each other), then the
+    goodbye — it cancelled the admission, went on without 3, and 3 had to leave and re-join."""
+    bus = _partitioned(shared, seed=0)
+    m2 = bus.machines[2]
+    bus.heal()
+    bus.run(until=lambda b: 3 in m2.join_at)
+    goodbye = RingMembership(envelope(SWARM, 3, round=m2.join_at[3] - 2, epoch=9), ids=(4,), removed=(3,))
+    m2.handle(MessageReceived(keys.ring_key(SWARM), goodbye), bus.now)
+    assert 3 in m2.join_at and m2.counters.get("old_ring_departure") == 1
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))
+    assert {i: bus.machines[i].counters.get("merge_join") for i in (3, 4)} == {3: 1, 4: 1}
