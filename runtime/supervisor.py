@@ -140,7 +140,8 @@ class Supervisor:
         if self.zenoh_config is not None:
             return str(self.zenoh_config)
         ports = loopback_ports(self.base_port, self.ids)
-        return str(write_loopback_config(self.out / "zenoh" / f"agent-{agent_id}.json", agent_id, ports))
+        return str(write_loopback_config(self.out / "zenoh" / f"agent-{agent_id}.json", agent_id, ports,
+                                         order=[0, *self.ids]))
 
     def _command(self, agent_id: int, config: str, out: Path, options: dict[str, str] | None = None) -> list[str]:
         cmd = [self.python, "-m", "runtime.agent_process", "--swarm", self.swarm, "--id", str(agent_id),
@@ -158,7 +159,7 @@ class Supervisor:
         """Start (or restart, same id) one agent process; options/env: extra for this one.
         A restart keeps the earlier incarnation in `past` (its exit code stays on record)."""
         if agent_id not in self.ids:
-            self.ids.append(int(agent_id))  # a new id: its config dials every other participant
+            self.ids.append(int(agent_id))  # a new id: last in the dial order, it dials every other
         old = self.procs.get(agent_id)
         if old is not None:
             self.past.append(old)
@@ -183,7 +184,7 @@ class Supervisor:
     def start(self) -> "Supervisor":
         """Open our session (subscribers, liveliness watch), then launch every agent."""
         if self.zenoh_config is None:
-            o = loopback_config_dict(0, loopback_ports(self.base_port, self.ids))
+            o = loopback_config_dict(0, loopback_ports(self.base_port, self.ids), order=[0, *self.ids])
             conf = load_config(LOOPBACK_CONFIG, listen=o["listen"], connect=o["connect"], multicast=False)
         else:
             conf = load_config(self.zenoh_config)

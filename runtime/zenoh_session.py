@@ -75,15 +75,36 @@ def loopback_ports(base_port: int, agent_ids: Iterable[int], supervisor: bool = 
     return ports
 
 
-def loopback_config_dict(me: int, ports: dict[int, int], template: str | Path = LOOPBACK_CONFIG) -> dict:
-    """Overrides for participant `me` of a loopback swarm: listen on its port, dial all others."""
+def dial_order(ports: dict[int, int]) -> list[int]:
+    """The participants in the order they arrive: the supervisor (0), then the agents by id."""
+    return sorted(ports)
+
+
+def loopback_config_dict(me: int, ports: dict[int, int], template: str | Path = LOOPBACK_CONFIG,
+                         order: Sequence[int] | None = None) -> dict:
+    """Overrides for participant `me` of a loopback swarm: listen on its port, dial the
+    participants that come before it in `order` (default dial_order: 0, then the agents by id).
+
+    Each pair of participants is dialled from ONE side. When both dial each other — the pair
+    whose link a SIGSTOP let lapse, both re-dialling as the stopped one resumes — Zenoh (1.10,
+    max_links 1) can keep one side's transport while the other side closes it: one side holds
+    the other's liveliness token and routes, the other never gets them back (measured with five
+    plain Zenoh peers, one stopped 5 s: 4 of 24 trials with both sides dialling, 0 of 36 with
+    one). A participant that comes later (a new id) dials everyone before it; one that restarts
+    keeps its place, and those after it re-dial its port (Zenoh retries a lost connect
+    endpoint).
+    """
+    order = list(order) if order is not None else dial_order(ports)
+    if me not in order:
+        order.append(me)
+    before = order[:order.index(me)]
     return dict(listen=[loopback_endpoint(ports[me])],
-                connect=[loopback_endpoint(p) for i, p in sorted(ports.items()) if i != me],
+                connect=[loopback_endpoint(ports[i]) for i in before if i in ports and i != me],
                 multicast=False)
 
 
 def write_loopback_config(path: str | Path, me: int, ports: dict[int, int],
-                          template: str | Path = LOOPBACK_CONFIG) -> Path:
+                          template: str | Path = LOOPBACK_CONFIG, order: Sequence[int] | None = None) -> Path:
     """Write a complete JSON config for participant `me` (the supervisor hands one to each agent).
 
     Built from the template's own JSON (via zenoh.Config.get_json, so the template's JSON5
@@ -92,7 +113,7 @@ def write_loopback_config(path: str | Path, me: int, ports: dict[int, int],
     import zenoh
 
     base = zenoh.Config.from_file(str(template))
-    o = loopback_config_dict(me, ports, template)
+    o = loopback_config_dict(me, ports, template, order)
     doc = {
         "mode": "peer",
         "listen": {"endpoints": o["listen"]},
