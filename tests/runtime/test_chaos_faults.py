@@ -55,9 +55,6 @@ def test_kill_two_of_four_survivors_rebalance_within_100_rounds(small, tmp_path)
     assert row["rings"] == 1 and row["ring_views"] == [[1, 2]]
 
 
-@pytest.mark.xfail(strict=False, reason="intermittent (issue 6, open): in 8 of 31 runs on 2026-12-12 (before this "
-                   "session's changes too) one member never got the resumed agent's liveliness token back from "
-                   "Zenoh, so re-admission did not complete (rings split or the resumed agent alone)")
 def test_pause_5s_then_resume_is_readmitted_into_one_ring(small, tmp_path):
     # 3000 lockstep rounds (~10–30 s here): the run still goes on when agent 4 resumes (5 s after the pause)
     case = ChaosCase("pause", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)],
