@@ -264,6 +264,11 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
 def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False,
          base_port: int | None = None) -> int:
     """The `poricov bench-runtime` command body: prints the figures (or one JSON object)."""
+    if agents < 2 or iterations < 20:
+        print(f"poricov bench-runtime: needs --agents ≥ 2 (a round's critical path is a peer's message; "
+              f"got {agents}) and --iterations ≥ 20 (rounds 5 … iterations − 5 are timed; got {iterations})",
+              file=sys.stderr)
+        return 2
     r = measure(agents, iterations, raw_rounds, base_port=base_port)
     if as_json:
         print(json.dumps(r))

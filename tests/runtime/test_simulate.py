@@ -126,3 +126,11 @@ def test_cli_refuses_unknown_scenario_key():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "k_spi" in out.stderr
+
+
+def test_bench_runtime_refuses_a_swarm_without_a_peer():
+    """One agent has no peer message on its round's path: nothing to measure (it used to print
+    a negative overhead)."""
+    out = subprocess.run([sys.executable, "-m", "runtime.cli", "bench-runtime", "--agents", "1"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--agents ≥ 2" in out.stderr and "got 1" in out.stderr
