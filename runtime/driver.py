@@ -30,8 +30,11 @@ class DriverStatistics:
     max_queue: int  # deepest queue seen when taking an event
     by_event: dict[str, int]
     unknown_actions: dict[str, int]
-    # (round, handle seconds, execute seconds) of each event whose actions publish a round (the
-    # `round_of` hook): what the core and the publishing cost per round, measured in the agent
+    # (round, handle seconds, execute seconds, start: perf_counter, handle thread-CPU seconds) of
+    # each event whose actions publish a round (the `round_of` hook): what the core and the
+    # publishing cost per round, measured in the agent; handle wall − handle CPU is the time the
+    # driver thread was runnable but not running (another thread or process had the core or
+    # the GIL)
     rounds: list = None
 
 
@@ -83,7 +86,7 @@ class Driver:
         self._round_of = round_of
         self._defer = defer if overtake is not None else None
         self._overtake = overtake
-        self._rounds: list[tuple[int, float, float, float]] = []  # (round, handle s, execute s, start: perf_counter)
+        self._rounds: list[tuple[int, float, float, float, float]] = []  # see DriverStatistics.rounds
 
     # -- input (any thread) ------------------------------------------------------------------
     def post(self, event: Any) -> None:  # noqa: D401
@@ -158,9 +161,9 @@ class Driver:
 
     def _dispatch(self, event: Any) -> None:
         now = self.clock()
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         actions = self.machine.handle(event, now)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         self._handle_s += t1 - t0
         self._events += 1
         self._by_event[type(event).__name__] += 1
@@ -168,7 +171,7 @@ class Driver:
         if self._round_of is not None and actions:
             r = self._round_of(actions)
             if r is not None and len(self._rounds) < self.MAX_ROUND_RECORDS:
-                self._rounds.append((r, t1 - t0, time.perf_counter() - t1, t0))
+                self._rounds.append((r, t1 - t0, time.perf_counter() - t1, t0, c1 - c0))
 
     def execute(self, actions) -> None:
         """Carry out actions in order (driver thread, or bootstrap before it starts) — except that

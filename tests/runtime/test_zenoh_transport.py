@@ -236,3 +236,31 @@ def test_decode_errors_are_counted_per_reason():
 def msgpack_packb(x):
     import msgpack
     return msgpack.packb(x, use_bin_type=True)
+
+
+def test_driver_round_records_tell_computing_from_waiting():
+    """driver.rounds: (round, handle s, execute s, start, handle thread-CPU s) — a handle that
+    spins is all CPU, one that sleeps (as one pre-empted or waiting for the GIL would) is not."""
+    import time as _time
+
+    class Rounds:
+        codec = TinyCodec
+
+        def handle(self, event, now):
+            seq = event.message.seq
+            if seq == 0:
+                end = _time.thread_time() + 0.02
+                while _time.thread_time() < end:
+                    pass
+            else:
+                _time.sleep(0.02)
+            return [Publish("partition", Ping(1, seq))]
+
+    tr = Transport(FakeLink(), TinyCodec, events(), None, swarm="s", agent_id=1)
+    d = Driver(Rounds(), tr, events=events(), round_of=lambda actions: actions[0].message.seq)
+    for seq in (0, 1):
+        d._dispatch(MessageReceived("in", Ping(2, seq)))
+    (r0, h0, _x0, _t0, c0), (r1, h1, _x1, _t1, c1) = d.statistics().rounds
+    assert (r0, r1) == (0, 1)
+    assert c0 >= 0.02 and c0 <= h0 + 1e-3  # spun: on a core the whole handle
+    assert h1 >= 0.02 and c1 < 0.5 * h1  # slept: the handle's wall time was not CPU
