@@ -215,12 +215,13 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     core_r: dict[int, float] = {}
     pub_r: dict[int, float] = {}
     core_cpu_r: dict[int, float] = {}  # the same agent's handle in thread-CPU time
+    pub_cpu_r: dict[int, float] = {}
     for s in summaries.values():
-        for r, h, x, _t0, h_cpu in ((s or {}).get("driver") or {}).get("rounds") or ():
+        for r, h, x, _t0, h_cpu, x_cpu in ((s or {}).get("driver") or {}).get("rounds") or ():
             if r >= 1 and h >= core_r.get(r - 1, 0.0):
                 core_r[r - 1], core_cpu_r[r - 1] = h, h_cpu
-            if r >= 1:
-                pub_r[r - 1] = max(pub_r.get(r - 1, 0.0), x)
+            if r >= 1 and x >= pub_r.get(r - 1, 0.0):
+                pub_r[r - 1], pub_cpu_r[r - 1] = x, x_cpu
     rounds_in = [r for r in range(2, len(trace.records)) if r in core_r]
     quiet = {k: v[2:] for k, v in quiet.items()}  # the rounds `wall` covers
     together = {k: v[2:] for k, v in together.items()}
@@ -241,6 +242,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         core_in_agent_median_us=1e6 * statistics.median(core_r[r] for r in rounds_in) if rounds_in else None,
         core_cpu_in_agent_median_us=1e6 * statistics.median(core_cpu_r[r] for r in rounds_in) if rounds_in else None,
         publish_in_agent_median_us=1e6 * statistics.median(pub_r[r] for r in rounds_in) if rounds_in else None,
+        publish_cpu_in_agent_median_us=1e6 * statistics.median(pub_cpu_r[r] for r in rounds_in) if rounds_in else None,
         outside_core_median_us=1e6 * statistics.median(wall[r - 2] - core_r[r] for r in rounds_in if r - 2 < len(wall))
         if rounds_in else None,
         raw_rtt_median_us=raw, raw_rtt_before_us=raw_before["raw"]["median_us"],
@@ -286,7 +288,8 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
     if r.get("core_in_agent_median_us") is not None:
         print(f"in the agents  core handle() {r['core_in_agent_median_us']:.1f} µs per round, of which "
               f"{r['core_cpu_in_agent_median_us']:.1f} µs on a core (thread CPU; compute + the state machine's own "
-              f"per-round work, slowest agent), publishing {r['publish_in_agent_median_us']:.1f} µs; round wall − core "
+              f"per-round work, slowest agent), publishing {r['publish_in_agent_median_us']:.1f} µs "
+              f"({r['publish_cpu_in_agent_median_us']:.1f} on a core); round wall − core "
               f"= {r['outside_core_median_us']:.1f} µs (median per round) = {r['outside_core_median_us'] / r['raw_rtt_median_us']:.2f}× raw RTT")
     print(f"raw Zenoh RTT  median {r['raw_rtt_median_us']:9.1f} µs  ({r['raw_payload_bytes']} B; before {r['raw_rtt_before_us']:.1f}, after "
           f"{r['raw_rtt_after_us']:.1f}; driver path {r['driver_rtt_median_us']:.1f}); swarm messages "

@@ -30,11 +30,11 @@ class DriverStatistics:
     max_queue: int  # deepest queue seen when taking an event
     by_event: dict[str, int]
     unknown_actions: dict[str, int]
-    # (round, handle seconds, execute seconds, start: perf_counter, handle thread-CPU seconds) of
-    # each event whose actions publish a round (the `round_of` hook): what the core and the
-    # publishing cost per round, measured in the agent; handle wall − handle CPU is the time the
-    # driver thread was runnable but not running (another thread or process had the core or
-    # the GIL)
+    # (round, handle seconds, execute seconds, start: perf_counter, handle thread-CPU seconds,
+    # execute thread-CPU seconds) of each event whose actions publish a round (the `round_of`
+    # hook): what the core and the publishing cost per round, measured in the agent; wall − CPU
+    # is the time the driver thread was not running (another thread or process had the core,
+    # or it waited for the GIL)
     rounds: list = None
 
 
@@ -171,7 +171,7 @@ class Driver:
         if self._round_of is not None and actions:
             r = self._round_of(actions)
             if r is not None and len(self._rounds) < self.MAX_ROUND_RECORDS:
-                self._rounds.append((r, t1 - t0, time.perf_counter() - t1, t0, c1 - c0))
+                self._rounds.append((r, t1 - t0, time.perf_counter() - t1, t0, c1 - c0, time.thread_time() - c1))
 
     def execute(self, actions) -> None:
         """Carry out actions in order (driver thread, or bootstrap before it starts) — except that

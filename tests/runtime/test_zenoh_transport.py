@@ -239,7 +239,7 @@ def msgpack_packb(x):
 
 
 def test_driver_round_records_tell_computing_from_waiting():
-    """driver.rounds: (round, handle s, execute s, start, handle thread-CPU s) — a handle that
+    """driver.rounds: (round, handle s, execute s, start, handle CPU s, execute CPU s) — a handle that
     spins is all CPU, one that sleeps (as one pre-empted or waiting for the GIL would) is not."""
     import time as _time
 
@@ -260,7 +260,8 @@ def test_driver_round_records_tell_computing_from_waiting():
     d = Driver(Rounds(), tr, events=events(), round_of=lambda actions: actions[0].message.seq)
     for seq in (0, 1):
         d._dispatch(MessageReceived("in", Ping(2, seq)))
-    (r0, h0, _x0, _t0, c0), (r1, h1, _x1, _t1, c1) = d.statistics().rounds
+    (r0, h0, x0, _t0, c0, xc0), (r1, h1, _x1, _t1, c1, _xc1) = d.statistics().rounds
     assert (r0, r1) == (0, 1)
     assert c0 >= 0.02 and c0 <= h0 + 1e-3  # spun: on a core the whole handle
     assert h1 >= 0.02 and c1 < 0.5 * h1  # slept: the handle's wall time was not CPU
+    assert 0 <= xc0 <= x0 + 1e-3
