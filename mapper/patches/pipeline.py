@@ -14,21 +14,10 @@ from typing import Callable
 
 import numpy as np
 
-from mapper.circles import CircleDomain, fit_circle
-from mapper.conformal import LARGE_MESH_VERTICES, CircleMap
+from mapper.conformal import LARGE_MESH_VERTICES
 from mapper.mesh import SurfaceMesh
-from mapper.normalize import Normalisation, circle_image, disk_automorphism, normalise_rotation
-from mapper.quality import flipped_faces, map_quality
 
-from . import correction
-from .balance import vertex_weights
-from .decomposition import TYPE_ANNULUS, Decomposition, decompose
-from .local_maps import SchwarzSmoother, annulus_map, conformal_map, disk_map
-from .messages import InterfaceValues, Ledger
-from .schur import DecomposedSystem, laplacian_pieces
-from .untangle import decomposed_untangle
-from .welding import compose_ring, disk_automorphism as theta_map, distributed_similarities, fit_disk_automorphism
-from .welding import normal_equations, solve_similarities
+from .messages import Ledger
 
 Progress = Callable[[str, float], None]
 
@@ -56,14 +45,6 @@ Progress = Callable[[str, float], None]
 # correction starts from them there).
 SMALL = dict(free_disk="conformal", hole_piece="conformal", ring="split", rectify="area", schwarz=20)
 LARGE = dict(free_disk="disk", hole_piece="annulus", ring="ring", rectify="area", schwarz=0)
-
-
-def _conformal(V: np.ndarray, F: np.ndarray, sizes: dict, shared: np.ndarray | None = None,
-               parts: list | None = None) -> np.ndarray:
-    """local_maps.conformal_map, its solve size (2 unknowns per vertex, 4 pinned; those at the
-    `shared` vertices its interface unknowns) recorded in sizes (local_maps.record_solve);
-    parts: solved part by part (the same map to rounding)."""
-    return conformal_map(V, F, stats=sizes, shared=shared, parts=parts)
 
 
 def _area_centroid(p: np.ndarray) -> tuple[float, complex]:
@@ -109,7 +90,6 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     # the cells even out the unknowns of the largest per-patch solve (roles.decomposition)
     dec = decomposition(mesh, n_patches, n_agents, correct_angles)
     say("decomposition", 1.0)
-    B = mesh.boundary_vertices
     W, dom, norm, cmap, report, system = map_surface(mesh, dec, LocalExchange(ledger), start, correct_angles, say)
     stats = dict(lm_largest_patch_unknowns=report["lm_largest_patch_unknowns"],
                  lm_interface_unknowns=report["lm_interface_unknowns"])
@@ -125,10 +105,7 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
         laplacian_interface_unknowns=system.interface_unknowns,
         lm_largest_patch_unknowns=stats["lm_largest_patch_unknowns"],
         lm_interface_unknowns=stats["lm_interface_unknowns"],
-        # the reference's largest sparse solve: its angle-correction Gauss–Newton system when
-        # that runs, else its interior (Dirichlet) factorisation
-        reference_largest_solve_unknowns=int(2 * (mesh.n_vertices - B.size) + B.size + 3 * mesh.n_holes - 3
-                                             if correct_angles else mesh.n_vertices - B.size),
+        # reference_largest_solve_unknowns: set by map_surface (roles.reference_largest_solve)
         angle_correction=bool(correct_angles),
         newton_iterations=int(cmap.iterations),
     )

@@ -46,7 +46,7 @@ from mapper.quality import flipped_faces, map_quality
 from . import correction
 from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
-from .local_maps import (SchwarzSmoother, _halves, annulus_map, annulus_solve_sizes, conformal_solve_size,
+from .local_maps import (SchwarzSmoother, _halves, annulus_map, annulus_solve_sizes, conformal_map, conformal_solve_size,
                          disk_map, record_solve)
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
 from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
@@ -383,7 +383,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
             if unknowns - interface > bound:
                 fallbacks["pieces"].append(int(pid))
                 parts = _halves(V[verts], F_local, np.arange(F_local.shape[0]))
-        return _pipeline._conformal(V[verts], F_local, sizes, shared[verts], parts)
+        return conformal_map(V[verts], F_local, stats=sizes, shared=shared[verts], parts=parts)
     for pc in pieces:
         if not ex.owns(pc.lead):
             continue
@@ -578,6 +578,14 @@ def correct_angles(mesh: SurfaceMesh, dec: Decomposition, cmap: CircleMap, ex: E
     return correct_map(mesh, cmap, 8, 4, 1e-4, L1_SMOOTHING, ANGLE_BARRIER, factor=factor, objective_sum=objective_sum)
 
 
+def reference_largest_solve(mesh: SurfaceMesh, correct: bool) -> int:
+    """Unknowns of the reference mapper's largest sparse solve: its angle-correction Gauss–Newton
+    system when that runs (2 (n − b) + b + 3k − 3), else its interior Dirichlet factorisation
+    (n − b); b boundary vertices, k holes."""
+    n, b = mesh.n_vertices, mesh.boundary_vertices.size
+    return int(2 * (n - b) + b + 3 * mesh.n_holes - 3 if correct else n - b)
+
+
 def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str = "paper",
                 correct: bool | None = None, progress=None):
     """Algorithm 3 patch by patch, then the correction (run_pipeline's steps) through `ex`.
@@ -598,7 +606,7 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     if correct is None:
         correct = mesh.n_vertices < LARGE_MESH_VERTICES
     # no local solve larger than 1/M of the reference's largest solve besides its interface
-    reference = 2 * (mesh.n_vertices - B.size) + B.size + 3 * mesh.n_holes - 3 if correct else mesh.n_vertices - B.size
+    report["reference_largest_solve_unknowns"] = reference = reference_largest_solve(mesh, correct)
     tau, domain = paper_map(mesh, dec, ex, system, report, bound=reference / dec.n_patches)
     say("paper steps 1-5", 1.0)
     large = mesh.n_vertices >= LARGE_MESH_VERTICES
