@@ -32,6 +32,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -163,13 +164,10 @@ def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict) -> di
     g = [f for f in chaos if f.kind == "garbage"]
     if not g:
         return None
-    sent_by_key: dict[tuple[str, str], int] = {}
-    for f in g:
-        for k, v in f.sent_by_key.items():
-            sent_by_key[k] = sent_by_key.get(k, 0) + v
-    per_key: dict[str, int] = {}
+    sent_by_key = sum((Counter(f.sent_by_key) for f in g), Counter())
+    per_key = Counter()
     for (key, _), v in sent_by_key.items():
-        per_key[key] = per_key.get(key, 0) + v
+        per_key[key] += v
     per = {}
     for a, s in agents.items():
         if s is None:
@@ -179,10 +177,7 @@ def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict) -> di
         diff = {r: got.get(r, 0) - want.get(r, 0) for r in sorted(set(want) | set(got)) if got.get(r, 0) != want.get(r, 0)}
         per[int(a)] = dict(expected=sum(want.values()), counted=sum(got.values()), by_reason=got,
                            expected_by_reason=want, exact=not diff, diff=diff)
-    sent_by_counter: dict[str, int] = {}
-    for f in g:
-        for k, v in f.sent.items():
-            sent_by_counter[k] = sent_by_counter.get(k, 0) + v
+    sent_by_counter = dict(sum((Counter(f.sent) for f in g), Counter()))
     return dict(sent=sum(sent_by_counter.values()), sent_by_counter=sent_by_counter, keys=len(per_key),
                 per_key_min=min(per_key.values(), default=0), per_key_max=max(per_key.values(), default=0),
                 send_s=sum(f.garbage_s or 0.0 for f in g), done_round=max((f.garbage_done_round or 0) for f in g),

@@ -359,30 +359,12 @@ def _arr(a) -> list:
     return ["<f8", list(a.shape), a.tobytes()]
 
 
-def expected_rejections(swarm: str, agent_id: int, sent_by_key: dict[tuple[str, str], int]) -> int:
-    """How many of the garbage messages sent must be counted as rejected by agent `agent_id`:
-    those on keys it subscribes to (agent/*/…, ring, cmd/all, cmd/<id>), except the valid
-    future-round forgeries on its OWN agent keys, which it drops silently as its own echo."""
-    from protocol import keys
-    from protocol.keys import key_matches
-
-    exprs = [keys.agent_wildcard(swarm, k) for k in keys.AGENT_KINDS]
-    exprs += [keys.ring_key(swarm), keys.cmd_key(swarm, "all"), keys.cmd_key(swarm, agent_id),
-              fault_control_key(swarm, agent_id)]
-    own = f"{keys.swarm_prefix(swarm)}/agent/{agent_id}/"
-    n = 0
-    for (key, reason), c in sent_by_key.items():
-        if not any(key_matches(e, key) for e in exprs):
-            continue
-        if reason == "machine.future_round" and key.startswith(own):
-            continue
-        n += c
-    return n
-
-
 def expected_by_reason(swarm: str, agent_id: int, sent_by_key: dict[tuple[str, str], int]) -> dict[str, int]:
-    """expected_rejections per counter, named as counted_rejections names them (control.faults
-    is the transport's fault_settings)."""
+    """How many of the garbage messages sent agent `agent_id` must count as rejected, per counter
+    (named as counted_rejections names them; control.faults is the transport's fault_settings):
+    those on keys it subscribes to (agent/*/…, ring, cmd/all, cmd/<id>, its fault-settings key),
+    except the valid future-round forgeries on its OWN agent keys, which it drops silently as its
+    own echo."""
     from protocol import keys
     from protocol.keys import key_matches
 
@@ -521,10 +503,6 @@ def garbage_corpus(swarm: str, ids: Sequence[int], rng: random.Random, count: in
                 payload = payload(rng)
                 reason = _resolve(payload, reason)
             yield key, payload, reason
-
-
-def expected_counts(sent_keys: dict[str, int]) -> dict[str, int]:
-    return dict(sent_keys)
 
 
 __all__ = ["CHAOS_KINDS", "ChaosFault", "ChaosSupervisor", "garbage_corpus", "FaultSettings"]
