@@ -136,12 +136,18 @@ class Supervisor:
         self._memory_t = 0.0
 
     # -- start -------------------------------------------------------------------------------
+    @property
+    def _dial_order(self) -> list[int]:
+        """Loopback participants in arrival order (each dials those before it): us, then the
+        agents as they were first spawned (a restart keeps its place, a new id comes last)."""
+        return [0, *self.ids]
+
     def _agent_config(self, agent_id: int) -> str:
         if self.zenoh_config is not None:
             return str(self.zenoh_config)
         ports = loopback_ports(self.base_port, self.ids)
         return str(write_loopback_config(self.out / "zenoh" / f"agent-{agent_id}.json", agent_id, ports,
-                                         order=[0, *self.ids]))
+                                         order=self._dial_order))
 
     def _command(self, agent_id: int, config: str, out: Path, options: dict[str, str] | None = None) -> list[str]:
         cmd = [self.python, "-m", "runtime.agent_process", "--swarm", self.swarm, "--id", str(agent_id),
@@ -184,7 +190,7 @@ class Supervisor:
     def start(self) -> "Supervisor":
         """Open our session (subscribers, liveliness watch), then launch every agent."""
         if self.zenoh_config is None:
-            o = loopback_config_dict(0, loopback_ports(self.base_port, self.ids), order=[0, *self.ids])
+            o = loopback_config_dict(0, loopback_ports(self.base_port, self.ids), order=self._dial_order)
             conf = load_config(LOOPBACK_CONFIG, listen=o["listen"], connect=o["connect"], multicast=False)
         else:
             conf = load_config(self.zenoh_config)

@@ -75,15 +75,11 @@ def loopback_ports(base_port: int, agent_ids: Iterable[int], supervisor: bool = 
     return ports
 
 
-def dial_order(ports: dict[int, int]) -> list[int]:
-    """The participants in the order they arrive: the supervisor (0), then the agents by id."""
-    return sorted(ports)
-
-
 def loopback_config_dict(me: int, ports: dict[int, int], template: str | Path = LOOPBACK_CONFIG,
                          order: Sequence[int] | None = None) -> dict:
     """Overrides for participant `me` of a loopback swarm: listen on its port, dial the
-    participants that come before it in `order` (default dial_order: 0, then the agents by id).
+    participants that come before it in `order`, the order they arrive (default: the supervisor 0,
+    then the agents by id).
 
     Each pair of participants is dialled from ONE side. When both dial each other — the pair
     whose link a SIGSTOP let lapse, both re-dialling as the stopped one resumes — Zenoh (1.10,
@@ -94,7 +90,7 @@ def loopback_config_dict(me: int, ports: dict[int, int], template: str | Path = 
     keeps its place, and those after it re-dial its port (Zenoh retries a lost connect
     endpoint).
     """
-    order = list(order) if order is not None else dial_order(ports)
+    order = list(order) if order is not None else sorted(ports)
     if me not in order:
         order.append(me)
     before = order[:order.index(me)]
