@@ -1,8 +1,8 @@
-"""Issue 6's garbage goal, scaled down: a flood of 2,000 payloads on EVERY key of the swarm (~94,000
+"""Issue 6's garbage goal, scaled down: a flood of 2,000 payloads on EVERY key of the swarm (102,000 on 51 keys
 in all, the matrix row's sender: one BLOCK publisher per key, no pacing) into a lockstep run of 4
 real agent processes on loopback — 0 crashes, every payload counted by every agent that hears
 its key under its expected reason (exact, reason by reason), the run converges. `poricov chaos
---only garbage` runs the full 10,000 per key (~470,000).
+--only garbage` runs the full 10,000 per key (510,000).
 """
 from __future__ import annotations
 
