@@ -54,6 +54,10 @@ def sector_labels(world: World, psi: np.ndarray) -> np.ndarray:
 
 # Halvings of a step that would raise the agent's own cost Ĵ_i before it stays put.
 MAX_STEP_HALVINGS = 30
+# A step's first-order decrease |∇Ĵ_i · Δp| below this fraction of Ĵ_i is under the rounding of
+# Ĵ_i's float64 sum: no evaluation can confirm it, so the agent holds (it is at its centroid to
+# within floating point). Without this floor a converged agent spent all 30 halvings every round.
+RESOLVABLE_DECREASE = 4.0 * float(np.finfo(float).eps)
 
 
 def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Gains) -> tuple[np.ndarray, np.ndarray, float]:
@@ -62,14 +66,19 @@ def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Gai
     u_i is eq. u. The executed step is Δt u_i clipped to the clearance (agent.control.safe_step)
     and then halved until Ĵ_i does not increase: forward Euler at a fixed Δt can otherwise
     2-cycle across a narrow valley of Ĵ_i (seen with coarse cost tables). With the partition
-    fixed, J = Σ Ĵ_i is then non-increasing, the discrete form of Prop. 3.4's dJ/dt ≤ 0.
+    fixed, J = Σ Ĵ_i is then non-increasing, the discrete form of Prop. 3.4's dJ/dt ≤ 0. A step
+    too small for Ĵ_i to resolve (RESOLVABLE_DECREASE) is not tried: the agent holds.
     """
     others = np.delete(p, i, axis=0)
     member = labels == i
     J_i, grad = world.cost.agent_cost_gradient(p[i], member)
     u = control_velocity(p[i], grad, others, world.metric, g.k_p, g.r_a)
     new = safe_step(p[i], u, g.dt, world.domain, others, g.r_a)
+    floor = RESOLVABLE_DECREASE * abs(J_i)
     for _ in range(MAX_STEP_HALVINGS):
+        if abs(float(grad @ (new - p[i]))) < floor:  # u ∥ −∇Ĵ_i: this is |∇Ĵ_i| |Δp|
+            new = p[i].copy()
+            break
         if world.cost.agent_cost(new, member) <= J_i:
             break
         new = p[i] + 0.5 * (new - p[i])

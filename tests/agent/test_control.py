@@ -162,3 +162,50 @@ def test_agent_approaching_a_fixed_neighbour_never_enters_its_collision_disk(mod
         p = safe_step(p, u, 1.0, DOMAIN, neighbour, R_A)
         assert np.linalg.norm(p - target) > 2 * R_A
     assert np.linalg.norm(p - target) < 2 * R_A + 0.05            # it did come close
+
+
+class _CountingCost(CostModel):
+    """The real CostModel, counting the Ĵ_i evaluations agent_motion's step check makes."""
+
+    def __init__(self, base: CostModel) -> None:
+        super().__init__(base.table, base.weights)
+        self.evaluations = 0
+
+    def agent_cost(self, p, member):
+        self.evaluations += 1
+        return super().agent_cost(p, member)
+
+
+def _world_of(model: CostModel):
+    from agent.world import World
+
+    return World(domain=DOMAIN, workload=None, metric=model.table.metric, cost=model,
+                 quad_points=model.table.quad_points, rho_hat=None)
+
+
+def test_agent_motion_holds_at_its_centroid_without_trying_a_step(model):
+    """At the centroid the step's first-order decrease is below Ĵ_i's rounding: the agent holds
+    without evaluating Ĵ_i (before RESOLVABLE_DECREASE it tried and refused all 30 halvings)."""
+    from agent.swarm import Gains, agent_motion
+
+    labels = _sectors(model.table.quad_points, 3)
+    star, _ = centroid(model, labels == 0)
+    counting = _CountingCost(model)
+    p = np.array([star, [-0.7, 0.1], [0.1, -0.75]])
+    new, u, J = agent_motion(_world_of(counting), 0, p, labels, Gains(k_psi=1.0, k_p=0.12, dt=0.1, r_a=R_A))
+    assert np.array_equal(new, star)
+    assert counting.evaluations == 0
+    assert J == pytest.approx(model.agent_cost(star, labels == 0))
+
+
+def test_agent_motion_away_from_its_centroid_steps_downhill(model):
+    from agent.swarm import Gains, agent_motion
+
+    labels = _sectors(model.table.quad_points, 3)
+    member = labels == 0
+    p = np.array([[0.55, 0.45], [-0.7, 0.1], [0.1, -0.75]])
+    counting = _CountingCost(model)
+    new, u, J = agent_motion(_world_of(counting), 0, p, labels, Gains(k_psi=1.0, k_p=0.12, dt=0.1, r_a=R_A))
+    assert counting.evaluations >= 1
+    assert np.linalg.norm(new - p[0]) > 1e-6
+    assert model.agent_cost(new, member) < J
