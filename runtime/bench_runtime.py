@@ -5,29 +5,26 @@
 1. A small scenario (generated 1000-vertex surface, no faults, K* = 1, COARSE World) is prepared
    once (runtime.prepare.prepare_run) — before this process opens any Zenoh session.
 2. Raw Zenoh publish→receive round trips between two processes (runtime.bench_zenoh.measure,
-   which also measures the driver path), before and after the swarm.
-3. A real lockstep swarm of `agents` processes (run_swarm, loopback, multicast off) runs the
-   rounds; the supervisor's Metrics arrival times give each round's wall time (differences of
-   consecutive round completions, so the constant latency to the supervisor cancels).
-4. The pure compute of a round is replayed on the run's own states: exactly what
-   AgentMachine._compute_round does per agent (sector workloads of ψ, sector labels, the agent's
-   motion, the partition step); a round's compute is the slowest agent's (they run in parallel).
-   Twice: in this process, one agent after the other (quiet), and in `agents` spawned processes
-   at once (each replays its own agent) — the swarm's agents share the machine's cores and caches
-   the same way, which by itself slows a round's compute (measured here: two CPU-bound replays
-   at once are ~15 % slower each); that is the machine, not the runtime, so the overhead is
-   taken against the concurrent replay. Both are timed in wall and in thread CPU time.
-5. Overhead per round = median round wall − median round compute (concurrent replay); printed
-   with its ratio to the raw round trip (the issue's goal: ≤ 2×). A lockstep round has ONE
-   one-way trip on its critical path (each agent publishes, the peer receives), so comparing
-   with a full round trip is generous to the runtime. On a loaded machine the wall figure
-   includes waiting for a core, so the CPU view is printed too: CPU seconds per round of the
-   busiest agent process (/proc/<pid>/stat over a window of rounds, every thread: driver, Zenoh,
-   callbacks) minus the replayed compute's CPU time.
-6. The machine's load average before and after, since other work on the host moves every figure.
+   which also measures the driver path), before and after the swarms.
+3. The baseline swarm (after the real one): `agents` processes of runtime.raw_lockstep play the same lockstep rounds
+   over bare Zenoh (the same World, start state and pure round functions; no driver, state
+   machine, codec, Metrics or supervisor). Its round period is the compute as a woken process
+   does it plus one bare hop — what any lockstep swarm on this machine must pay.
+4. The real swarm: a lockstep run_swarm of `agents` processes (loopback, multicast off). Its round
+   period comes from the agents' own driver round records (when each round's computing event
+   began; perf_counter is the host's monotonic clock, so records of different processes compare):
+   per round the latest start among the agents, differenced. The baseline's is taken the same way.
+5. Overhead per round = median real period − median baseline period, printed with its ratio to
+   the raw round trip (the issue's goal: ≤ 2×). A lockstep round has ONE one-way trip on its
+   critical path, so comparing with a full round trip is generous to the runtime. The CPU view:
+   CPU seconds per round of the busiest real agent process (/proc, every thread) minus the
+   busiest baseline process's (process_time, every thread).
+6. Diagnostics: the round's compute replayed back to back in this process (hot caches: a woken
+   process computes slower, which is why the baseline, not this, is the reference), the agents'
+   handle and publishing times from their driver records, the machine's load average.
 
-A benchmark prints figures; it asserts nothing (the machine may be loaded by others; the raw
-baseline is measured in the same run so both see the same load).
+A benchmark prints figures; it asserts nothing (the machine may be loaded by others; the
+baselines are measured in the same run so both see the same load).
 """
 from __future__ import annotations
 
@@ -89,55 +86,6 @@ def replay_compute(world, scenario, trace, agents: list[int] | None = None) -> d
     return dict(wall=wall, cpu=cpu)
 
 
-def _replay_worker(out: str, options: dict, index: int, psi: list, pos: list, start, conn) -> None:
-    """Spawned process: load the run's World, wait for the common start, replay agent `index`."""
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
-    from agent.world import COARSE
-    from runtime.prepare import load_prepared
-    from runtime.scenario_file import load_scenario
-    from runtime.simulate import Trace
-    from types import SimpleNamespace
-
-    import numpy as np
-
-    scenario = load_scenario(str(Path(out) / "scenario.json"))
-    _, world = load_prepared(scenario, options["map"], options.get("world"), resolution=COARSE)
-    trace = Trace(records=[SimpleNamespace(psi=np.asarray(x)) for x in psi], positions=[np.asarray(x) for x in pos])
-    replay_compute(world, scenario, SimpleNamespace(records=trace.records[:3], positions=trace.positions[:3]),
-                   [index])  # warm-up (page in the table)
-    start.wait()
-    conn.send(replay_compute(world, scenario, trace, [index]))
-    conn.close()
-
-
-def replay_concurrently(out: Path, options: dict, trace, n: int) -> dict[str, list[float]]:
-    """replay_compute with each of the n agents in its own spawned process, all at once."""
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")  # never fork a process that has had Zenoh sessions
-    start = ctx.Event()
-    psi = [r.psi.tolist() for r in trace.records]
-    pos = [p.tolist() for p in trace.positions]
-    pipes, procs = [], []
-    for i in range(n):
-        a, b = ctx.Pipe(duplex=False)
-        pr = ctx.Process(target=_replay_worker, args=(str(out), options, i, psi, pos, start, b), daemon=True)
-        pr.start()
-        pipes.append(a)
-        procs.append(pr)
-    time.sleep(0.5)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not all(pr.is_alive() for pr in procs):
-        time.sleep(0.05)
-    time.sleep(1.0)  # let every worker load its World and reach the start line
-    start.set()
-    res = [c.recv() for c in pipes]
-    for pr in procs:
-        pr.join(10)
-    return dict(wall=[max(r["wall"][t] for r in res) for t in range(len(psi))],
-                cpu=[max(r["cpu"][t] for r in res) for t in range(len(psi))])
-
-
 PROBE_ROUNDS, PROBE_INTERVAL = 300, 0.003
 
 
@@ -165,6 +113,62 @@ def _finish_probe(p) -> dict | None:
         return None
 
 
+def run_baseline(out: Path, options: dict, agents: int, rounds: int, base_port: int, timeout: float | None = None) -> list[dict]:
+    """runtime.raw_lockstep in `agents` processes at once; their JSON results, by ring index.
+    timeout (default 60 s + 50 ms a round) bounds them: each also exits by itself after it."""
+    import subprocess
+
+    timeout = 60.0 + 0.05 * rounds if timeout is None else float(timeout)
+
+    cmd = [sys.executable, "-m", "runtime.raw_lockstep", "--out", str(out), "--map", options["map"],
+           "--world", options["world"], "--agents", str(agents), "--base-port", str(base_port), "--rounds", str(rounds)]
+    cmd += ["--timeout", str(timeout)]
+    procs = []
+    results, errors = [], []
+    deadline = time.monotonic() + timeout
+    try:
+        for i in range(agents):
+            procs.append(subprocess.Popen(cmd + ["--index", str(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                          text=True, cwd=str(Path(__file__).resolve().parent.parent),
+                                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}))
+        for p in procs:
+            try:
+                o, e = p.communicate(timeout=max(1.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                o, e = p.communicate()
+            if p.returncode == 0 and o.strip():
+                results.append(json.loads(o.strip().splitlines()[-1]))
+            else:
+                errors.append(f"index {len(results) + len(errors)}: exit {p.returncode}: {e.strip()[-300:]}")
+    finally:  # interrupted (SIGTERM, Ctrl-C): leave no baseline process behind
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    if errors:
+        raise RuntimeError("the baseline swarm (runtime.raw_lockstep) failed: " + "; ".join(errors))
+    return sorted(results, key=lambda r: r["index"])
+
+
+def round_periods(starts_by_agent: list[dict[int, float]], lo: int, hi: int) -> list[float]:
+    """Seconds between consecutive rounds lo … hi: per round the latest start among the agents."""
+    latest = {r: max(s[r] for s in starts_by_agent) for r in range(lo, hi + 1)
+              if all(r in s for s in starts_by_agent)}
+    return [latest[r + 1] - latest[r] for r in range(lo, hi) if r in latest and r + 1 in latest]
+
+
+def _driver_rounds(summaries: dict) -> list[dict[int, tuple]]:
+    """Per agent: round → (handle s, execute s, start perf_counter, handle CPU s, execute CPU s)."""
+    return [{r: (h, x, t0, hc, xc) for r, h, x, t0, hc, xc in ((s or {}).get("driver") or {}).get("rounds") or ()}
+            for s in summaries.values() if s]
+
+
+def _median_us(v) -> float | None:
+    v = list(v)
+    return 1e6 * statistics.median(v) if v else None
+
+
 def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base_port: int | None = None,
             out: str | Path | None = None) -> dict:
     from agent.world import COARSE
@@ -180,6 +184,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         tmp = tempfile.TemporaryDirectory(prefix="poricov-bench-")
         out = tmp.name
     out = Path(out)
+    lo, hi = 5, max(6, iterations - 5)  # the rounds timed (start-up and the end left out)
     try:
         _, world, options = prepare_run(scenario, out, resolution=COARSE)  # forks: before any session
         (out / "scenario.json").write_text(json.dumps(scenario.to_dict()))
@@ -188,76 +193,63 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         port = base_port if base_port is not None else free_base_port(agents)
         sup = Supervisor(swarm=f"benchrt{os.getpid()}", out=out, n_agents=agents, scenario_path=str(out / "scenario.json"),
                          base_port=port, options={"lockstep": "1", **options})
-        lo, hi = 5, max(6, iterations - 5)
         probe_port = None if zport is None else zport + 2
         with sup:
             sup.wait(timeout=300, until=lambda x: x.max_round() >= lo)
-            c0, w0, r0 = _cpu_seconds(sup), time.monotonic(), sup.max_round()
+            c0, r0 = _cpu_seconds(sup), sup.max_round()
             probe = _start_probe(probe_port)  # raw round trips beside the running swarm
             sup.wait(timeout=300, until=lambda x: x.max_round() >= hi)
-            c1, w1, r1 = _cpu_seconds(sup), time.monotonic(), sup.max_round()
+            c1, r1 = _cpu_seconds(sup), sup.max_round()
             raw_during = _finish_probe(probe)
             outcome = sup.wait(timeout=300)
+        bport = free_base_port(agents) if base_port is None else base_port + agents + 5
+        baseline = run_baseline(out, options, agents, iterations, bport)
         raw_after = bench_zenoh.measure(rounds=raw_rounds, port=zport)
-        trace, _, extra = trace_from_metrics(metric_rows_from_history(sup.history))
+        trace, _, _ = trace_from_metrics(metric_rows_from_history(sup.history))
         if outcome != "exited" or len(trace.records) < 10:
             raise RuntimeError(f"the swarm did not finish ({outcome}, {len(trace.records)} rounds)")
-        ends = extra["round_end_t"]
-        wall = [b - a for a, b in zip(ends[1:-1], ends[2:])]  # skip round 0 (start-up skew)
-        quiet = replay_compute(world, scenario, trace)
-        together = replay_concurrently(out, options, trace, agents)
+        hot = replay_compute(world, scenario, trace)
         summaries = sup.agent_summaries()
     finally:
         if tmp is not None:
             tmp.cleanup()
-    # in-agent view (driver.rounds in agent.json): the event that publishes round r+1 computed
-    # round r; per round the slowest agent's core time (handle) and its publishing (execute)
-    core_r: dict[int, float] = {}
-    pub_r: dict[int, float] = {}
-    core_cpu_r: dict[int, float] = {}  # the same agent's handle in thread-CPU time
-    pub_cpu_r: dict[int, float] = {}
-    for s in summaries.values():
-        for r, h, x, _t0, h_cpu, x_cpu in ((s or {}).get("driver") or {}).get("rounds") or ():
-            if r >= 1 and h >= core_r.get(r - 1, 0.0):
-                core_r[r - 1], core_cpu_r[r - 1] = h, h_cpu
-            if r >= 1 and x >= pub_r.get(r - 1, 0.0):
-                pub_r[r - 1], pub_cpu_r[r - 1] = x, x_cpu
-    rounds_in = [r for r in range(2, len(trace.records)) if r in core_r]
-    quiet = {k: v[2:] for k, v in quiet.items()}  # the rounds `wall` covers
-    together = {k: v[2:] for k, v in together.items()}
-    compute = together["wall"]
+    rec = _driver_rounds(summaries)
+    # the event that publishes round r + 1 computed round r: its start is round r's start
+    real = round_periods([{r - 1: v[2] for r, v in d.items()} for d in rec], lo, hi)
+    base = round_periods([dict(enumerate(b["starts"])) for b in baseline], lo, hi)
+    if not real or not base:
+        raise RuntimeError(f"no rounds to time ({len(real)} real, {len(base)} baseline)")
     raw = statistics.median([raw_before["raw"]["median_us"], raw_after["raw"]["median_us"]])
-    cpu_round = 1e6 * max(c1[i] - c0[i] for i in c0 if i in c1) / max(1, r1 - r0)
-    compute_mean = 1e6 * statistics.fmean(together["cpu"][max(0, r0 - 2):max(r0 - 1, r1 - 2)])  # the /proc window
-    wall_med, comp_med = 1e6 * statistics.median(wall), 1e6 * statistics.median(compute)
-    overhead = wall_med - comp_med
+    real_med, base_med = 1e6 * statistics.median(real), 1e6 * statistics.median(base)
+    overhead = real_med - base_med
+    cpu_real = 1e6 * max(c1[i] - c0[i] for i in c0 if i in c1) / max(1, r1 - r0)
+    cpu_base = 1e6 * max((b["cpu"][hi] - b["cpu"][lo]) / (hi - lo) for b in baseline)
+    rounds_in = range(lo + 1, hi + 1)
+
+    def slowest(k: int, r: int) -> float | None:  # field k of the agent with the longest handle
+        vs = [d[r] for d in rec if r in d]
+        return max(vs, key=lambda v: v[0])[k] if vs else None
+
+    def per_round(k: int):
+        return [v for v in (slowest(k, r) for r in rounds_in) if v is not None]
+
     return dict(
-        agents=agents, rounds=len(wall), load_before=load_before, load_after=os.getloadavg(),
-        round_wall_median_us=wall_med, round_wall_p90_us=1e6 * sorted(wall)[int(0.9 * len(wall))],
-        round_compute_median_us=comp_med,
-        round_compute_quiet_median_us=1e6 * statistics.median(quiet["wall"]),
-        round_compute_cpu_median_us=1e6 * statistics.median(together["cpu"]),
-        overhead_per_round_us=overhead,
-        overhead_vs_quiet_compute_us=wall_med - 1e6 * statistics.median(quiet["wall"]),
-        core_in_agent_median_us=1e6 * statistics.median(core_r[r] for r in rounds_in) if rounds_in else None,
-        core_cpu_in_agent_median_us=1e6 * statistics.median(core_cpu_r[r] for r in rounds_in) if rounds_in else None,
-        publish_in_agent_median_us=1e6 * statistics.median(pub_r[r] for r in rounds_in) if rounds_in else None,
-        publish_cpu_in_agent_median_us=1e6 * statistics.median(pub_cpu_r[r] for r in rounds_in) if rounds_in else None,
-        outside_core_median_us=1e6 * statistics.median(wall[r - 2] - core_r[r] for r in rounds_in if r - 2 < len(wall))
-        if rounds_in else None,
+        agents=agents, rounds=len(real), load_before=load_before, load_after=os.getloadavg(),
+        period_median_us=real_med, period_p90_us=1e6 * sorted(real)[int(0.9 * len(real))],
+        baseline_period_median_us=base_med, baseline_period_p90_us=1e6 * sorted(base)[int(0.9 * len(base))],
+        overhead_per_round_us=overhead, overhead_over_raw=overhead / raw,
+        compute_hot_median_us=1e6 * statistics.median(hot["wall"][lo:hi]),
+        handle_median_us=_median_us(per_round(0)), handle_cpu_median_us=_median_us(per_round(3)),
+        publish_median_us=_median_us(per_round(1)), publish_cpu_median_us=_median_us(per_round(4)),
         raw_rtt_median_us=raw, raw_rtt_before_us=raw_before["raw"]["median_us"],
         raw_rtt_after_us=raw_after["raw"]["median_us"],
         driver_rtt_median_us=statistics.median([raw_before["driver"]["median_us"], raw_after["driver"]["median_us"]]),
         raw_payload_bytes=raw_before["payload_bytes"],
         raw_rtt_during_us=None if not raw_during else raw_during["raw"]["median_us"],
         raw_rtt_during_n=None if not raw_during else raw_during["raw"]["n"],
-        overhead_over_raw=overhead / raw,
-        # load-independent view: CPU seconds an agent process spends per round (from /proc, the
-        # busiest agent, rounds lo…hi) minus the replayed compute — what the runtime costs in CPU
-        cpu_per_round_us=cpu_round, round_compute_mean_us=compute_mean,
-        cpu_overhead_per_round_us=cpu_round - compute_mean,
-        cpu_overhead_over_raw=(cpu_round - compute_mean) / raw,
-        wall_per_round_window_us=1e6 * (w1 - w0) / max(1, r1 - r0),
+        cpu_per_round_us=cpu_real, baseline_cpu_per_round_us=cpu_base,
+        cpu_overhead_per_round_us=cpu_real - cpu_base, cpu_overhead_over_raw=(cpu_real - cpu_base) / raw,
+        baseline_final_psi=[b["psi"] for b in baseline],
         messages_per_agent_per_round=None if not summaries else statistics.median(
             s["transport"]["published"] / max(1, len(trace.records)) for s in summaries.values() if s and "transport" in s),
         bytes_per_message=None if not summaries else statistics.median(
@@ -278,34 +270,28 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
     if as_json:
         print(json.dumps(r))
         return 0
-    print(f"lockstep swarm of {r['agents']} agent processes, {r['rounds']} rounds (loopback, multicast off); "
+    raw = r["raw_rtt_median_us"]
+    print(f"lockstep swarms of {r['agents']} processes, {r['rounds']} rounds timed (loopback, multicast off); "
           f"load average {r['load_before'][0]:.2f} → {r['load_after'][0]:.2f}")
-    print(f"round wall     median {r['round_wall_median_us']:9.1f} µs  p90 {r['round_wall_p90_us']:9.1f} µs")
-    print(f"round compute  median {r['round_compute_median_us']:9.1f} µs  (slowest agent, {r['agents']} replays at once; "
-          f"quiet, one at a time: {r['round_compute_quiet_median_us']:.1f}; CPU time {r['round_compute_cpu_median_us']:.1f})")
-    print(f"overhead       {r['overhead_per_round_us']:9.1f} µs per round  (against the quiet replay: "
-          f"{r['overhead_vs_quiet_compute_us']:.1f})")
-    if r.get("core_in_agent_median_us") is not None:
-        print(f"in the agents  core handle() {r['core_in_agent_median_us']:.1f} µs per round, of which "
-              f"{r['core_cpu_in_agent_median_us']:.1f} µs on a core (thread CPU; compute + the state machine's own "
-              f"per-round work, slowest agent), publishing {r['publish_in_agent_median_us']:.1f} µs "
-              f"({r['publish_cpu_in_agent_median_us']:.1f} on a core); round wall − core "
-              f"= {r['outside_core_median_us']:.1f} µs (median per round) = {r['outside_core_median_us'] / r['raw_rtt_median_us']:.2f}× raw RTT")
-    print(f"raw Zenoh RTT  median {r['raw_rtt_median_us']:9.1f} µs  ({r['raw_payload_bytes']} B; before {r['raw_rtt_before_us']:.1f}, after "
-          f"{r['raw_rtt_after_us']:.1f}; driver path {r['driver_rtt_median_us']:.1f}); swarm messages "
-          f"{r['messages_per_agent_per_round']:.2f} per agent per round, {r['bytes_per_message']:.0f} B each")
+    print(f"round period   runtime  median {r['period_median_us']:8.1f} µs  p90 {r['period_p90_us']:8.1f} µs  "
+          f"(agents, driver, codec, Metrics, supervisor)")
+    print(f"round period   baseline median {r['baseline_period_median_us']:8.1f} µs  p90 {r['baseline_period_p90_us']:8.1f} µs  "
+          f"(runtime.raw_lockstep: the same rounds over bare Zenoh)")
+    print(f"overhead       {r['overhead_per_round_us']:8.1f} µs per round = {r['overhead_over_raw']:.2f}× the raw round trip "
+          f"(goal ≤ 2×)")
+    print(f"raw Zenoh RTT  median {raw:8.1f} µs  ({r['raw_payload_bytes']} B; before {r['raw_rtt_before_us']:.1f}, after "
+          f"{r['raw_rtt_after_us']:.1f}; driver path {r['driver_rtt_median_us']:.1f})")
     if r.get("raw_rtt_during_us"):
         d = r["raw_rtt_during_us"]
-        print(f"raw Zenoh RTT  median {d:9.1f} µs  while the swarm runs ({r['raw_rtt_during_n']} round trips, one per "
-              f"{PROBE_INTERVAL * 1e3:.0f} ms: the swarm's load) → overhead / that = {r['overhead_per_round_us'] / d:.2f}×")
-    print(f"overhead / raw round trip = {r['overhead_over_raw']:.2f}× (goal ≤ 2×)  [wall: includes CPU contention]")
-    stretch = r["round_compute_median_us"] / max(1e-9, r["round_compute_cpu_median_us"])
-    if stretch > 1.5:
-        print(f"WARNING the replay's wall time is {stretch:.1f}× its CPU time: the host is loaded by other work "
-              f"(load {r['load_before'][0]:.1f} → {r['load_after'][0]:.1f} on {os.cpu_count()} CPUs), so the wall "
-              f"overhead above is not meaningful; read the in-agent (same-moment) and CPU views")
-    print(f"CPU per round  {r['cpu_per_round_us']:9.1f} µs per agent (busiest, /proc) − compute CPU {r['round_compute_mean_us']:.1f} µs "
-          f"= {r['cpu_overhead_per_round_us']:.1f} µs = {r['cpu_overhead_over_raw']:.2f}× raw RTT")
+        print(f"raw Zenoh RTT  median {d:8.1f} µs  while the swarm runs ({r['raw_rtt_during_n']} round trips, one per "
+              f"{PROBE_INTERVAL * 1e3:.0f} ms) → overhead / that = {r['overhead_per_round_us'] / d:.2f}×")
+    print(f"CPU per round  runtime {r['cpu_per_round_us']:8.1f} µs, baseline {r['baseline_cpu_per_round_us']:.1f} µs "
+          f"(busiest process, every thread) → {r['cpu_overhead_per_round_us']:.1f} µs = {r['cpu_overhead_over_raw']:.2f}× raw RTT")
+    if r.get("handle_median_us") is not None:
+        print(f"in the agents  handle() {r['handle_median_us']:.1f} µs ({r['handle_cpu_median_us']:.1f} on a core), "
+              f"publishing {r['publish_median_us']:.1f} µs ({r['publish_cpu_median_us']:.1f} on a core); the same "
+              f"compute replayed back to back here: {r['compute_hot_median_us']:.1f} µs; "
+              f"{r['messages_per_agent_per_round']:.2f} messages per agent per round, {r['bytes_per_message']:.0f} B each")
     return 0
 
 

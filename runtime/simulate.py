@@ -153,20 +153,28 @@ def assemble_report(scenario: Scenario, cmap: ConformalMap, world: World, trace:
     )
 
 
-def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None) -> tuple[dict, Trace]:
-    """Run the scenario; returns (report dict as printed by --json, the full trace)."""
+def planned_start(scenario: Scenario, world: World):
+    """(state at round 0, anchor ring index, anchored rounds, Algorithm 2's plan): the initial
+    state, the episodes of Algorithm 2, and the chosen episode's anchored phases."""
     g = gains_of(scenario)
     points = np.array(scenario.initial.points) if scenario.initial.rule == "explicit" else None
     state0 = initial_state(world, scenario.agents, scenario.initial.seed, scenario.metric.r_a, points,
                            scenario.initial.phases)
     steps = int(round(scenario.gains.T_eps / scenario.dt))
-    t0 = time.perf_counter()
     balanced = scenario.initial.phases == "balanced"
     plan = plan_episodes(world, state0, scenario.gains.K_star, steps, g, balanced)
+    state, a, _ = anchored(state0, plan.k_star + 1, scenario.gains.K_star, world if balanced else None)
+    return state, a, steps, plan
+
+
+def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None) -> tuple[dict, Trace]:
+    """Run the scenario; returns (report dict as printed by --json, the full trace)."""
+    g = gains_of(scenario)
+    t0 = time.perf_counter()
+    state, a, steps, plan = planned_start(scenario, world)
     plan_seconds = time.perf_counter() - t0
     if progress:
         progress("Algorithm 2 episodes", 1.0)
-    state, a, _ = anchored(state0, plan.k_star + 1, scenario.gains.K_star, world if balanced else None)
     faults = fault_schedule(scenario)
     trace = Trace()
     first_fault = min(faults) if faults else scenario.iterations

@@ -115,7 +115,7 @@ class Supervisor:
         self.codec = codec
         self.python, self.stop_timeout, self.tick_interval = python, stop_timeout, tick_interval
         self.round_keys = list(round_keys) if round_keys is not None else [
-            f"poricov/{swarm}/metrics/*", f"poricov/{swarm}/agent/*/partition"]
+            f"poricov/{swarm}/metrics/*"]
         self.env = env
         self.launcher = launcher
         self.rec = Recorder(self.out, source="supervisor")

@@ -1,0 +1,39 @@
+"""bench-runtime's baseline (runtime.raw_lockstep): real processes over bare Zenoh that must play
+exactly the rounds runtime.simulate plays — a baseline doing less work would flatter the runtime."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from agent.world import COARSE
+from runtime.bench_runtime import _scenario, round_periods, run_baseline
+from runtime.prepare import prepare_run
+from runtime.simulate import simulate
+from tests.runtime.test_zenoh_helpers import time_limit
+
+BASE_PORT = 19700
+
+
+def test_two_raw_processes_reproduce_the_simulator_bit_for_bit(tmp_path):
+    rounds = 40
+    scenario = _scenario(2, rounds)
+    cmap, world, options = prepare_run(scenario, tmp_path, resolution=COARSE, workers=1)
+    (tmp_path / "scenario.json").write_text(json.dumps(scenario.to_dict()))
+    with time_limit(150):
+        results = run_baseline(tmp_path, options, 2, rounds, BASE_PORT, timeout=120)
+    report, _ = simulate(scenario, cmap, world)
+    assert [r["index"] for r in results] == [0, 1]
+    assert [r["psi"] for r in results] == report["psi"]  # exact: the same functions in the same order
+    assert np.array_equal(np.array([r["p"] for r in results]), np.array(report["positions_xi"]))
+    for r in results:
+        assert len(r["starts"]) == len(r["cpu"]) == rounds
+        assert all(b > a for a, b in zip(r["starts"], r["starts"][1:]))
+    periods = round_periods([dict(enumerate(r["starts"])) for r in results], 5, rounds - 5)
+    assert len(periods) == rounds - 10 and min(periods) > 0
+
+
+def test_round_periods_take_the_latest_start_of_each_round():
+    a = {0: 0.0, 1: 1.0, 2: 2.5, 3: 3.0}
+    b = {0: 0.2, 1: 0.9, 2: 2.0}  # b never started round 3
+    assert round_periods([a, b], 0, 3) == [0.8, 1.5]
