@@ -205,10 +205,10 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         bport = free_base_port(agents) if base_port is None else base_port + agents + 5
         baseline = run_baseline(out, options, agents, iterations, bport)
         raw_after = bench_zenoh.measure(rounds=raw_rounds, port=zport)
-        trace, _, _ = trace_from_metrics(metric_rows_from_history(sup.history))
-        if outcome != "exited" or len(trace.records) < 10:
-            raise RuntimeError(f"the swarm did not finish ({outcome}, {len(trace.records)} rounds)")
-        hot = replay_compute(world, scenario, trace)
+        trace, _, _ = trace_from_metrics(metric_rows_from_history(sup.metric_history()))
+        if outcome != "exited":
+            raise RuntimeError(f"the swarm did not finish ({outcome}, {len(trace.records)} rounds in its Metrics)")
+        hot = replay_compute(world, scenario, trace) if len(trace.records) > hi else None  # no Metrics: no replay
         summaries = sup.agent_summaries()
     finally:
         if tmp is not None:
@@ -238,7 +238,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         period_median_us=real_med, period_p90_us=1e6 * sorted(real)[int(0.9 * len(real))],
         baseline_period_median_us=base_med, baseline_period_p90_us=1e6 * sorted(base)[int(0.9 * len(base))],
         overhead_per_round_us=overhead, overhead_over_raw=overhead / raw,
-        compute_hot_median_us=1e6 * statistics.median(hot["wall"][lo:hi]),
+        compute_hot_median_us=None if hot is None else 1e6 * statistics.median(hot["wall"][lo:hi]),
         handle_median_us=_median_us(per_round(0)), handle_cpu_median_us=_median_us(per_round(3)),
         publish_median_us=_median_us(per_round(1)), publish_cpu_median_us=_median_us(per_round(4)),
         raw_rtt_median_us=raw, raw_rtt_before_us=raw_before["raw"]["median_us"],
@@ -251,7 +251,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         cpu_overhead_per_round_us=cpu_real - cpu_base, cpu_overhead_over_raw=(cpu_real - cpu_base) / raw,
         baseline_final_psi=[b["psi"] for b in baseline],
         messages_per_agent_per_round=None if not summaries else statistics.median(
-            s["transport"]["published"] / max(1, len(trace.records)) for s in summaries.values() if s and "transport" in s),
+            s["transport"]["published"] / max(1, iterations) for s in summaries.values() if s and "transport" in s),
         bytes_per_message=None if not summaries else statistics.median(
             s["transport"]["published_bytes"] / max(1, s["transport"]["published"])
             for s in summaries.values() if s and "transport" in s),
@@ -290,7 +290,7 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
     if r.get("handle_median_us") is not None:
         print(f"in the agents  handle() {r['handle_median_us']:.1f} µs ({r['handle_cpu_median_us']:.1f} on a core), "
               f"publishing {r['publish_median_us']:.1f} µs ({r['publish_cpu_median_us']:.1f} on a core); the same "
-              f"compute replayed back to back here: {r['compute_hot_median_us']:.1f} µs; "
+              f"compute replayed back to back here: {r['compute_hot_median_us'] or float('nan'):.1f} µs; "
               f"{r['messages_per_agent_per_round']:.2f} messages per agent per round, {r['bytes_per_message']:.0f} B each")
     return 0
 

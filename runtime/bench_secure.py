@@ -133,7 +133,7 @@ def run_once(mode: str, scenario, out: Path, options: dict, certs: Path, port: i
     finally:
         if router is not None:
             router.stop()
-    trace, _, extra = trace_from_metrics(metric_rows_from_history(sup.history))
+    trace, _, extra = trace_from_metrics(metric_rows_from_history(sup.metric_history()))
     ends = extra["round_end_t"]
     # round t's time: completion of t − completion of t−1, t ≥ 2; by ring size (before and after
     # the scenario's failures), so runs are compared over the same kind of rounds

@@ -152,7 +152,7 @@ def run_case(case: ChaosCase, *, scenario, scenario_path: str, prepared: dict, o
     wall = time.monotonic() - t0
     report = sup.report()
     report["outcome"] = outcome
-    row = analyse(case, scenario, report, sup.history, sup.chaos_report(), out, wall, sup.rejected)
+    row = analyse(case, scenario, report, sup.metric_history(), sup.chaos_report(), out, wall, sup.rejected)
     row["garbage"] = _garbage_accounting(swarm, chaos, report["agents"])
     (out / "chaos.json").write_text(json.dumps(to_jsonable(row), indent=2) + "\n")
     return row

@@ -88,6 +88,10 @@ class Driver:
         self._overtake = overtake
         self._rounds: list[tuple[int, float, float, float, float]] = []  # see DriverStatistics.rounds
 
+    def set_handler(self, action_name: str, handler: Callable[[Any], None]) -> None:
+        """Carry out actions of this class name with handler(action) from now on."""
+        self._handlers[action_name] = handler
+
     # -- input (any thread) ------------------------------------------------------------------
     def post(self, event: Any) -> None:  # noqa: D401
         """Hand an event to the core; thread-safe, never blocks (the transport's sink)."""

@@ -279,7 +279,7 @@ def run_hosts(*, scenario, scenario_path: str, options: dict, out: str | Path, s
                 f.qdisc = {h: hs.net.qdisc_stats(h) for h in f.hosts}
         report = sup.report()
         report["outcome"] = outcome
-        history = list(sup.history)
+        history = sup.metric_history()
         namespaces = hs.net.namespaces()
     row = analyse(scenario, report, history, out, host_faults, hosts, wall)
     row["network_setup_s"] = t_net  # namespaces + routers up

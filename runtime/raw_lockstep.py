@@ -45,13 +45,14 @@ def key_prefix(base_port: int) -> str:
 
 
 def _session(index: int, n: int, base_port: int):
+    """The runtime's loopback configuration (deploy/zenoh/loopback.json5): the same transport
+    settings as the real swarm; process i listens on base + i and dials the ones before it."""
     import zenoh
 
-    conf = zenoh.Config()
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{base_port + index}"]))
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{base_port + j}" for j in range(index)]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+    from runtime.zenoh_session import LOOPBACK_CONFIG, load_config, loopback_endpoint
+
+    return zenoh.open(load_config(LOOPBACK_CONFIG, listen=[loopback_endpoint(base_port + index)],
+                                  connect=[loopback_endpoint(base_port + j) for j in range(index)], multicast=False))
 
 
 def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port: int, rounds: int,

@@ -3,7 +3,8 @@
 Every agent publishes, for each cover round t it computes, Metrics(round t) with its own ψ_i^t,
 m_i^t, |u_i^t|, Ĵ_i^t, p̂_i^t = (x, y) (before the round's step), its ring size and epoch; and at
 the end Metrics with psi_final, x_final, y_final (the state after the last round). The
-supervisor collects them (Supervisor.history); trace_from_metrics puts them back together into
+supervisor collects them (Supervisor.metric_history: the live ones, and every round's rows from
+the agents' run directories, runtime.telemetry); trace_from_metrics puts them back together into
 a runtime.simulate.Trace — round t's vectors in ring order (ascending ids, as the ring is built),
 J^t = Σ Ĵ_i summed in that order as agent.swarm.swarm_round does — and runtime.simulate's own
 assemble_report (phase_summary, converged_after, safety, Theorem 3.1 numbers) makes the report.
@@ -42,6 +43,20 @@ def metric_rows_from_events(events: Iterable[dict]) -> list[dict]:
     """Supervisor events.jsonl lines (kind "metric", name "agent") → rows for trace_from_metrics."""
     return [dict(agent=e["agent"], round=e["round"], values=e["value"], t=e["t"])
             for e in events if e.get("kind") == "metric" and e.get("name") == "agent"]
+
+
+def metric_rows_from_run(run_dir) -> list[dict]:
+    """A run directory's Metrics rows: the supervisor's events.jsonl (what it heard live) with the
+    round rows every agent recorded in agents/<id>/events.jsonl (runtime.telemetry)."""
+    from pathlib import Path
+
+    from runtime.recorder import read_events
+    from runtime.telemetry import agent_rows_in, with_agent_rows
+
+    run_dir = Path(run_dir)
+    ids = [int(d.name) for d in (run_dir / "agents").iterdir() if d.name.isdigit()] if (run_dir / "agents").is_dir() else []
+    return [dict(agent=r["agent"], round=r["round"], values=r["values"], t=r["t"])
+            for r in with_agent_rows(metric_rows_from_events(read_events(run_dir / "events.jsonl")), agent_rows_in(run_dir, ids))]
 
 
 def metric_rows_from_history(history: Iterable[dict]) -> list[dict]:
@@ -148,7 +163,7 @@ def report_builder(scenario: Scenario, cmap: ConformalMap, world: World) -> Call
     without a complete round keeps the runtime report and says why in "report_error"."""
 
     def build(sup, runtime: dict) -> dict:
-        rows = metric_rows_from_history(sup.history)
+        rows = metric_rows_from_history(sup.metric_history())
         try:
             return swarm_report(scenario, cmap, world, rows, runtime)
         except IncompleteRunError as exc:

@@ -3,7 +3,7 @@
 Each agent is `python -m runtime.agent_process …` in its own session and process group (so a
 terminal's Ctrl-C reaches only the supervisor, which then shuts the agents down in order, and
 killing the supervisor leaves a running swarm running). The supervisor has its own Zenoh session:
-it watches liveliness, collects Metrics/PartitionState rounds, and fires the scenario's faults
+it watches liveliness, collects the agents' Metrics, and fires the scenario's faults
 when the swarm reaches their iteration. Stop = SIGTERM to every group, SIGKILL after a timeout,
 every child reaped — no orphans, no stuck sessions.
 """
@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -85,10 +86,13 @@ class Supervisor:
     zenoh_config None: explicit loopback (multicast off) — agent i on base_port + i, the
     supervisor on base_port, each agent's config written to <out>/zenoh/agent-<i>.json. Otherwise
     that file is used by every agent and by the supervisor (e.g. deploy/zenoh/peer.json5).
-    codec: for the Metrics/PartitionState rounds (default protocol.codec).
+    codec: for the Metrics (default protocol.codec); round_keys: the keys they come on.
     launcher(agent_id) → a command prefix for that agent's process (e.g. `ip netns exec <ns>`
     to place it on a host of runtime.netns; runtime.multihost), None: run it directly.
     """
+
+    POLL_S = 0.01
+    """The watch loop's period: round data waiting since then is handled, faults fire, children are reaped."""
 
     def __init__(self, *, swarm: str, out: str | Path, n_agents: int | None = None,
                  agent_ids: Sequence[int] | None = None, scenario_path: str | None = None,
@@ -122,7 +126,11 @@ class Supervisor:
         self.procs: dict[int, AgentProcess] = {}
         self.past: list[AgentProcess] = []  # earlier incarnations of restarted agents
         self.link: ZenohLink | None = None
-        self.events: queue.Queue = queue.Queue()
+        self.events: queue.Queue = queue.Queue()  # liveliness changes: each wakes the loop
+        # round data (Metrics): the Zenoh callback only appends here and wakes nobody; the loop
+        # drains it every POLL_S. Waking the supervisor for each of the N agents' per-round
+        # Metrics cost the swarm ~0.4 ms a round on 2 cores (bench-runtime).
+        self.data: deque = deque()
         self.rounds: dict[int, int] = {}
         self.last_metrics: dict[int, Any] = {}
         self.history: list[dict] = []  # every decoded round message: {agent, round, key, values}
@@ -130,6 +138,7 @@ class Supervisor:
         self.liveliness: list[dict] = []
         self.rejected: dict[str, int] = {}
         self.t0 = time.monotonic()
+        self.t0_wall = time.time()  # the agents' recorders stamp rows with the wall clock
         self._stop_requested = False
         self._stopped = False
         self.memory_every = 0.5  # seconds between /proc samples of every agent's memory
@@ -196,7 +205,7 @@ class Supervisor:
             conf = load_config(self.zenoh_config)
         self.link = ZenohLink(conf)
         for key in self.round_keys:
-            self.link.subscribe(key, lambda k, data: self.events.put(("data", time.monotonic(), k, data)))
+            self.link.subscribe(key, lambda k, data: self.data.append(("data", time.monotonic(), k, data)))
         self.link.watch_peers(self.swarm, lambda i, alive: self.events.put(("peer", time.monotonic(), i, alive)))
         for i in self.ids:
             self.spawn(i)
@@ -327,12 +336,12 @@ class Supervisor:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             try:
-                item = self.events.get(timeout=0.05)
-                self._handle(item)
+                self._handle(self.events.get(timeout=self.POLL_S))
                 while True:  # drain what is there before deciding
                     self._handle(self.events.get_nowait())
             except queue.Empty:
                 pass
+            self._drain_data()
             self._fire_due_faults()
             self._sample_memory()
             if self._stop_requested:
@@ -343,6 +352,20 @@ class Supervisor:
                 return "exited"
             if deadline is not None and time.monotonic() > deadline:
                 return "timeout"
+
+    def metric_history(self) -> list[dict]:
+        """history with every agent's round rows: the live ones are a sample (runtime.telemetry),
+        so for each agent launched here whose run directory holds rows, those replace its live
+        rows. Call once the agents are done (a running agent is still writing)."""
+        from runtime.telemetry import agent_rows_in, with_agent_rows
+
+        ids = {p.agent_id for p in (*self.past, *self.procs.values())}
+        return with_agent_rows(self.history, agent_rows_in(self.out, ids, t0=self.t0_wall))
+
+    def _drain_data(self) -> None:
+        data = self.data
+        while data:
+            self._handle(data.popleft())
 
     def wait_alive(self, ids: Sequence[int] | None = None, timeout: float = 20.0) -> bool:
         """True once every agent in ids (default all) has a liveliness token."""
@@ -384,6 +407,7 @@ class Supervisor:
                 self._handle(self.events.get_nowait())
         except queue.Empty:
             pass
+        self._drain_data()
         if self.link is not None:
             self.link.close()
         self.rec.event("stopped", exit_codes={i: p.exit_code for i, p in self.procs.items()})

@@ -23,7 +23,7 @@ from agent.world import COARSE
 from mapper.reference import load_map
 from runtime.prepare import load_prepared, patches_report_builder, prepare, prepare_run
 from runtime.recorder import read_events
-from runtime.run_report import metric_rows_from_events, report_builder, trace_from_metrics
+from runtime.run_report import metric_rows_from_run, report_builder, trace_from_metrics
 from runtime.scenario_file import load_scenario
 from runtime.simulate import simulate
 from runtime.supervisor import run_swarm
@@ -126,7 +126,7 @@ def test_lockstep_swarm_equals_simulate(tmp_path, small, small_patches, mode, po
         assert codes == {1: 0, 2: -signal.SIGKILL, 3: 0, 4: 0}
         assert all(p["pid"] > 0 and p["memory"].get("hwm_kb", 0) > 0 for p in r["processes"])
         assert r["messages"] > 0 and r["bytes"] > 0
-        rows = metric_rows_from_events(read_events(tmp_path / "events.jsonl"))
+        rows = metric_rows_from_run(tmp_path)  # the run directory alone: killed agent 2's rows included
         _assert_equal_to_simulate(report, trace, r, rows)
         ready = {i: next(e for e in read_events(tmp_path / "agents" / str(i) / "events.jsonl")
                          if e["kind"] == "map_ready") for i in (1, 2, 3, 4)}

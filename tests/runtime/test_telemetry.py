@@ -1,0 +1,75 @@
+"""runtime.telemetry: every round row to the agent's run directory, a live sample over Zenoh."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.events import Publish
+from protocol.messages import Metrics, PartitionState, envelope
+from runtime.recorder import Recorder
+from runtime.telemetry import RowPublisher, read_rows, with_agent_rows
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def _row(r: int) -> Publish:
+    return Publish("poricov/s/metrics/3", Metrics(envelope("s", 3, r), values=dict(psi=0.5 + r, x=0.1, y=0.2, m=1.0)))
+
+
+def test_every_row_is_recorded_and_one_per_live_period_is_published(tmp_path):
+    sent, clock = [], Clock()
+    rec = Recorder(tmp_path, source="agent-3")
+    pub = RowPublisher(lambda k, m: sent.append((k, m)), rec, 3, live_period=0.02, clock=clock)
+    for r in range(10):  # 10 rounds 5 ms apart: live at 0, 20, 40 ms
+        clock.t = r / 200
+        pub(_row(r))
+    other = Publish("poricov/s/metrics/3", Metrics(envelope("s", 3, 10), values=dict(converged=1)))
+    state = Publish("poricov/s/agent/3/partition", PartitionState(envelope("s", 3, 10), psi=1.0, m=None,
+                                                                  p_xi=np.array([0.1, 0.2])))
+    pub(other)
+    pub(state)
+    rec.close()
+    assert [m.env.round for _, m in sent[:-2]] == [0, 4, 8]
+    assert sent[-2][1] is other.message and sent[-1][1] is state.message  # never held back
+    rows = read_rows(tmp_path / "events.jsonl")
+    assert [(r["agent"], r["round"]) for r in rows] == [(3, r) for r in range(10)]
+    assert rows[7]["values"] == dict(psi=7.5, x=0.1, y=0.2, m=1.0) and rows[7]["type"] == "Metrics"
+    assert (pub.rows, pub.live_rows) == (10, 3)
+
+
+def test_live_period_zero_publishes_every_row(tmp_path):
+    sent = []
+    pub = RowPublisher(lambda k, m: sent.append(m), Recorder(tmp_path), 3, live_period=0.0, clock=Clock())
+    for r in range(4):
+        pub(_row(r))
+    assert [m.env.round for m in sent] == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="metrics_live"):
+        RowPublisher(lambda k, m: None, None, 3, live_period=-1.0)
+
+
+def test_a_row_cut_short_by_a_kill_is_skipped(tmp_path):
+    rec = Recorder(tmp_path)
+    pub = RowPublisher(lambda k, m: None, rec, 3, clock=Clock())
+    pub(_row(0))
+    pub(_row(1))
+    rec.close()
+    text = (tmp_path / "events.jsonl").read_text()
+    (tmp_path / "events.jsonl").write_text(text[:-25])  # SIGKILL in the middle of the last line
+    assert [r["round"] for r in read_rows(tmp_path / "events.jsonl")] == [0]
+    assert read_rows(tmp_path / "missing.jsonl") == []
+
+
+def test_recorded_rows_replace_the_live_sample_of_their_agent_only():
+    live = [dict(t=1.0, agent=1, round=0, values=dict(psi=0.1, x=0.0)),
+            dict(t=1.5, agent=1, round=5, values=dict(joined_round=5)),
+            dict(t=2.0, agent=2, round=0, values=dict(psi=0.2, x=0.0))]
+    files = {1: [dict(t=0.9, agent=1, round=r, values=dict(psi=0.1 * r, x=0.0)) for r in range(3)], 2: []}
+    merged = with_agent_rows(live, files)
+    assert [(h["agent"], h["round"]) for h in merged] == [(1, 0), (1, 1), (1, 2), (1, 5), (2, 0)]
+    assert merged[3]["values"] == dict(joined_round=5)  # not a round row: kept from the live ones
