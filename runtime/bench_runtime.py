@@ -239,6 +239,8 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         baseline_period_median_us=base_med, baseline_period_p90_us=1e6 * sorted(base)[int(0.9 * len(base))],
         overhead_per_round_us=overhead, overhead_over_raw=overhead / raw,
         compute_hot_median_us=None if hot is None else 1e6 * statistics.median(hot["wall"][lo:hi]),
+        baseline_compute_cpu_median_us=1e6 * statistics.median(
+            max(b["compute"][r] for b in baseline) for r in range(lo, hi)),
         handle_median_us=_median_us(per_round(0)), handle_cpu_median_us=_median_us(per_round(3)),
         publish_median_us=_median_us(per_round(1)), publish_cpu_median_us=_median_us(per_round(4)),
         raw_rtt_median_us=raw, raw_rtt_before_us=raw_before["raw"]["median_us"],
@@ -289,8 +291,9 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
           f"(busiest process, every thread) → {r['cpu_overhead_per_round_us']:.1f} µs = {r['cpu_overhead_over_raw']:.2f}× raw RTT")
     if r.get("handle_median_us") is not None:
         print(f"in the agents  handle() {r['handle_median_us']:.1f} µs ({r['handle_cpu_median_us']:.1f} on a core), "
-              f"publishing {r['publish_median_us']:.1f} µs ({r['publish_cpu_median_us']:.1f} on a core); the same "
-              f"compute replayed back to back here: {r['compute_hot_median_us'] or float('nan'):.1f} µs; "
+              f"publishing {r['publish_median_us']:.1f} µs ({r['publish_cpu_median_us']:.1f} on a core); the "
+              f"baseline's compute {r['baseline_compute_cpu_median_us']:.1f} µs on a core; replayed back to back here: "
+              f"{r['compute_hot_median_us'] or float('nan'):.1f} µs; "
               f"{r['messages_per_agent_per_round']:.2f} messages per agent per round, {r['bytes_per_message']:.0f} B each")
     return 0
 

@@ -33,14 +33,15 @@ import subprocess
 import sys
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from runtime.faults import ChaosFault, ChaosSupervisor, counted_rejections, expected_by_reason
 from runtime.recorder import read_events, to_jsonable
+from runtime.run_report import first_round_after, metric_rows_from_run
 from runtime.transport import FaultSettings
 
 REPO = Path(__file__).resolve().parent.parent
@@ -311,7 +312,7 @@ def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos:
     elif any(f["kind"] in ("partition", "net", "garbage") for f in chaos):
         marks = [f.get("undone_wall") or f.get("fired_wall") for f in chaos]
         t_mark = max(m for m in marks if m is not None) if any(m is not None for m in marks) else None
-        start = _round_after_wall(out, survivors, t_mark) if t_mark is not None else 0
+        start = first_round_after(metric_rows_from_run(out), survivors, t_mark) if t_mark is not None else 0
     reconverge = None
     if r_final is not None and start is not None:
         ok = {r: max(float(d[a]["imbalance"]) for a in survivors if a in d) <= IMBALANCE_TARGET
@@ -346,17 +347,6 @@ def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos:
                 outcome=report.get("outcome"), final_round=r_final,
                 supervisor_detected_s=[f["detected_s"] for f in report.get("faults", [])],
                 counters={a: (s or {}).get("core", {}).get("counters") for a, s in agents.items()})
-
-
-def _round_after_wall(out: Path, agents: Sequence[int], t_wall: float) -> int:
-    """First round any of `agents` computed after wall time t (from its 'metric'… no: its log).
-    Uses the supervisor's Metrics lines in events.jsonl (time.time() stamps)."""
-    best = None
-    for e in read_events(out / "events.jsonl"):
-        if e.get("kind") == "metric" and e.get("agent") in agents and "imbalance" in (e.get("value") or {}):
-            if e["t"] >= t_wall:
-                best = e["round"] if best is None else min(best, e["round"])
-    return best if best is not None else 0
 
 
 def _detection(out: Path, chaos: list[dict], survivors: Sequence[int]) -> float | None:

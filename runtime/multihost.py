@@ -42,6 +42,7 @@ import numpy as np
 
 from runtime.netns import VirtualNetwork
 from runtime.recorder import read_events, to_jsonable
+from runtime.run_report import first_round_after, metric_rows_from_run
 from runtime.supervisor import REPO, Supervisor
 from runtime.zenoh_session import DEPLOY_ZENOH
 
@@ -334,7 +335,7 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
         start = min(shrunk) if shrunk else None
     else:
         marks = [f.undone_wall or f.fired_wall for f in host_faults if f.fired_wall is not None]
-        start = _round_after_wall(out, survivors, max(marks)) if marks else 0
+        start = first_round_after(metric_rows_from_run(out), survivors, max(marks)) if marks else 0
     reconverge = None
     if r_final is not None and start is not None:
         first = None
@@ -434,10 +435,10 @@ def phases_from_events(scenario, events_path: str | Path, agents: Sequence[int],
     """_phases from a supervisor's events.jsonl (any run, e.g. `poricov run` on one host): nominal
     with every agent, post-fault with the agents not killed, as for the namespace hosts."""
     by_round: dict[int, dict[int, dict]] = {}
-    for e in read_events(events_path):
-        v = e.get("value") or {}
-        if e.get("kind") == "metric" and e.get("name") == "agent" and "imbalance" in v:
-            by_round.setdefault(int(e["round"]), {})[int(e["agent"])] = v
+    for r in metric_rows_from_run(Path(events_path).parent):  # the supervisor's and the agents' rows
+        v = r.get("values") or {}
+        if "imbalance" in v:
+            by_round.setdefault(int(r["round"]), {})[int(r["agent"])] = v
     everyone = sorted(int(a) for a in agents)
     survivors = [a for a in everyone if a not in set(killed)]
     n = len(everyone)
@@ -472,13 +473,3 @@ def _detection(out: Path, host_faults: Sequence[HostFault], survivors: Sequence[
         if firsts:
             lat.append(max(0.0, min(firsts) - f.fired_wall))
     return max(lat) if lat else None
-
-
-def _round_after_wall(out: Path, agents: Sequence[int], t_wall: float) -> int:
-    """First round any of `agents` reported (supervisor's events.jsonl) at or after wall time t."""
-    best = None
-    for e in read_events(out / "events.jsonl"):
-        if e.get("kind") == "metric" and e.get("agent") in agents and "imbalance" in (e.get("value") or {}) \
-                and e["t"] >= t_wall:
-            best = e["round"] if best is None else min(best, e["round"])
-    return best if best is not None else 0

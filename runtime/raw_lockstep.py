@@ -18,7 +18,8 @@ real swarm; the difference of the two round periods is the runtime's overhead pe
 Start-up is a barrier on the same key: every process repeats a hello carrying how many peers it
 has heard from until every peer's hello says it has heard from all (then every route is up).
 Prints one JSON line: {"index", "starts": [perf_counter when each round's compute began],
-"cpu": [process CPU seconds (every thread) then], "psi", "p": the state after the last round}.
+"cpu": [process CPU seconds (every thread) then], "compute": [its thread-CPU seconds], "psi", "p":
+the state after the last round}.
 """
 from __future__ import annotations
 
@@ -107,7 +108,8 @@ def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port:
     for _ in range(3):  # peers still in the barrier must see that we heard everyone
         pub.put(_WIRE.pack(HELLO, index, n - 1, 0.0, 0.0, 0.0))
 
-    starts, cpu = [], []  # per round: when its compute began, and this process's CPU seconds then
+    starts, cpu, compute = [], [], []  # per round: when its compute began, this process's CPU seconds
+    # then, and the compute's thread-CPU seconds
     for t in range(rounds):
         pub.put(_WIRE.pack(DATA, index, t, psi_own, float(p_own[0]), float(p_own[1])))
         box = inbox.setdefault(t, {})
@@ -115,6 +117,7 @@ def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port:
             take(sub.recv())
         starts.append(time.perf_counter())
         cpu.append(time.process_time())
+        c0 = time.thread_time()
         psi = np.array([psi_own if j == index else box[j][0] for j in range(n)])
         p = np.array([p_own if j == index else box[j][1:] for j in range(n)])
         m = world.workload.sector_workloads(psi)
@@ -122,11 +125,12 @@ def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port:
         new_p, _, _ = agent_motion(world, index, p, labels, g)
         new_psi = partition_step(psi, m, g.k_psi, g.dt, anchor=anchor if t < steps else None)
         psi_own, p_own = float(new_psi[index]), np.asarray(new_p, dtype=float)
+        compute.append(time.thread_time() - c0)
         del inbox[t]
     pub.put(_WIRE.pack(DATA, index, rounds, psi_own, float(p_own[0]), float(p_own[1])))  # the peers' last round
     time.sleep(0.2)
     session.close()
-    return dict(index=index, starts=starts, cpu=cpu, psi=psi_own, p=p_own.tolist())
+    return dict(index=index, starts=starts, cpu=cpu, compute=compute, psi=psi_own, p=p_own.tolist())
 
 
 def main(argv=None) -> int:

@@ -59,6 +59,15 @@ def metric_rows_from_run(run_dir) -> list[dict]:
             for r in with_agent_rows(metric_rows_from_events(read_events(run_dir / "events.jsonl")), agent_rows_in(run_dir, ids))]
 
 
+def first_round_after(rows: Iterable[dict], agents, t_wall: float) -> int:
+    """First cover round any of `agents` reported at or after wall time t_wall (rows of
+    metric_rows_from_run, time.time() stamps); 0 if none."""
+    agents = set(agents)
+    rounds = [int(r["round"]) for r in rows
+              if r["agent"] in agents and "imbalance" in (r.get("values") or {}) and r["t"] >= t_wall]
+    return min(rounds, default=0)
+
+
 def metric_rows_from_history(history: Iterable[dict]) -> list[dict]:
     """Supervisor.history (every decoded round message) → the Metrics rows."""
     return [dict(agent=h["agent"], round=h["round"], values=h["values"], t=h["t"])

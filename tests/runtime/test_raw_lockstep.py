@@ -27,7 +27,7 @@ def test_two_raw_processes_reproduce_the_simulator_bit_for_bit(tmp_path):
     assert [r["psi"] for r in results] == report["psi"]  # exact: the same functions in the same order
     assert np.array_equal(np.array([r["p"] for r in results]), np.array(report["positions_xi"]))
     for r in results:
-        assert len(r["starts"]) == len(r["cpu"]) == rounds
+        assert len(r["starts"]) == len(r["cpu"]) == len(r["compute"]) == rounds
         assert all(b > a for a, b in zip(r["starts"], r["starts"][1:]))
     periods = round_periods([dict(enumerate(r["starts"])) for r in results], 5, rounds - 5)
     assert len(periods) == rounds - 10 and min(periods) > 0
