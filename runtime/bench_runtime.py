@@ -86,33 +86,6 @@ def replay_compute(world, scenario, trace, agents: list[int] | None = None) -> d
     return dict(wall=wall, cpu=cpu)
 
 
-PROBE_ROUNDS, PROBE_INTERVAL = 300, 0.003
-
-
-def _start_probe(port: int | None):
-    """bench_zenoh --raw-only in a subprocess: light raw round trips (one per PROBE_INTERVAL)
-    while the swarm runs, so the raw baseline sees the swarm's own load."""
-    import subprocess
-
-    cmd = [sys.executable, "-m", "runtime.bench_zenoh", "--raw-only", "--rounds", str(PROBE_ROUNDS),
-           "--interval", str(PROBE_INTERVAL)]
-    if port is not None:
-        cmd += ["--port", str(port)]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            cwd=str(Path(__file__).resolve().parent.parent),
-                            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}, start_new_session=True)
-
-
-def _finish_probe(p) -> dict | None:
-    try:
-        out, _ = p.communicate(timeout=60)
-        return json.loads(out.strip().splitlines()[-1])
-    except Exception:  # noqa: BLE001 — the probe is a side figure; the bench goes on without it
-        p.kill()
-        p.wait()
-        return None
-
-
 def run_baseline(out: Path, options: dict, agents: int, rounds: int, base_port: int, timeout: float | None = None) -> list[dict]:
     """runtime.raw_lockstep in `agents` processes at once; their JSON results, by ring index.
     timeout (default 60 s + 50 ms a round) bounds them: each also exits by itself after it."""
@@ -193,14 +166,11 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         port = base_port if base_port is not None else free_base_port(agents)
         sup = Supervisor(swarm=f"benchrt{os.getpid()}", out=out, n_agents=agents, scenario_path=str(out / "scenario.json"),
                          base_port=port, options={"lockstep": "1", **options})
-        probe_port = None if zport is None else zport + 2
         with sup:
             sup.wait(timeout=300, until=lambda x: x.max_round() >= lo)
             c0, r0 = _cpu_seconds(sup), sup.max_round()
-            probe = _start_probe(probe_port)  # raw round trips beside the running swarm
             sup.wait(timeout=300, until=lambda x: x.max_round() >= hi)
             c1, r1 = _cpu_seconds(sup), sup.max_round()
-            raw_during = _finish_probe(probe)
             outcome = sup.wait(timeout=300)
         bport = free_base_port(agents) if base_port is None else base_port + agents + 5
         baseline = run_baseline(out, options, agents, iterations, bport)
@@ -247,8 +217,6 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         raw_rtt_after_us=raw_after["raw"]["median_us"],
         driver_rtt_median_us=statistics.median([raw_before["driver"]["median_us"], raw_after["driver"]["median_us"]]),
         raw_payload_bytes=raw_before["payload_bytes"],
-        raw_rtt_during_us=None if not raw_during else raw_during["raw"]["median_us"],
-        raw_rtt_during_n=None if not raw_during else raw_during["raw"]["n"],
         cpu_per_round_us=cpu_real, baseline_cpu_per_round_us=cpu_base,
         cpu_overhead_per_round_us=cpu_real - cpu_base, cpu_overhead_over_raw=(cpu_real - cpu_base) / raw,
         baseline_final_psi=[b["psi"] for b in baseline],
@@ -283,10 +251,6 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
           f"(goal ≤ 2×)")
     print(f"raw Zenoh RTT  median {raw:8.1f} µs  ({r['raw_payload_bytes']} B; before {r['raw_rtt_before_us']:.1f}, after "
           f"{r['raw_rtt_after_us']:.1f}; driver path {r['driver_rtt_median_us']:.1f})")
-    if r.get("raw_rtt_during_us"):
-        d = r["raw_rtt_during_us"]
-        print(f"raw Zenoh RTT  median {d:8.1f} µs  while the swarm runs ({r['raw_rtt_during_n']} round trips, one per "
-              f"{PROBE_INTERVAL * 1e3:.0f} ms) → overhead / that = {r['overhead_per_round_us'] / d:.2f}×")
     print(f"CPU per round  runtime {r['cpu_per_round_us']:8.1f} µs, baseline {r['baseline_cpu_per_round_us']:.1f} µs "
           f"(busiest process, every thread) → {r['cpu_overhead_per_round_us']:.1f} µs = {r['cpu_overhead_over_raw']:.2f}× raw RTT")
     if r.get("handle_median_us") is not None:
