@@ -46,9 +46,7 @@ def core_machine(ctx: AgentContext):
     """The real agent core (agent.machine.AgentMachine): the product path of `poricov run/agent`.
 
     Options: lockstep=1|0 (default 1), round_period=S (async), wait_for_start=0|1, join=0|1 (join a
-    covering swarm: a restart or a new id, agent.machine's join phase), metrics_every=K (cover
-    Metrics every K rounds, default 1; 0: none — the run report's trace needs every round), and
-    the map:
+    covering swarm: a restart or a new id, agent.machine's join phase), and the map:
       map_source=patches   (the default unless map=PATH is given) the agents compute τ between
                            them by the patch pipeline (agent.patch_map_phase.PatchMapPhase);
                            the World of the agreed τ is built once per swarm in cache=DIR
@@ -99,8 +97,7 @@ def core_machine(ctx: AgentContext):
                          **map_kw, lockstep=o.get("lockstep", "1") not in ("0", "false"),
                          round_period=float(o.get("round_period", 0.05)),
                          wait_for_start=o.get("wait_for_start", "0") in ("1", "true"),
-                         join=o.get("join", "0") in ("1", "true"),
-                         metrics_every=int(o.get("metrics_every", 1)))
+                         join=o.get("join", "0") in ("1", "true"))
     return AgentMachine(config)
 
 
