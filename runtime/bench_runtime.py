@@ -1,6 +1,6 @@
 """Per-round overhead of the runtime against the raw Zenoh round trip, both measured in one run.
 
-    python -m runtime.bench_runtime [--agents 2] [--iterations 150] [--raw-rounds 1000] [--json]
+    python -m runtime.bench_runtime [--agents 2] [--iterations 150] [--raw-rounds 1000] [--json] [--plot PNG]
 
 1. A small scenario (generated 1000-vertex surface, no faults, K* = 1, COARSE World) is prepared
    once (runtime.prepare.prepare_run) — before this process opens any Zenoh session.
@@ -220,6 +220,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         cpu_per_round_us=cpu_real, baseline_cpu_per_round_us=cpu_base,
         cpu_overhead_per_round_us=cpu_real - cpu_base, cpu_overhead_over_raw=(cpu_real - cpu_base) / raw,
         baseline_final_psi=[b["psi"] for b in baseline],
+        periods_us=[1e6 * x for x in real], baseline_periods_us=[1e6 * x for x in base],
         messages_per_agent_per_round=None if not summaries else statistics.median(
             s["transport"]["published"] / max(1, iterations) for s in summaries.values() if s and "transport" in s),
         bytes_per_message=None if not summaries else statistics.median(
@@ -228,8 +229,39 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     )
 
 
+def plot(r: dict, path: str | Path) -> Path:
+    """PNG: the distribution (CDF) of the real and the baseline round periods, medians marked,
+    and the raw round trip added to the baseline's median for scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for key, label, colour in (("periods_us", "runtime (agents, driver, codec, Metrics, supervisor)", "C0"),
+                               ("baseline_periods_us", "baseline (runtime.raw_lockstep, bare Zenoh)", "C1")):
+        v = np.sort(np.asarray(r[key]))
+        ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post", color=colour, label=label)
+        ax.axvline(np.median(v), color=colour, linestyle=":")
+    goal = r["baseline_period_median_us"] + 2 * r["raw_rtt_median_us"]
+    ax.axvline(goal, color="k", linestyle="--", label=f"goal: baseline median + 2 × raw RTT ({goal:.0f} µs)")
+    ax.set_xlabel("round period (µs)")
+    ax.set_ylabel("fraction of rounds")
+    ax.set_title(f"{r['agents']} lockstep agents: overhead {r['overhead_per_round_us']:.0f} µs "
+                 f"= {r['overhead_over_raw']:.2f}× the raw RTT")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_xlim(0, np.percentile(r["periods_us"], 98))
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False,
-         base_port: int | None = None) -> int:
+         base_port: int | None = None, plot_path: str | None = None) -> int:
     """The `poricov bench-runtime` command body: prints the figures (or one JSON object)."""
     if agents < 2 or iterations < 20:
         print(f"poricov bench-runtime: needs --agents ≥ 2 (a round's critical path is a peer's message; "
@@ -237,6 +269,8 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
               file=sys.stderr)
         return 2
     r = measure(agents, iterations, raw_rounds, base_port=base_port)
+    if plot_path:
+        print(f"wrote {plot(r, plot_path)}", file=sys.stderr)
     if as_json:
         print(json.dumps(r))
         return 0
@@ -269,5 +303,6 @@ if __name__ == "__main__":
     p.add_argument("--raw-rounds", type=int, default=1000)
     p.add_argument("--json", action="store_true")
     p.add_argument("--base-port", type=int, default=None)
+    p.add_argument("--plot", default=None, help="also write the round periods' CDF to this PNG")
     a = p.parse_args()
-    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port))
+    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot))

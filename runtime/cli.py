@@ -332,9 +332,10 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--iterations", type=int, default=150)
     br.add_argument("--raw-rounds", type=int, default=1000)
     br.add_argument("--json", action="store_true")
-    br.add_argument("--base-port", type=int, default=None, help="Zenoh ports base … base+agents+2 (default: free ones)")
+    br.add_argument("--base-port", type=int, default=None, help="Zenoh ports base … base+2·agents+5 (default: free ones)")
+    br.add_argument("--plot", default=None, metavar="PNG", help="also write the round periods' CDF to this PNG")
     br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(
-        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port))
+        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot))
 
     bs = sub.add_parser("bench-secure", help="per-round time plain vs secure mode (mTLS + ACL), same scenario, side by side")
     bs.add_argument("--scenario", default=None, help="scenario TOML (default deploy/scenarios/default.toml)")

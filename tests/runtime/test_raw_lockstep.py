@@ -37,3 +37,13 @@ def test_round_periods_take_the_latest_start_of_each_round():
     a = {0: 0.0, 1: 1.0, 2: 2.5, 3: 3.0}
     b = {0: 0.2, 1: 0.9, 2: 2.0}  # b never started round 3
     assert round_periods([a, b], 0, 3) == [0.8, 1.5]
+
+
+def test_bench_plot_draws_both_period_distributions(tmp_path):
+    from runtime.bench_runtime import plot
+
+    rng = np.random.default_rng(0)
+    r = dict(agents=2, periods_us=list(2000 + 300 * rng.random(200)), baseline_periods_us=list(1400 + 200 * rng.random(200)),
+             baseline_period_median_us=1500.0, raw_rtt_median_us=220.0, overhead_per_round_us=650.0, overhead_over_raw=2.95)
+    path = plot(r, tmp_path / "figs" / "periods.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
