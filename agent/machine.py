@@ -94,7 +94,7 @@ start() raise IllegalEventError naming the event and the phase.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -107,10 +107,9 @@ from agent.events import (
 from agent.map_phase import MAP_MESSAGE_TYPES, MapPhase, MapResult, MapStep, ReferenceMapPhase
 from agent.membership import entry_phase, entry_position, insert_by_phase, keeps_position, view_key
 from agent.partition import unwrap_ring
-from agent.partition_dynamics import partition_step
 from agent.planning import anchored, run_episode
 from agent.scenario import Scenario
-from agent.swarm import Gains, SwarmState, agent_motion, initial_state, sector_labels
+from agent.swarm import Gains, SwarmState, agent_round, initial_state
 from protocol import keys
 from protocol.keys import KeyExprError, parse_key
 from protocol.messages import (
@@ -1501,11 +1500,8 @@ class AgentMachine:
         """What agent.swarm.swarm_round computes for this agent at round t (bit for bit)."""
         t, w, g = self.t, self.world, self.gains
         i = self.ring.index(self.me)
-        m = w.workload.sector_workloads(psi)
-        labels = sector_labels(w, psi)
-        new_p, u, J_i = agent_motion(w, i, p, labels, g)
         a = self.anchor if (self.anchor is not None and t < self.steps and self.anchor < len(self.ring)) else None
-        new_psi = partition_step(psi, m, g.k_psi, g.dt, anchor=a)
+        m, new_p, u, J_i, new_psi = agent_round(w, i, psi, p, g, anchor=a)
         u_norm = float(np.hypot(*u))
         self.history.append(dict(round=t, ids=self.ring, psi=psi.copy(), m=np.asarray(m).copy(), u=u_norm,
                                  J=float(J_i), p=self.p_own.copy()))

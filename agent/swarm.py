@@ -87,6 +87,17 @@ def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Gai
     return new, u, J_i
 
 
+def agent_round(world: World, i: int, psi: np.ndarray, p: np.ndarray, g: Gains,
+                anchor: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+    """Ring member i's share of swarm_round, from the ring's ψ^t and p̂^t: (m^t, p̂_i^{t+1}, u_i,
+    Ĵ_i, ψ^{t+1}) — the same calls in the same order, so bit for bit what swarm_round gives it
+    (an agent process computes this alone; swarm_round shares m^t and the labels between all)."""
+    m = world.workload.sector_workloads(psi)
+    labels = sector_labels(world, psi)
+    new_p, u, J_i = agent_motion(world, i, p, labels, g)
+    return m, new_p, u, J_i, partition_step(psi, m, g.k_psi, g.dt, anchor=anchor)
+
+
 def swarm_round(world: World, state: SwarmState, g: Gains, anchor: int | None = None) -> tuple[SwarmState, RoundRecord]:
     """Advance every agent by one round (module docstring)."""
     m = world.workload.sector_workloads(state.psi)

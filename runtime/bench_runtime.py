@@ -61,29 +61,22 @@ def _cpu_seconds(sup) -> dict[int, float]:
     return out
 
 
-def replay_compute(world, scenario, trace, agents: list[int] | None = None) -> dict[str, list[float]]:
-    """Per round: seconds of the slowest agent's round computation ("wall", perf_counter) and the
-    largest thread CPU time ("cpu", thread_time), replayed on the trace; `agents`: ring indices
-    to replay (default all)."""
-    from agent.partition_dynamics import partition_step
-    from agent.swarm import agent_motion, sector_labels
+def replay_compute(world, scenario, trace) -> list[float]:
+    """Per round: seconds of the slowest agent's share (agent.swarm.agent_round), replayed back to
+    back on the trace in this process."""
+    from agent.swarm import agent_round
     from runtime.simulate import gains_of
 
     g = gains_of(scenario)
-    wall, cpu = [], []
+    out = []
     for rec, p in zip(trace.records, trace.positions):
-        worst = worst_cpu = 0.0
-        for i in (range(len(rec.psi)) if agents is None else agents):
-            c0, t0 = time.thread_time(), time.perf_counter()
-            m = world.workload.sector_workloads(rec.psi)
-            labels = sector_labels(world, rec.psi)
-            agent_motion(world, i, p, labels, g)
-            partition_step(rec.psi, m, g.k_psi, g.dt, anchor=None)
+        worst = 0.0
+        for i in range(len(rec.psi)):
+            t0 = time.perf_counter()
+            agent_round(world, i, rec.psi, p, g)
             worst = max(worst, time.perf_counter() - t0)
-            worst_cpu = max(worst_cpu, time.thread_time() - c0)
-        wall.append(worst)
-        cpu.append(worst_cpu)
-    return dict(wall=wall, cpu=cpu)
+        out.append(worst)
+    return out
 
 
 def run_baseline(out: Path, options: dict, agents: int, rounds: int, base_port: int, timeout: float | None = None) -> list[dict]:
@@ -94,8 +87,8 @@ def run_baseline(out: Path, options: dict, agents: int, rounds: int, base_port: 
     timeout = 60.0 + 0.05 * rounds if timeout is None else float(timeout)
 
     cmd = [sys.executable, "-m", "runtime.raw_lockstep", "--out", str(out), "--map", options["map"],
-           "--world", options["world"], "--agents", str(agents), "--base-port", str(base_port), "--rounds", str(rounds)]
-    cmd += ["--timeout", str(timeout)]
+           "--world", options["world"], "--agents", str(agents), "--base-port", str(base_port), "--rounds", str(rounds),
+           "--timeout", str(timeout)]
     procs = []
     results, errors = [], []
     deadline = time.monotonic() + timeout
@@ -208,7 +201,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         period_median_us=real_med, period_p90_us=1e6 * sorted(real)[int(0.9 * len(real))],
         baseline_period_median_us=base_med, baseline_period_p90_us=1e6 * sorted(base)[int(0.9 * len(base))],
         overhead_per_round_us=overhead, overhead_over_raw=overhead / raw,
-        compute_hot_median_us=None if hot is None else 1e6 * statistics.median(hot["wall"][lo:hi]),
+        compute_hot_median_us=None if hot is None else 1e6 * statistics.median(hot[lo:hi]),
         baseline_compute_cpu_median_us=1e6 * statistics.median(
             max(b["compute"][r] for b in baseline) for r in range(lo, hi)),
         handle_median_us=_median_us(per_round(0)), handle_cpu_median_us=_median_us(per_round(3)),

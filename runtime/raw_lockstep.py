@@ -50,16 +50,15 @@ def _session(index: int, n: int, base_port: int):
     settings as the real swarm; process i listens on base + i and dials the ones before it."""
     import zenoh
 
-    from runtime.zenoh_session import LOOPBACK_CONFIG, load_config, loopback_endpoint
+    from runtime.zenoh_session import LOOPBACK_CONFIG, load_config, loopback_config_dict
 
-    return zenoh.open(load_config(LOOPBACK_CONFIG, listen=[loopback_endpoint(base_port + index)],
-                                  connect=[loopback_endpoint(base_port + j) for j in range(index)], multicast=False))
+    o = loopback_config_dict(index, {j: base_port + j for j in range(n)})
+    return zenoh.open(load_config(LOOPBACK_CONFIG, **o))
 
 
 def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port: int, rounds: int,
         timeout: float = 120.0) -> dict:
-    from agent.partition_dynamics import partition_step
-    from agent.swarm import agent_motion, sector_labels
+    from agent.swarm import agent_round
     from agent.world import COARSE
     from runtime.prepare import load_prepared
     from runtime.scenario_file import load_scenario
@@ -120,10 +119,7 @@ def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port:
         c0 = time.thread_time()
         psi = np.array([psi_own if j == index else box[j][0] for j in range(n)])
         p = np.array([p_own if j == index else box[j][1:] for j in range(n)])
-        m = world.workload.sector_workloads(psi)
-        labels = sector_labels(world, psi)
-        new_p, _, _ = agent_motion(world, index, p, labels, g)
-        new_psi = partition_step(psi, m, g.k_psi, g.dt, anchor=anchor if t < steps else None)
+        _, new_p, _, _, new_psi = agent_round(world, index, psi, p, g, anchor=anchor if t < steps else None)
         psi_own, p_own = float(new_psi[index]), np.asarray(new_p, dtype=float)
         compute.append(time.thread_time() - c0)
         del inbox[t]
