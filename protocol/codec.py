@@ -13,6 +13,8 @@ DecodeError(ValueError) whose `reason` is a short machine-readable tag, for per-
 counters:
     oversize  malformed  version  type  schema  shape  nonfinite  range
 `encode` runs the same field checks and raises EncodeError, so nothing undecodable is sent.
+The per-round PartitionState goes through protocol.fastpath first: the same decisions in
+straight-line code, accept-only (anything it does not accept is decided here).
 """
 from __future__ import annotations
 
@@ -24,8 +26,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from protocol import fastpath
 from protocol.messages import (
-    COMMAND_ACTIONS, INTERFACE_KINDS, MESSAGE_TYPES, PROTOCOL_VERSION, ROLES, Envelope,
+    COMMAND_ACTIONS, INTERFACE_KINDS, MESSAGE_TYPES, PROTOCOL_VERSION, ROLES, Envelope, PartitionState,
 )
 
 MAX_MESSAGE_BYTES = 1 << 20
@@ -369,6 +372,15 @@ def _wire(v: Any) -> Any:
 
 def encode(message) -> bytes:
     """The message as msgpack bytes; EncodeError if a field would not decode."""
+    if type(message) is PartitionState:  # the per-round message: straight-line checks first
+        data = fastpath.encode_partition(message)
+        if data is not None:
+            return data
+    return encode_generic(message)
+
+
+def encode_generic(message) -> bytes:
+    """encode without protocol.fastpath (what the fast path must agree with)."""
     tag = getattr(type(message), "TYPE", None)
     if tag not in MESSAGE_TYPES or MESSAGE_TYPES[tag] is not type(message):
         raise EncodeError(f"{type(message).__name__} is not a protocol message.")
@@ -409,6 +421,15 @@ def decode(data: bytes):
         )
     except Exception as err:  # msgpack raises ValueError, TypeError, ExtraData, StackError, ...
         raise MalformedError(f"not a msgpack document: {type(err).__name__}: {err}") from None
+    fast = fastpath.decode_partition(obj)  # the per-round message's plain form; None: not decided
+    if fast is not None:
+        return fast
+    return decode_generic(obj)
+
+
+def decode_generic(obj):
+    """The message of a msgpack-decoded payload by the schema walk alone (decode's checks after
+    msgpack, without protocol.fastpath; what the fast path must agree with)."""
     if not isinstance(obj, dict):
         raise MalformedError(f"payload must be a msgpack map, got {type(obj).__name__}.")
     if "v" not in obj:

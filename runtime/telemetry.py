@@ -51,7 +51,7 @@ class RowPublisher:
         m = action.message
         if self.recorder is not None and is_round_row(m):
             self.rows += 1
-            self.recorder.event(ROW_EVENT, agent=self.agent_id, round=m.env.round, values=m.values)
+            self.recorder.event_plain(ROW_EVENT, agent=self.agent_id, round=m.env.round, values=m.values)
             now = self.clock()
             if self._last_live is not None and now - self._last_live < self.live_period:
                 return

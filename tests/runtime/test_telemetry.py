@@ -73,3 +73,17 @@ def test_recorded_rows_replace_the_live_sample_of_their_agent_only():
     merged = with_agent_rows(live, files)
     assert [(h["agent"], h["round"]) for h in merged] == [(1, 0), (1, 1), (1, 2), (1, 5), (2, 0)]
     assert merged[3]["values"] == dict(joined_round=5)  # not a round row: kept from the live ones
+
+
+def test_plain_rows_are_written_as_event_writes_them(tmp_path):
+    import json
+
+    rec = Recorder(tmp_path, clock=lambda: 5.0)
+    vals = dict(psi=0.5, m=2, imbalance=1.25)
+    rec.event("row", agent=3, round=7, values=vals)
+    rec.event_plain("row", agent=3, round=7, values=vals)
+    rec.event_plain("row", agent=3, round=8, values=dict(psi=float("inf"), m=np.float64(2.0)))  # not plain JSON
+    rec.close()
+    a, b, c = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert a == b
+    assert c["values"] == dict(psi=None, m=2.0)  # the event() way: non-finite → null
