@@ -181,12 +181,12 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     (0 clean, 1 core crashed). This is `poricov agent`.
 
     options go to the machine factory, and metrics_live=S: publish a round's Metrics row live at
-    most every S seconds (default 0.02; every row goes to <out>/events.jsonl; 0: every row live —
+    most every S seconds (default 0.02; every row goes to <out>/rows.msgpack; 0: every row live —
     for a supervisor that cannot read <out>; runtime.telemetry)."""
     from runtime import core_api
     from runtime.driver import Driver
     from runtime.recorder import Recorder
-    from runtime.telemetry import LIVE_PERIOD_DEFAULT, RowPublisher
+    from runtime.telemetry import LIVE_PERIOD_DEFAULT, ROWS_FILE, RowLog, RowPublisher
     from runtime.transport import Transport
     from runtime.zenoh_session import ZenohLink, load_config
 
@@ -211,7 +211,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
                         action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round,
                         defer=is_metrics, overtake=is_round_data)
         transport.sink = driver.post  # Zenoh callbacks → the driver's queue, nothing else
-        rows = RowPublisher(transport.publish, rec, agent_id,
+        rows = RowPublisher(transport.publish, RowLog(out / ROWS_FILE), agent_id,
                             float(ctx.options.get("metrics_live", LIVE_PERIOD_DEFAULT)))
         driver.set_handler("Publish", rows)  # round rows to our run directory (runtime.telemetry)
         if install_signals:
@@ -246,6 +246,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         if driver is not None:
             summary["driver"] = asdict(driver.statistics())
         if rows is not None:
+            rows.log.close()
             summary["rows"] = dict(recorded=rows.rows, live=rows.live_rows)
         report = getattr(core, "report", None)
         if callable(report):

@@ -54,18 +54,6 @@ class Recorder:
             if not self._fh.closed:
                 self._fh.write(line + "\n")
 
-    def event_plain(self, kind: str, /, **fields: Any) -> None:
-        """event() for fields that are plain JSON already (str keys; str, int, float, bool, None,
-        and dicts/lists of them): written without the to_jsonable walk (a Metrics row every
-        round). A non-finite float (not JSON) goes the event() way, as null."""
-        try:
-            line = json.dumps({"t": self.clock(), "src": self.source, "kind": kind, **fields}, allow_nan=False)
-        except (TypeError, ValueError):
-            return self.event(kind, **fields)
-        with self._lock:
-            if not self._fh.closed:
-                self._fh.write(line + "\n")
-
     def log(self, level: str, text: str, /, **fields: Any) -> None:
         self.event("log", level=level, text=text, **fields)
 

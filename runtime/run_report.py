@@ -47,7 +47,7 @@ def metric_rows_from_events(events: Iterable[dict]) -> list[dict]:
 
 def metric_rows_from_run(run_dir) -> list[dict]:
     """A run directory's Metrics rows: the supervisor's events.jsonl (what it heard live) with the
-    round rows every agent recorded in agents/<id>/events.jsonl (runtime.telemetry)."""
+    round rows every agent recorded in agents/<id>/rows.msgpack (runtime.telemetry)."""
     from pathlib import Path
 
     from runtime.recorder import read_events

@@ -3,24 +3,27 @@
 AgentMachine emits one cover Metrics per round (ψ_i, m_i, |u_i|, Ĵ_i, p̂_i, ring size,
 imbalance): the rows runtime.run_report turns back into the run's trace. Sent over Zenoh, N
 agents' rows woke the supervisor N times a round; on 2 cores that cost a 2-agent lockstep round
-~0.4 ms, more than the rest of the runtime (bench-runtime). So the agent process writes every row
-to its events.jsonl as a "row" event (flushed per line: a SIGKILLed agent's rows survive it) and
-publishes a row live at most every `live_period` seconds — what the supervisor needs for progress
-and fault timing. Every other Metrics (centre, plan, joined, parked, converged) and every other
-publication goes out as before. The supervisor reads the rows back from the run directories of
-the agents it launched (Supervisor.metric_history).
+~0.4 ms, more than the rest of the runtime (bench-runtime). So the agent process appends every
+row to <out>/rows.msgpack (RowLog: one msgpack record per row, one write(2) each, so a SIGKILLed
+agent's rows survive it; binary floats, where a JSON line's float formatting cost ~80 µs of the
+round in a running agent) and publishes a row live at most every `live_period` seconds — what
+the supervisor needs for progress and fault timing. Every other Metrics (centre, plan, joined,
+parked, converged) and every other publication goes out as before. The supervisor reads the rows
+back from the run directories of the agents it launched (Supervisor.metric_history).
 
 live_period 0 publishes every row live: for agents whose run directory the supervisor cannot
 read (started by hand on another host: `poricov agent --option metrics_live=0`).
 """
 from __future__ import annotations
 
-import json
+import os
 import time
 from pathlib import Path
 from typing import Callable
 
-ROW_EVENT = "row"
+import msgpack
+
+ROWS_FILE = "rows.msgpack"
 LIVE_PERIOD_DEFAULT = 0.02
 
 
@@ -34,24 +37,49 @@ def is_round_row(message) -> bool:
     return type(message).__name__ == "Metrics" and is_round_row_values(getattr(message, "values", None))
 
 
-class RowPublisher:
-    """The driver's Publish handler: round rows → recorder (+ a live one per live_period), the
-    rest → transport.publish."""
+class RowLog:
+    """Append-only file of [t (wall clock), agent, round, values] msgpack records, one write(2)
+    per record (no user-space buffer to lose)."""
 
-    def __init__(self, publish: Callable[[str, object], None], recorder, agent_id: int,
+    def __init__(self, path: str | Path, clock: Callable[[], float] = time.time):
+        self.path, self.clock = Path(path), clock
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+
+    def write(self, agent: int, round: int, values: dict) -> None:
+        if self._fd is None:
+            return
+        record = [self.clock(), agent, round, values]
+        try:
+            data = msgpack.packb(record)
+        except TypeError:  # a numpy scalar among the values
+            data = msgpack.packb([record[0], agent, round, {k: float(v) for k, v in values.items()}])
+        os.write(self._fd, data)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+class RowPublisher:
+    """The driver's Publish handler: round rows → the row log (+ a live one per live_period),
+    the rest → transport.publish."""
+
+    def __init__(self, publish: Callable[[str, object], None], log: RowLog | None, agent_id: int,
                  live_period: float = LIVE_PERIOD_DEFAULT, clock: Callable[[], float] = time.monotonic):
         if not live_period >= 0:
             raise ValueError(f"metrics_live must be ≥ 0 seconds, got {live_period!r}")
-        self.publish, self.recorder, self.agent_id = publish, recorder, int(agent_id)
+        self.publish, self.log, self.agent_id = publish, log, int(agent_id)
         self.live_period, self.clock = float(live_period), clock
         self._last_live: float | None = None
         self.rows = self.live_rows = 0
 
     def __call__(self, action) -> None:
         m = action.message
-        if self.recorder is not None and is_round_row(m):
+        if self.log is not None and is_round_row(m):
             self.rows += 1
-            self.recorder.event_plain(ROW_EVENT, agent=self.agent_id, round=m.env.round, values=m.values)
+            self.log.write(self.agent_id, m.env.round, m.values)
             now = self.clock()
             if self._last_live is not None and now - self._last_live < self.live_period:
                 return
@@ -60,26 +88,25 @@ class RowPublisher:
         self.publish(action.key, m)
 
 
-def read_rows(events_path: str | Path, t0: float = 0.0) -> list[dict]:
-    """The "row" events of an events.jsonl as Metrics rows: [{t (wall clock − t0), agent, round,
-    values, type "Metrics", key "row"}]. A line cut short by a kill (the last one) is skipped; a
-    missing file has no rows."""
-    rows = []
+def read_rows(path: str | Path, t0: float = 0.0) -> list[dict]:
+    """A row log's records as Metrics rows: [{t (wall clock − t0), agent, round, values, type
+    "Metrics", key "row"}]. A record cut short by a kill (the last one) is dropped; a missing
+    file has no rows."""
     try:
-        fh = open(events_path, encoding="utf-8")
+        data = Path(path).read_bytes()
     except FileNotFoundError:
-        return rows
-    with fh:
-        for line in fh:
-            if f'"kind": "{ROW_EVENT}"' not in line:
-                continue
-            try:
-                e = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if e.get("kind") == ROW_EVENT and isinstance(e.get("values"), dict):
-                rows.append(dict(t=float(e["t"]) - t0, agent=int(e["agent"]), round=int(e["round"]),
-                                 values=e["values"], type="Metrics", key="row"))
+        return []
+    rows = []
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=True)
+    unpacker.feed(data)
+    try:
+        for rec in unpacker:
+            if isinstance(rec, list) and len(rec) == 4 and isinstance(rec[3], dict):
+                t, agent, rnd, values = rec
+                rows.append(dict(t=float(t) - t0, agent=int(agent), round=int(rnd), values=values,
+                                 type="Metrics", key="row"))
+    except (ValueError, TypeError, msgpack.UnpackException):
+        pass  # garbage after a cut: what came before stands
     return rows
 
 
@@ -93,5 +120,5 @@ def with_agent_rows(live: list[dict], agent_rows: dict[int, list[dict]]) -> list
 
 
 def agent_rows_in(run_dir: str | Path, agent_ids, t0: float = 0.0) -> dict[int, list[dict]]:
-    """read_rows of <run_dir>/agents/<id>/events.jsonl for each id (a run directory's layout)."""
-    return {int(i): read_rows(Path(run_dir) / "agents" / str(i) / "events.jsonl", t0) for i in agent_ids}
+    """read_rows of <run_dir>/agents/<id>/rows.msgpack for each id (a run directory's layout)."""
+    return {int(i): read_rows(Path(run_dir) / "agents" / str(i) / ROWS_FILE, t0) for i in agent_ids}

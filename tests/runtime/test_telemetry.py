@@ -6,8 +6,7 @@ import pytest
 
 from agent.events import Publish
 from protocol.messages import Metrics, PartitionState, envelope
-from runtime.recorder import Recorder
-from runtime.telemetry import RowPublisher, read_rows, with_agent_rows
+from runtime.telemetry import RowLog, RowPublisher, read_rows, with_agent_rows
 
 
 class Clock:
@@ -24,8 +23,8 @@ def _row(r: int) -> Publish:
 
 def test_every_row_is_recorded_and_one_per_live_period_is_published(tmp_path):
     sent, clock = [], Clock()
-    rec = Recorder(tmp_path, source="agent-3")
-    pub = RowPublisher(lambda k, m: sent.append((k, m)), rec, 3, live_period=0.02, clock=clock)
+    log = RowLog(tmp_path / "rows.msgpack")
+    pub = RowPublisher(lambda k, m: sent.append((k, m)), log, 3, live_period=0.02, clock=clock)
     for r in range(10):  # 10 rounds 5 ms apart: live at 0, 20, 40 ms
         clock.t = r / 200
         pub(_row(r))
@@ -34,10 +33,10 @@ def test_every_row_is_recorded_and_one_per_live_period_is_published(tmp_path):
                                                                   p_xi=np.array([0.1, 0.2])))
     pub(other)
     pub(state)
-    rec.close()
+    log.close()
     assert [m.env.round for _, m in sent[:-2]] == [0, 4, 8]
     assert sent[-2][1] is other.message and sent[-1][1] is state.message  # never held back
-    rows = read_rows(tmp_path / "events.jsonl")
+    rows = read_rows(tmp_path / "rows.msgpack")
     assert [(r["agent"], r["round"]) for r in rows] == [(3, r) for r in range(10)]
     assert rows[7]["values"] == dict(psi=7.5, x=0.1, y=0.2, m=1.0) and rows[7]["type"] == "Metrics"
     assert (pub.rows, pub.live_rows) == (10, 3)
@@ -45,7 +44,7 @@ def test_every_row_is_recorded_and_one_per_live_period_is_published(tmp_path):
 
 def test_live_period_zero_publishes_every_row(tmp_path):
     sent = []
-    pub = RowPublisher(lambda k, m: sent.append(m), Recorder(tmp_path), 3, live_period=0.0, clock=Clock())
+    pub = RowPublisher(lambda k, m: sent.append(m), RowLog(tmp_path / "rows.msgpack"), 3, live_period=0.0, clock=Clock())
     for r in range(4):
         pub(_row(r))
     assert [m.env.round for m in sent] == [0, 1, 2, 3]
@@ -54,15 +53,17 @@ def test_live_period_zero_publishes_every_row(tmp_path):
 
 
 def test_a_row_cut_short_by_a_kill_is_skipped(tmp_path):
-    rec = Recorder(tmp_path)
-    pub = RowPublisher(lambda k, m: None, rec, 3, clock=Clock())
+    log = RowLog(tmp_path / "rows.msgpack")
+    pub = RowPublisher(lambda k, m: None, log, 3, clock=Clock())
     pub(_row(0))
     pub(_row(1))
-    rec.close()
-    text = (tmp_path / "events.jsonl").read_text()
-    (tmp_path / "events.jsonl").write_text(text[:-25])  # SIGKILL in the middle of the last line
-    assert [r["round"] for r in read_rows(tmp_path / "events.jsonl")] == [0]
-    assert read_rows(tmp_path / "missing.jsonl") == []
+    log.close()
+    data = (tmp_path / "rows.msgpack").read_bytes()
+    (tmp_path / "rows.msgpack").write_bytes(data[:-7])  # SIGKILL in the middle of the last record
+    assert [r["round"] for r in read_rows(tmp_path / "rows.msgpack")] == [0]
+    (tmp_path / "rows.msgpack").write_bytes(data + b"\xc1garbage")  # never written by RowLog: ignored from there
+    assert [r["round"] for r in read_rows(tmp_path / "rows.msgpack")] == [0, 1]
+    assert read_rows(tmp_path / "missing.msgpack") == []
 
 
 def test_recorded_rows_replace_the_live_sample_of_their_agent_only():
@@ -75,15 +76,13 @@ def test_recorded_rows_replace_the_live_sample_of_their_agent_only():
     assert merged[3]["values"] == dict(joined_round=5)  # not a round row: kept from the live ones
 
 
-def test_plain_rows_are_written_as_event_writes_them(tmp_path):
-    import json
-
-    rec = Recorder(tmp_path, clock=lambda: 5.0)
-    vals = dict(psi=0.5, m=2, imbalance=1.25)
-    rec.event("row", agent=3, round=7, values=vals)
-    rec.event_plain("row", agent=3, round=7, values=vals)
-    rec.event_plain("row", agent=3, round=8, values=dict(psi=float("inf"), m=np.float64(2.0)))  # not plain JSON
-    rec.close()
-    a, b, c = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
-    assert a == b
-    assert c["values"] == dict(psi=None, m=2.0)  # the event() way: non-finite → null
+def test_rows_keep_their_values_bit_for_bit(tmp_path):
+    log = RowLog(tmp_path / "rows.msgpack", clock=lambda: 5.0)
+    vals = dict(psi=0.1 + 0.2, m=2, imbalance=1.0000000000000002)
+    log.write(3, 7, vals)
+    log.write(3, 8, dict(psi=np.float64(0.5), agents=np.int64(2)))  # numpy scalars: as floats
+    log.close()
+    a, b = read_rows(tmp_path / "rows.msgpack", t0=1.0)
+    assert a == dict(t=4.0, agent=3, round=7, values=vals, type="Metrics", key="row")
+    assert type(a["values"]["m"]) is int and a["values"]["psi"] == 0.1 + 0.2
+    assert b["values"] == dict(psi=0.5, agents=2.0)
