@@ -348,6 +348,8 @@ class AgentMachine:
         self.map_phase: MapPhase = config.map_phase or ReferenceMapPhase(config.map_result, config.map_builder)
         self.state = INITIAL_PHASE
         self.counters: dict[str, int] = {}
+        self._own_keys: dict[str, str] = {}  # our publication keys by kind (built once)
+        self._parsed_keys: dict[str, object] = {}  # parse_key of the keys we hear (pure: parsed once)
         self._started = False
         self._out: list[Action] = []
         self._timers: set[str] = set()
@@ -484,7 +486,10 @@ class AgentMachine:
         return envelope(self.swarm, self.me, round=round, epoch=self.epoch)
 
     def _publish(self, kind: str, message):
-        self._emit(Publish(keys.agent_key(self.swarm, self.me, kind), message))
+        key = self._own_keys.get(kind)
+        if key is None:
+            key = self._own_keys[kind] = keys.agent_key(self.swarm, self.me, kind)
+        self._emit(Publish(key, message))
 
     def _set_timer(self, name: str, delay: float):
         self._timers.add(name)
@@ -510,9 +515,14 @@ class AgentMachine:
         self._publish("hello", Hello(self._env(r), role="agent", capabilities=caps))
 
     def _metrics(self, round: int, **values):
-        vals = {k: (float(v) if isinstance(v, (float, np.floating)) else int(v)) for k, v in values.items()}
-        vals.update({f"drop.{k}": v for k, v in self.counters.items()})
-        self._emit(Publish(keys.metrics_key(self.swarm, self.me), Metrics(self._env(round), values=vals)))
+        vals = {k: (v if type(v) is float else float(v) if isinstance(v, (float, np.floating)) else int(v))
+                for k, v in values.items()}
+        if self.counters:
+            vals.update({f"drop.{k}": v for k, v in self.counters.items()})
+        key = self._own_keys.get("\0metrics")
+        if key is None:
+            key = self._own_keys["\0metrics"] = keys.metrics_key(self.swarm, self.me)
+        self._emit(Publish(key, Metrics(self._env(round), values=vals)))
 
     def _goto(self, phase: str):
         self.state = phase
@@ -637,11 +647,15 @@ class AgentMachine:
     # -- messages --------------------------------------------------------------------------
     def on_message(self, event: MessageReceived):
         msg = event.message
-        try:
-            pk = parse_key(event.key, swarm=self.swarm)
-        except KeyExprError:
-            self._count("bad_key")
-            return
+        pk = self._parsed_keys.get(event.key)
+        if pk is None:
+            try:
+                pk = parse_key(event.key, swarm=self.swarm)
+            except KeyExprError:
+                self._count("bad_key")
+                return
+            if len(self._parsed_keys) < 4096:  # a key is parsed once (the same few keys every round)
+                self._parsed_keys[event.key] = pk
         tag = getattr(type(msg), "TYPE", None)
         if tag is None or pk.message_type != tag:
             self._count("wrong_type")
@@ -1502,15 +1516,16 @@ class AgentMachine:
         i = self.ring.index(self.me)
         a = self.anchor if (self.anchor is not None and t < self.steps and self.anchor < len(self.ring)) else None
         m, new_p, u, J_i, new_psi = agent_round(w, i, psi, p, g, anchor=a)
+        m = np.asarray(m)
         u_norm = float(np.hypot(*u))
-        self.history.append(dict(round=t, ids=self.ring, psi=psi.copy(), m=np.asarray(m).copy(), u=u_norm,
+        self.history.append(dict(round=t, ids=self.ring, psi=psi.copy(), m=m.copy(), u=u_norm,
                                  J=float(J_i), p=self.p_own.copy()))
         every = self.config.metrics_every
         if every and t % every == 0:
             extra = {"max_age": max(ages.values(), default=0)} if not self.config.lockstep else {}
             self._metrics(t, psi=self.psi_own, m=float(m[i]), u=u_norm, J=float(J_i), x=float(self.p_own[0]),
                           y=float(self.p_own[1]), agents=len(self.ring), epoch=self.epoch,
-                          imbalance=float(np.max(m) / np.min(m)), **extra)
+                          imbalance=float(m.max() / m.min()), **extra)
         self.psi_own, self.p_own, self.m_last = float(new_psi[i]), np.asarray(new_p, dtype=float), float(m[i])
         for box in (self.inbox_psi, self.inbox_p):
             for r in [r for r in box if r <= t]:
