@@ -180,7 +180,8 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     """Run one agent until its core stops it, SIGTERM/SIGINT, or a crash. Returns an exit code
     (0 clean, 1 core crashed). This is `poricov agent`.
 
-    options go to the machine factory, and metrics_live=S: publish a round's Metrics row live at
+    options go to the machine factory, and inline_dispatch=0|1 (default 1: an event that finds the
+    driver idle is handled on the Zenoh thread that delivered it; runtime.driver), metrics_live=S: publish a round's Metrics row live at
     most every S seconds (default 0.02; every row goes to <out>/rows.msgpack; 0: every row live —
     for a supervisor that cannot read <out>; runtime.telemetry)."""
     from runtime import core_api
@@ -209,8 +210,9 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         transport = Transport(link, codec, events, None, swarm=swarm, agent_id=agent_id)
         driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
                         action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round,
-                        defer=is_metrics, overtake=is_round_data)
-        transport.sink = driver.post  # Zenoh callbacks → the driver's queue, nothing else
+                        defer=is_metrics, overtake=is_round_data,
+                        inline=ctx.options.get("inline_dispatch", "1") not in ("0", "false"))
+        transport.sink = driver.offer  # Zenoh callbacks → the core when it is idle, else the driver's queue
         rows = RowPublisher(transport.publish, RowLog(out / ROWS_FILE), agent_id,
                             float(ctx.options.get("metrics_live", LIVE_PERIOD_DEFAULT)))
         driver.set_handler("Publish", rows)  # round rows to our run directory (runtime.telemetry)

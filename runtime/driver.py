@@ -6,6 +6,17 @@ Subscribe/Unsubscribe, SetTimer/CancelTimer (serviced by this loop's own wait, n
 threads), Log. Actions are dispatched by class name, so the core's own classes and the
 stand-ins of runtime.core_api work alike. An exception in the core stops the driver and is
 re-raised by `join()` (a crashed agent must look crashed, not hang).
+
+Inline dispatch (`inline=True`; the sink is then `offer`): an event offered while the driver is
+idle — nothing queued or in hand — is handled on the offering thread (a Zenoh callback) instead
+of waking the driver thread: one thread hand-off less per message, the cost that dominated a
+2-agent lockstep round's runtime overhead after the compute (bench-runtime). Order is kept: an
+event goes inline only when every event posted before it has been handled (`_pending` == 0)
+and no other thread holds the core (`_core`, which every dispatch and timer holds). Inline, the
+actions Publish, SetTimer, CancelTimer and Log are carried out on the spot; a list with any
+other action (Subscribe — no Zenoh declarations inside a Zenoh callback —, Stop, Crash, a body
+command) is handed whole to the driver thread, ahead of anything offered later. A timer set
+inline earlier than the driver thread's wait wakes it.
 """
 from __future__ import annotations
 
@@ -20,6 +31,17 @@ from typing import Any, Callable
 from runtime import core_api
 
 _STOP = object()
+_WAKE = object()  # re-compute the wait (an inline dispatch set an earlier timer)
+INLINE_ACTIONS = frozenset({"Publish", "SetTimer", "CancelTimer", "Log"})  # safe on a Zenoh callback thread
+
+
+class _Handover:
+    """Actions of an inline dispatch for the driver thread to carry out."""
+
+    __slots__ = ("actions",)
+
+    def __init__(self, actions):
+        self.actions = actions
 
 
 @dataclass(frozen=True)
@@ -36,6 +58,7 @@ class DriverStatistics:
     # is the time the driver thread was not running (another thread or process had the core,
     # or it waited for the GIL)
     rounds: list = None
+    inline_events: int = 0  # events handled on the offering thread (inline dispatch)
 
 
 class Driver:
@@ -56,7 +79,8 @@ class Driver:
                  clock: Callable[[], float] = time.monotonic, tick_interval: float | None = None,
                  action_handlers: dict[str, Callable[[Any], None]] | None = None,
                  round_of: Callable[[list], int | None] | None = None,
-                 defer: Callable[[Any], bool] | None = None, overtake: Callable[[Any], bool] | None = None):
+                 defer: Callable[[Any], bool] | None = None, overtake: Callable[[Any], bool] | None = None,
+                 inline: bool = False):
         self.machine, self.transport, self.recorder = machine, transport, recorder
         self.ev = events if events is not None else core_api.events()
         self.clock = clock
@@ -87,6 +111,12 @@ class Driver:
         self._defer = defer if overtake is not None else None
         self._overtake = overtake
         self._rounds: list[tuple[int, float, float, float, float]] = []  # see DriverStatistics.rounds
+        self.inline = bool(inline)
+        self._core = threading.Lock()  # held by whoever runs the core (driver thread or an inline offer)
+        self._plock = threading.Lock()
+        self._pending = 0  # events posted and not yet handled (inline only when 0: order kept)
+        self._waiting_until = float("inf")  # the deadline the driver thread sleeps toward
+        self._inline_events = 0
 
     def set_handler(self, action_name: str, handler: Callable[[Any], None]) -> None:
         """Carry out actions of this class name with handler(action) from now on."""
@@ -95,7 +125,35 @@ class Driver:
     # -- input (any thread) ------------------------------------------------------------------
     def post(self, event: Any) -> None:  # noqa: D401
         """Hand an event to the core; thread-safe, never blocks (the transport's sink)."""
+        with self._plock:
+            self._pending += 1
         self.queue.put(event)
+
+    def offer(self, event: Any) -> None:
+        """post(), or — with inline=True, the driver idle and nothing pending — handle the event
+        on this thread (module docstring). Thread-safe; blocks only for the core's own work."""
+        if (self.inline and self._thread is not None and not self._stopping.is_set() and self._pending == 0
+                and self._core.acquire(blocking=False)):
+            try:
+                if self._pending == 0:  # re-read holding the core: nothing posted before us is unhandled
+                    self._inline(event)
+                    return
+            finally:
+                self._core.release()
+        self.post(event)
+
+    def _inline(self, event: Any) -> None:
+        try:
+            self._inline_events += 1
+            self._dispatch(event, inline=True)
+            heap = self._heap
+            if heap and heap[0][0] < self._waiting_until:
+                self.queue.put(_WAKE)  # the driver thread's wait is too long now
+        except BaseException as exc:  # noqa: BLE001 — the agent crashed: the driver thread re-raises
+            if self._error is None and not self._stopping.is_set():
+                self._error = exc
+            self._stopping.set()
+            self.queue.put(_STOP)
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> "Driver":
@@ -137,21 +195,33 @@ class Driver:
         """The loop (call directly to run on the current thread)."""
         if self.tick_interval:
             self._set_timer("__tick__", self.tick_interval)
-        q = self.queue
+        q, core = self.queue, self._core
         while not self._stopping.is_set():
-            wait = self._next_wait()
+            with core:
+                wait = self._next_wait()
+                self._waiting_until = float("inf") if wait is None else self.clock() + wait
             try:
                 event = q.get(timeout=wait) if wait is None or wait > 0 else q.get_nowait()
             except queue.Empty:
                 event = None
             if event is _STOP:
                 break
-            self._fire_due_timers()
-            if event is not None:
+            with core:
+                self._waiting_until = -float("inf")  # busy: an inline dispatch need not wake us
+                self._fire_due_timers()
+                if event is None or event is _WAKE:
+                    continue
                 depth = q.qsize() + 1
                 if depth > self._max_queue:
                     self._max_queue = depth
-                self._dispatch(event)
+                try:
+                    if type(event) is _Handover:
+                        self.execute(event.actions)
+                    else:
+                        self._dispatch(event)
+                finally:
+                    with self._plock:
+                        self._pending -= 1
 
     def bootstrap(self) -> None:
         """Execute the core's start(now) actions, if it has one, on the calling thread.
@@ -161,9 +231,10 @@ class Driver:
         """
         start = getattr(self.machine, "start", None)
         if start is not None:
-            self.execute(start(self.clock()))
+            with self._core:
+                self.execute(start(self.clock()))
 
-    def _dispatch(self, event: Any) -> None:
+    def _dispatch(self, event: Any, inline: bool = False) -> None:
         now = self.clock()
         c0, t0 = time.thread_time(), time.perf_counter()
         actions = self.machine.handle(event, now)
@@ -171,6 +242,11 @@ class Driver:
         self._handle_s += t1 - t0
         self._events += 1
         self._by_event[type(event).__name__] += 1
+        if inline and actions and not all(type(a).__name__ in INLINE_ACTIONS for a in actions):
+            with self._plock:
+                self._pending += 1
+            self.queue.put(_Handover(actions))  # carried out by the driver thread, before anything later
+            return
         self.execute(actions)
         if self._round_of is not None and actions:
             r = self._round_of(actions)
@@ -253,4 +329,4 @@ class Driver:
 
     def statistics(self) -> DriverStatistics:
         return DriverStatistics(self._events, self._actions, self._handle_s, self._max_queue,
-                                dict(self._by_event), dict(self._unknown), list(self._rounds))
+                                dict(self._by_event), dict(self._unknown), list(self._rounds), self._inline_events)

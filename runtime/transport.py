@@ -144,8 +144,10 @@ class TransportStatistics:
 class Transport:
     """Publish messages, subscribe to key expressions, report peers — all as events on `sink`.
 
-    sink(event) must be thread-safe and non-blocking (queue.Queue.put). `events` is the event
-    vocabulary (runtime.core_api.events()); `codec` has encode/decode/DecodeError.
+    sink(event) must be thread-safe and must never declare or undeclare anything in Zenoh
+    (Driver.post enqueues; Driver.offer may run the core on the calling Zenoh thread, whose
+    actions are then only puts, timers and logs). `events` is the event vocabulary
+    (runtime.core_api.events()); `codec` has encode/decode/DecodeError.
     """
 
     def __init__(self, link: ZenohLink, codec, events, sink: Callable[[Any], None], *,

@@ -1,8 +1,9 @@
 """Zenoh sessions for Poricov: configs from deploy/zenoh/*.json5, liveliness keys, one link object.
 
 The only module (with its users in runtime/) that touches zenoh. Facts it relies on (DESIGN §4):
-values given to Config.insert_json5 are JSON5 strings; callbacks run on Zenoh threads and must
-only hand data over; subscribers are declared before the liveliness token; a session is never
+values given to Config.insert_json5 are JSON5 strings; callbacks run on Zenoh threads and never
+declare or undeclare (they enqueue, or put — runtime.driver's inline dispatch); subscribers are
+declared before the liveliness token; a session is never
 opened before fork (agents are started with subprocess) and is always closed.
 """
 from __future__ import annotations
@@ -144,8 +145,9 @@ class LinkStatistics:
 class ZenohLink:
     """One Zenoh session of one participant: raw bytes out, raw bytes in, liveliness.
 
-    Callbacks given to `subscribe` and `watch_peers` run on Zenoh threads: they must only hand
-    the data over (enqueue), never block or call Zenoh.
+    Callbacks given to `subscribe` and `watch_peers` run on Zenoh threads: they may put (the
+    z_pong pattern; runtime.driver's inline dispatch does) but never declare, undeclare or
+    close anything, and they hold that Zenoh thread while they run.
     """
 
     MAX_PUBLISHERS = 1024  # keys beyond this many are put without a cached publisher

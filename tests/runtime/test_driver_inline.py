@@ -1,0 +1,172 @@
+"""runtime.driver's inline dispatch: an event that finds the driver idle is handled on the
+offering thread; order, timers, hand-over of unsafe actions and crashes stay as with post()."""
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from runtime.core_api import Publish, SetTimer, Subscribe, events
+from runtime.driver import Driver
+from runtime.fixture_core import Ping
+from tests.runtime.test_zenoh_helpers import wait_for
+
+EV = events()
+MessageReceived, TimerFired, PeerJoined = EV.MessageReceived, EV.TimerFired, EV.PeerJoined
+
+
+class Link:
+    """publish/subscribe recorder (what Driver needs of a transport), thread-safe."""
+
+    def __init__(self):
+        self.sent, self.subs, self.lock = [], [], threading.Lock()
+
+    def publish(self, key, message):
+        with self.lock:
+            self.sent.append((key, message, threading.get_ident()))
+
+    def subscribe(self, key_expr):
+        with self.lock:
+            self.subs.append((key_expr, threading.get_ident()))
+
+    def unsubscribe(self, key_expr):
+        pass
+
+
+class Recording:
+    """Handles MessageReceived(key, Ping): publishes the seq; key "gate" blocks until released;
+    key "sub" asks for a Subscribe; key "timer" sets a timer; key "boom" raises."""
+
+    def __init__(self):
+        self.seen, self.threads = [], []
+        self.gate, self.entered = threading.Event(), threading.Event()
+
+    def handle(self, event, now):
+        self.threads.append(threading.get_ident())
+        if isinstance(event, TimerFired):
+            self.seen.append(("timer", event.name))
+            return [Publish("fired", Ping(1, -1))]
+        if not isinstance(event, MessageReceived):
+            return []
+        self.seen.append(event.message.seq)
+        if event.key == "gate":
+            self.entered.set()
+            assert self.gate.wait(5)
+        if event.key == "sub":
+            return [Subscribe("more"), Publish("after-sub", Ping(1, event.message.seq))]
+        if event.key == "timer":
+            return [SetTimer("soon", 0.05)]
+        if event.key == "boom":
+            raise ZeroDivisionError("core bug")
+        return [Publish("out", Ping(1, event.message.seq))]
+
+
+@pytest.fixture
+def driver():
+    made = []
+
+    def make(inline=True):
+        d = Driver(Recording(), Link(), events=EV, inline=inline)
+        made.append(d)
+        return d.start()
+    yield make
+    for d in made:
+        d.stop()
+
+
+def test_an_idle_driver_handles_an_offer_on_the_offering_thread(driver):
+    d = driver()
+    d.offer(MessageReceived("k", Ping(2, 1)))
+    assert d.machine.seen == [1] and d.machine.threads == [threading.get_ident()]
+    assert d.transport.sent[0][2] == threading.get_ident()  # published on the spot
+    assert d.statistics().inline_events == 1
+    plain = driver(inline=False)
+    plain.offer(MessageReceived("k", Ping(2, 1)))
+    wait_for(lambda: plain.machine.seen == [1], 5, "the driver thread")
+    assert plain.machine.threads != [threading.get_ident()] and plain.statistics().inline_events == 0
+
+
+def test_offers_never_overtake_an_event_in_hand_or_queued(driver):
+    d = driver()
+    d.post(MessageReceived("gate", Ping(2, 0)))  # the driver thread takes it and blocks inside handle
+    assert d.machine.entered.wait(5)
+    d.post(MessageReceived("k", Ping(2, 1)))  # queued behind it
+    for seq in (2, 3):  # offered while the core is busy and one event is queued: they queue too
+        d.offer(MessageReceived("k", Ping(2, seq)))
+    d.machine.gate.set()
+    wait_for(lambda: len(d.machine.seen) == 4, 5, "every event")
+    assert d.machine.seen == [0, 1, 2, 3]
+    assert [m.seq for k, m, _ in d.transport.sent if k == "out"] == [0, 1, 2, 3]
+    wait_for(lambda: d._pending == 0, 5, "the queue drained")
+    d.offer(MessageReceived("k", Ping(2, 4)))  # idle again: inline
+    assert d.machine.seen[-1] == 4 and d.machine.threads[-1] == threading.get_ident()
+
+
+def test_offers_from_many_threads_keep_each_threads_order(driver):
+    d = driver()
+    n = 200
+
+    def feed(base):
+        for i in range(n):
+            d.offer(MessageReceived("k", Ping(2, base + i)))
+    threads = [threading.Thread(target=feed, args=(b,)) for b in (0, 10_000, 20_000)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    wait_for(lambda: len(d.machine.seen) == 3 * n, 10, "every event")
+    for base in (0, 10_000, 20_000):
+        mine = [s for s in d.machine.seen if base <= s < base + n]
+        assert mine == list(range(base, base + n))  # per-sender FIFO, as Zenoh delivers
+
+
+def test_unsafe_actions_of_an_inline_dispatch_run_on_the_driver_thread_in_order(driver):
+    d = driver()
+    d.offer(MessageReceived("sub", Ping(2, 7)))
+    d.offer(MessageReceived("k", Ping(2, 8)))  # must wait for the handed-over actions
+    wait_for(lambda: len(d.transport.sent) == 2, 5, "both publications")
+    (sub_key, sub_thread), = d.transport.subs
+    assert sub_key == "more" and sub_thread == d._thread.ident  # never declared on the offering thread
+    assert [k for k, _m, _t in d.transport.sent] == ["after-sub", "out"]  # the list's order, then the next event
+
+
+def test_a_timer_set_inline_wakes_the_sleeping_driver(driver):
+    d = driver()
+    time.sleep(0.05)  # the driver thread is asleep with no deadline
+    t0 = time.monotonic()
+    d.offer(MessageReceived("timer", Ping(2, 1)))
+    wait_for(lambda: ("timer", "soon") in d.machine.seen, 5, "the timer")
+    assert time.monotonic() - t0 < 2.0  # fired at ~50 ms, not at the next unrelated wake-up
+    assert [k for k, _m, _t in d.transport.sent] == ["fired"]
+
+
+def test_a_crash_in_an_inline_dispatch_stops_the_driver_and_is_reraised(driver):
+    d = driver()
+    d.offer(MessageReceived("boom", Ping(2, 1)))  # raises on this thread: caught, not propagated
+    with pytest.raises(ZeroDivisionError):
+        d.join(timeout=5)
+    assert not d.running
+    d.offer(MessageReceived("k", Ping(2, 2)))  # stopped: no inline dispatch any more
+    assert d.machine.seen == [1]
+
+
+def test_no_inline_dispatch_before_the_driver_runs():
+    d = Driver(Recording(), Link(), events=EV, inline=True)
+    d.offer(PeerJoined(3))  # not started: queued for the driver thread
+    assert d.machine.seen == [] and d.queue.qsize() == 1
+
+
+def test_an_offer_waits_for_an_event_posted_before_it_even_with_the_core_free():
+    """The driver thread may have an event out of the queue but not yet in hand (or not have woken
+    for it yet): the core is free, yet an offer must queue behind it."""
+    d = Driver(Recording(), Link(), events=EV, inline=True)
+    d._thread = threading.current_thread()  # "running", but this thread never takes from the queue
+    d.post(MessageReceived("k", Ping(2, 1)))
+    d.offer(MessageReceived("k", Ping(2, 2)))
+    assert d.machine.seen == [] and d.queue.qsize() == 2
+    d._thread = None
+    d.start()
+    wait_for(lambda: len(d.machine.seen) == 2, 5, "both events")
+    d.stop()
+    assert d.machine.seen == [1, 2]
