@@ -165,6 +165,13 @@ def is_round_data(action) -> bool:
     return type(getattr(action, "message", None)).__name__ in ("PartitionState", "Position")
 
 
+def inline_while_covering(core) -> Callable[[Any], bool]:
+    """The driver's inline predicate: only while the core covers (its per-event work is one round,
+    ~1 ms), never in the map phase, whose World build (seconds) must not hold a Zenoh thread —
+    that thread also reads the link's keep-alives. A core without phases never goes inline."""
+    return lambda _event: getattr(core, "state", None) == "cover"
+
+
 def resolve_factory(spec: str) -> Callable[[AgentContext], Any]:
     mod, _, name = spec.partition(":")
     if not name:
@@ -180,8 +187,9 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     """Run one agent until its core stops it, SIGTERM/SIGINT, or a crash. Returns an exit code
     (0 clean, 1 core crashed). This is `poricov agent`.
 
-    options go to the machine factory, and inline_dispatch=0|1 (default 1: an event that finds the
-    driver idle is handled on the Zenoh thread that delivered it; runtime.driver), metrics_live=S: publish a round's Metrics row live at
+    options go to the machine factory, and inline_dispatch=0|1 (default 1: while the core covers,
+    an event that finds the driver idle is handled on the Zenoh thread that delivered it;
+    runtime.driver, inline_while_covering), metrics_live=S: publish a round's Metrics row live at
     most every S seconds (default 0.02; every row goes to <out>/rows.msgpack; 0: every row live —
     for a supervisor that cannot read <out>; runtime.telemetry)."""
     from runtime import core_api
@@ -211,7 +219,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
                         action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round,
                         defer=is_metrics, overtake=is_round_data,
-                        inline=ctx.options.get("inline_dispatch", "1") not in ("0", "false"))
+                        inline=inline_while_covering(core) if ctx.options.get("inline_dispatch", "1") not in ("0", "false") else False)
         transport.sink = driver.offer  # Zenoh callbacks → the core when it is idle, else the driver's queue
         rows = RowPublisher(transport.publish, RowLog(out / ROWS_FILE), agent_id,
                             float(ctx.options.get("metrics_live", LIVE_PERIOD_DEFAULT)))

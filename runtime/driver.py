@@ -68,6 +68,8 @@ class Driver:
     (or anything with publish/subscribe/unsubscribe). recorder: runtime.recorder.Recorder or
     None. action_handlers: extra actions by class name (e.g. a body command) → callable(action).
     tick_interval: if set, a Tick(now) event every tick_interval seconds.
+    inline: False, True or a predicate of the event: `offer` may handle it on the caller's thread
+    (module docstring).
     round_of: actions → the round they publish, or None; its events are timed in `rounds`.
     defer, overtake: Publish action → bool; a deferred Publish lets the overtaking Publish
     actions right behind it go first (both needed; see execute).
@@ -80,7 +82,7 @@ class Driver:
                  action_handlers: dict[str, Callable[[Any], None]] | None = None,
                  round_of: Callable[[list], int | None] | None = None,
                  defer: Callable[[Any], bool] | None = None, overtake: Callable[[Any], bool] | None = None,
-                 inline: bool = False):
+                 inline: bool | Callable[[Any], bool] = False):
         self.machine, self.transport, self.recorder = machine, transport, recorder
         self.ev = events if events is not None else core_api.events()
         self.clock = clock
@@ -111,7 +113,10 @@ class Driver:
         self._defer = defer if overtake is not None else None
         self._overtake = overtake
         self._rounds: list[tuple[int, float, float, float, float]] = []  # see DriverStatistics.rounds
+        # inline: True, or a predicate of the event, asked while holding the core (e.g. "the core
+        # is covering": its handlers are short; a map phase's World build must not hold a Zenoh thread)
         self.inline = bool(inline)
+        self._inline_ok: Callable[[Any], bool] = inline if callable(inline) else (lambda _e: True)
         self._core = threading.Lock()  # held by whoever runs the core (driver thread or an inline offer)
         self._plock = threading.Lock()
         self._pending = 0  # events posted and not yet handled (inline only when 0: order kept)
@@ -135,7 +140,7 @@ class Driver:
         if (self.inline and self._thread is not None and not self._stopping.is_set() and self._pending == 0
                 and self._core.acquire(blocking=False)):
             try:
-                if self._pending == 0:  # re-read holding the core: nothing posted before us is unhandled
+                if self._pending == 0 and self._inline_ok(event):  # nothing posted before us is unhandled
                     self._inline(event)
                     return
             finally:

@@ -170,3 +170,34 @@ def test_an_offer_waits_for_an_event_posted_before_it_even_with_the_core_free():
     wait_for(lambda: len(d.machine.seen) == 2, 5, "both events")
     d.stop()
     assert d.machine.seen == [1, 2]
+
+
+def test_the_inline_predicate_is_asked_holding_the_core_and_can_refuse(driver):
+    asked = []
+
+    def only_odd(event):
+        asked.append(d._core.locked())
+        return event.message.seq % 2 == 1
+
+    d = Driver(Recording(), Link(), events=EV, inline=only_odd).start()
+    try:
+        d.offer(MessageReceived("k", Ping(2, 1)))
+        assert d.machine.threads == [threading.get_ident()]
+        d.offer(MessageReceived("k", Ping(2, 2)))  # refused: the driver thread handles it
+        wait_for(lambda: len(d.machine.seen) == 2, 5, "the refused event")
+        assert d.machine.threads[1] == d._thread.ident and asked == [True, True]
+    finally:
+        d.stop()
+
+
+def test_agents_go_inline_only_while_covering():
+    from runtime.agent_process import inline_while_covering
+
+    class Core:
+        state = "map"
+    core = Core()
+    ok = inline_while_covering(core)
+    assert not ok(None)
+    core.state = "cover"
+    assert ok(None)
+    assert not inline_while_covering(object())(None)
