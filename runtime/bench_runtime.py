@@ -1,6 +1,7 @@
 """Per-round overhead of the runtime against the raw Zenoh round trip, both measured in one run.
 
-    python -m runtime.bench_runtime [--agents 2] [--iterations 150] [--raw-rounds 1000] [--json] [--plot PNG]
+    python -m runtime.bench_runtime [--agents 2] [--iterations 150] [--raw-rounds 1000] [--repeat 1]
+                                    [--json] [--plot PNG]
 
 1. A small scenario (generated 1000-vertex surface, no faults, K* = 1, COARSE World) is prepared
    once (runtime.prepare.prepare_run) — before this process opens any Zenoh session.
@@ -22,6 +23,12 @@
 6. Diagnostics: the round's compute replayed back to back in this process (hot caches: a woken
    process computes slower, which is why the baseline, not this, is the reference), the agents'
    handle and publishing times from their driver records, the machine's load average.
+
+7. --repeat K: K such pairs (real swarm, then baseline) back to back; the figure is the median of
+   the K pairs' overheads over their own raw round trips (`summarize`), each pair printed. On a
+   shared 2-core VM the machine's speed drifts by 10–25 % over seconds (the same baseline compute
+   measured 990–1,590 µs on a core in different runs), and one pair compares two ~1 s windows;
+   pairing keeps each comparison tight, the median over pairs keeps one bad window from deciding.
 
 A benchmark prints figures; it asserts nothing (the machine may be loaded by others; the
 baselines are measured in the same run so both see the same load).
@@ -222,6 +229,20 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     )
 
 
+def summarize(pairs: list[dict]) -> dict:
+    """The figure of K paired measurements: the median of their overhead / raw RTT (and of the
+    overhead in µs), how many meet the goal (≤ 2×), and which pair is the median one (its details
+    are printed and plotted)."""
+    if not pairs:
+        raise ValueError("no measurements to summarize")
+    ratios = [p["overhead_over_raw"] for p in pairs]
+    order = sorted(range(len(pairs)), key=lambda k: ratios[k])
+    return dict(repeat=len(pairs), overhead_over_raw_median=statistics.median(ratios),
+                overhead_per_round_us_median=statistics.median(p["overhead_per_round_us"] for p in pairs),
+                raw_rtt_median_us=statistics.median(p["raw_rtt_median_us"] for p in pairs),
+                within_goal=sum(1 for x in ratios if x <= 2.0), ratios=ratios, median_pair=order[(len(order) - 1) // 2])
+
+
 def plot(r: dict, path: str | Path) -> Path:
     """PNG: the distribution (CDF) of the real and the baseline round periods, medians marked,
     and the raw round trip added to the baseline's median for scale."""
@@ -254,19 +275,33 @@ def plot(r: dict, path: str | Path) -> Path:
 
 
 def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False,
-         base_port: int | None = None, plot_path: str | None = None) -> int:
+         base_port: int | None = None, plot_path: str | None = None, repeat: int = 1) -> int:
     """The `poricov bench-runtime` command body: prints the figures (or one JSON object)."""
-    if agents < 2 or iterations < 20:
+    if agents < 2 or iterations < 20 or repeat < 1:
         print(f"poricov bench-runtime: needs --agents ≥ 2 (a round's critical path is a peer's message; "
-              f"got {agents}) and --iterations ≥ 20 (rounds 5 … iterations − 5 are timed; got {iterations})",
-              file=sys.stderr)
+              f"got {agents}), --iterations ≥ 20 (rounds 5 … iterations − 5 are timed; got {iterations}) "
+              f"and --repeat ≥ 1 (got {repeat})", file=sys.stderr)
         return 2
-    r = measure(agents, iterations, raw_rounds, base_port=base_port)
+    pairs = []
+    for k in range(repeat):
+        pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port))
+        if repeat > 1:
+            p = pairs[-1]
+            print(f"pair {k + 1}/{repeat}: runtime {p['period_median_us']:.1f} µs, baseline "
+                  f"{p['baseline_period_median_us']:.1f} µs, overhead {p['overhead_per_round_us']:.1f} µs, raw RTT "
+                  f"{p['raw_rtt_median_us']:.1f} µs → {p['overhead_over_raw']:.2f}×", file=sys.stderr, flush=True)
+    summary = summarize(pairs)
+    r = pairs[summary["median_pair"]]
     if plot_path:
         print(f"wrote {plot(r, plot_path)}", file=sys.stderr)
     if as_json:
-        print(json.dumps(r))
+        print(json.dumps(dict(r, summary=summary, pairs=pairs) if repeat > 1 else r))
         return 0
+    if repeat > 1:
+        print(f"{repeat} pairs (runtime swarm, then baseline): overhead / raw RTT median {summary['overhead_over_raw_median']:.2f}× "
+              f"(goal ≤ 2×; {summary['within_goal']} of {repeat} pairs within it; each: "
+              f"{', '.join(f'{x:.2f}' for x in summary['ratios'])}); median overhead {summary['overhead_per_round_us_median']:.1f} µs, "
+              f"raw RTT {summary['raw_rtt_median_us']:.1f} µs. The median pair:")
     raw = r["raw_rtt_median_us"]
     print(f"lockstep swarms of {r['agents']} processes, {r['rounds']} rounds timed (loopback, multicast off); "
           f"load average {r['load_before'][0]:.2f} → {r['load_after'][0]:.2f}")
@@ -297,5 +332,6 @@ if __name__ == "__main__":
     p.add_argument("--json", action="store_true")
     p.add_argument("--base-port", type=int, default=None)
     p.add_argument("--plot", default=None, help="also write the round periods' CDF to this PNG")
+    p.add_argument("--repeat", type=int, default=1, help="paired measurements; the figure is their median")
     a = p.parse_args()
-    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot))
+    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat))

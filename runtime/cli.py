@@ -334,8 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--json", action="store_true")
     br.add_argument("--base-port", type=int, default=None, help="Zenoh ports base … base+2·agents+5 (default: free ones)")
     br.add_argument("--plot", default=None, metavar="PNG", help="also write the round periods' CDF to this PNG")
+    br.add_argument("--repeat", type=int, default=1, metavar="K",
+                    help="K paired measurements (runtime swarm, then baseline); the figure is their median")
     br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(
-        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot))
+        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat))
 
     bs = sub.add_parser("bench-secure", help="per-round time plain vs secure mode (mTLS + ACL), same scenario, side by side")
     bs.add_argument("--scenario", default=None, help="scenario TOML (default deploy/scenarios/default.toml)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from agent.world import COARSE
 from runtime.bench_runtime import _scenario, round_periods, run_baseline
@@ -47,3 +48,18 @@ def test_bench_plot_draws_both_period_distributions(tmp_path):
              baseline_period_median_us=1500.0, raw_rtt_median_us=220.0, overhead_per_round_us=650.0, overhead_over_raw=2.95)
     path = plot(r, tmp_path / "figs" / "periods.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+def test_repeated_pairs_are_summarized_by_their_median():
+    from runtime.bench_runtime import summarize
+
+    pairs = [dict(overhead_over_raw=x, overhead_per_round_us=100 * x, raw_rtt_median_us=200.0 + k)
+             for k, x in enumerate([3.1, 0.9, 1.5, 2.4, 1.2])]
+    s = summarize(pairs)
+    assert s["overhead_over_raw_median"] == 1.5 and s["overhead_per_round_us_median"] == 150.0
+    assert s["within_goal"] == 3 and s["repeat"] == 5 and s["raw_rtt_median_us"] == 202.0
+    assert pairs[s["median_pair"]]["overhead_over_raw"] == 1.5
+    two = summarize(pairs[:2])  # an even count: the lower middle pair is shown, the median is the mean
+    assert two["overhead_over_raw_median"] == 2.0 and pairs[two["median_pair"]]["overhead_over_raw"] == 0.9
+    with pytest.raises(ValueError):
+        summarize([])
