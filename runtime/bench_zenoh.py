@@ -6,7 +6,7 @@ Process B (spawned) serves both paths on one session: a raw pong (z_pong style: 
 re-publishes) and an agent (Transport → queue → Driver → EchoMachine → codec → put). Process A
 (this one) first measures raw ping→pong (z_ping style: put, then recv on a FIFO handler), then
 the driver path: its own Driver running PingMachine, so a round includes both ends' callback →
-queue → driver thread → handle → encode → put. Prints medians, p90 and the ratio driver/raw
+handle → encode → put (inline dispatch, as the agents run while covering: runtime.driver). Prints medians, p90 and the ratio driver/raw
 (goal: ≤ 2).
 """
 from __future__ import annotations
@@ -41,9 +41,9 @@ def _link(port: int, peer: int) -> ZenohLink:
 def _agent(link: ZenohLink, machine, swarm: str, agent_id: int) -> tuple[Driver, Transport]:
     ev = core_events()
     tr = Transport(link, TinyCodec, ev, None, swarm=swarm, agent_id=agent_id)
-    d = Driver(machine, tr, events=ev, clock=time.perf_counter)
+    d = Driver(machine, tr, events=ev, clock=time.perf_counter, inline=True)  # as the agents cover
     d._handlers["Stop"] = d.stop_action
-    tr.sink = d.post
+    tr.sink = d.offer
     d.bootstrap()
     tr.watch_peers()
     tr.announce()
@@ -121,9 +121,9 @@ def measure(rounds: int = 2000, size: int = 200, block: int = 100, port: int | N
             done = threading.Event()
             ev = core_events()
             transport = Transport(link, TinyCodec, ev, None, swarm=swarm, agent_id=2)
-            driver = Driver(ping, transport, events=ev, clock=time.perf_counter,
+            driver = Driver(ping, transport, events=ev, clock=time.perf_counter, inline=True,
                             action_handlers={"BlockDone": lambda _a: done.set()})
-            transport.sink = driver.post
+            transport.sink = driver.offer
             driver.bootstrap()
             driver.start()
 
