@@ -1,9 +1,10 @@
 """The driver: one thread that feeds the sans-I/O agent core and carries out what it asks.
 
-Everything reaches the core through one queue.Queue — Zenoh callbacks (via runtime.transport)
-only enqueue — and the core's actions are executed here, in order, on this one thread: Publish,
-Subscribe/Unsubscribe, SetTimer/CancelTimer (serviced by this loop's own wait, no timer
-threads), Log. Actions are dispatched by class name, so the core's own classes and the
+Everything reaches the core through one queue (queue.SimpleQueue) — Zenoh callbacks (via
+runtime.transport) enqueue, or with inline dispatch (below) run the core themselves when it is
+idle — and the core's actions are executed in order, one event at a time (the `_core` lock):
+Publish, Subscribe/Unsubscribe, SetTimer/CancelTimer (serviced by this loop's own wait, no
+timer threads), Log. Actions are dispatched by class name, so the core's own classes and the
 stand-ins of runtime.core_api work alike. An exception in the core stops the driver and is
 re-raised by `join()` (a crashed agent must look crashed, not hang).
 
