@@ -18,6 +18,13 @@ actions Publish, SetTimer, CancelTimer and Log are carried out on the spot; a li
 other action (Subscribe — no Zenoh declarations inside a Zenoh callback —, Stop, Crash, a body
 command) is handed whole to the driver thread, ahead of anything offered later. A timer set
 inline earlier than the driver thread's wait wakes it.
+
+DESIGN §4: a slow callback stalls the whole Zenoh session, hence "callbacks only enqueue". An
+inline dispatch holds the session for one event's handling — in the agents only while covering
+(a 2-agent round ~1.3 ms; 24 agents on 2 cores: 6 ms median, 31 ms p90), when the core could do
+nothing else anyway, and far below the link lease (3 s). A handling that takes longer than
+`inline_max_s` (default 0.5 s) turns inline dispatch off for good (`inline_off_after_s` in the
+statistics): from then on every event is queued.
 """
 from __future__ import annotations
 
@@ -60,6 +67,7 @@ class DriverStatistics:
     # or it waited for the GIL)
     rounds: list = None
     inline_events: int = 0  # events handled on the offering thread (inline dispatch)
+    inline_off_after_s: float | None = None  # the inline handling that turned inline dispatch off
 
 
 class Driver:
@@ -70,7 +78,7 @@ class Driver:
     None. action_handlers: extra actions by class name (e.g. a body command) → callable(action).
     tick_interval: if set, a Tick(now) event every tick_interval seconds.
     inline: False, True or a predicate of the event: `offer` may handle it on the caller's thread
-    (module docstring).
+    (module docstring); inline_max_s: a longer inline handling turns it off.
     round_of: actions → the round they publish, or None; its events are timed in `rounds`.
     defer, overtake: Publish action → bool; a deferred Publish lets the overtaking Publish
     actions right behind it go first (both needed; see execute).
@@ -83,7 +91,7 @@ class Driver:
                  action_handlers: dict[str, Callable[[Any], None]] | None = None,
                  round_of: Callable[[list], int | None] | None = None,
                  defer: Callable[[Any], bool] | None = None, overtake: Callable[[Any], bool] | None = None,
-                 inline: bool | Callable[[Any], bool] = False):
+                 inline: bool | Callable[[Any], bool] = False, inline_max_s: float = 0.5):
         self.machine, self.transport, self.recorder = machine, transport, recorder
         self.ev = events if events is not None else core_api.events()
         self.clock = clock
@@ -123,6 +131,8 @@ class Driver:
         self._pending = 0  # events posted and not yet handled (inline only when 0: order kept)
         self._waiting_until = float("inf")  # the deadline the driver thread sleeps toward
         self._inline_events = 0
+        self.inline_max_s = float(inline_max_s)
+        self._inline_off_after: float | None = None
 
     def set_handler(self, action_name: str, handler: Callable[[Any], None]) -> None:
         """Carry out actions of this class name with handler(action) from now on."""
@@ -151,7 +161,13 @@ class Driver:
     def _inline(self, event: Any) -> None:
         try:
             self._inline_events += 1
+            t0 = time.perf_counter()
             self._dispatch(event, inline=True)
+            took = time.perf_counter() - t0
+            if took > self.inline_max_s:  # held the Zenoh session too long: queue from now on
+                self.inline, self._inline_off_after = False, took
+                if self.recorder is not None:
+                    self.recorder.event("inline_dispatch_off", seconds=took, limit=self.inline_max_s)
             heap = self._heap
             if heap and heap[0][0] < self._waiting_until:
                 self.queue.put(_WAKE)  # the driver thread's wait is too long now
@@ -335,4 +351,5 @@ class Driver:
 
     def statistics(self) -> DriverStatistics:
         return DriverStatistics(self._events, self._actions, self._handle_s, self._max_queue,
-                                dict(self._by_event), dict(self._unknown), list(self._rounds), self._inline_events)
+                                dict(self._by_event), dict(self._unknown), list(self._rounds), self._inline_events,
+                                self._inline_off_after)

@@ -201,3 +201,21 @@ def test_agents_go_inline_only_while_covering():
     core.state = "cover"
     assert ok(None)
     assert not inline_while_covering(object())(None)
+
+
+def test_a_long_inline_handling_turns_inline_dispatch_off():
+    """DESIGN §4: a slow callback stalls the whole Zenoh session — past inline_max_s, queue."""
+    d = Driver(Recording(), Link(), events=EV, inline=True, inline_max_s=0.05).start()
+    try:
+        d.machine.gate.set()
+        d.offer(MessageReceived("k", Ping(2, 1)))  # quick: inline, stays on
+        assert d.inline and d.statistics().inline_off_after_s is None
+        d.machine.gate.clear()
+        threading.Timer(0.15, d.machine.gate.set).start()
+        d.offer(MessageReceived("gate", Ping(2, 2)))  # held 0.15 s on this thread
+        assert not d.inline and d.statistics().inline_off_after_s >= 0.1
+        d.offer(MessageReceived("k", Ping(2, 3)))
+        wait_for(lambda: len(d.machine.seen) == 3, 5, "the queued event")
+        assert d.machine.threads[2] == d._thread.ident  # queued now, not inline
+    finally:
+        d.stop()
