@@ -207,6 +207,11 @@ class Supervisor:
         for key in self.round_keys:
             self.link.subscribe(key, lambda k, data: self.data.append(("data", time.monotonic(), k, data)))
         self.link.watch_peers(self.swarm, lambda i, alive: self.events.put(("peer", time.monotonic(), i, alive)))
+        from runtime.telemetry import clear_rows
+
+        stale = clear_rows(self.out, self.ids)  # this run's rows only (runtime.telemetry)
+        if stale:
+            self.rec.event("cleared_rows", files=[str(p) for p in stale])
         for i in self.ids:
             self.spawn(i)
         self.rec.event("started", agents=self.ids, base_port=self.base_port, zenoh_config=self.zenoh_config)

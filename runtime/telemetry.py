@@ -119,6 +119,19 @@ def with_agent_rows(live: list[dict], agent_rows: dict[int, list[dict]]) -> list
     return sorted(out, key=lambda h: h["t"])
 
 
+def clear_rows(run_dir: str | Path, agent_ids) -> list[Path]:
+    """Remove agents/<id>/rows.msgpack of earlier runs in this run directory (a row log is
+    appended to — a restarted agent keeps its first incarnation's rows — so a new run must start
+    it empty, or its trace would mix two runs' rounds). Returns the files removed."""
+    gone = []
+    for i in agent_ids:
+        path = Path(run_dir) / "agents" / str(int(i)) / ROWS_FILE
+        if path.exists():
+            path.unlink()
+            gone.append(path)
+    return gone
+
+
 def agent_rows_in(run_dir: str | Path, agent_ids, t0: float = 0.0) -> dict[int, list[dict]]:
     """read_rows of <run_dir>/agents/<id>/rows.msgpack for each id (a run directory's layout)."""
     return {int(i): read_rows(Path(run_dir) / "agents" / str(i) / ROWS_FILE, t0) for i in agent_ids}

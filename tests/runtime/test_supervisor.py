@@ -50,7 +50,11 @@ def test_supervisor_stop_terminates_every_agent_cleanly(tmp_path):
     with time_limit(60):
         sup = Supervisor(swarm="sv2", out=tmp_path, n_agents=3, base_port=17810, machine=COUNTER,
                          options={"rounds": 10**6, "period_s": 0.05}, codec=TinyCodec, stop_timeout=5)
+        stale = tmp_path / "agents" / "2" / "rows.msgpack"  # an earlier run's rows in this directory
+        stale.parent.mkdir(parents=True)
+        stale.write_bytes(b"\x94\x01\x02\x00\x80")
         with sup:
+            assert not stale.exists()
             assert sup.wait_alive(timeout=30)
             pids = [p.pid for p in sup.procs.values()]
             sup.signal(2, "pause")  # a SIGSTOPped agent must still be stopped cleanly

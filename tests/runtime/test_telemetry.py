@@ -6,7 +6,7 @@ import pytest
 
 from agent.events import Publish
 from protocol.messages import Metrics, PartitionState, envelope
-from runtime.telemetry import RowLog, RowPublisher, read_rows, with_agent_rows
+from runtime.telemetry import RowLog, RowPublisher, agent_rows_in, clear_rows, read_rows, with_agent_rows
 
 
 class Clock:
@@ -86,3 +86,14 @@ def test_rows_keep_their_values_bit_for_bit(tmp_path):
     assert a == dict(t=4.0, agent=3, round=7, values=vals, type="Metrics", key="row")
     assert type(a["values"]["m"]) is int and a["values"]["psi"] == 0.1 + 0.2
     assert b["values"] == dict(psi=0.5, agents=2.0)
+
+
+def test_a_new_run_clears_the_row_logs_of_an_earlier_one(tmp_path):
+    for i in (1, 2):
+        log = RowLog(tmp_path / "agents" / str(i) / "rows.msgpack")
+        log.write(i, 0, dict(psi=0.1, x=0.0))
+        log.close()
+    assert clear_rows(tmp_path, [1, 2, 3]) == [tmp_path / "agents" / "1" / "rows.msgpack",
+                                                tmp_path / "agents" / "2" / "rows.msgpack"]
+    assert agent_rows_in(tmp_path, [1, 2]) == {1: [], 2: []}
+    assert clear_rows(tmp_path, [1]) == []
