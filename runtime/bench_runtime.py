@@ -142,15 +142,26 @@ def _median_us(v) -> float | None:
     return 1e6 * statistics.median(v) if v else None
 
 
-def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base_port: int | None = None,
-            out: str | Path | None = None) -> dict:
+def prepare(agents: int, iterations: int, out: Path) -> tuple:
+    """The bench scenario's map and World in `out` (runtime.prepare.prepare_run; it forks, so
+    before any Zenoh session): (scenario, world, agent options). Every pair of a --repeat uses it."""
     from agent.world import COARSE
-    from runtime import bench_zenoh
     from runtime.prepare import prepare_run
+
+    scenario = _scenario(agents, iterations)
+    _, world, options = prepare_run(scenario, out, resolution=COARSE)
+    (out / "scenario.json").write_text(json.dumps(scenario.to_dict()))
+    return scenario, world, options
+
+
+def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base_port: int | None = None,
+            out: str | Path | None = None, prepared: tuple | None = None) -> dict:
+    """One pair: the raw round trip, the real swarm, the baseline, the raw round trip again.
+    prepared: prepare(agents, iterations, out)'s result for this `out` (else made here)."""
+    from runtime import bench_zenoh
     from runtime.run_report import metric_rows_from_history, trace_from_metrics
     from runtime.supervisor import Supervisor, free_base_port
 
-    scenario = _scenario(agents, iterations)
     load_before = os.getloadavg()
     tmp = None
     if out is None:
@@ -159,8 +170,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     out = Path(out)
     lo, hi = 5, max(6, iterations - 5)  # the rounds timed (start-up and the end left out)
     try:
-        _, world, options = prepare_run(scenario, out, resolution=COARSE)  # forks: before any session
-        (out / "scenario.json").write_text(json.dumps(scenario.to_dict()))
+        scenario, world, options = prepared if prepared is not None else prepare(agents, iterations, out)
         zport = None if base_port is None else base_port + agents + 1  # the raw pair, beside the swarm
         raw_before = bench_zenoh.measure(rounds=raw_rounds, port=zport)
         port = base_port if base_port is not None else free_base_port(agents)
@@ -274,6 +284,13 @@ def plot(r: dict, path: str | Path) -> Path:
     return path
 
 
+def _print_pair(k: int, repeat: int, p: dict) -> None:
+    if repeat > 1:
+        print(f"pair {k + 1}/{repeat}: runtime {p['period_median_us']:.1f} µs, baseline "
+              f"{p['baseline_period_median_us']:.1f} µs, overhead {p['overhead_per_round_us']:.1f} µs, raw RTT "
+              f"{p['raw_rtt_median_us']:.1f} µs → {p['overhead_over_raw']:.2f}×", file=sys.stderr, flush=True)
+
+
 def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False,
          base_port: int | None = None, plot_path: str | None = None, repeat: int = 1) -> int:
     """The `poricov bench-runtime` command body: prints the figures (or one JSON object)."""
@@ -283,13 +300,11 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
               f"and --repeat ≥ 1 (got {repeat})", file=sys.stderr)
         return 2
     pairs = []
-    for k in range(repeat):
-        pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port))
-        if repeat > 1:
-            p = pairs[-1]
-            print(f"pair {k + 1}/{repeat}: runtime {p['period_median_us']:.1f} µs, baseline "
-                  f"{p['baseline_period_median_us']:.1f} µs, overhead {p['overhead_per_round_us']:.1f} µs, raw RTT "
-                  f"{p['raw_rtt_median_us']:.1f} µs → {p['overhead_over_raw']:.2f}×", file=sys.stderr, flush=True)
+    with tempfile.TemporaryDirectory(prefix="poricov-bench-") as tmp:
+        prepared = prepare(agents, iterations, Path(tmp))  # once for every pair
+        for k in range(repeat):
+            pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port, out=tmp, prepared=prepared))
+            _print_pair(k, repeat, pairs[-1])
     summary = summarize(pairs)
     r = pairs[summary["median_pair"]]
     if plot_path:
