@@ -348,7 +348,8 @@ class AgentMachine:
         self.map_phase: MapPhase = config.map_phase or ReferenceMapPhase(config.map_result, config.map_builder)
         self.state = INITIAL_PHASE
         self.counters: dict[str, int] = {}
-        self._own_keys: dict[str, str] = {}  # our publication keys by kind (built once)
+        self._own_keys: dict[str, str] = {}  # our agent/<id>/… publication keys by kind (built once)
+        self._metrics_key: str | None = None
         self._parsed_keys: dict[str, object] = {}  # parse_key of the keys we hear (pure: parsed once)
         self._started = False
         self._out: list[Action] = []
@@ -519,10 +520,9 @@ class AgentMachine:
                 for k, v in values.items()}
         if self.counters:
             vals.update({f"drop.{k}": v for k, v in self.counters.items()})
-        key = self._own_keys.get("\0metrics")
-        if key is None:
-            key = self._own_keys["\0metrics"] = keys.metrics_key(self.swarm, self.me)
-        self._emit(Publish(key, Metrics(self._env(round), values=vals)))
+        if self._metrics_key is None:
+            self._metrics_key = keys.metrics_key(self.swarm, self.me)
+        self._emit(Publish(self._metrics_key, Metrics(self._env(round), values=vals)))
 
     def _goto(self, phase: str):
         self.state = phase

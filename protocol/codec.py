@@ -26,7 +26,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from protocol import fastpath
+from protocol.keys import SWARM_RE as _SWARM_RE
 from protocol.messages import (
     COMMAND_ACTIONS, INTERFACE_KINDS, MESSAGE_TYPES, PROTOCOL_VERSION, ROLES, Envelope, PartitionState,
 )
@@ -34,9 +34,13 @@ from protocol.messages import (
 MAX_MESSAGE_BYTES = 1 << 20
 """Largest payload decode accepts (1 MiB: a 40k-vertex patch interface)."""
 MAX_INT = 1 << 62
+MAX_SENDER = 1 << 31
 TWO_PI = 2.0 * math.pi
+XI_MAX_NORM = 1.0 + 1e-9
+"""|p̂| ≤ 1 for a point of Ξ, with slack for the map's rounding (PartitionState, Position)."""
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-_SWARM_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+from protocol import fastpath  # noqa: E402 — after the limits above, which it shares
 _DTYPES = {"<f8": np.dtype("<f8"), "<i8": np.dtype("<i8"), "<c16": np.dtype("<c16")}
 
 
@@ -308,8 +312,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "centre": {"value": _array("<f8", (2,)), "residual": _float(0.0), "leader": _bool, "done": _bool},
     "ring": {"ids": _ints(1, 100_000, distinct=True, nonempty=True), "removed": _ints(1, 100_000, distinct=True)},
     "partition": {"psi": _float(0.0, TWO_PI, hi_open=True), "m": _optional(_float(0.0)),
-                  "p_xi": _optional(_array("<f8", (2,), max_norm=1.0 + 1e-9))},
-    "position": {"p_xi": _array("<f8", (2,), max_norm=1.0 + 1e-9), "p_s": _optional(_array("<f8", (3,)))},
+                  "p_xi": _optional(_array("<f8", (2,), max_norm=XI_MAX_NORM))},
+    "position": {"p_xi": _array("<f8", (2,), max_norm=XI_MAX_NORM), "p_s": _optional(_array("<f8", (3,)))},
     "episode_cost": {"k": _id, "K": _id, "cost": _cost},
     "episode_choice": {"k_star": _id, "K": _id, "cost": _cost},
     "command": {"action": _str(16, COMMAND_ACTIONS), "kind": _str(64),
@@ -329,7 +333,7 @@ def _cross_checks(tag: str, body: dict[str, Any]):
         raise RangeError("radii must be > 0.")
 
 
-_ENVELOPE = (("swarm", _str(64, pattern=_SWARM_RE, allow_empty=False)), ("sender", _int(0, 1 << 31)),
+_ENVELOPE = (("swarm", _str(64, pattern=_SWARM_RE, allow_empty=False)), ("sender", _int(0, MAX_SENDER)),
              ("epoch", _int(0)), ("round", _int(0)))
 
 

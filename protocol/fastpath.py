@@ -17,20 +17,16 @@ messages and payloads).
 from __future__ import annotations
 
 import math
-import re
 import struct
 
 import msgpack
 import numpy as np
 
+from protocol.codec import MAX_INT as _MAX_INT, MAX_SENDER as _MAX_SENDER, TWO_PI as _TWO_PI, XI_MAX_NORM as _P_NORM
+from protocol.keys import SWARM_RE as _SWARM_RE  # the codec's envelope swarm pattern
 from protocol.messages import PROTOCOL_VERSION, Envelope, PartitionState
 
 TAG = PartitionState.TYPE
-_TWO_PI = 2.0 * math.pi
-_MAX_INT = 1 << 62
-_MAX_SENDER = 1 << 31
-_P_NORM = 1.0 + 1e-9  # the codec's max_norm of PartitionState.p_xi
-_SWARM_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")  # the codec's envelope swarm pattern
 _XY = struct.Struct("<dd")
 _F8 = np.dtype("<f8")
 _good_swarms: set[str] = set()  # swarm ids that matched _SWARM_RE (one or two per process)

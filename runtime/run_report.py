@@ -32,6 +32,7 @@ from agent.scenario import Scenario
 from agent.world import World
 from mapper.reference import ConformalMap
 from runtime.simulate import Trace, assemble_report
+from runtime.telemetry import agent_rows_in, is_round_row_values, with_agent_rows
 
 
 class IncompleteRunError(ValueError):
@@ -51,7 +52,6 @@ def metric_rows_from_run(run_dir) -> list[dict]:
     from pathlib import Path
 
     from runtime.recorder import read_events
-    from runtime.telemetry import agent_rows_in, with_agent_rows
 
     run_dir = Path(run_dir)
     ids = [int(d.name) for d in (run_dir / "agents").iterdir() if d.name.isdigit()] if (run_dir / "agents").is_dir() else []
@@ -64,7 +64,7 @@ def first_round_after(rows: Iterable[dict], agents, t_wall: float) -> int:
     metric_rows_from_run, time.time() stamps); 0 if none."""
     agents = set(agents)
     rounds = [int(r["round"]) for r in rows
-              if r["agent"] in agents and "imbalance" in (r.get("values") or {}) and r["t"] >= t_wall]
+              if r["agent"] in agents and is_round_row_values(r.get("values")) and r["t"] >= t_wall]
     return min(rounds, default=0)
 
 
@@ -91,7 +91,7 @@ def trace_from_metrics(rows: list[dict]) -> tuple[Trace, SwarmState | None, dict
     t_centre = t_cover = None
     for r in rows:
         v, a = r["values"], int(r["agent"])
-        if "psi" in v and "x" in v:
+        if is_round_row_values(v):
             by_round.setdefault(int(r["round"]), {})[a] = v
             t_of.setdefault(int(r["round"]), []).append(float(r["t"]))
         elif "psi_final" in v:
