@@ -48,6 +48,10 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 
+BLOCK_S = 0.15  # seconds each swarm runs before the other's turn (runtime.interleave)
+SKIP = 2  # round periods dropped at the start of each block
+
+
 def _scenario(agents: int, iterations: int):
     from runtime.scenario_file import load_scenario
 
@@ -86,42 +90,95 @@ def replay_compute(world, scenario, trace) -> list[float]:
     return out
 
 
-def run_baseline(out: Path, options: dict, agents: int, rounds: int, base_port: int, timeout: float | None = None) -> list[dict]:
-    """runtime.raw_lockstep in `agents` processes at once; their JSON results, by ring index.
-    timeout (default 60 s + 50 ms a round) bounds them: each also exits by itself after it."""
-    import subprocess
+class Baseline:
+    """runtime.raw_lockstep in `agents` processes (started at once, not waited for): the
+    baseline swarm. timeout (default 60 s + 50 ms a round) bounds them: each also exits by itself
+    after it. ready_dir: each writes <ready_dir>/raw-<i>.ready once its rounds begin."""
 
-    timeout = 60.0 + 0.05 * rounds if timeout is None else float(timeout)
+    def __init__(self, out: Path, options: dict, agents: int, rounds: int, base_port: int,
+                 timeout: float | None = None, ready_dir: Path | None = None):
+        import subprocess
 
-    cmd = [sys.executable, "-m", "runtime.raw_lockstep", "--out", str(out), "--map", options["map"],
-           "--world", options["world"], "--agents", str(agents), "--base-port", str(base_port), "--rounds", str(rounds),
-           "--timeout", str(timeout)]
-    procs = []
-    results, errors = [], []
-    deadline = time.monotonic() + timeout
-    try:
-        for i in range(agents):
-            procs.append(subprocess.Popen(cmd + ["--index", str(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                          text=True, cwd=str(Path(__file__).resolve().parent.parent),
-                                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}))
-        for p in procs:
-            try:
-                o, e = p.communicate(timeout=max(1.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                o, e = p.communicate()
-            if p.returncode == 0 and o.strip():
-                results.append(json.loads(o.strip().splitlines()[-1]))
-            else:
-                errors.append(f"index {len(results) + len(errors)}: exit {p.returncode}: {e.strip()[-300:]}")
-    finally:  # interrupted (SIGTERM, Ctrl-C): leave no baseline process behind
-        for p in procs:
+        self.timeout = 60.0 + 0.05 * rounds if timeout is None else float(timeout)
+        self.deadline = time.monotonic() + self.timeout
+        cmd = [sys.executable, "-m", "runtime.raw_lockstep", "--out", str(out), "--map", options["map"],
+               "--world", options["world"], "--agents", str(agents), "--base-port", str(base_port),
+               "--rounds", str(rounds), "--timeout", str(self.timeout)]
+        self.ready = [] if ready_dir is None else [Path(ready_dir) / f"raw-{i}.ready" for i in range(agents)]
+        for f in self.ready:
+            f.unlink(missing_ok=True)
+        self.procs = []
+        try:
+            for i in range(agents):
+                extra = ["--ready-file", str(self.ready[i])] if self.ready else []
+                self.procs.append(subprocess.Popen(cmd + ["--index", str(i)] + extra, stdout=subprocess.PIPE,
+                                                   stderr=subprocess.PIPE, text=True,
+                                                   cwd=str(Path(__file__).resolve().parent.parent),
+                                                   env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}))
+        except BaseException:
+            self.kill()
+            raise
+
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        """Until every process began its rounds (its ready file exists); RuntimeError if one
+        exits first or the timeout passes."""
+        deadline = time.monotonic() + timeout
+        while not all(f.exists() for f in self.ready):
+            if any(p.poll() is not None for p in self.procs):
+                self.results()  # raises with the failing process's error
+                raise RuntimeError("the baseline swarm (runtime.raw_lockstep) ended before its rounds began")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the baseline swarm (runtime.raw_lockstep) did not begin its rounds in {timeout:.0f} s")
+            time.sleep(0.002)
+
+    def signal(self, signum: int) -> None:
+        for p in self.procs:
             if p.poll() is None:
+                os.kill(p.pid, signum)
+
+    def done(self) -> bool:
+        return any(p.poll() is not None for p in self.procs)
+
+    def results(self) -> list[dict]:
+        """Wait for every process (until the deadline); their JSON results, by ring index."""
+        import subprocess
+
+        results, errors = [], []
+        try:
+            for p in self.procs:
+                try:
+                    o, e = p.communicate(timeout=max(1.0, self.deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    o, e = p.communicate()
+                if p.returncode == 0 and o.strip():
+                    results.append(json.loads(o.strip().splitlines()[-1]))
+                else:
+                    errors.append(f"index {len(results) + len(errors)}: exit {p.returncode}: {e.strip()[-300:]}")
+        finally:
+            self.kill()
+        if errors:
+            raise RuntimeError("the baseline swarm (runtime.raw_lockstep) failed: " + "; ".join(errors))
+        return sorted(results, key=lambda r: r["index"])
+
+    def kill(self) -> None:
+        """Leave no baseline process behind (also when interrupted: SIGTERM, Ctrl-C)."""
+        import signal
+
+        for p in self.procs:
+            if p.poll() is None:
+                try:
+                    os.kill(p.pid, signal.SIGCONT)  # a stopped process gets SIGKILL too, but be plain
+                except ProcessLookupError:
+                    pass
                 p.kill()
                 p.wait()
-    if errors:
-        raise RuntimeError("the baseline swarm (runtime.raw_lockstep) failed: " + "; ".join(errors))
-    return sorted(results, key=lambda r: r["index"])
+
+
+def run_baseline(out: Path, options: dict, agents: int, rounds: int, base_port: int, timeout: float | None = None) -> list[dict]:
+    """runtime.raw_lockstep in `agents` processes at once, run to their end; their JSON results,
+    by ring index."""
+    return Baseline(out, options, agents, rounds, base_port, timeout).results()
 
 
 def round_periods(starts_by_agent: list[dict[int, float]], lo: int, hi: int) -> list[float]:
@@ -131,10 +188,10 @@ def round_periods(starts_by_agent: list[dict[int, float]], lo: int, hi: int) -> 
     return [latest[r + 1] - latest[r] for r in range(lo, hi) if r in latest and r + 1 in latest]
 
 
-def _driver_rounds(summaries: dict) -> list[dict[int, tuple]]:
-    """Per agent: round → (handle s, execute s, start perf_counter, handle CPU s, execute CPU s)."""
-    return [{r: (h, x, t0, hc, xc) for r, h, x, t0, hc, xc in ((s or {}).get("driver") or {}).get("rounds") or ()}
-            for s in summaries.values() if s]
+def _driver_rounds(summaries: dict) -> dict[int, dict[int, tuple]]:
+    """Per agent id: round → (handle s, execute s, start perf_counter, handle CPU s, execute CPU s)."""
+    return {i: {r: (h, x, t0, hc, xc) for r, h, x, t0, hc, xc in (s.get("driver") or {}).get("rounds") or ()}
+            for i, s in summaries.items() if s}
 
 
 def _median_us(v) -> float | None:
@@ -154,11 +211,26 @@ def prepare(agents: int, iterations: int, out: Path) -> tuple:
     return scenario, world, options
 
 
+def _window_cpu(cpu: list[float], rounds_by_window: list[list[int]]) -> tuple[float, int]:
+    """CPU seconds and rounds inside the windows, from a per-round CPU stamp (at each start)."""
+    sec, n = 0.0, 0
+    for rs in rounds_by_window:
+        if len(rs) >= 2:
+            sec += cpu[rs[-1]] - cpu[rs[0]]
+            n += rs[-1] - rs[0]
+    return sec, n
+
+
 def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base_port: int | None = None,
-            out: str | Path | None = None, prepared: tuple | None = None) -> dict:
-    """One pair: the raw round trip, the real swarm, the baseline, the raw round trip again.
-    prepared: prepare(agents, iterations, out)'s result for this `out` (else made here)."""
+            out: str | Path | None = None, prepared: tuple | None = None, block_s: float = BLOCK_S,
+            skip: int = SKIP) -> dict:
+    """One measurement: the raw round trip, the two swarms alternating in blocks of block_s
+    (runtime.interleave), the raw round trip again. prepared: prepare(agents, iterations, out)'s
+    result for this `out` (else made here)."""
+    import signal
+
     from runtime import bench_zenoh
+    from runtime.interleave import Swarm, alternate, periods_in_windows, rounds_in_windows
     from runtime.run_report import metric_rows_from_history, trace_from_metrics
     from runtime.supervisor import Supervisor, free_base_port
 
@@ -168,7 +240,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         tmp = tempfile.TemporaryDirectory(prefix="poricov-bench-")
         out = tmp.name
     out = Path(out)
-    lo, hi = 5, max(6, iterations - 5)  # the rounds timed (start-up and the end left out)
+    lo, hi = 5, max(6, iterations - 5)  # the real swarm's rounds that may be timed
     try:
         scenario, world, options = prepared if prepared is not None else prepare(agents, iterations, out)
         zport = None if base_port is None else base_port + agents + 1  # the raw pair, beside the swarm
@@ -176,14 +248,37 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         port = base_port if base_port is not None else free_base_port(agents)
         sup = Supervisor(swarm=f"benchrt{os.getpid()}", out=out, n_agents=agents, scenario_path=str(out / "scenario.json"),
                          base_port=port, options={"lockstep": "1", **options})
+        cpu_real: dict[int, float] = {}  # agent → CPU seconds inside its windows
+
+        def real_run_for(seconds: float) -> None:
+            c0 = _cpu_seconds(sup)
+            sup.wait(timeout=seconds)
+            for i, c in _cpu_seconds(sup).items():
+                if i in c0:
+                    cpu_real[i] = cpu_real.get(i, 0.0) + c - c0[i]
+
+        def real_signal(kind: str):
+            return lambda: [sup.signal(a, kind) for a in list(sup.procs)]
+
         with sup:
             sup.wait(timeout=300, until=lambda x: x.max_round() >= lo)
-            c0, r0 = _cpu_seconds(sup), sup.max_round()
-            sup.wait(timeout=300, until=lambda x: x.max_round() >= hi)
-            c1, r1 = _cpu_seconds(sup), sup.max_round()
-            outcome = sup.wait(timeout=300)
-        bport = free_base_port(agents) if base_port is None else base_port + agents + 5
-        baseline = run_baseline(out, options, agents, iterations, bport)
+            real_signal("pause")()
+            bport = free_base_port(agents) if base_port is None else base_port + agents + 5  # the swarm's are taken now
+            base = Baseline(out, options, agents, iterations, bport, ready_dir=out)
+            try:
+                base.wait_ready()
+                base.signal(signal.SIGSTOP)
+                windows = alternate(
+                    Swarm("runtime", real_signal("pause"), real_signal("resume"), real_run_for, lambda: not sup.running()),
+                    Swarm("baseline", lambda: base.signal(signal.SIGSTOP), lambda: base.signal(signal.SIGCONT), time.sleep,
+                          base.done),
+                    block_s, until=lambda: sup.max_round() >= hi)
+                base.signal(signal.SIGCONT)
+                real_signal("resume")()
+                outcome = sup.wait(timeout=300)
+                baseline = base.results()
+            finally:
+                base.kill()
         raw_after = bench_zenoh.measure(rounds=raw_rounds, port=zport)
         trace, _, _ = trace_from_metrics(metric_rows_from_history(sup.metric_history()))
         if outcome != "exited":
@@ -193,42 +288,51 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     finally:
         if tmp is not None:
             tmp.cleanup()
-    rec = _driver_rounds(summaries)
+    by_agent = _driver_rounds(summaries)
+    rec = list(by_agent.values())
     # the event that publishes round r + 1 computed round r: its start is round r's start
-    real = round_periods([{r - 1: v[2] for r, v in d.items()} for d in rec], lo, hi)
-    base = round_periods([dict(enumerate(b["starts"])) for b in baseline], lo, hi)
+    real_starts = [{r - 1: v[2] for r, v in d.items()} for d in rec]
+    base_starts = [dict(enumerate(b["starts"])) for b in baseline]
+    real = periods_in_windows(real_starts, windows["runtime"], skip)
+    base = periods_in_windows(base_starts, windows["baseline"], skip)
     if not real or not base:
         raise RuntimeError(f"no rounds to time ({len(real)} real, {len(base)} baseline)")
     raw = statistics.median([raw_before["raw"]["median_us"], raw_after["raw"]["median_us"]])
     real_med, base_med = 1e6 * statistics.median(real), 1e6 * statistics.median(base)
     overhead = real_med - base_med
-    cpu_real = 1e6 * max(c1[i] - c0[i] for i in c0 if i in c1) / max(1, r1 - r0)
-    cpu_base = 1e6 * max((b["cpu"][hi] - b["cpu"][lo]) / (hi - lo) for b in baseline)
-    rounds_in = range(lo + 1, hi + 1)
+    real_rounds = {i: sum(len(rs) - 1 for rs in rounds_in_windows({r - 1: v[2] for r, v in d.items()}, windows["runtime"]) if rs)
+                   for i, d in by_agent.items()}
+    cpu_real_us = 1e6 * max(cpu_real.get(i, 0.0) / max(1, n) for i, n in real_rounds.items())
+    cpu_base_us = 1e6 * max(c / max(1, n) for c, n in (
+        _window_cpu(b["cpu"], rounds_in_windows(dict(enumerate(b["starts"])), windows["baseline"])) for b in baseline))
+    timed_real = sorted({r for s in real_starts for rs in rounds_in_windows(s, windows["runtime"]) for r in rs[skip:]})
+    timed_base = sorted({r for s in base_starts for rs in rounds_in_windows(s, windows["baseline"]) for r in rs[skip:]})
 
     def slowest(k: int, r: int) -> float | None:  # field k of the agent with the longest handle
         vs = [d[r] for d in rec if r in d]
         return max(vs, key=lambda v: v[0])[k] if vs else None
 
-    def per_round(k: int):
-        return [v for v in (slowest(k, r) for r in rounds_in) if v is not None]
+    def per_round(k: int):  # driver record r + 1 is the computation of round r
+        return [v for v in (slowest(k, r + 1) for r in timed_real) if v is not None]
 
     return dict(
-        agents=agents, rounds=len(real), load_before=load_before, load_after=os.getloadavg(),
+        agents=agents, rounds=len(real), baseline_rounds=len(base), block_ms=1e3 * block_s, skip=skip,
+        blocks=len(windows["runtime"]), baseline_blocks=len(windows["baseline"]),
+        load_before=load_before, load_after=os.getloadavg(),
         period_median_us=real_med, period_p90_us=1e6 * sorted(real)[int(0.9 * len(real))],
         baseline_period_median_us=base_med, baseline_period_p90_us=1e6 * sorted(base)[int(0.9 * len(base))],
         overhead_per_round_us=overhead, overhead_over_raw=overhead / raw,
         compute_hot_median_us=None if hot is None else 1e6 * statistics.median(hot[lo:hi]),
         baseline_compute_cpu_median_us=1e6 * statistics.median(
-            max(b["compute"][r] for b in baseline) for r in range(lo, hi)),
+            max(b["compute"][r] for b in baseline if r < len(b["compute"])) for r in timed_base),
         handle_median_us=_median_us(per_round(0)), handle_cpu_median_us=_median_us(per_round(3)),
         publish_median_us=_median_us(per_round(1)), publish_cpu_median_us=_median_us(per_round(4)),
         raw_rtt_median_us=raw, raw_rtt_before_us=raw_before["raw"]["median_us"],
         raw_rtt_after_us=raw_after["raw"]["median_us"],
         driver_rtt_median_us=statistics.median([raw_before["driver"]["median_us"], raw_after["driver"]["median_us"]]),
         raw_payload_bytes=raw_before["payload_bytes"],
-        cpu_per_round_us=cpu_real, baseline_cpu_per_round_us=cpu_base,
-        cpu_overhead_per_round_us=cpu_real - cpu_base, cpu_overhead_over_raw=(cpu_real - cpu_base) / raw,
+        cpu_per_round_us=cpu_real_us, baseline_cpu_per_round_us=cpu_base_us,
+        cpu_overhead_per_round_us=cpu_real_us - cpu_base_us, cpu_overhead_over_raw=(cpu_real_us - cpu_base_us) / raw,
         baseline_final_psi=[b["psi"] for b in baseline],
         periods_us=[1e6 * x for x in real], baseline_periods_us=[1e6 * x for x in base],
         messages_per_agent_per_round=None if not summaries else statistics.median(
@@ -292,18 +396,19 @@ def _print_pair(k: int, repeat: int, p: dict) -> None:
 
 
 def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False,
-         base_port: int | None = None, plot_path: str | None = None, repeat: int = 1) -> int:
+         base_port: int | None = None, plot_path: str | None = None, repeat: int = 1, block_ms: float = 1e3 * BLOCK_S) -> int:
     """The `poricov bench-runtime` command body: prints the figures (or one JSON object)."""
-    if agents < 2 or iterations < 20 or repeat < 1:
+    if agents < 2 or iterations < 20 or repeat < 1 or not 10 <= block_ms <= 10_000:
         print(f"poricov bench-runtime: needs --agents ≥ 2 (a round's critical path is a peer's message; "
-              f"got {agents}), --iterations ≥ 20 (rounds 5 … iterations − 5 are timed; got {iterations}) "
-              f"and --repeat ≥ 1 (got {repeat})", file=sys.stderr)
+              f"got {agents}), --iterations ≥ 20 (rounds 5 … iterations − 5 are timed; got {iterations}), "
+              f"--repeat ≥ 1 (got {repeat}) and 10 ≤ --block-ms ≤ 10000 (got {block_ms})", file=sys.stderr)
         return 2
     pairs = []
     with tempfile.TemporaryDirectory(prefix="poricov-bench-") as tmp:
         prepared = prepare(agents, iterations, Path(tmp))  # once for every pair
         for k in range(repeat):
-            pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port, out=tmp, prepared=prepared))
+            pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port, out=tmp, prepared=prepared,
+                                 block_s=block_ms / 1e3))
             _print_pair(k, repeat, pairs[-1])
     summary = summarize(pairs)
     r = pairs[summary["median_pair"]]
@@ -347,6 +452,7 @@ if __name__ == "__main__":
     p.add_argument("--json", action="store_true")
     p.add_argument("--base-port", type=int, default=None)
     p.add_argument("--plot", default=None, help="also write the round periods' CDF to this PNG")
-    p.add_argument("--repeat", type=int, default=1, help="paired measurements; the figure is their median")
+    p.add_argument("--repeat", type=int, default=1, help="measurements; the figure is their median")
+    p.add_argument("--block-ms", type=float, default=1e3 * BLOCK_S, help="each swarm's turn, in milliseconds")
     a = p.parse_args()
-    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat))
+    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms))

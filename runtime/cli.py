@@ -335,9 +335,11 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--base-port", type=int, default=None, help="Zenoh ports base … base+2·agents+5 (default: free ones)")
     br.add_argument("--plot", default=None, metavar="PNG", help="also write the round periods' CDF to this PNG")
     br.add_argument("--repeat", type=int, default=1, metavar="K",
-                    help="K paired measurements (runtime swarm, then baseline); the figure is their median")
+                    help="K measurements (the two swarms alternating in blocks); the figure is their median")
+    br.add_argument("--block-ms", type=float, default=150.0, metavar="MS",
+                    help="each swarm runs MS milliseconds, then the other (the one waiting is frozen)")
     br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(
-        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat))
+        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms))
 
     bs = sub.add_parser("bench-secure", help="per-round time plain vs secure mode (mTLS + ACL), same scenario, side by side")
     bs.add_argument("--scenario", default=None, help="scenario TOML (default deploy/scenarios/default.toml)")

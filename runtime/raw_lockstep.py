@@ -2,7 +2,7 @@
 machine, no codec, no Metrics, no supervisor.
 
     python -m runtime.raw_lockstep --out DIR --map PATH --world PATH --index I --agents N
-                                   --base-port P --rounds R
+                                   --base-port P --rounds R [--timeout S] [--ready-file PATH]
 
 Each of the N processes loads the World the swarm's agents load (the files runtime.prepare wrote
 into DIR), starts from runtime.simulate's round-0 state (planned_start), and per round t:
@@ -57,7 +57,7 @@ def _session(index: int, n: int, base_port: int):
 
 
 def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port: int, rounds: int,
-        timeout: float = 120.0) -> dict:
+        timeout: float = 120.0, ready_file: str | None = None) -> dict:
     from agent.swarm import agent_round
     from agent.world import COARSE
     from runtime.prepare import load_prepared
@@ -106,6 +106,9 @@ def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port:
             take(sample)
     for _ in range(3):  # peers still in the barrier must see that we heard everyone
         pub.put(_WIRE.pack(HELLO, index, n - 1, 0.0, 0.0, 0.0))
+    if ready_file:  # bench-runtime waits for it before it alternates the swarms (runtime.interleave)
+        with open(ready_file, "w") as f:
+            f.write(str(os.getpid()))
 
     starts, cpu, compute = [], [], []  # per round: when its compute began, this process's CPU seconds
     # then, and the compute's thread-CPU seconds
@@ -139,11 +142,12 @@ def main(argv=None) -> int:
     a.add_argument("--base-port", type=int, required=True)
     a.add_argument("--rounds", type=int, required=True)
     a.add_argument("--timeout", type=float, default=120.0, help="exit (code 3) after this many seconds whatever happens")
+    a.add_argument("--ready-file", default=None, help="write this file once every peer is heard (the rounds begin)")
     o = a.parse_args(argv)
     if not 0 <= o.index < o.agents or o.agents < 2:
         print(f"raw_lockstep: needs --agents ≥ 2 and 0 ≤ --index < --agents (got {o.index}, {o.agents})", file=sys.stderr)
         return 2
-    r = run(o.out, o.map, o.world, o.index, o.agents, o.base_port, o.rounds, o.timeout)
+    r = run(o.out, o.map, o.world, o.index, o.agents, o.base_port, o.rounds, o.timeout, o.ready_file)
     sys.stdout.write(json.dumps(r) + "\n")
     sys.stdout.flush()
     os._exit(0)  # the watchdog timer thread must not keep us
