@@ -1,37 +1,41 @@
 """Per-round overhead of the runtime against the raw Zenoh round trip, both measured in one run.
 
     python -m runtime.bench_runtime [--agents 2] [--iterations 150] [--raw-rounds 1000] [--repeat 1]
-                                    [--json] [--plot PNG]
+                                    [--block-ms 150] [--json] [--plot PNG]
 
 1. A small scenario (generated 1000-vertex surface, no faults, K* = 1, COARSE World) is prepared
    once (runtime.prepare.prepare_run) — before this process opens any Zenoh session.
 2. Raw Zenoh publish→receive round trips between two processes (runtime.bench_zenoh.measure,
    which also measures the driver path), before and after the swarms.
-3. The baseline swarm (after the real one): `agents` processes of runtime.raw_lockstep play the same lockstep rounds
+3. The real swarm: a lockstep run_swarm of `agents` processes (loopback, multicast off).
+4. The baseline swarm: `agents` processes of runtime.raw_lockstep play the same lockstep rounds
    over bare Zenoh (the same World, start state and pure round functions; no driver, state
    machine, codec, Metrics or supervisor). Its round period is the compute as a woken process
    does it plus one bare hop — what any lockstep swarm on this machine must pay.
-4. The real swarm: a lockstep run_swarm of `agents` processes (loopback, multicast off). Its round
-   period comes from the agents' own driver round records (when each round's computing event
-   began; perf_counter is the host's monotonic clock, so records of different processes compare):
-   per round the latest start among the agents, differenced. The baseline's is taken the same way.
-5. Overhead per round = median real period − median baseline period, printed with its ratio to
+5. The two swarms take turns (runtime.interleave): once the real swarm is covering and the
+   baseline's processes have met, each runs `--block-ms` (150 ms, ~80 rounds) while the other is
+   frozen (SIGSTOP), real, baseline, real, … until the real swarm nears its last round or the
+   baseline ends. On a shared 2-core VM whose speed drifts by 10–25 % over seconds, one swarm
+   after the other compared windows seconds apart (earlier stops: one pair measured anywhere
+   from −0.2× to 3×); in turns both see the same machine at a 150 ms scale. The supervisor
+   works only in the real swarm's turns (it is part of the runtime's cost).
+6. Round periods come from the processes' own round records (when each round's computing event
+   began; perf_counter is the host's monotonic clock, so records of different processes and the
+   turns compare): per round the latest start among the agents, differenced, kept when both
+   starts lie in one turn, the first two of each turn dropped (a resumed process starts cold).
+   Overhead per round = median real period − median baseline period, printed with its ratio to
    the raw round trip (the issue's goal: ≤ 2×). A lockstep round has ONE one-way trip on its
    critical path, so comparing with a full round trip is generous to the runtime. The CPU view:
-   CPU seconds per round of the busiest real agent process (/proc, every thread) minus the
-   busiest baseline process's (process_time, every thread).
-6. Diagnostics: the round's compute replayed back to back in this process (hot caches: a woken
+   CPU seconds per round inside the turns of the busiest real agent process (/proc, every
+   thread) minus the busiest baseline process's (process_time, every thread).
+7. Diagnostics: the round's compute replayed back to back in this process (hot caches: a woken
    process computes slower, which is why the baseline, not this, is the reference), the agents'
    handle and publishing times from their driver records, the machine's load average.
-
-7. --repeat K: K such pairs (real swarm, then baseline) back to back; the figure is the median of
-   the K pairs' overheads over their own raw round trips (`summarize`), each pair printed. On a
-   shared 2-core VM the machine's speed drifts by 10–25 % over seconds (the same baseline compute
-   measured 990–1,590 µs on a core in different runs), and one pair compares two ~1 s windows;
-   pairing keeps each comparison tight, the median over pairs keeps one bad window from deciding.
+8. --repeat K: K such measurements; the figure is the median of their overheads over their own
+   raw round trips (`summarize`), each printed.
 
 A benchmark prints figures; it asserts nothing (the machine may be loaded by others; the
-baselines are measured in the same run so both see the same load).
+baseline is measured in the same run, in turns, so both see the same load).
 """
 from __future__ import annotations
 
@@ -201,7 +205,7 @@ def _median_us(v) -> float | None:
 
 def prepare(agents: int, iterations: int, out: Path) -> tuple:
     """The bench scenario's map and World in `out` (runtime.prepare.prepare_run; it forks, so
-    before any Zenoh session): (scenario, world, agent options). Every pair of a --repeat uses it."""
+    before any Zenoh session): (scenario, world, agent options). Every measurement of a --repeat uses it."""
     from agent.world import COARSE
     from runtime.prepare import prepare_run
 
@@ -344,8 +348,8 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
 
 
 def summarize(pairs: list[dict]) -> dict:
-    """The figure of K paired measurements: the median of their overhead / raw RTT (and of the
-    overhead in µs), how many meet the goal (≤ 2×), and which pair is the median one (its details
+    """The figure of K measurements: the median of their overhead / raw RTT (and of the
+    overhead in µs), how many meet the goal (≤ 2×), and which measurement is the median one (`median_pair`) (its details
     are printed and plotted)."""
     if not pairs:
         raise ValueError("no measurements to summarize")
@@ -390,7 +394,7 @@ def plot(r: dict, path: str | Path) -> Path:
 
 def _print_pair(k: int, repeat: int, p: dict) -> None:
     if repeat > 1:
-        print(f"pair {k + 1}/{repeat}: runtime {p['period_median_us']:.1f} µs, baseline "
+        print(f"measurement {k + 1}/{repeat}: runtime {p['period_median_us']:.1f} µs, baseline "
               f"{p['baseline_period_median_us']:.1f} µs, overhead {p['overhead_per_round_us']:.1f} µs, raw RTT "
               f"{p['raw_rtt_median_us']:.1f} µs → {p['overhead_over_raw']:.2f}×", file=sys.stderr, flush=True)
 
@@ -405,7 +409,7 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
         return 2
     pairs = []
     with tempfile.TemporaryDirectory(prefix="poricov-bench-") as tmp:
-        prepared = prepare(agents, iterations, Path(tmp))  # once for every pair
+        prepared = prepare(agents, iterations, Path(tmp))  # once for every measurement
         for k in range(repeat):
             pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port, out=tmp, prepared=prepared,
                                  block_s=block_ms / 1e3))
@@ -418,10 +422,10 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
         print(json.dumps(dict(r, summary=summary, pairs=pairs) if repeat > 1 else r))
         return 0
     if repeat > 1:
-        print(f"{repeat} pairs (runtime swarm, then baseline): overhead / raw RTT median {summary['overhead_over_raw_median']:.2f}× "
-              f"(goal ≤ 2×; {summary['within_goal']} of {repeat} pairs within it; each: "
+        print(f"{repeat} measurements (the swarms in turns): overhead / raw RTT median {summary['overhead_over_raw_median']:.2f}× "
+              f"(goal ≤ 2×; {summary['within_goal']} of {repeat} within it; each: "
               f"{', '.join(f'{x:.2f}' for x in summary['ratios'])}); median overhead {summary['overhead_per_round_us_median']:.1f} µs, "
-              f"raw RTT {summary['raw_rtt_median_us']:.1f} µs. The median pair:")
+              f"raw RTT {summary['raw_rtt_median_us']:.1f} µs. The median one:")
     raw = r["raw_rtt_median_us"]
     print(f"lockstep swarms of {r['agents']} processes, {r['rounds']} rounds timed (loopback, multicast off); "
           f"load average {r['load_before'][0]:.2f} → {r['load_after'][0]:.2f}")
@@ -455,4 +459,9 @@ if __name__ == "__main__":
     p.add_argument("--repeat", type=int, default=1, help="measurements; the figure is their median")
     p.add_argument("--block-ms", type=float, default=1e3 * BLOCK_S, help="each swarm's turn, in milliseconds")
     a = p.parse_args()
+    import signal
+
+    from runtime.cli import _stop_on_sigterm
+
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)  # unwind: the frozen swarm is resumed and stopped
     sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms))
