@@ -22,7 +22,8 @@
 6. Round periods come from the processes' own round records (when each round's computing event
    began; perf_counter is the host's monotonic clock, so records of different processes and the
    turns compare): per round the latest start among the agents, differenced, kept when both
-   starts lie in one turn, the first two of each turn dropped (a resumed process starts cold).
+   starts lie in one turn, the first three of each turn dropped (a resumed process starts cold:
+   its first three periods ran 15–40 % slower, in both swarms).
    Overhead per round = median real period − median baseline period, printed with its ratio to
    the raw round trip (the issue's goal: ≤ 2×). A lockstep round has ONE one-way trip on its
    critical path, so comparing with a full round trip is generous to the runtime. The CPU view:
@@ -53,7 +54,8 @@ from pathlib import Path  # noqa: E402
 
 
 BLOCK_S = 0.15  # seconds each swarm runs before the other's turn (runtime.interleave)
-SKIP = 2  # round periods dropped at the start of each block
+SKIP = 3  # round periods dropped at the start of each block: a resumed swarm's first three ran
+# 15–40 % slower than the rest, the baseline's and the runtime's alike (cold caches)
 
 
 def _scenario(agents: int, iterations: int):

@@ -9,7 +9,8 @@ machine at that time scale; the frozen one uses no CPU, so each runs alone, as i
 `alternate` runs the blocks and returns each swarm's windows (clock time from just after its
 processes were resumed to just before they were paused); `periods_in_windows` keeps the round
 periods that lie wholly inside one window, without the first `skip` of each (a resumed process's
-first rounds run on cold caches, and the round in flight at the switch straddles it). Both are
+first rounds run on cold caches — bench-runtime drops three — and the round in flight at the
+switch straddles it). Both are
 applied the same way to both swarms. perf_counter is the host's monotonic clock, so the windows
 and the processes' own round stamps compare.
 """

@@ -7,8 +7,10 @@ the agents adds up to what the swarm really uses.
 from __future__ import annotations
 
 
-def proc_memory(pid: int | str = "self") -> dict[str, int] | None:
-    """{"rss_kb", "hwm_kb" (peak RSS), "pss_kb"} of a live process, or None when it is gone."""
+def proc_memory(pid: int | str = "self", pss: bool = True) -> dict[str, int] | None:
+    """{"rss_kb", "hwm_kb" (peak RSS), "pss_kb"} of a live process, or None when it is gone.
+    pss=False skips the PSS: /proc/<pid>/smaps_rollup makes the kernel walk every mapping of the
+    process (~4 ms for an agent, which it may hold up), where /proc/<pid>/status is a read."""
     out: dict[str, int] = {}
     try:
         with open(f"/proc/{pid}/status") as fh:
@@ -17,6 +19,8 @@ def proc_memory(pid: int | str = "self") -> dict[str, int] | None:
                     out["rss_kb" if line.startswith("VmRSS") else "hwm_kb"] = int(line.split()[1])
     except (FileNotFoundError, ProcessLookupError, PermissionError):
         return None
+    if not pss:
+        return out or None
     try:
         with open(f"/proc/{pid}/smaps_rollup") as fh:
             for line in fh:

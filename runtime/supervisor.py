@@ -91,8 +91,11 @@ class Supervisor:
     to place it on a host of runtime.netns; runtime.multihost), None: run it directly.
     """
 
-    POLL_S = 0.01
-    """The watch loop's period: round data waiting since then is handled, faults fire, children are reaped."""
+    POLL_S = 0.02
+    """The watch loop's period: round data waiting since then is handled, faults fire, children are
+    reaped (liveliness changes wake it at once). The agents send a live row at most every 20 ms
+    (runtime.telemetry), so polling faster sees no more; at 10 ms the loop took ~64 µs of CPU per
+    round of a 2-agent lockstep swarm, at 20 ms ~52 µs — CPU the agents' 2 cores lack."""
 
     def __init__(self, *, swarm: str, out: str | Path, n_agents: int | None = None,
                  agent_ids: Sequence[int] | None = None, scenario_path: str | None = None,
@@ -141,8 +144,10 @@ class Supervisor:
         self.t0_wall = time.time()  # the agents' recorders stamp rows with the wall clock
         self._stop_requested = False
         self._stopped = False
-        self.memory_every = 0.5  # seconds between /proc samples of every agent's memory
+        self.memory_every = 0.5  # seconds between /proc samples of every agent's RSS (peak: VmHWM)
+        self.pss_every = 5.0  # … and of its PSS (smaps_rollup: a walk of every mapping, ~4 ms an agent)
         self._memory_t = 0.0
+        self._pss_t = -1e9
 
     # -- start -------------------------------------------------------------------------------
     @property
@@ -275,9 +280,12 @@ class Supervisor:
         if now - self._memory_t < self.memory_every:
             return
         self._memory_t = now
+        pss = now - self._pss_t >= self.pss_every
+        if pss:
+            self._pss_t = now
         for p in self.procs.values():
             if p.exit_code is None:
-                m = proc_memory(p.pid)
+                m = proc_memory(p.pid, pss=pss)
                 for k, v in (m or {}).items():
                     if k != "hwm_kb" and v > p.memory.get(k, 0):
                         p.memory[k] = v
@@ -461,12 +469,14 @@ class Supervisor:
 
 
     def _memory_of(self, agent_id: int, summary: dict | None) -> dict:
-        """Peak memory of one agent: the supervisor's /proc samples (every memory_every s), and
-        the agent's own VmHWM at exit when it exited cleanly (a SIGKILLed agent has samples only)."""
+        """Peak memory of one agent: the supervisor's /proc samples (RSS every memory_every s, PSS
+        every pss_every s), and the agent's own VmHWM and PSS at exit when it exited cleanly (a
+        SIGKILLed agent has samples only)."""
         m = dict(self.procs[agent_id].memory)
         own = (summary or {}).get("memory") or {}
-        if "hwm_kb" in own:
-            m["hwm_kb"] = max(m.get("hwm_kb", 0), own["hwm_kb"])
+        for k in ("hwm_kb", "pss_kb"):
+            if k in own:
+                m[k] = max(m.get(k, 0), own[k])
         return m
 
     def _memory_summary(self, summaries: dict) -> dict:
