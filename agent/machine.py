@@ -286,7 +286,9 @@ class AgentConfig:
     lockstep       : round-synchronous (reproduces runtime.simulate) or async on a timer.
     round_period   : async mode: seconds between rounds.
     hello_period   : discover: seconds between Hello re-announcements.
-    stall_warning  : lockstep/centre: log the missing peers after this many seconds of waiting.
+    stall_warning  : lockstep/centre: log the missing peers after this many seconds of waiting
+                     (covering: after stall_warning … 2 × stall_warning — the watch is armed once
+                     and re-armed when it finds the rounds went on, not re-armed every round).
     centre_leaders : ids that know c* (None: all — every sector touches the outer circle).
     centre_tol     : follower stopping tolerance on its and its neighbours' steps.
     centre_max_rounds : cap on consensus rounds (then done, with a warning).
@@ -354,6 +356,7 @@ class AgentMachine:
         self._started = False
         self._out: list[Action] = []
         self._timers: set[str] = set()
+        self._stall_round = -1  # covering: our round when the stall watch was (re-)armed
         self._go = not config.wait_for_start
         self._left = False  # converged: Stop emitted
         self.done_peers: set[int] = set()  # peers that published their final state (round `iterations`)
@@ -1082,7 +1085,10 @@ class AgentMachine:
         if event.name not in self._timers:
             self._count("stale_timer")
             return
-        self._log("warning", "still waiting", waiting_for=self._waiting_for())
+        if event.name == "cover.stall" and self.t > self._stall_round:  # rounds went on: watch again
+            self._stall_round = self.t
+        else:
+            self._log("warning", "still waiting", waiting_for=self._waiting_for())
         self._set_timer(event.name, self.config.stall_warning)
 
     def _waiting_for(self) -> list[int]:
@@ -1478,7 +1484,9 @@ class AgentMachine:
             if not self.config.lockstep:
                 self._set_timer("cover.round", self.config.round_period)
                 return
-            self._set_timer("cover.stall", self.config.stall_warning)
+            if "cover.stall" not in self._timers:  # one watch; stall_timer re-arms it (not a timer a round)
+                self._stall_round = t
+                self._set_timer("cover.stall", self.config.stall_warning)
             if not self._lockstep_ready():
                 return
             self._apply_joins()

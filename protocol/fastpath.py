@@ -29,6 +29,7 @@ from protocol.messages import PROTOCOL_VERSION, Envelope, PartitionState
 TAG = PartitionState.TYPE
 _XY = struct.Struct("<dd")
 _F8 = np.dtype("<f8")
+_new, _set = object.__new__, object.__setattr__
 _good_swarms: set[str] = set()  # swarm ids that matched _SWARM_RE (one or two per process)
 
 
@@ -115,5 +116,10 @@ def decode_partition(obj) -> PartitionState | None:
             return None
         if not _xy_ok(*_XY.unpack(w[2])):
             return None
-        p = np.frombuffer(w[2], dtype=_F8)
-    return PartitionState(env=Envelope(PROTOCOL_VERSION, swarm, sender, epoch, rnd), psi=psi, m=m, p_xi=p)
+        p = np.frombuffer(w[2], dtype=_F8)  # over immutable bytes: read-only, as __post_init__ makes it
+    msg = _new(PartitionState)  # every field checked above: no __post_init__ copy of p
+    _set(msg, "env", Envelope(PROTOCOL_VERSION, swarm, sender, epoch, rnd))
+    _set(msg, "psi", psi)
+    _set(msg, "m", m)
+    _set(msg, "p_xi", p)
+    return msg

@@ -50,6 +50,17 @@ def envelope(swarm: str, sender: int, round: int = 0, epoch: int = 0) -> Envelop
     return Envelope(PROTOCOL_VERSION, swarm, int(sender), int(epoch), int(round))
 
 
+_DTYPES: dict[str, np.dtype] = {}
+
+
+def _dtype(spec: str) -> np.dtype:
+    """np.dtype(spec), parsed once per spec (messages are built every round)."""
+    d = _DTYPES.get(spec)
+    if d is None:
+        d = _DTYPES[spec] = np.dtype(spec)
+    return d
+
+
 class _Message:
     """Base of all messages: array-aware equality, the `round` shortcut, array coercion."""
 
@@ -63,7 +74,7 @@ class _Message:
             v = getattr(self, name)
             if v is None:
                 continue
-            a = np.array(v, dtype=np.dtype(dtype), copy=True)
+            a = np.array(v, dtype=_dtype(dtype), copy=True)
             a.setflags(write=False)
             object.__setattr__(self, name, a)
 
