@@ -229,10 +229,11 @@ def _window_cpu(cpu: list[float], rounds_by_window: list[list[int]]) -> tuple[fl
 
 def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base_port: int | None = None,
             out: str | Path | None = None, prepared: tuple | None = None, block_s: float = BLOCK_S,
-            skip: int = SKIP) -> dict:
+            skip: int = SKIP, agent_options: dict[str, str] | None = None) -> dict:
     """One measurement: the raw round trip, the two swarms alternating in blocks of block_s
     (runtime.interleave), the raw round trip again. prepared: prepare(agents, iterations, out)'s
-    result for this `out` (else made here)."""
+    result for this `out` (else made here). agent_options: extra options of the real agents
+    (`poricov agent --option`, e.g. inline_dispatch=0) — to measure what one of them is worth."""
     import signal
 
     from runtime import bench_zenoh
@@ -253,7 +254,7 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         raw_before = bench_zenoh.measure(rounds=raw_rounds, port=zport)
         port = base_port if base_port is not None else free_base_port(agents)
         sup = Supervisor(swarm=f"benchrt{os.getpid()}", out=out, n_agents=agents, scenario_path=str(out / "scenario.json"),
-                         base_port=port, options={"lockstep": "1", **options})
+                         base_port=port, options={"lockstep": "1", **options, **(agent_options or {})})
         cpu_real: dict[int, float] = {}  # agent → CPU seconds inside its windows
 
         def real_run_for(seconds: float) -> None:
@@ -349,6 +350,17 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     )
 
 
+def parse_options(items) -> dict[str, str]:
+    """["KEY=VALUE", …] → {KEY: VALUE}; ValueError naming an item without "="."""
+    out = {}
+    for item in items or ():
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--option wants KEY=VALUE (e.g. inline_dispatch=0), got {item!r}")
+        out[key] = value
+    return out
+
+
 def summarize(pairs: list[dict]) -> dict:
     """The figure of K measurements: the median of their overhead / raw RTT (and of the
     overhead in µs), how many meet the goal (≤ 2×), and which measurement is the median one (`median_pair`) (its details
@@ -402,7 +414,8 @@ def _print_pair(k: int, repeat: int, p: dict) -> None:
 
 
 def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False,
-         base_port: int | None = None, plot_path: str | None = None, repeat: int = 1, block_ms: float = 1e3 * BLOCK_S) -> int:
+         base_port: int | None = None, plot_path: str | None = None, repeat: int = 1, block_ms: float = 1e3 * BLOCK_S,
+         agent_options: dict[str, str] | None = None) -> int:
     """The `poricov bench-runtime` command body: prints the figures (or one JSON object)."""
     if agents < 2 or iterations < 20 or repeat < 1 or not 10 <= block_ms <= 10_000:
         print(f"poricov bench-runtime: needs --agents ≥ 2 (a round's critical path is a peer's message; "
@@ -414,7 +427,7 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
         prepared = prepare(agents, iterations, Path(tmp))  # once for every measurement
         for k in range(repeat):
             pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port, out=tmp, prepared=prepared,
-                                 block_s=block_ms / 1e3))
+                                 block_s=block_ms / 1e3, agent_options=agent_options))
             _print_pair(k, repeat, pairs[-1])
     summary = summarize(pairs)
     r = pairs[summary["median_pair"]]
@@ -460,10 +473,12 @@ if __name__ == "__main__":
     p.add_argument("--plot", default=None, help="also write the round periods' CDF to this PNG")
     p.add_argument("--repeat", type=int, default=1, help="measurements; the figure is their median")
     p.add_argument("--block-ms", type=float, default=1e3 * BLOCK_S, help="each swarm's turn, in milliseconds")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="an option of the real agents")
     a = p.parse_args()
     import signal
 
     from runtime.cli import _stop_on_sigterm
 
     signal.signal(signal.SIGTERM, _stop_on_sigterm)  # unwind: the frozen swarm is resumed and stopped
-    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms))
+    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms,
+                  parse_options(a.option)))

@@ -338,8 +338,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="K measurements (the two swarms alternating in blocks); the figure is their median")
     br.add_argument("--block-ms", type=float, default=150.0, metavar="MS",
                     help="each swarm runs MS milliseconds, then the other (the one waiting is frozen)")
+    br.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="an option of the real agents (poricov agent --option), e.g. yield_after_send=0")
     br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(
-        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms))
+        a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms,
+        __import__("runtime.bench_runtime", fromlist=["parse_options"]).parse_options(a.option)))
 
     bs = sub.add_parser("bench-secure", help="per-round time plain vs secure mode (mTLS + ACL), same scenario, side by side")
     bs.add_argument("--scenario", default=None, help="scenario TOML (default deploy/scenarios/default.toml)")
