@@ -132,6 +132,15 @@ def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port:
     return dict(index=index, starts=starts, cpu=cpu, compute=compute, psi=psi_own, p=p_own.tolist())
 
 
+def write_all(fd: int, data: bytes) -> None:
+    """Every byte of data to fd. A pipe holds 64 KiB, and bench-runtime SIGSTOPs/SIGCONTs us
+    (runtime.interleave): a write(2) blocked on a full pipe then returns short, and
+    sys.stdout.flush() followed by os._exit lost the rest (a 1,500-round result was cut at 64 KiB)."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
 def main(argv=None) -> int:
     a = argparse.ArgumentParser(prog="raw_lockstep", description=__doc__.splitlines()[0])
     a.add_argument("--out", required=True)
@@ -148,8 +157,7 @@ def main(argv=None) -> int:
         print(f"raw_lockstep: needs --agents ≥ 2 and 0 ≤ --index < --agents (got {o.index}, {o.agents})", file=sys.stderr)
         return 2
     r = run(o.out, o.map, o.world, o.index, o.agents, o.base_port, o.rounds, o.timeout, o.ready_file)
-    sys.stdout.write(json.dumps(r) + "\n")
-    sys.stdout.flush()
+    write_all(1, (json.dumps(r) + "\n").encode())
     os._exit(0)  # the watchdog timer thread must not keep us
 
 

@@ -63,3 +63,40 @@ def test_repeated_pairs_are_summarized_by_their_median():
     assert two["overhead_over_raw_median"] == 2.0 and pairs[two["median_pair"]]["overhead_over_raw"] == 0.9
     with pytest.raises(ValueError):
         summarize([])
+
+
+def test_a_result_larger_than_a_pipe_survives_sigstop_and_sigcont_while_written():
+    """bench-runtime freezes and resumes the baseline in turns; its result (~100 KB for 1,500
+    rounds) must still arrive whole (sys.stdout.write + flush + os._exit lost all but 64 KiB)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    code = "import os; from runtime.raw_lockstep import write_all; write_all(1, b'x' * 1_000_000 + b'\\n'); os._exit(0)"
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+
+    def stop_and_go():
+        for _ in range(50):
+            try:
+                os.kill(p.pid, signal.SIGSTOP)
+                time.sleep(0.002)
+                os.kill(p.pid, signal.SIGCONT)
+                time.sleep(0.002)
+            except ProcessLookupError:
+                return
+
+    th = threading.Thread(target=stop_and_go)
+    th.start()
+    got = bytearray()
+    try:
+        while chunk := p.stdout.read1(4096):
+            got += chunk
+            time.sleep(0.001)
+    finally:
+        th.join()
+        p.kill()
+        p.wait(timeout=10)
+    assert len(got) == 1_000_001 and got.endswith(b"x\n")
