@@ -191,9 +191,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     an event that finds the driver idle is handled on the Zenoh thread that delivered it;
     runtime.driver, inline_while_covering), metrics_live=S: publish a round's Metrics row live at
     most every S seconds (default 0.02; every row goes to <out>/rows.msgpack; 0: every row live —
-    for a supervisor that cannot read <out>; runtime.telemetry), yield_after_send=0|1 (default 1:
-    the thread that publishes a round's data yields its core at once, so Zenoh's sending thread
-    runs before the rest of the round's bookkeeping; runtime.driver)."""
+    for a supervisor that cannot read <out>; runtime.telemetry)."""
     from runtime import core_api
     from runtime.driver import Driver
     from runtime.recorder import Recorder
@@ -221,7 +219,6 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
                         action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round,
                         defer=is_metrics, overtake=is_round_data,
-                        yield_after=is_round_data if ctx.options.get("yield_after_send", "1") not in ("0", "false") else None,
                         inline=inline_while_covering(core) if ctx.options.get("inline_dispatch", "1") not in ("0", "false") else False)
         transport.sink = driver.offer  # Zenoh callbacks → the core when it is idle, else the driver's queue
         rows = RowPublisher(transport.publish, RowLog(out / ROWS_FILE), agent_id,

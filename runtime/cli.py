@@ -339,7 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--block-ms", type=float, default=150.0, metavar="MS",
                     help="each swarm runs MS milliseconds, then the other (the one waiting is frozen)")
     br.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                    help="an option of the real agents (poricov agent --option), e.g. yield_after_send=0")
+                    help="an option of the real agents (poricov agent --option), e.g. inline_dispatch=0")
     br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(
         a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms,
         __import__("runtime.bench_runtime", fromlist=["parse_options"]).parse_options(a.option)))

@@ -29,7 +29,6 @@ statistics): from then on every event is queued.
 from __future__ import annotations
 
 import heapq
-import os
 import queue
 import threading
 import time
@@ -83,9 +82,6 @@ class Driver:
     round_of: actions → the round they publish, or None; its events are timed in `rounds`.
     defer, overtake: Publish action → bool; a deferred Publish lets the overtaking Publish
     actions right behind it go first (both needed; see execute).
-    yield_after: action → bool; after carrying out such an action (a round's data, what the
-    peers wait for) the thread yields its core (os.sched_yield), so that the Zenoh thread that
-    sends the sample runs before the rest of the dispatch's work (see execute).
     """
 
     MAX_ROUND_RECORDS = 100_000
@@ -95,8 +91,7 @@ class Driver:
                  action_handlers: dict[str, Callable[[Any], None]] | None = None,
                  round_of: Callable[[list], int | None] | None = None,
                  defer: Callable[[Any], bool] | None = None, overtake: Callable[[Any], bool] | None = None,
-                 inline: bool | Callable[[Any], bool] = False, inline_max_s: float = 0.5,
-                 yield_after: Callable[[Any], bool] | None = None):
+                 inline: bool | Callable[[Any], bool] = False, inline_max_s: float = 0.5):
         self.machine, self.transport, self.recorder = machine, transport, recorder
         self.ev = events if events is not None else core_api.events()
         self.clock = clock
@@ -126,7 +121,6 @@ class Driver:
         self._round_of = round_of
         self._defer = defer if overtake is not None else None
         self._overtake = overtake
-        self._yield_after = yield_after
         self._rounds: list[tuple[int, float, float, float, float]] = []  # see DriverStatistics.rounds
         # inline: True, or a predicate of the event, asked while holding the core (e.g. "the core
         # is covering": its handlers are short; a map phase's World build must not hold a Zenoh thread)
@@ -286,15 +280,8 @@ class Driver:
         a Publish the `defer` hook names (e.g. Metrics, which only the recorder reads) lets the
         Publish actions right behind it that `overtake` names (a round's data, what peers wait
         for) go first. Any other action sends the deferred ones first, so they never cross a
-        timer, a log, a Stop or another kind of publication (a departure notice, say).
-
-        After an action `yield_after` names, the thread yields its core. A put only queues the
-        sample; Zenoh's own thread sends it. On a machine whose cores are all busy (2 lockstep
-        agents on 2 cores) that thread waited for the rest of the dispatch — the row log, the
-        timers, the driver's records — before the peers got the sample: yielding at once took
-        ~160 µs off a 2-agent round (bench-runtime, 7 of 7 interleaved runs). With an idle core
-        the yield returns at once."""
-        defer, yield_after = self._defer, self._yield_after
+        timer, a log, a Stop or another kind of publication (a departure notice, say)."""
+        defer = self._defer
         if defer is not None and actions:
             actions = self._reorder(actions, defer, self._overtake)
         for action in actions or ():
@@ -307,8 +294,6 @@ class Driver:
                 continue
             handler(action)
             self._actions += 1
-            if yield_after is not None and yield_after(action):
-                os.sched_yield()
             if self._stopping.is_set():
                 break
 

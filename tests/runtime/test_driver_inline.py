@@ -219,21 +219,3 @@ def test_a_long_inline_handling_turns_inline_dispatch_off():
         assert d.machine.threads[2] == d._thread.ident  # queued now, not inline
     finally:
         d.stop()
-
-
-def test_the_thread_yields_its_core_right_after_an_urgent_action_only(monkeypatch):
-    """yield_after: after the round data is handed to the link, os.sched_yield — before the rest
-    of the dispatch's actions, and after no other action."""
-    import runtime.driver as driver_mod
-
-    order = []
-    link = Link()
-    link.publish = lambda key, message: order.append(("put", key))
-    monkeypatch.setattr(driver_mod.os, "sched_yield", lambda: order.append(("yield",)))
-    d = Driver(Recording(), link, events=EV, yield_after=lambda a: getattr(a, "key", None) == "urgent")
-    d.execute([Publish("metrics", Ping(1, 0)), Publish("urgent", Ping(1, 1)), SetTimer("later", 60.0),
-               Publish("other", Ping(1, 2))])
-    assert order == [("put", "metrics"), ("put", "urgent"), ("yield",), ("put", "other")]
-    order.clear()
-    Driver(Recording(), link, events=EV).execute([Publish("urgent", Ping(1, 3))])  # no hook: no yield
-    assert order == [("put", "urgent")]
