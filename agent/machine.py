@@ -1525,16 +1525,17 @@ class AgentMachine:
         a = self.anchor if (self.anchor is not None and t < self.steps and self.anchor < len(self.ring)) else None
         m, new_p, u, J_i, new_psi = agent_round(w, i, psi, p, g, anchor=a)
         m = np.asarray(m)
+        ml = m.tolist()  # small: Python's max/min and indexing beat numpy's per-call cost (exact alike)
         u_norm = float(np.hypot(*u))
         self.history.append(dict(round=t, ids=self.ring, psi=psi.copy(), m=m.copy(), u=u_norm,
                                  J=float(J_i), p=self.p_own.copy()))
         every = self.config.metrics_every
         if every and t % every == 0:
             extra = {"max_age": max(ages.values(), default=0)} if not self.config.lockstep else {}
-            self._metrics(t, psi=self.psi_own, m=float(m[i]), u=u_norm, J=float(J_i), x=float(self.p_own[0]),
-                          y=float(self.p_own[1]), agents=len(self.ring), epoch=self.epoch,
-                          imbalance=float(m.max() / m.min()), **extra)
-        self.psi_own, self.p_own, self.m_last = float(new_psi[i]), np.asarray(new_p, dtype=float), float(m[i])
+            x, y = self.p_own.tolist()
+            self._metrics(t, psi=self.psi_own, m=ml[i], u=u_norm, J=float(J_i), x=x, y=y, agents=len(self.ring),
+                          epoch=self.epoch, imbalance=max(ml) / min(ml), **extra)
+        self.psi_own, self.p_own, self.m_last = float(new_psi[i]), np.asarray(new_p, dtype=float), ml[i]
         for box in (self.inbox_psi, self.inbox_p):
             for r in [r for r in box if r <= t]:
                 del box[r]
