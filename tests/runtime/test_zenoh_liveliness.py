@@ -5,6 +5,8 @@ import os
 import signal
 import time
 
+import pytest
+
 from tests.runtime.test_zenoh_helpers import events, find_log, procs, time_limit, wait_for  # noqa: F401
 
 ECHO = "runtime.fixture_core:echo_machine"
@@ -68,7 +70,7 @@ def test_an_agent_stopped_past_its_lease_is_seen_again_by_everyone_when_resumed(
     from runtime.zenoh_session import loopback_config_dict, loopback_ports
 
     ports = loopback_ports(17730, [1, 2, 3, 4])
-    with time_limit(80):
+    with time_limit(120):
         ps = {i: procs.agent(tmp_path / f"a{i}", "lv3", i, ports[i],
                              [int(ep.rsplit(":", 1)[1]) for ep in loopback_config_dict(i, ports)["connect"]
                               if not ep.endswith(f":{ports[0]}")], ECHO)
@@ -89,7 +91,12 @@ def test_an_agent_stopped_past_its_lease_is_seen_again_by_everyone_when_resumed(
                      f"every peer to see {victim} leave")
             time.sleep(1.0)
             os.killpg(ps[victim].pid, signal.SIGCONT)
-            wait_for(lambda: all(count(i, "PeerJoined", victim) > seen0[i] for i in ps if i != victim), 15,
-                     f"every peer to see {victim} again")
+            try:  # 1 s retries: ~1–2 s here; once (full suite, 2 busy cores) 15 s were not enough
+                wait_for(lambda: all(count(i, "PeerJoined", victim) > seen0[i] for i in ps if i != victim), 25,
+                         f"every peer to see {victim} again")
+            except pytest.fail.Exception:
+                missing = [i for i in ps if i != victim and count(i, "PeerJoined", victim) <= seen0[i]]
+                pytest.fail(f"peers {missing} never saw agent {victim} again in 25 s after SIGCONT; their "
+                            f"liveliness logs: { {i: [(e.get('text'), e.get('peer')) for e in events(logs[i]) if e.get('text') in ('PeerJoined', 'PeerLeft')] for i in missing} }")
             wait_for(lambda: all(count(victim, "PeerJoined", j) > back0[j] for j in ps if j != victim), 15,
                      f"{victim} to see every peer again")
