@@ -28,7 +28,8 @@ import numpy as np
 
 from protocol.keys import SWARM_RE as _SWARM_RE
 from protocol.messages import (
-    COMMAND_ACTIONS, INTERFACE_KINDS, MESSAGE_TYPES, PROTOCOL_VERSION, ROLES, Envelope, PartitionState,
+    COMMAND_ACTIONS, INTERFACE_KINDS, MESSAGE_TYPES, PROTOCOL_VERSION, ROLES, WIRE_DTYPES as _DTYPES, Envelope,
+    PartitionState,
 )
 
 MAX_MESSAGE_BYTES = 1 << 20
@@ -41,7 +42,6 @@ XI_MAX_NORM = 1.0 + 1e-9
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 from protocol import fastpath  # noqa: E402 — after the limits above, which it shares
-_DTYPES = {"<f8": np.dtype("<f8"), "<i8": np.dtype("<i8"), "<c16": np.dtype("<c16")}
 
 
 class DecodeError(ValueError):

@@ -24,11 +24,11 @@ import numpy as np
 
 from protocol.codec import MAX_INT as _MAX_INT, MAX_SENDER as _MAX_SENDER, TWO_PI as _TWO_PI, XI_MAX_NORM as _P_NORM
 from protocol.keys import SWARM_RE as _SWARM_RE  # the codec's envelope swarm pattern
-from protocol.messages import PROTOCOL_VERSION, Envelope, PartitionState
+from protocol.messages import PROTOCOL_VERSION, WIRE_DTYPES, Envelope, PartitionState
 
 TAG = PartitionState.TYPE
 _XY = struct.Struct("<dd")
-_F8 = np.dtype("<f8")
+_F8 = WIRE_DTYPES["<f8"]
 _new, _set = object.__new__, object.__setattr__
 _good_swarms: set[str] = set()  # swarm ids that matched _SWARM_RE (one or two per process)
 

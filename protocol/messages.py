@@ -50,15 +50,8 @@ def envelope(swarm: str, sender: int, round: int = 0, epoch: int = 0) -> Envelop
     return Envelope(PROTOCOL_VERSION, swarm, int(sender), int(epoch), int(round))
 
 
-_DTYPES: dict[str, np.dtype] = {}
-
-
-def _dtype(spec: str) -> np.dtype:
-    """np.dtype(spec), parsed once per spec (messages are built every round)."""
-    d = _DTYPES.get(spec)
-    if d is None:
-        d = _DTYPES[spec] = np.dtype(spec)
-    return d
+WIRE_DTYPES: dict[str, np.dtype] = {"<f8": np.dtype("<f8"), "<i8": np.dtype("<i8"), "<c16": np.dtype("<c16")}
+"""The array dtypes of the wire (ARRAYS values), parsed once: messages are built every round."""
 
 
 class _Message:
@@ -74,7 +67,7 @@ class _Message:
             v = getattr(self, name)
             if v is None:
                 continue
-            a = np.array(v, dtype=_dtype(dtype), copy=True)
+            a = np.array(v, dtype=WIRE_DTYPES[dtype], copy=True)
             a.setflags(write=False)
             object.__setattr__(self, name, a)
 

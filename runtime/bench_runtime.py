@@ -44,7 +44,6 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
@@ -168,15 +167,10 @@ class Baseline:
         return sorted(results, key=lambda r: r["index"])
 
     def kill(self) -> None:
-        """Leave no baseline process behind (also when interrupted: SIGTERM, Ctrl-C)."""
-        import signal
-
+        """Leave no baseline process behind (also when interrupted: SIGTERM, Ctrl-C; SIGKILL ends
+        a stopped process too)."""
         for p in self.procs:
             if p.poll() is None:
-                try:
-                    os.kill(p.pid, signal.SIGCONT)  # a stopped process gets SIGKILL too, but be plain
-                except ProcessLookupError:
-                    pass
                 p.kill()
                 p.wait()
 
@@ -185,13 +179,6 @@ def run_baseline(out: Path, options: dict, agents: int, rounds: int, base_port: 
     """runtime.raw_lockstep in `agents` processes at once, run to their end; their JSON results,
     by ring index."""
     return Baseline(out, options, agents, rounds, base_port, timeout).results()
-
-
-def round_periods(starts_by_agent: list[dict[int, float]], lo: int, hi: int) -> list[float]:
-    """Seconds between consecutive rounds lo … hi: per round the latest start among the agents."""
-    latest = {r: max(s[r] for s in starts_by_agent) for r in range(lo, hi + 1)
-              if all(r in s for s in starts_by_agent)}
-    return [latest[r + 1] - latest[r] for r in range(lo, hi) if r in latest and r + 1 in latest]
 
 
 def _driver_rounds(summaries: dict) -> dict[int, dict[int, tuple]]:
@@ -298,22 +285,23 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     by_agent = _driver_rounds(summaries)
     rec = list(by_agent.values())
     # the event that publishes round r + 1 computed round r: its start is round r's start
-    real_starts = [{r - 1: v[2] for r, v in d.items()} for d in rec]
+    real_by_agent = {i: {r - 1: v[2] for r, v in d.items()} for i, d in by_agent.items()}
+    real_starts = list(real_by_agent.values())
     base_starts = [dict(enumerate(b["starts"])) for b in baseline]
     real = periods_in_windows(real_starts, windows["runtime"], skip)
     base = periods_in_windows(base_starts, windows["baseline"], skip)
+    real_in = {i: rounds_in_windows(st, windows["runtime"]) for i, st in real_by_agent.items()}
+    base_in = [rounds_in_windows(st, windows["baseline"]) for st in base_starts]
     if not real or not base:
         raise RuntimeError(f"no rounds to time ({len(real)} real, {len(base)} baseline)")
     raw = statistics.median([raw_before["raw"]["median_us"], raw_after["raw"]["median_us"]])
     real_med, base_med = 1e6 * statistics.median(real), 1e6 * statistics.median(base)
     overhead = real_med - base_med
-    real_rounds = {i: sum(len(rs) - 1 for rs in rounds_in_windows({r - 1: v[2] for r, v in d.items()}, windows["runtime"]) if rs)
-                   for i, d in by_agent.items()}
+    real_rounds = {i: sum(len(rs) - 1 for rs in per if rs) for i, per in real_in.items()}
     cpu_real_us = 1e6 * max(cpu_real.get(i, 0.0) / max(1, n) for i, n in real_rounds.items())
-    cpu_base_us = 1e6 * max(c / max(1, n) for c, n in (
-        _window_cpu(b["cpu"], rounds_in_windows(dict(enumerate(b["starts"])), windows["baseline"])) for b in baseline))
-    timed_real = sorted({r for s in real_starts for rs in rounds_in_windows(s, windows["runtime"]) for r in rs[skip:]})
-    timed_base = sorted({r for s in base_starts for rs in rounds_in_windows(s, windows["baseline"]) for r in rs[skip:]})
+    cpu_base_us = 1e6 * max(c / max(1, n) for c, n in (_window_cpu(b["cpu"], per) for b, per in zip(baseline, base_in)))
+    timed_real = sorted({r for per in real_in.values() for rs in per for r in rs[skip:]})
+    timed_base = sorted({r for per in base_in for rs in per for r in rs[skip:]})
 
     def slowest(k: int, r: int) -> float | None:  # field k of the agent with the longest handle
         vs = [d[r] for d in rec if r in d]
@@ -406,7 +394,7 @@ def plot(r: dict, path: str | Path) -> Path:
     return path
 
 
-def _print_pair(k: int, repeat: int, p: dict) -> None:
+def _print_measurement(k: int, repeat: int, p: dict) -> None:
     if repeat > 1:
         print(f"measurement {k + 1}/{repeat}: runtime {p['period_median_us']:.1f} µs, baseline "
               f"{p['baseline_period_median_us']:.1f} µs, overhead {p['overhead_per_round_us']:.1f} µs, raw RTT "
@@ -428,7 +416,7 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
         for k in range(repeat):
             pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port, out=tmp, prepared=prepared,
                                  block_s=block_ms / 1e3, agent_options=agent_options))
-            _print_pair(k, repeat, pairs[-1])
+            _print_measurement(k, repeat, pairs[-1])
     summary = summarize(pairs)
     r = pairs[summary["median_pair"]]
     if plot_path:
@@ -463,22 +451,7 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
     return 0
 
 
-if __name__ == "__main__":
-    p = argparse.ArgumentParser(prog="bench_runtime", description=__doc__.splitlines()[0])
-    p.add_argument("--agents", type=int, default=2)
-    p.add_argument("--iterations", type=int, default=150)
-    p.add_argument("--raw-rounds", type=int, default=1000)
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--base-port", type=int, default=None)
-    p.add_argument("--plot", default=None, help="also write the round periods' CDF to this PNG")
-    p.add_argument("--repeat", type=int, default=1, help="measurements; the figure is their median")
-    p.add_argument("--block-ms", type=float, default=1e3 * BLOCK_S, help="each swarm's turn, in milliseconds")
-    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="an option of the real agents")
-    a = p.parse_args()
-    import signal
+if __name__ == "__main__":  # the same command as `poricov bench-runtime` (one parser, SIGTERM unwinds)
+    from runtime.cli import main as cli_main
 
-    from runtime.cli import _stop_on_sigterm
-
-    signal.signal(signal.SIGTERM, _stop_on_sigterm)  # unwind: the frozen swarm is resumed and stopped
-    sys.exit(main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms,
-                  parse_options(a.option)))
+    sys.exit(cli_main(["bench-runtime", *sys.argv[1:]]))

@@ -10,8 +10,7 @@ machine at that time scale; the frozen one uses no CPU, so each runs alone, as i
 processes were resumed to just before they were paused); `periods_in_windows` keeps the round
 periods that lie wholly inside one window, without the first `skip` of each (a resumed process's
 first rounds run on cold caches — bench-runtime drops three — and the round in flight at the
-switch straddles it). Both are
-applied the same way to both swarms. perf_counter is the host's monotonic clock, so the windows
+switch straddles it). Both are applied the same way to both swarms. perf_counter is the host's monotonic clock, so the windows
 and the processes' own round stamps compare.
 """
 from __future__ import annotations
@@ -59,7 +58,7 @@ def alternate(first: Swarm, second: Swarm, block_s: float, until: Callable[[], b
 
 
 def periods_in_windows(starts_by_agent: list[dict[int, float]], windows: list[tuple[float, float]],
-                       skip: int = 2) -> list[float]:
+                       skip: int) -> list[float]:
     """Round periods (per round the latest start among the agents, to the next round's) whose
     two starts lie in one window, the first `skip` periods of each window dropped."""
     if not starts_by_agent:

@@ -85,7 +85,7 @@ def test_a_round_not_started_by_every_agent_is_not_timed():
     a = {0: 0.0, 1: 1.0, 2: 2.0, 3: 3.0}
     b = {0: 0.0, 1: 1.0, 3: 3.0}  # b's round 2 is missing: periods 1→2 and 2→3 are unknown
     assert periods_in_windows([a, b], [(0.0, 10.0)], skip=0) == [1.0]
-    assert periods_in_windows([], [(0.0, 1.0)]) == []
+    assert periods_in_windows([], [(0.0, 1.0)], skip=0) == []
 
 
 def test_rounds_in_windows_lists_each_windows_rounds():

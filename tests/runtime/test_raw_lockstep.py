@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from agent.world import COARSE
-from runtime.bench_runtime import _scenario, round_periods, run_baseline
+from runtime.bench_runtime import _scenario, run_baseline
+from runtime.interleave import periods_in_windows
 from runtime.prepare import prepare_run
 from runtime.simulate import simulate
 from tests.runtime.test_zenoh_helpers import time_limit
@@ -30,14 +31,8 @@ def test_two_raw_processes_reproduce_the_simulator_bit_for_bit(tmp_path):
     for r in results:
         assert len(r["starts"]) == len(r["cpu"]) == len(r["compute"]) == rounds
         assert all(b > a for a, b in zip(r["starts"], r["starts"][1:]))
-    periods = round_periods([dict(enumerate(r["starts"])) for r in results], 5, rounds - 5)
-    assert len(periods) == rounds - 10 and min(periods) > 0
-
-
-def test_round_periods_take_the_latest_start_of_each_round():
-    a = {0: 0.0, 1: 1.0, 2: 2.5, 3: 3.0}
-    b = {0: 0.2, 1: 0.9, 2: 2.0}  # b never started round 3
-    assert round_periods([a, b], 0, 3) == [0.8, 1.5]
+    periods = periods_in_windows([dict(enumerate(r["starts"])) for r in results], [(0.0, float("inf"))], skip=0)
+    assert len(periods) == rounds - 1 and min(periods) > 0
 
 
 def test_bench_plot_draws_both_period_distributions(tmp_path):
