@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
+from runtime.thread_state import THREAD_STATES
+
 DEPLOY_ZENOH = Path(__file__).resolve().parent.parent / "deploy" / "zenoh"
 PEER_CONFIG = DEPLOY_ZENOH / "peer.json5"  # one host, multicast scouting
 LOOPBACK_CONFIG = DEPLOY_ZENOH / "loopback.json5"  # explicit tcp/127.0.0.1:<port>, multicast off
@@ -162,7 +164,9 @@ class ZenohLink:
         # never decodes its own publications (an agent subscribed to agent/*/… would, twice a round).
         self.local_echo = self.LOCAL_ECHO if local_echo is None else bool(local_echo)
         # direct_callbacks: run `subscribe` listeners on Zenoh's receiving thread (Callback
-        # indirect=False) instead of a Python thread fed by a channel — one thread hand-off less.
+        # indirect=False) instead of a Python thread fed by a channel — one thread hand-off less;
+        # each such thread keeps its Python thread state (runtime.thread_state: no per-message
+        # create/delete, whose munmap interrupted the other core)
         self.direct_callbacks = self.DIRECT_CALLBACKS if direct_callbacks is None else bool(direct_callbacks)
         self.session = zenoh.open(config)
         self._subs: dict[str, object] = {}
@@ -196,7 +200,10 @@ class ZenohLink:
         if key_expr in self._subs:
             return
 
+        keep = THREAD_STATES.keep if self.direct_callbacks else (lambda: None)
+
         def listener(sample) -> None:
+            keep()  # a Zenoh thread's Python state survives the callback (runtime.thread_state)
             data = sample.payload.to_bytes()
             with self._lock:
                 self._received += 1

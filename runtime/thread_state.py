@@ -1,0 +1,65 @@
+"""Keep a Python thread state on each Zenoh thread that runs our callbacks.
+
+Zenoh calls a direct callback (handlers.Callback(..., indirect=False)) on its own receiving
+threads, which Python did not create. For every call pyo3 takes the GIL with PyGILState_Ensure
+and gives it back with PyGILState_Release, and on such a thread that pair creates a new
+PyThreadState and deletes it again: per message, a fresh thread state and a 16 KiB frame stack
+mapped (mmap) and unmapped (munmap). The munmap of a multi-threaded process makes the kernel
+flush the TLB of every core running one of its threads (an inter-processor interrupt), and the
+next callback starts on cold state. strace of a covering 2-agent agent: one mmap + munmap pair
+per round, in the callback that delivers the peer's state; the baseline (no Python callback) has
+none. bench-runtime, 4 A/B pairs in turns: overhead per round ~440 µs without, ~290 µs with.
+
+`ThreadStates.keep()`, called first thing in a callback, takes one extra PyGILState_Ensure on a
+thread the first time it runs there. pyo3's Release then brings the thread's count back to 1,
+not 0: the thread state survives, and later callbacks on that thread re-use it (Ensure finds it
+and only re-takes the GIL). The states kept are one per Zenoh receiving thread — a fixed pool —
+and are freed with the interpreter. Threads Python created (the main thread, threading.Thread,
+zenoh's indirect-callback threads) keep their state anyway and are skipped.
+"""
+from __future__ import annotations
+
+import threading
+
+try:
+    import ctypes
+
+    _ensure = ctypes.pythonapi.PyGILState_Ensure
+except (ImportError, AttributeError):  # a build without ctypes or pythonapi: callbacks just cost more
+    _ensure = None
+
+
+class ThreadStates:
+    """The set of threads whose Python thread state is kept (one instance per process is enough)."""
+
+    def __init__(self) -> None:
+        self._kept: set[int] = set()
+        self._lock = threading.Lock()
+
+    @property
+    def available(self) -> bool:
+        return _ensure is not None
+
+    def kept(self) -> frozenset[int]:
+        """Idents of the threads whose state is kept."""
+        with self._lock:
+            return frozenset(self._kept)
+
+    def keep(self) -> None:
+        """Keep the calling thread's Python thread state from now on (the GIL must be held: call it
+        from inside a callback). A no-op after the first call on a thread, and on Python's threads."""
+        ident = threading.get_ident()
+        if ident in self._kept or _ensure is None:
+            return
+        with self._lock:
+            if ident in self._kept:
+                return
+            if not isinstance(threading.current_thread(), threading._DummyThread):
+                self._kept.add(ident)  # a thread Python started: its state lives as long as it does
+                return
+            _ensure()  # never released: pyo3's Release leaves the count at 1 and the state alive
+            self._kept.add(ident)
+
+
+THREAD_STATES = ThreadStates()
+"""The process's one registry (runtime.zenoh_session's direct callbacks use it)."""
