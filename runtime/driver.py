@@ -68,6 +68,7 @@ class DriverStatistics:
     rounds: list = None
     inline_events: int = 0  # events handled on the offering thread (inline dispatch)
     inline_off_after_s: float | None = None  # the inline handling that turned inline dispatch off
+    inline_wakes: int = 0  # inline dispatches that woke the driver thread (they set an earlier timer)
 
 
 class Driver:
@@ -131,6 +132,7 @@ class Driver:
         self._pending = 0  # events posted and not yet handled (inline only when 0: order kept)
         self._waiting_until = float("inf")  # the deadline the driver thread sleeps toward
         self._inline_events = 0
+        self._inline_wakes = 0
         self.inline_max_s = float(inline_max_s)
         self._inline_off_after: float | None = None
 
@@ -170,6 +172,7 @@ class Driver:
                     self.recorder.event("inline_dispatch_off", seconds=took, limit=self.inline_max_s)
             heap = self._heap
             if heap and heap[0][0] < self._waiting_until:
+                self._inline_wakes += 1
                 self.queue.put(_WAKE)  # the driver thread's wait is too long now
         except BaseException as exc:  # noqa: BLE001 — the agent crashed: the driver thread re-raises
             if self._error is None and not self._stopping.is_set():
@@ -220,8 +223,11 @@ class Driver:
         q, core = self.queue, self._core
         while not self._stopping.is_set():
             with core:
-                wait = self._next_wait()
-                self._waiting_until = float("inf") if wait is None else self.clock() + wait
+                deadline = self._next_deadline()
+                # the heap's own deadline, not clock() + wait: a second clock reading would put it
+                # past heap[0], and every inline dispatch would wake this thread for nothing
+                self._waiting_until = float("inf") if deadline is None else deadline
+                wait = None if deadline is None else max(0.0, deadline - self.clock())
             try:
                 event = q.get(timeout=wait) if wait is None or wait > 0 else q.get_nowait()
             except queue.Empty:
@@ -320,11 +326,12 @@ class Driver:
         self._timers[name] = (deadline, self._gen)
         heapq.heappush(self._heap, (deadline, self._gen, name))
 
-    def _next_wait(self) -> float | None:
+    def _next_deadline(self) -> float | None:
+        """The earliest live timer's deadline (cancelled and re-armed entries dropped), or None."""
         heap = self._heap
         while heap and self._timers.get(heap[0][2], (None, None))[1] != heap[0][1]:
             heapq.heappop(heap)  # cancelled or re-armed
-        return None if not heap else max(0.0, heap[0][0] - self.clock())
+        return heap[0][0] if heap else None
 
     def _fire_due_timers(self) -> None:
         now = self.clock()
@@ -352,4 +359,4 @@ class Driver:
     def statistics(self) -> DriverStatistics:
         return DriverStatistics(self._events, self._actions, self._handle_s, self._max_queue,
                                 dict(self._by_event), dict(self._unknown), list(self._rounds), self._inline_events,
-                                self._inline_off_after)
+                                self._inline_off_after, self._inline_wakes)

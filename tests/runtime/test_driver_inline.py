@@ -57,6 +57,8 @@ class Recording:
             return [Subscribe("more"), Publish("after-sub", Ping(1, event.message.seq))]
         if event.key == "timer":
             return [SetTimer("soon", 0.05)]
+        if event.key == "far":
+            return [SetTimer("far", 60.0)]
         if event.key == "boom":
             raise ZeroDivisionError("core bug")
         return [Publish("out", Ping(1, event.message.seq))]
@@ -139,6 +141,24 @@ def test_a_timer_set_inline_wakes_the_sleeping_driver(driver):
     wait_for(lambda: ("timer", "soon") in d.machine.seen, 5, "the timer")
     assert time.monotonic() - t0 < 2.0  # fired at ~50 ms, not at the next unrelated wake-up
     assert [k for k, _m, _t in d.transport.sent] == ["fired"]
+
+
+def test_an_inline_dispatch_wakes_the_driver_only_for_an_earlier_timer(driver):
+    """The driver thread sleeps toward its first timer; an inline dispatch that sets none earlier
+    must not wake it (each wake is a thread switch and a fight for the GIL, once a round)."""
+    d = driver()
+    d.offer(MessageReceived("far", Ping(2, 0)))  # a first timer: the sleeping thread must re-aim
+    wait_for(lambda: d.statistics().inline_wakes == 1 and d._waiting_until < float("inf"), 5, "re-aimed wait")
+    for k in range(1, 41):
+        d.offer(MessageReceived("k", Ping(2, k)))
+        time.sleep(0.002)
+    wait_for(lambda: len(d.transport.sent) == 40, 5, "40 pings handled")
+    s = d.statistics()
+    assert s.inline_events >= 30  # most found the driver idle and went inline …
+    assert s.inline_wakes == 1  # … and none of them woke it
+    d.offer(MessageReceived("timer", Ping(2, 99)))  # an earlier timer (50 ms) does
+    wait_for(lambda: ("timer", "soon") in d.machine.seen, 5, "the 50 ms timer")
+    assert d.statistics().inline_wakes == 2
 
 
 def test_a_crash_in_an_inline_dispatch_stops_the_driver_and_is_reraised(driver):
