@@ -23,8 +23,11 @@ DESIGN §4: a slow callback stalls the whole Zenoh session, hence "callbacks onl
 inline dispatch holds the session for one event's handling — in the agents only while covering
 (a 2-agent round ~1.3 ms; 24 agents on 2 cores: 6 ms median, 31 ms p90), when the core could do
 nothing else anyway, and far below the link lease (3 s). A handling that takes longer than
-`inline_max_s` (default 0.5 s) turns inline dispatch off for good (`inline_off_after_s` in the
-statistics): from then on every event is queued.
+`inline_max_s` (default 0.5 s) of the thread's CPU time turns inline dispatch off for good
+(`inline_off_after_s` in the statistics): from then on every event is queued. CPU time, not wall
+time: a process stopped mid-handling (SIGSTOP: a pause fault, bench-runtime's turns) or waiting for
+a core is not slow — by wall time one such stop turned it off for the rest of the run (bench-runtime:
+one of the two agents in every measurement, which then ran every round through the queue).
 """
 from __future__ import annotations
 
@@ -67,7 +70,7 @@ class DriverStatistics:
     # or it waited for the GIL)
     rounds: list = None
     inline_events: int = 0  # events handled on the offering thread (inline dispatch)
-    inline_off_after_s: float | None = None  # the inline handling that turned inline dispatch off
+    inline_off_after_s: float | None = None  # CPU seconds of the inline handling that turned it off
     inline_wakes: int = 0  # inline dispatches that woke the driver thread (they set an earlier timer)
 
 
@@ -163,13 +166,14 @@ class Driver:
     def _inline(self, event: Any) -> None:
         try:
             self._inline_events += 1
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             self._dispatch(event, inline=True)
-            took = time.perf_counter() - t0
+            took = time.thread_time() - c0  # its own work: a SIGSTOP or a wait for a core is not the handler's
             if took > self.inline_max_s:  # held the Zenoh session too long: queue from now on
                 self.inline, self._inline_off_after = False, took
                 if self.recorder is not None:
-                    self.recorder.event("inline_dispatch_off", seconds=took, limit=self.inline_max_s)
+                    self.recorder.event("inline_dispatch_off", cpu_seconds=took, seconds=time.perf_counter() - t0,
+                                        limit=self.inline_max_s)
             heap = self._heap
             if heap and heap[0][0] < self._waiting_until:
                 self._inline_wakes += 1

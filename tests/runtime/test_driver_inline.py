@@ -61,6 +61,10 @@ class Recording:
             return [SetTimer("far", 60.0)]
         if event.key == "boom":
             raise ZeroDivisionError("core bug")
+        if event.key == "busy":  # CPU-bound for seq/1000 s (thread CPU time, what inline_max_s counts)
+            t0 = time.thread_time()
+            while time.thread_time() - t0 < event.message.seq / 1000:
+                pass
         return [Publish("out", Ping(1, event.message.seq))]
 
 
@@ -230,12 +234,25 @@ def test_a_long_inline_handling_turns_inline_dispatch_off():
         d.machine.gate.set()
         d.offer(MessageReceived("k", Ping(2, 1)))  # quick: inline, stays on
         assert d.inline and d.statistics().inline_off_after_s is None
-        d.machine.gate.clear()
-        threading.Timer(0.15, d.machine.gate.set).start()
-        d.offer(MessageReceived("gate", Ping(2, 2)))  # held 0.15 s on this thread
+        d.offer(MessageReceived("busy", Ping(2, 150)))  # 0.15 s of CPU on this thread
         assert not d.inline and d.statistics().inline_off_after_s >= 0.1
         d.offer(MessageReceived("k", Ping(2, 3)))
         wait_for(lambda: len(d.machine.seen) == 3, 5, "the queued event")
         assert d.machine.threads[2] == d._thread.ident  # queued now, not inline
+    finally:
+        d.stop()
+
+
+def test_an_inline_handling_that_only_waits_leaves_inline_dispatch_on():
+    """A handling stopped from outside — SIGSTOP (a pause fault, bench-runtime's turns) or waiting
+    for a core — is long by the clock, not by its own work: by wall time one such stop turned
+    inline dispatch off for the rest of a run."""
+    d = Driver(Recording(), Link(), events=EV, inline=True, inline_max_s=0.05).start()
+    try:
+        threading.Timer(0.2, d.machine.gate.set).start()
+        d.offer(MessageReceived("gate", Ping(2, 1)))  # 0.2 s on this thread, ~no CPU
+        assert d.inline and d.statistics().inline_off_after_s is None
+        d.offer(MessageReceived("k", Ping(2, 2)))
+        assert d.machine.threads == [threading.get_ident()] * 2  # still inline
     finally:
         d.stop()
