@@ -33,32 +33,35 @@ class ThreadStates:
     """The set of threads whose Python thread state is kept (one instance per process is enough)."""
 
     def __init__(self) -> None:
-        self._kept: set[int] = set()
+        self._kept: set[int] = set()  # idents, for reports and tests (an ident can be re-used)
         self._lock = threading.Lock()
+        # The mark lives in the thread state itself (threading.local is per PyThreadState), so a
+        # state pyo3 just created has none, and a new thread that re-uses a dead one's ident
+        # (glibc recycles pthreads) is not taken for a kept one.
+        self._mark = threading.local()
 
     @property
     def available(self) -> bool:
         return _ensure is not None
 
     def kept(self) -> frozenset[int]:
-        """Idents of the threads whose state is kept."""
+        """Idents of the threads whose state was kept (of threads that may have ended since)."""
         with self._lock:
             return frozenset(self._kept)
 
-    def keep(self) -> None:
+    def keep(self) -> bool:
         """Keep the calling thread's Python thread state from now on (the GIL must be held: call it
-        from inside a callback). A no-op after the first call on a thread, and on Python's threads."""
-        ident = threading.get_ident()
-        if ident in self._kept or _ensure is None:
-            return
-        with self._lock:
-            if ident in self._kept:
-                return
-            if not isinstance(threading.current_thread(), threading._DummyThread):
-                self._kept.add(ident)  # a thread Python started: its state lives as long as it does
-                return
+        from inside a callback). True the first time on a thread state, then a no-op (False); on
+        Python's own threads it only marks them."""
+        mark = self._mark
+        if _ensure is None or getattr(mark, "kept", False):
+            return False
+        if isinstance(threading.current_thread(), threading._DummyThread):  # not started by Python
             _ensure()  # never released: pyo3's Release leaves the count at 1 and the state alive
-            self._kept.add(ident)
+        mark.kept = True  # (a thread Python started keeps its state anyway)
+        with self._lock:
+            self._kept.add(threading.get_ident())
+        return True
 
 
 THREAD_STATES = ThreadStates()

@@ -13,6 +13,8 @@ import sys
 import threading
 from pathlib import Path
 
+import pytest
+
 from runtime.thread_state import THREAD_STATES, ThreadStates
 from runtime.zenoh_session import LOOPBACK_CONFIG, ZenohLink, load_config, loopback_endpoint
 from tests.runtime.test_zenoh_helpers import time_limit, wait_for
@@ -104,23 +106,42 @@ def test_without_keeping_a_direct_callback_starts_on_a_fresh_thread_state():
     assert len(records) > N and len(later) >= N // 2 and not any(later)
 
 
-def test_keep_on_a_python_thread_only_records_it():
+def test_keep_marks_a_thread_once():
+    states = ThreadStates()
+    assert [states.keep() for _ in range(3)] == [True, False, False]
+    assert states.kept() == {threading.get_ident()}
+
+
+def test_a_new_thread_that_reuses_an_ident_is_not_taken_for_a_kept_one():
+    """glibc recycles the pthread of a joined thread, so a new thread often has a dead one's ident:
+    in the full test suite a Zenoh thread was once never kept because its ident had been seen.
+    The mark lives in the thread state, so a new thread is new."""
+    states = ThreadStates()
+    got = []
+
+    def body():
+        got.append((threading.get_ident(), states.keep(), states.keep()))
+
+    for _ in range(20):  # until a thread re-uses the ident of the one before (the first try, here)
+        t = threading.Thread(target=body)
+        t.start()
+        t.join(5)
+        if len(got) >= 2 and got[-1][0] == got[-2][0]:
+            break
+    else:
+        pytest.skip("no thread re-used an ident in 20 tries: the case cannot be made here")
+    assert all((first, again) == (True, False) for _i, first, again in got)  # each marked anew
+
+
+def test_keep_on_a_python_thread_only_marks_it():
     states = ThreadStates()
     done = []
 
     def body():
-        states.keep()
-        states.keep()
-        done.append(threading.get_ident())
+        done.append((threading.get_ident(), states.keep(), states.keep()))
 
     t = threading.Thread(target=body)
     t.start()
     t.join(5)
-    assert done and states.kept() == frozenset(done)
-
-
-def test_keep_is_idempotent_per_thread():
-    states = ThreadStates()
-    for _ in range(3):
-        states.keep()
-    assert states.kept() == {threading.get_ident()}
+    (ident, first, again), = done
+    assert (first, again) == (True, False) and states.kept() == {ident}
