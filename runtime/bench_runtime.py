@@ -175,12 +175,6 @@ class Baseline:
                 p.wait()
 
 
-def run_baseline(out: Path, options: dict, agents: int, rounds: int, base_port: int, timeout: float | None = None) -> list[dict]:
-    """runtime.raw_lockstep in `agents` processes at once, run to their end; their JSON results,
-    by ring index."""
-    return Baseline(out, options, agents, rounds, base_port, timeout).results()
-
-
 def _driver_rounds(summaries: dict) -> dict[int, dict[int, tuple]]:
     """Per agent id: round → (handle s, execute s, start perf_counter, handle CPU s, execute CPU s)."""
     return {i: {r: (h, x, t0, hc, xc) for r, h, x, t0, hc, xc in (s.get("driver") or {}).get("rounds") or ()}

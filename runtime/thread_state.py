@@ -30,11 +30,9 @@ except (ImportError, AttributeError):  # a build without ctypes or pythonapi: ca
 
 
 class ThreadStates:
-    """The set of threads whose Python thread state is kept (one instance per process is enough)."""
+    """Keeps the Python thread state of the threads it is called on (one instance per process is enough)."""
 
     def __init__(self) -> None:
-        self._kept: set[int] = set()  # idents, for reports and tests (an ident can be re-used)
-        self._lock = threading.Lock()
         # The mark lives in the thread state itself (threading.local is per PyThreadState), so a
         # state pyo3 just created has none, and a new thread that re-uses a dead one's ident
         # (glibc recycles pthreads) is not taken for a kept one.
@@ -43,11 +41,6 @@ class ThreadStates:
     @property
     def available(self) -> bool:
         return _ensure is not None
-
-    def kept(self) -> frozenset[int]:
-        """Idents of the threads whose state was kept (of threads that may have ended since)."""
-        with self._lock:
-            return frozenset(self._kept)
 
     def keep(self) -> bool:
         """Keep the calling thread's Python thread state from now on (the GIL must be held: call it
@@ -59,10 +52,8 @@ class ThreadStates:
         if isinstance(threading.current_thread(), threading._DummyThread):  # not started by Python
             _ensure()  # never released: pyo3's Release leaves the count at 1 and the state alive
         mark.kept = True  # (a thread Python started keeps its state anyway)
-        with self._lock:
-            self._kept.add(threading.get_ident())
         return True
 
 
 THREAD_STATES = ThreadStates()
-"""The process's one registry (runtime.zenoh_session's direct callbacks use it)."""
+"""The process's one instance (runtime.zenoh_session's direct callbacks use it)."""

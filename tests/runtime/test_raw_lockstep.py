@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agent.world import COARSE
-from runtime.bench_runtime import _scenario, run_baseline
+from runtime.bench_runtime import Baseline, _scenario
 from runtime.interleave import periods_in_windows
 from runtime.prepare import prepare_run
 from runtime.simulate import simulate
@@ -23,7 +23,7 @@ def test_two_raw_processes_reproduce_the_simulator_bit_for_bit(tmp_path):
     cmap, world, options = prepare_run(scenario, tmp_path, resolution=COARSE, workers=1)
     (tmp_path / "scenario.json").write_text(json.dumps(scenario.to_dict()))
     with time_limit(150):
-        results = run_baseline(tmp_path, options, 2, rounds, BASE_PORT, timeout=120)
+        results = Baseline(tmp_path, options, 2, rounds, BASE_PORT, timeout=120).results()
     report, _ = simulate(scenario, cmap, world)
     assert [r["index"] for r in results] == [0, 1]
     assert [r["psi"] for r in results] == report["psi"]  # exact: the same functions in the same order

@@ -68,9 +68,7 @@ def test_a_zenoh_thread_keeps_its_python_state_between_direct_callbacks():
         later = _seen_before(records)
         assert len(records) > N and len(later) >= N // 2
         assert all(later), f"{later.count(False)} of {len(later)} callbacks started on a fresh thread state"
-        idents = {i for i, _ in records}
-        assert threading.get_ident() not in idents  # they did run on Zenoh's threads …
-        assert idents <= THREAD_STATES.kept()  # … and those are the threads whose state is kept
+        assert threading.get_ident() not in {i for i, _ in records}  # they did run on Zenoh's threads
 
 
 BARE = """
@@ -109,7 +107,6 @@ def test_without_keeping_a_direct_callback_starts_on_a_fresh_thread_state():
 def test_keep_marks_a_thread_once():
     states = ThreadStates()
     assert [states.keep() for _ in range(3)] == [True, False, False]
-    assert states.kept() == {threading.get_ident()}
 
 
 def test_a_new_thread_that_reuses_an_ident_is_not_taken_for_a_kept_one():
@@ -144,4 +141,4 @@ def test_keep_on_a_python_thread_only_marks_it():
     t.start()
     t.join(5)
     (ident, first, again), = done
-    assert (first, again) == (True, False) and states.kept() == {ident}
+    assert (first, again) == (True, False) and ident != threading.get_ident()
