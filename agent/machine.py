@@ -564,7 +564,8 @@ class AgentMachine:
             self._publish_view()
             if "cover.views" not in self._timers:
                 self._set_timer("cover.views", self.config.hello_period)
-            if self.config.lockstep and j not in self._alive_ring(self.t):
+            # (unless its Hello "join" came first — data can overtake a token: it is in no other ring)
+            if self.config.lockstep and j not in self._alive_ring(self.t) and j not in self.join_fresh:
                 self.unresolved.add(j)
                 self._set_timer("cover.merge_wait", self.config.merge_wait)
 

@@ -90,6 +90,34 @@ def test_paused_agent_past_its_lease_is_readmitted(shared, lockstep):
     assert [i for i in ring if i != 4] in ([1, 2, 3], [2, 3, 1], [3, 1, 2])
 
 
+def test_a_joiners_token_arriving_after_its_join_hello_does_not_hold_the_rounds(shared):
+    """Data and liveliness travel apart in Zenoh: a resumed agent's Hello "join" can reach a member
+    before its token does. The join Hello says it is in no other ring, so the PeerJoined behind
+    it must not make the member wait merge_wait for a view (`unresolved`) that never comes —
+    in a real run the whole swarm stalled 2 s at the admission round."""
+    from agent.events import PeerJoined
+    from protocol.messages import Hello
+
+    bus = swarm(shared, True, seed=1)
+    bus.run(until=at_round(20))
+    bus.pause(4)
+    bus.run(max_time=bus.now + 3.0)
+    bus.expire(4)
+    bus.run(until=lambda b: b.machines[2].t >= 40)
+    m2 = bus.machines[2]
+    assert 4 not in m2.ring and 4 not in m2.live
+    hello = Hello(envelope(SWARM, 4), role="agent", capabilities=("lockstep", "map.x", "join"))
+    m2.handle(MessageReceived(keys.agent_key(SWARM, 4, "hello"), hello), bus.now)
+    m2.handle(PeerJoined(4), bus.now)  # its token, behind the Hello
+    assert 4 not in m2.unresolved and 4 in m2.live
+    ahead = MessageReceived(keys.agent_key(SWARM, 4, "hello"), hello)  # and in the usual order:
+    m3 = bus.machines[3]
+    m3.handle(PeerJoined(4), bus.now)
+    assert 4 in m3.unresolved  # a re-appeared peer, ring unknown: wait …
+    m3.handle(ahead, bus.now)
+    assert 4 not in m3.unresolved  # … until its Hello says it is joining
+
+
 @pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "async"])
 def test_healed_partition_merges_into_the_ring_with_precedence(shared, lockstep):
     bus = swarm(shared, lockstep, seed=2)
