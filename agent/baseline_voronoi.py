@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from agent.density import SurfaceDensity, face_quadrature
+from poricov.agent.density import SurfaceDensity, face_quadrature
 
 MainCost = Callable[[np.ndarray, np.ndarray], float]
 """main_cost(labels (m,) int, generators (N, 3)) -> the main method's cost J of that assignment."""
@@ -253,7 +253,7 @@ class EuclideanVoronoiBaseline:
 
     @classmethod
     def from_mesh(cls, mesh, rho: SurfaceDensity, off_surface_tol: float | None = None) -> "EuclideanVoronoiBaseline":
-        """Build from a mapper.mesh.SurfaceMesh (its loops[1:] are the holes)."""
+        """Build from a poricov.mapper.mesh.SurfaceMesh (its loops[1:] are the holes)."""
         return cls(mesh.vertices, mesh.faces, mesh.holes, rho, off_surface_tol)
 
     # -- the two Lloyd half-steps --------------------------------------------------------------

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.length_metric import R_AGENT_DEFAULT, LengthMetric, _as_points
-from mapper.circles import CircleDomain
+from poricov.agent.length_metric import R_AGENT_DEFAULT, LengthMetric, _as_points
+from poricov.mapper.circles import CircleDomain
 
 STEP_FRACTION_DEFAULT = 0.4
 

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from agent.geodesic import DistanceTable
+from poricov.agent.geodesic import DistanceTable
 
 
 class CostModel:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from matplotlib.tri import Triangulation, TrapezoidMapTriFinder
 
-from mapper.circles import CircleDomain
+from poricov.mapper.circles import CircleDomain
 
 PAPER_DENSITY = "exp(sin(theta)**2 + cos(theta)) + 0.01*r"
 """The paper's simulation density ρ(θ, r) on Ξ (§5); ∫ over the unit disk = 6.6332."""

@@ -3,7 +3,7 @@
 Both are small frozen records (h11's _events.py). The core never reads a clock or a socket:
 `now` comes with every `AgentMachine.handle` call, timers are `SetTimer` actions the driver arms
 and answers with `TimerFired`, messages go out as `Publish` and come in as `MessageReceived`
-(already decoded by protocol.codec — decoding errors are the driver's to count and drop).
+(already decoded by poricov.protocol.codec — decoding errors are the driver's to count and drop).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ class Event:
 
 @dataclass(frozen=True)
 class MessageReceived(Event):
-    """A decoded protocol message arrived on `key` (a concrete key of protocol.keys)."""
+    """A decoded protocol message arrived on `key` (a concrete key of poricov.protocol.keys)."""
 
     key: str
     message: Any
@@ -54,7 +54,7 @@ class PeerLeft(Event):
 
 @dataclass(frozen=True)
 class CommandReceived(Event):
-    """A supervisor Command (protocol.messages.Command) for this agent (cmd/<id> or cmd/all)."""
+    """A supervisor Command (poricov.protocol.messages.Command) for this agent (cmd/<id> or cmd/all)."""
 
     command: Any
 
@@ -69,7 +69,7 @@ class Action:
 
 @dataclass(frozen=True)
 class Publish(Action):
-    """Encode `message` (protocol.codec.encode) and put it on `key`. Metrics are Publish(Metrics)."""
+    """Encode `message` (poricov.protocol.codec.encode) and put it on `key`. Metrics are Publish(Metrics)."""
 
     key: str
     message: Any
@@ -126,7 +126,7 @@ class Stop(Action):
 @dataclass(frozen=True)
 class Crash(Action):
     """A "crash" fault (issue 6): the runtime must fail the way a bug in the agent would — the
-    driver raises (runtime.agent_process maps Crash to an exception: the process dies with a
+    driver raises (poricov.runtime.node.process maps Crash to an exception: the process dies with a
     traceback and exit code 1); the in-memory bus kills the agent. The core stays in its phase."""
 
     reason: str

@@ -36,7 +36,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from agent.length_metric import LengthMetric, _as_points
+from poricov.agent.length_metric import LengthMetric, _as_points
 
 GRID_STEP_DEFAULT = 0.02
 STENCIL_RADIUS_DEFAULT = 4

@@ -2,7 +2,7 @@
 for a swarm): the tests' stand-in for Zenoh, and a replay harness.
 
 Faithful to what the machines may rely on and no more: every Publish goes through
-protocol.codec (bytes on the wire, decoded per delivery), subscriptions match with Zenoh
+poricov.protocol.codec (bytes on the wire, decoded per delivery), subscriptions match with Zenoh
 wildcards, a publisher also hears itself, each (sender → receiver) link is FIFO (like one Zenoh
 transport link) but links have independent, seeded random latencies, and an agent's liveliness
 change (PeerJoined / PeerLeft) travels down its links behind its data. Timers fire on the fake
@@ -23,12 +23,12 @@ import random
 from dataclasses import dataclass, field
 from typing import Callable
 
-from agent.events import (
+from poricov.agent.events import (
     CancelTimer, CommandReceived, Crash, Log, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Stop,
     Subscribe, TimerFired, Unsubscribe,
 )
-from agent.machine import AgentMachine
-from protocol import codec, keys
+from poricov.agent.machine import AgentMachine
+from poricov.protocol import codec, keys
 
 
 @dataclass

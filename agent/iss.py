@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.partition import NMaxExceededError
-from mapper.circles import CircleDomain
+from poricov.agent.partition import NMaxExceededError
+from poricov.mapper.circles import CircleDomain
 
 # N ≤ N_max is judged with this relative slack, so that a bound that is an integer in exact
 # arithmetic (e.g. 0.5·0.3/(0.2·0.25) = 3) is not lost to rounding.

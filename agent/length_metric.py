@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from mapper.circles import CircleDomain
+from poricov.mapper.circles import CircleDomain
 
 MU_DEFAULT = 30.0
 R_AGENT_DEFAULT = 0.02

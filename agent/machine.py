@@ -8,9 +8,9 @@
 Phases (the TRANSITIONS table below; validated when this module is imported):
   discover  — Hello from every scenario agent 1..N (answering each new Hello, re-announcing on
               a timer); with config.wait_for_start also a Command "start".
-  map       — a MapPhase (agent.map_phase) yields the World; the reference one holds it already.
-              Then every agent builds the same initial SwarmState (agent.swarm.initial_state).
-  centre    — leader-following consensus on the virtual centre (agent.consensus) over ring
+  map       — a MapPhase (poricov.agent.map_phase) yields the World; the reference one holds it already.
+              Then every agent builds the same initial SwarmState (poricov.agent.swarm.initial_state).
+  centre    — leader-following consensus on the virtual centre (poricov.agent.consensus) over ring
               neighbours. Leaders are the agents whose sector touches the outer circle: in a
               sectorial partition every sector does (bars run from the centre to the outer
               circle), so by default every agent is a leader, holds c* = 0 and is done at round
@@ -18,11 +18,11 @@ Phases (the TRANSITIONS table below; validated when this module is imported):
               A follower stops when its own step and its neighbours' last steps are ≤ tol.
   plan      — Algorithm 2: episodes k = 1..K* are shared out over the ring (episode k to the
               alive agent at ring position (k−1) mod n); each is evaluated WHOLE on the agent's
-              own copy of the swarm (agent.planning.run_episode — identical inputs, identical
+              own copy of the swarm (poricov.agent.planning.run_episode — identical inputs, identical
               J^k) and published as EpisodeCost(k, J^k). Each agent takes k* = argmin J^k (lowest
               k on ties, as np.argmin), publishes EpisodeChoice, and enters cover once every
               alive agent's choice is in (disagreement is logged and counted).
-  cover     — rounds t = 0..iterations−1 of agent.swarm.swarm_round, agent by agent (below).
+  cover     — rounds t = 0..iterations−1 of poricov.agent.swarm.swarm_round, agent by agent (below).
   converged — the scenario's iterations are done (terminal; still answers Hellos). The agent
               publishes its final state as round `iterations` (PartitionState and Position, the
               state after the last round) and emits Stop only once every other ring member has
@@ -39,32 +39,32 @@ this agent — m^t = workload of the full ψ^t, Ĵ_i and u_i from agent_motion o
 t+1. Async mode: the same computation on a timer (config.round_period) with the latest values
 held from each member, whatever their round (the ages go into Metrics).
 
-Failures (Appendix F; agent.swarm.remove_agents semantics): an agent j leaves the ring from
+Failures (Appendix F; poricov.agent.swarm.remove_agents semantics): an agent j leaves the ring from
 round R on, where R is the round named in j's departure notice (a RingMembership whose
 `removed` holds its own sender — published by an agent parked by a "kill" fault or stopped), or
 else the round this agent is in when PeerLeft(j) arrives. The ring re-links (epoch + 1,
 RingMembership published) and the round goes on without j. A lockstep "kill at round R" is a
 Command(action="fault", kind="kill", params={"at_round": R}) to the victim: it parks at the
 start of round R (publishes its notice and Metrics {"parked_round": R}, enters stopped) and the
-supervisor then SIGKILLs it — so the failure lands exactly where runtime.simulate puts it,
+supervisor then SIGKILLs it — so the failure lands exactly where poricov.runtime.sim.simulate puts it,
 whatever the delivery order.
-Membership (Appendix F read forwards; agent.membership has the rules). A ring changes shape
+Membership (Appendix F read forwards; poricov.agent.membership has the rules). A ring changes shape
 without re-mapping in both directions:
   * join phase — an agent that finds the swarm covering (a "cover" Hello while discovering: a
     restart with an old id, or config.join for a new id) maps (loads the same map) and joins; so
     does a covering agent that learns its ring lost: a view (RingMembership, nothing removed)
     from a member of its ring that leaves it out ("the ring went on without us": a SIGSTOPped
-    agent after its lease), or from a disjoint ring with precedence (agent.membership.view_key:
+    agent after its lease), or from a disjoint ring with precedence (poricov.agent.membership.view_key:
     more members, then the lower smallest id — a healed partition). It says goodbye to its ring
     (departure notice), then sends Hello "join" every hello_period.
   * admission — the coordinator (the lowest id of the ring) admits one joiner at a time:
     RingMembership(round R, ids = its ring + (joiner,)) with R = max(t + 2, T_ε/Δt) (every member
     hears it before it can enter round R: FIFO behind our round-(R−1) values). The joiner adopts
     round R and the swarm's state: from the members' round-R values (async: their latest) it takes
-    its position (its own p̂, or agent.membership.entry_position), its bar half-way across the
+    its position (its own p̂, or poricov.agent.membership.entry_position), its bar half-way across the
     sector it stands in, and its place in the ring by phase; every member places it the same way
     from the same ψ^R. Its values count only after its "join" Hello (older ones were sent before).
-    It keeps its own p̂ only when clear of the members (agent.membership.keeps_position). For
+    It keeps its own p̂ only when clear of the members (poricov.agent.membership.keeps_position). For
     merge_wait after taking its place it ignores views of members that leave it out: async
     members' rounds say nothing about when they heard of the admission, and one that had not
     yet placed us sends such a view (stale_view). A departure notice from an admitted joiner not
@@ -82,7 +82,7 @@ t ± round_window (async); a final-state notice (round = iterations) only from a
 end (lockstep: our t ≥ iterations − 2; async: its own last ψ within FINAL_SLACK of the end); a
 departure notice only within the window. Rejects are counted per reason: future_round,
 stale_round, early_final, before_admission, not_member, stale_view.
-A "crash" fault (Command fault/crash, at once or at_round) emits agent.events.Crash.
+A "crash" fault (Command fault/crash, at once or at_round) emits poricov.agent.events.Crash.
 Subscriptions: every agent's partition and position (agent/*/…), not only the ring neighbours':
 the lockstep computation needs the full ψ^t (the buffer radii of Alg. 1 rank all bars, and
 swarm_round computes m from the whole vector) and every p̂^t (safe_step and σ_i use all other
@@ -99,20 +99,20 @@ from typing import Callable
 
 import numpy as np
 
-from agent.consensus import consensus_step
-from agent.events import (
+from poricov.agent.consensus import consensus_step
+from poricov.agent.events import (
     EVENT_TYPES, Action, CancelTimer, CommandReceived, Crash, Event, Log, MessageReceived, PeerJoined, PeerLeft,
     Publish, SetTimer, Stop, Subscribe, Tick, TimerFired,
 )
-from agent.map_phase import MAP_MESSAGE_TYPES, MapPhase, MapResult, MapStep, ReferenceMapPhase
-from agent.membership import entry_phase, entry_position, insert_by_phase, keeps_position, view_key
-from agent.partition import unwrap_ring
-from agent.planning import anchored, run_episode
-from agent.scenario import Scenario
-from agent.swarm import Gains, SwarmState, agent_round, initial_state
-from protocol import keys
-from protocol.keys import KeyExprError, parse_key
-from protocol.messages import (
+from poricov.agent.map_phase import MAP_MESSAGE_TYPES, MapPhase, MapResult, MapStep, ReferenceMapPhase
+from poricov.agent.membership import entry_phase, entry_position, insert_by_phase, keeps_position, view_key
+from poricov.agent.partition import unwrap_ring
+from poricov.agent.planning import anchored, run_episode
+from poricov.agent.scenario import Scenario
+from poricov.agent.swarm import Gains, SwarmState, agent_round, initial_state
+from poricov.protocol import keys
+from poricov.protocol.keys import KeyExprError, parse_key
+from poricov.protocol.messages import (
     CentreConsensus, Command, EpisodeChoice, EpisodeCost, Hello, Metrics, PartitionState, Position, RingMembership,
     envelope,
 )
@@ -180,7 +180,7 @@ TRANSITIONS: dict[tuple[str, type[Event]], Transition] = {
     ("plan", Tick): _t("on_tick", "plan"),
 
     # join (Appendix F, forwards): a restarted or new agent, or one the swarm went on without,
-    # asks to be admitted, adopts the swarm's round and enters the ring (agent.membership)
+    # asks to be admitted, adopts the swarm's round and enters the ring (poricov.agent.membership)
     ("join", MessageReceived): _t("on_message", *_AFTER_JOIN),
     ("join", TimerFired): _t("join_timer", "join"),
     ("join", PeerJoined): _t("on_peer_joined", "join"),
@@ -214,7 +214,7 @@ REQUIRED_EVERYWHERE = (MessageReceived, PeerJoined, PeerLeft, CommandReceived)
 """Network-driven events: legal in every phase (peer join/leave handled everywhere)."""
 PRE_COVER = ("discover", "map")
 """Phases where a peer whose token vanished and came back is forgiven (no round has been played
-without it; the map phase re-assigns patches on its own, agent.patch_map_phase)."""
+without it; the map phase re-assigns patches on its own, poricov.agent.patch_map_phase)."""
 
 
 def validate_table(table: dict, phases=PHASES, initial=INITIAL_PHASE, terminal=TERMINAL_PHASES,
@@ -278,12 +278,12 @@ class AgentConfig:
     """What one agent is given at start.
 
     agent_id       : its 1-based paper id (1..scenario.agents).
-    swarm          : swarm id (the <swarm> of protocol.keys).
+    swarm          : swarm id (the <swarm> of poricov.protocol.keys).
     scenario       : the scenario every agent of the swarm shares.
     map_result     : a prebuilt MapResult (tests share one World) — or
     map_builder    : Scenario → MapResult, run in the map phase (runtime passes prepare) — or
     map_phase      : a MapPhase object of its own (the future patch pipeline); exactly one.
-    lockstep       : round-synchronous (reproduces runtime.simulate) or async on a timer.
+    lockstep       : round-synchronous (reproduces poricov.runtime.sim.simulate) or async on a timer.
     round_period   : async mode: seconds between rounds.
     hello_period   : discover: seconds between Hello re-announcements.
     stall_warning  : lockstep/centre: log the missing peers after this many seconds of waiting
@@ -373,7 +373,7 @@ class AgentMachine:
         self.gains = Gains(s.gains.k_psi, s.gains.k_p, s.dt, s.metric.r_a)
         self.steps = int(round(s.gains.T_eps / s.dt))
         # Alg. 2 episodes start from the balanced family member through the anchor when the
-        # initial bars are balanced (as runtime.simulate does)
+        # initial bars are balanced (as poricov.runtime.sim.simulate does)
         self._balanced = s.initial.phases == "balanced"
         # centre
         self.centre_round = 0
@@ -402,7 +402,7 @@ class AgentMachine:
         self.latest: dict[int, tuple[int, float, np.ndarray | None, int]] = {}  # id → (ψ round, ψ, p, p round)
         self.park_at: int | None = None
         self.crash_at: int | None = None
-        # membership (agent.membership; Appendix F forwards)
+        # membership (poricov.agent.membership; Appendix F forwards)
         self.live: set[int] = set()  # peers whose liveliness token we hold (PeerJoined, not PeerLeft)
         self.joining = config.join  # found the swarm running: map, then join (no centre, no plan)
         self.swarm_running = False  # a "cover" Hello was heard in discover
@@ -1055,7 +1055,7 @@ class AgentMachine:
             got = [self._centre_value_of(j, self.centre_round) for j in nbrs]
             if any(g is None for g in got):
                 return
-            # ĉ_j ← (deg_j + 1)⁻¹ (ĉ_j + Σ_l ĉ_l) on the star of this agent (agent.consensus)
+            # ĉ_j ← (deg_j + 1)⁻¹ (ĉ_j + Σ_l ĉ_l) on the star of this agent (poricov.agent.consensus)
             vals = np.vstack([self.centre_value] + [g.value for g in got])
             star = [list(range(1, len(nbrs) + 1))] + [[0] for _ in nbrs]
             new = consensus_step(vals, star, np.zeros(len(vals), dtype=bool), C_STAR)[0]
@@ -1189,7 +1189,7 @@ class AgentMachine:
         self._cancel_phase_timers("plan.")
         self._enter_cover()
 
-    # -- join (Appendix F, forwards; agent.membership) -----------------------------------------
+    # -- join (Appendix F, forwards; poricov.agent.membership) -----------------------------------------
     def _enter_join(self, why: str):
         """Ask the covering swarm to admit us ("join" Hello, again every hello_period)."""
         for name in sorted(self._timers):
@@ -1268,7 +1268,7 @@ class AgentMachine:
 
     def _join_try_place(self):
         """Once the members' values of our first round are in: take our position (our own, or
-        agent.membership.entry_position), our bar half-way across the sector we stand in, our
+        poricov.agent.membership.entry_position), our bar half-way across the sector we stand in, our
         place in the ring by phase — and cover from the swarm's round on."""
         if self.state != "join" or self.admission is None:
             return
@@ -1363,7 +1363,7 @@ class AgentMachine:
         cands = sorted(j for j in self.join_requests if j in self.live and j not in alive)
         if not cands:
             return
-        if len(alive) >= self.n_agents:  # the World's tables hold ranks 1…N (agent.workload)
+        if len(alive) >= self.n_agents:  # the World's tables hold ranks 1…N (poricov.agent.workload)
             self._count("ring_full")
             self._log("warning", "ring is full: join refused", waiting=cands, capacity=self.n_agents)
             self.join_requests.clear()
@@ -1391,7 +1391,7 @@ class AgentMachine:
 
     def _apply_joins(self):
         """Place admitted joiners whose first values are in (lockstep: round t; async: latest),
-        by phase (agent.membership.insert_by_phase): the same place at every member."""
+        by phase (poricov.agent.membership.insert_by_phase): the same place at every member."""
         placed = False
         for x, R in sorted(self.join_at.items()):
             if R > self.t:
@@ -1458,7 +1458,7 @@ class AgentMachine:
         """Start round self.t: re-link, maybe finish or park, publish ψ_i^t and p̂_i^t, try to compute."""
         while True:
             if self.t >= self.scenario.iterations:  # (peers that finish and exit now are no failure)
-                # the state after the last round (runtime.simulate's final ψ and p̂)
+                # the state after the last round (poricov.runtime.sim.simulate's final ψ and p̂)
                 self._metrics(self.t, converged=1, rounds=self.t, agents=len(self.ring), psi_final=self.psi_own,
                               x_final=float(self.p_own[0]), y_final=float(self.p_own[1]))
                 self._log("info", "iterations done", rounds=self.t)
@@ -1520,7 +1520,7 @@ class AgentMachine:
         return psi, p, {}
 
     def _compute_round(self, psi: np.ndarray, p: np.ndarray, ages: dict[int, int]):
-        """What agent.swarm.swarm_round computes for this agent at round t (bit for bit)."""
+        """What poricov.agent.swarm.swarm_round computes for this agent at round t (bit for bit)."""
         t, w, g = self.t, self.world, self.gains
         i = self.ring.index(self.me)
         a = self.anchor if (self.anchor is not None and t < self.steps and self.anchor < len(self.ring)) else None
@@ -1621,16 +1621,16 @@ validate_table(TRANSITIONS, owner=AgentMachine)
 def machine_from_scenario(scenario: Scenario, *, swarm: str, agent_id: int,
                           map_builder: Callable[[Scenario], MapResult] | None = None,
                           map_result: MapResult | None = None, **options) -> AgentMachine:
-    """The factory runtime.agent_process calls: one AgentMachine for `agent_id` of `swarm`.
+    """The factory poricov.runtime.node.process calls: one AgentMachine for `agent_id` of `swarm`.
 
     The agent core cannot import runtime/ (DESIGN.md §1: runtime → agent), so the caller passes
-    the map: map_builder(scenario) -> MapResult — for `poricov run` that is runtime.prepare.prepare
-    plus mapper.inverse.InverseMap(cmap.mesh, cmap.W).to_surface, the same inputs simulate uses —
+    the map: map_builder(scenario) -> MapResult — for `poricov run` that is poricov.runtime.setup.prepare.prepare
+    plus poricov.mapper.inverse.InverseMap(cmap.mesh, cmap.W).to_surface, the same inputs simulate uses —
     or a prebuilt map_result. options: the other AgentConfig fields (lockstep, round_period, …).
     """
     if map_builder is None and map_result is None:
         raise ValueError(
-            "machine_from_scenario needs map_builder (Scenario -> agent.map_phase.MapResult, e.g. from "
-            "runtime.prepare.prepare) or map_result: the agent core does not import runtime/.")
+            "machine_from_scenario needs map_builder (Scenario -> poricov.agent.map_phase.MapResult, e.g. from "
+            "poricov.runtime.setup.prepare.prepare) or map_result: the agent core does not import runtime/.")
     return AgentMachine(AgentConfig(agent_id=agent_id, swarm=swarm, scenario=scenario, map_builder=map_builder,
                                     map_result=map_result, **options))

@@ -2,10 +2,10 @@
 
 `AgentMachine` drives a `MapPhase` object — begin, then messages and timers — until it returns
 a `MapResult`. `ReferenceMapPhase`: every agent holds (or
-computes itself, by a builder the runtime passes in — runtime.prepare.prepare) the centralized
+computes itself, by a builder the runtime passes in — poricov.runtime.setup.prepare.prepare) the centralized
 reference map and its World; identical inputs give every agent the identical World.
 
-The distributed patch mapping (Alg. 3 between the agents) is agent.patch_map_phase.PatchMapPhase:
+The distributed patch mapping (Alg. 3 between the agents) is poricov.agent.patch_map_phase.PatchMapPhase:
 its MapData messages reach `MapPhase.on_message` (MAP_MESSAGE_TYPES), and an optional
 `on_peer_left(agent_id) -> MapStep` is called when a peer's token vanishes while mapping.
 """
@@ -16,9 +16,9 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from agent.events import Action, Log
-from agent.scenario import Scenario
-from agent.world import World
+from poricov.agent.events import Action, Log
+from poricov.agent.scenario import Scenario
+from poricov.agent.world import World
 
 MAP_MESSAGE_TYPES = ("patch_assignment", "patch_interface", "welding_params", "rectification_params", "map_data")
 """TYPE tags the machine forwards to MapPhase.on_message while mapping — and after it (from
@@ -29,7 +29,7 @@ mapping still answers the re-sends of a peer that is not)."""
 @dataclass(frozen=True)
 class MapResult:
     """What the map phase yields. world: the shared World; to_surface: (n,2) Ξ points → (n,3)
-    points on S (τ⁻¹, e.g. mapper.inverse.InverseMap(...).to_surface), or None (positions are
+    points on S (τ⁻¹, e.g. poricov.mapper.inverse.InverseMap(...).to_surface), or None (positions are
     then published without p_s)."""
 
     world: World
@@ -64,7 +64,7 @@ class MapPhase(Protocol):
 
 class ReferenceMapPhase:
     """Every agent holds the reference map: `result` given (tests share one World), or built by
-    `builder(scenario)` (the runtime passes runtime.prepare.prepare wrapped into a MapResult)."""
+    `builder(scenario)` (the runtime passes poricov.runtime.setup.prepare.prepare wrapped into a MapResult)."""
 
     def __init__(self, result: MapResult | None = None, builder: Callable[[Scenario], MapResult] | None = None):
         if (result is None) == (builder is None):

@@ -3,7 +3,7 @@
 Appendix F removes a failed agent's bar and lets the survivors re-balance to m̄ = M/N_A without
 re-mapping τ. The same argument runs the other way: a bar inserted into the ring between two
 neighbours splits one sector, and the partition dynamics (eq. 5) re-balance the N_A + 1 sectors
-to M/(N_A + 1) — again without touching τ or η̂. The machine (agent.machine) uses these rules:
+to M/(N_A + 1) — again without touching τ or η̂. The machine (poricov.agent.machine) uses these rules:
 
   * view precedence — two rings that meet (a healed partition, a paused agent that ran on alone)
     merge into the one with precedence: more members first, then the lower smallest id. The
@@ -14,7 +14,7 @@ to M/(N_A + 1) — again without touching τ or η̂. The machine (agent.machine
     that holds its position, so it takes over the part of that sector it stands in;
   * insertion by phase — the ring stays in counter-clockwise order of ψ;
   * entry position — a fresh process (restart, new id) has no position of its own: a seeded
-    point of Ξ with the clearance of agent.swarm.initial_state, away from every member. So does
+    point of Ξ with the clearance of poricov.agent.swarm.initial_state, away from every member. So does
     a joiner whose own p̂ is not clear of the members (keeps_position): the two sides of a healed
     partition each covered all of Ξ, and equal halves run the same dynamics to nearly the same
     points — an agent 0.016 from a member (< 2 r_a) made safe_step raise (measured, 3 namespace
@@ -82,7 +82,7 @@ def keeps_position(p: np.ndarray, others: np.ndarray, r_a: float) -> bool:
 def entry_position(domain, others: np.ndarray, seed: int, agent_id: int, r_a: float,
                    tries: int = 10_000) -> np.ndarray:
     """A seeded start in Ξ for a process that has no position: |p̂| ≤ 0.9, clearance ≥ 0.08 from
-    every hole (as agent.swarm.initial_state), ≥ 8 r_a from every member (others (k, 2); ENTRY_GAP)."""
+    every hole (as poricov.agent.swarm.initial_state), ≥ 8 r_a from every member (others (k, 2); ENTRY_GAP)."""
     rng = np.random.default_rng([int(seed), int(agent_id), 7919])
     others = np.asarray(others, dtype=float).reshape(-1, 2)
     best, best_d = None, -1.0

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapper.circles import CircleDomain
+from poricov.mapper.circles import CircleDomain
 
 TWO_PI = 2.0 * np.pi
 

@@ -14,7 +14,7 @@ from typing import Callable, Hashable, Sequence
 
 import numpy as np
 
-from agent.partition import TWO_PI, unwrap_ring
+from poricov.agent.partition import TWO_PI, unwrap_ring
 
 
 def cycle_laplacian_eigenvalues(n: int) -> np.ndarray:

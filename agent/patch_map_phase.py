@@ -1,18 +1,18 @@
 """The distributed map phase: the swarm computes τ between them by the patch pipeline (Alg. 3).
 
-Every agent decomposes S the same way (mapper.patches.roles.decomposition, as run_pipeline,
+Every agent decomposes S the same way (poricov.mapper.patches.roles.decomposition, as run_pipeline,
 with N = the scenario's agents: same input, same decomposition) and runs the same script,
-mapper.patches.roles.map_surface, with an Exchange that is the network: the per-patch work of a
+poricov.mapper.patches.roles.map_surface, with an Exchange that is the network: the per-patch work of a
 patch (disk/annulus map, private factorisation and Schur complement, reduced right-hand sides,
 back-substitution, per-patch sums) is done only by the agent the decomposition assigns the
 patch to, and each of the script's exchanges is one all-gather of MapData messages on
-poricov/<swarm>/agent/<id>/map (protocol.messages.MapData): each agent publishes its own slots'
+poricov/<swarm>/agent/<id>/map (poricov.protocol.messages.MapData): each agent publishes its own slots'
 records and waits for every slot's. The small global steps (interface Cholesky solve, CG of the
 similarity least squares, the Nelder–Mead of eq. tfm, the boundary Newton on the assembled
 Dirichlet-to-Neumann matrix, untangling, normalisation) run on every agent from the same
 received interface-sized data — the coordinator of a gather-and-broadcast scheme would compute
 exactly these numbers and send them one round later — so every agent ends with the same τ, to the
-last bit, and equal to mapper.patches.run_pipeline's (tests/agent/test_patch_map_phase.py).
+last bit, and equal to poricov.mapper.patches.run_pipeline's (tests/agent/test_patch_map_phase.py).
 
 The script is ordinary sequential code (it calls scipy's Nelder–Mead and the angle correction's
 Levenberg–Marquardt loop, which call back into the exchanges), so it runs as a coroutine: a
@@ -47,11 +47,11 @@ from typing import Callable
 
 import numpy as np
 
-from agent.events import Log, Publish, SetTimer, Subscribe, Unsubscribe
-from agent.map_phase import MapResult, MapStep
-from agent.scenario import Scenario
-from protocol import keys
-from protocol.messages import MapData, PatchAssignment, envelope
+from poricov.agent.events import Log, Publish, SetTimer, Subscribe, Unsubscribe
+from poricov.agent.map_phase import MapResult, MapStep
+from poricov.agent.scenario import Scenario
+from poricov.protocol import keys
+from poricov.protocol.messages import MapData, PatchAssignment, envelope
 
 RESEND_TIMER = "map.resend"
 RESTART_TIMER = "map.restart"
@@ -72,8 +72,8 @@ together stay well under the codec's 1 MiB (MAX_MESSAGE_BYTES)."""
 
 # -- records ↔ (header, data) ----------------------------------------------------------------
 def _record_types():
-    from mapper.patches import messages as m
-    from mapper.patches.roles import Block
+    from poricov.mapper.patches import messages as m
+    from poricov.mapper.patches.roles import Block
 
     return [m.InterfaceValues, m.NormalEquations, m.SimilarityEstimate, m.SchurContribution, m.InterfaceSolution,
             m.PartialSums, Block, _Final]
@@ -243,7 +243,7 @@ class _Coroutine:
 
 
 class _NetExchange:
-    """mapper.patches.roles.Exchange over the swarm: every call suspends the script."""
+    """poricov.mapper.patches.roles.Exchange over the swarm: every call suspends the script."""
 
     virtual = None
 
@@ -259,7 +259,7 @@ class _NetExchange:
         return self._owner[int(owners[slot])]
 
     def exchange(self, stage, messages, slots, owners, rounds=1):
-        from mapper.patches.messages import sorted_by_sender
+        from poricov.mapper.patches.messages import sorted_by_sender
 
         mine: dict[int, list] = {}
         for m in messages:
@@ -275,7 +275,7 @@ class _NetExchange:
         return {s: recs[0].values for s, recs in got.items()}
 
     def local_only(self, stage, messages, rounds=1):
-        from mapper.patches.messages import sorted_by_sender
+        from poricov.mapper.patches.messages import sorted_by_sender
 
         return sorted_by_sender(messages)
 
@@ -333,7 +333,7 @@ class PatchMapStats:
 
 
 class PatchMapPhase:
-    """agent.map_phase.MapPhase computing τ with the swarm by the patch pipeline (module docstring).
+    """poricov.agent.map_phase.MapPhase computing τ with the swarm by the patch pipeline (module docstring).
 
     mesh_loader(scenario) -> SurfaceMesh   : S (the runtime loads the scenario's surface).
     result_builder(scenario, cmap, stats) -> MapResult : the World from the agreed τ (the
@@ -375,7 +375,7 @@ class PatchMapPhase:
         return [keys.swarm_prefix(swarm) + "/patch/*/assignment"]
 
     def begin(self, swarm: str, agent_id: int, scenario: Scenario) -> MapStep:
-        from mapper.patches.roles import decomposition
+        from poricov.mapper.patches.roles import decomposition
 
         self.swarm, self.me, self.scenario = swarm, agent_id, scenario
         self.mesh = self._mesh_loader(scenario)
@@ -528,7 +528,7 @@ class PatchMapPhase:
         return [p for p, a in sorted(owner.items()) if a == self.me]
 
     def _start(self, out: list) -> MapStep:
-        from mapper.patches.roles import map_surface
+        from poricov.mapper.patches.roles import map_surface
 
         self.stats.attempt = attempt_of(self._dead)
         owner = reassign(self.dec.patch_agent, self._served, self._dead)
@@ -673,8 +673,8 @@ class PatchMapPhase:
         return MapStep(out, self.result)
 
     def _finish(self, value, out: list):
-        from mapper.normalize import Normalisation
-        from mapper.reference import ConformalMap
+        from poricov.mapper.normalize import Normalisation
+        from poricov.mapper.reference import ConformalMap
 
         W, dom, norm, cmap, report, _system = value
         self._final = (W, dom, norm, cmap)
@@ -700,9 +700,9 @@ class PatchMapPhase:
         return self._final_key(self._messages(self.stats.attempt, 0, "final map", -1, [rec]))
 
     def _adopt_final(self, recs, out: list) -> MapStep:
-        from mapper.circles import CircleDomain
-        from mapper.normalize import Normalisation
-        from mapper.reference import ConformalMap
+        from poricov.mapper.circles import CircleDomain
+        from poricov.mapper.normalize import Normalisation
+        from poricov.mapper.reference import ConformalMap
 
         r = recs[0]
         if not isinstance(r, _Final) or r.W.shape != (self.mesh.n_vertices, 2):
@@ -713,7 +713,7 @@ class PatchMapPhase:
         dom = CircleDomain(np.asarray(r.centers).reshape(-1, 2), np.asarray(r.radii))
         norm = Normalisation(complex(r.norm[0], r.norm[1]), float(r.norm[2]))
         self.cmap = ConformalMap(self.mesh, np.asarray(r.W), dom, norm, 0.0)
-        from mapper.conformal import CircleMap
+        from poricov.mapper.conformal import CircleMap
 
         self._final = (self.cmap.W, dom, norm, CircleMap(self.cmap.W, dom, float(r.norm[3]), int(r.norm[4])))
         self.stats.adopted_final = True

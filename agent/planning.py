@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.swarm import Gains, SwarmState, balanced_phases, swarm_round, total_cost
-from agent.world import World
+from poricov.agent.swarm import Gains, SwarmState, balanced_phases, swarm_round, total_cost
+from poricov.agent.world import World
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,7 @@ def anchored(state: SwarmState, k: int, K: int, balanced: World | None = None) -
     """The state with the anchor agent's phase set to 2π(k−1)/K (k 1-based).
 
     balanced : when given, the other bars are re-placed at equal nominal workload from the anchor
-               (agent.swarm.balanced_phases) — the member of the balanced family that the episode
+               (poricov.agent.swarm.balanced_phases) — the member of the balanced family that the episode
                explores — instead of keeping their phases (moving one bar alone unbalances the
                two sectors beside it by up to a factor 3).
     """

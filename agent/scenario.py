@@ -1,5 +1,5 @@
 """The scenario: what surface, density, swarm, gains and fault schedule a run uses, as frozen
-records parsed and validated from a plain dict (the TOML file is read in runtime/scenario_file.py).
+records parsed and validated from a plain dict (the TOML file is read in runtime/setup/scenario_file.py).
 
 Every error names the dotted key, the bad value and what is allowed. Defaults are the paper's
 (§5, Table I); deploy/scenarios/README.md is the schema table and deploy/scenarios/default.toml
@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from agent.density import PAPER_DENSITY, SURFACE_VARIABLES, XI_VARIABLES, DensityError, parse_expression
+from poricov.agent.density import PAPER_DENSITY, SURFACE_VARIABLES, XI_VARIABLES, DensityError, parse_expression
 
 
 class ScenarioError(ValueError):
@@ -39,7 +39,7 @@ class SurfaceSpec:
     """Where S comes from: exactly one of `mesh` (a file path) or `generator` is set.
 
     mesh       : path of a mesh file; relative paths are resolved against the scenario file's
-                 folder by runtime.scenario_file.load_scenario.
+                 folder by poricov.runtime.setup.scenario_file.load_scenario.
     outer_loop : index of the boundary loop that is the outer boundary ∂S_out, or None to let the
                  mapper choose (it is not an input of the generator).
     """

@@ -14,9 +14,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from agent.control import control_velocity, safe_step
-from agent.partition_dynamics import partition_step
-from agent.world import World
+from poricov.agent.control import control_velocity, safe_step
+from poricov.agent.partition_dynamics import partition_step
+from poricov.agent.world import World
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ RESOLVABLE_DECREASE = 4.0 * float(np.finfo(float).eps)
 def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Gains) -> tuple[np.ndarray, np.ndarray, float]:
     """Agent i's control and step: (p̂_i^{t+1}, u_i, Ĵ_i). p (N,2) all positions at round t.
 
-    u_i is eq. u. The executed step is Δt u_i clipped to the clearance (agent.control.safe_step)
+    u_i is eq. u. The executed step is Δt u_i clipped to the clearance (poricov.agent.control.safe_step)
     and then halved until Ĵ_i does not increase: forward Euler at a fixed Δt can otherwise
     2-cycle across a narrow valley of Ĵ_i (seen with coarse cost tables). With the partition
     fixed, J = Σ Ĵ_i is then non-increasing, the discrete form of Prop. 3.4's dJ/dt ≤ 0. A step

@@ -32,8 +32,8 @@ from typing import Callable
 
 import numpy as np
 
-from agent.partition import TWO_PI, PartitionGeometry, unwrap_ring
-from mapper.circles import CircleDomain
+from poricov.agent.partition import TWO_PI, PartitionGeometry, unwrap_ring
+from poricov.mapper.circles import CircleDomain
 
 Density = Callable[[np.ndarray], np.ndarray]
 

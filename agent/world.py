@@ -10,14 +10,14 @@ from typing import Callable
 
 import numpy as np
 
-from agent.cost import CostModel
-from agent.density import density_on_surface, density_on_xi, face_masses_from_surface, xi_density_from_surface
-from agent.geodesic import GRID_STEP_DEFAULT, LATTICE_STEP_DEFAULT, DistanceTable
-from agent.length_metric import LengthMetric
-from agent.scenario import Scenario
-from agent.workload import WorkloadField
-from mapper.circles import CircleDomain
-from mapper.reference import ConformalMap
+from poricov.agent.cost import CostModel
+from poricov.agent.density import density_on_surface, density_on_xi, face_masses_from_surface, xi_density_from_surface
+from poricov.agent.geodesic import GRID_STEP_DEFAULT, LATTICE_STEP_DEFAULT, DistanceTable
+from poricov.agent.length_metric import LengthMetric
+from poricov.agent.scenario import Scenario
+from poricov.agent.workload import WorkloadField
+from poricov.mapper.circles import CircleDomain
+from poricov.mapper.reference import ConformalMap
 
 Progress = Callable[[str, float], None]
 
@@ -28,7 +28,7 @@ COST_QUADRATURE_STEP = 0.02
 @dataclass(frozen=True)
 class Resolution:
     """Resolution of the cost model: quadrature spacing, geodesic grid step, agent-lattice step
-    (agent.geodesic). The default is the accurate one (≤ 1 % distance error); COARSE builds ~10×
+    (poricov.agent.geodesic). The default is the accurate one (≤ 1 % distance error); COARSE builds ~10×
     faster for tests and quick looks."""
 
     quad_step: float = COST_QUADRATURE_STEP
@@ -71,7 +71,7 @@ def xi_density(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | 
     V, F = cmap.mesh.vertices, cmap.mesh.faces
     rho = per_vertex if d.per_vertex is not None else density_on_surface(d.expr)
     if d.per_vertex is not None and per_vertex is None:
-        raise ValueError("density.per_vertex is set: pass the loaded per-vertex values (runtime.scenario_file).")
+        raise ValueError("density.per_vertex is set: pass the loaded per-vertex values (poricov.runtime.setup.scenario_file).")
     return xi_density_from_surface(V, F, cmap.W, rho), face_masses_from_surface(V, F, rho)
 
 
@@ -120,7 +120,7 @@ def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
 
     check        : see world_parts.
     grid_factory : grid_factory(metric) → the geodesic grid the table's Dijkstras run on
-                   (default agent.geodesic's own); runtime.prepare passes a forked, parallel one.
+                   (default poricov.agent.geodesic's own); poricov.runtime.setup.prepare passes a forked, parallel one.
     """
     domain, workload, metric, quad, weights, rho_hat = world_parts(scenario, cmap, per_vertex, check, resolution)
     if progress:

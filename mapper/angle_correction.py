@@ -1,7 +1,7 @@
 """Corner-angle correction of a circle-domain map: move all vertices, boundary angles and hole
 circles to minimise the mean corner-angle distortion, keeping every boundary loop on its circle.
 
-Ours, not the paper's: the final correction DESIGN.md §3 asks for. E_C (mapper.conformal)
+Ours, not the paper's: the final correction DESIGN.md §3 asks for. E_C (poricov.mapper.conformal)
 weighs each face's error by its mapped area, so the faces the map shrinks — the first rings
 around small, jagged holes — carry most of the distortion. Here the measured quantity itself is
 the objective: with α_c the mapped and α̂_c the surface angle of corner c,
@@ -11,7 +11,7 @@ the objective: with α_c the mapped and α̂_c the surface angle of corner c,
 a smoothed L1 norm of the angle errors (the mean distortion is their L1 norm) plus a barrier
 that is 0 at α_c = α̂_c and +∞ as any angle closes, so no face degenerates or flips. θ = interior
 positions, one angle per boundary vertex, centre and radius per hole (outer = unit circle),
-as in mapper.refine. Minimised by Levenberg–Marquardt on the IRLS (Gauss–Newton) model of E:
+as in poricov.mapper.refine. Minimised by Levenberg–Marquardt on the IRLS (Gauss–Newton) model of E:
 each iteration is one sparse SPD solve, its factorisation reused for a few chord iterations.
 Gauge: the first outer angle (rotation) and the first hole's centre (the remaining disk
 automorphisms) stay where the input has them; E itself then picks the rest of the boundary data.
@@ -227,7 +227,7 @@ class _SPDFactoriser:
 
 
 def conformal_energy(mesh: SurfaceMesh, W: np.ndarray) -> float:
-    """E_C = E_D − A of mapped vertices W (n, 2) (mapper.conformal's energy)."""
+    """E_C = E_D − A of mapped vertices W (n, 2) (poricov.mapper.conformal's energy)."""
     L = cotangent_laplacian(mesh.vertices, mesh.faces)
     T = W[mesh.faces]
     u, v = T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]
@@ -250,7 +250,7 @@ def correct_map(
     """Lower the corner-angle distortion of a flip-free circle-domain map; returns a new CircleMap.
 
     mesh : the validated SurfaceMesh S; cmap : its map (no flipped face, boundary on the circles
-    of cmap.domain — the output of mapper.untangle).
+    of cmap.domain — the output of poricov.mapper.untangle).
     iterations : Levenberg–Marquardt iterations.
     refactor_every : the Gauss–Newton matrix (size ≈ 2·n_vertices) is rebuilt and factorised on
                      every refactor_every-th iteration; the ones between are chord steps with

@@ -1,6 +1,6 @@
-"""Newton on the boundary problem of mapper.conformal for large boundaries (thousands of unknowns).
+"""Newton on the boundary problem of poricov.mapper.conformal for large boundaries (thousands of unknowns).
 
-Ours (DESIGN.md §3). The small-mesh solver (mapper.conformal._newton) controls its step only
+Ours (DESIGN.md §3). The small-mesh solver (poricov.mapper.conformal._newton) controls its step only
 by Levenberg–Marquardt damping: a trial step that reorders two boundary vertices makes the
 barrier energy infinite and is answered by ×10 damping. With ~2.5k boundary vertices some vertex
 nearly always would cross a neighbour, so the damping saturates at λ ≈ 1 and Newton crawls
@@ -28,7 +28,7 @@ FRACTION_TO_BOUNDARY = 0.9
 # Armijo sufficient-decrease constant and the backtracking factor.
 ARMIJO = 1e-4
 BACKTRACK = 0.5
-# Iteration cap (the stopping tolerances are the ones of mapper.constants).
+# Iteration cap (the stopping tolerances are the ones of poricov.mapper.constants).
 MAX_ITER = 200
 
 
@@ -50,7 +50,7 @@ def _max_step(prob, theta: np.ndarray, d: np.ndarray) -> float:
 def newton_line_search(prob, theta: np.ndarray, progress: Progress | None = None, pin_first_hole: bool = True,
                        max_iter: int = MAX_ITER):
     """Minimise prob.energy from θ; returns (θ, E, iterations). Same gauge and stopping rules as
-    mapper.conformal._newton."""
+    poricov.mapper.conformal._newton."""
     fixed = [0] + ([prob.nB, prob.nB + 1] if pin_first_hole and prob.k else [])
     free = np.setdiff1d(np.arange(theta.size), fixed)
     E = prob.energy(theta)

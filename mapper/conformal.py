@@ -36,7 +36,7 @@ Progress = Callable[[str, float], None]
 _SCHUR_BATCH = 256
 
 # Meshes from this many vertices take the large-mesh path: S by one partial factorisation
-# (mapper.dtn) and Newton with a fraction-to-boundary line search (mapper.boundary_newton);
+# (poricov.mapper.dtn) and Newton with a fraction-to-boundary line search (poricov.mapper.boundary_newton);
 # its boundary problem is kept for the next call on the same mesh (reference_map's second solve).
 # Measured on generated 5-hole surfaces: at 20k vertices (784 boundary vertices) the small-mesh
 # Newton stops at its 60-iteration cap with E_C 0.0438 and 216 flipped faces where this path
@@ -343,7 +343,7 @@ def circle_domain_map(
     mesh : SurfaceMesh with loops[0] the outer boundary.
     Returns a CircleMap whose outer loop lies on the unit circle and hole loops on their circles
     exactly (up to rounding), interior vertices the harmonic extension. It can have flipped
-    faces next to jagged boundaries; mapper.untangle deals with those.
+    faces next to jagged boundaries; poricov.mapper.untangle deals with those.
 
     start : a previous map (e.g. one moved by a disk automorphism) to continue from.
     The first hole's centre stays where the start (or the initial guess) puts it: that fixes the

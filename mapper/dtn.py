@@ -29,7 +29,7 @@ Progress = Callable[[str, float], None]
 class FactoredInterior:
     """L_II factorised with the options measured in DESIGN.md §3; `solve(rhs)` = L_II⁻¹ rhs.
 
-    Same factorisation as mapper.laplacian.InteriorSolver, kept here so its column
+    Same factorisation as poricov.mapper.laplacian.InteriorSolver, kept here so its column
     permutation (`order`) can be reused for the Schur complement.
     """
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapper.constants import FLIP_AREA_ABS
-from mapper.mesh import SurfaceMesh
-from mapper.quality import check_map_arrays, signed_areas
+from poricov.mapper.constants import FLIP_AREA_ABS
+from poricov.mapper.mesh import SurfaceMesh
+from poricov.mapper.quality import check_map_arrays, signed_areas
 
 
 def face_jacobians(V, F, W) -> np.ndarray:

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapper.circles import CircleDomain
-from mapper.surface import mesh_planar_domain
+from poricov.mapper.circles import CircleDomain
+from poricov.mapper.surface import mesh_planar_domain
 
 # Three holes of radii 0.12–0.22, their gaps to each other and to the unit circle ≥ 0.3.
 DEFAULT_CENTERS = np.array([[-0.38, 0.28], [0.42, 0.22], [0.02, -0.45]])

@@ -1,6 +1,6 @@
 """The validated triangle mesh every mapper function takes: vertices, faces, boundary loops.
 
-Built by `mapper.validate.validate_mesh` (never by hand outside tests), so its invariants hold.
+Built by `poricov.mapper.validate.validate_mesh` (never by hand outside tests), so its invariants hold.
 """
 from __future__ import annotations
 

@@ -348,7 +348,7 @@ def _write_off(path: Path, V: np.ndarray, F: np.ndarray) -> None:
 
 def _write_ply(path: Path, V: np.ndarray, F: np.ndarray) -> None:
     header = (
-        "ply\nformat binary_little_endian 1.0\ncomment poricov mapper.mesh_io\n"
+        "ply\nformat binary_little_endian 1.0\ncomment poricov poricov.mapper.mesh_io\n"
         f"element vertex {V.shape[0]}\nproperty double x\nproperty double y\nproperty double z\n"
         f"element face {F.shape[0]}\nproperty list uchar int vertex_indices\nend_header\n"
     )

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mapper.mesh import SurfaceMesh
-from mapper.quality import angle_distortion_deg, check_map_arrays
+from poricov.mapper.mesh import SurfaceMesh
+from poricov.mapper.quality import angle_distortion_deg, check_map_arrays
 
 
 def plot_map(mesh: SurfaceMesh, W, centers, radii, path, title=None) -> Path:

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapper.circles import circle_error
-from mapper.constants import FLIP_AREA_ABS
-from mapper.mesh import SurfaceMesh
+from poricov.mapper.circles import circle_error
+from poricov.mapper.constants import FLIP_AREA_ABS
+from poricov.mapper.mesh import SurfaceMesh
 
 # The isometric frame of a face is the world xy frame carried by the minimal rotation that
 # takes e_z to the face normal n. That rotation is singular at n = −e_z, so when 1 + n_z falls
@@ -139,7 +139,7 @@ def signed_areas(W, F) -> np.ndarray:
 
 
 def flipped_faces(W, F) -> int:
-    """Number of faces whose signed mapped area is ≤ mapper.constants.FLIP_AREA_ABS."""
+    """Number of faces whose signed mapped area is ≤ poricov.mapper.constants.FLIP_AREA_ABS."""
     return int(np.count_nonzero(signed_areas(W, F) <= FLIP_AREA_ABS))
 
 
@@ -149,7 +149,7 @@ def map_quality(mesh: SurfaceMesh, W, centers, radii) -> dict:
     mesh : SurfaceMesh S, W : (n, 2) mapped vertices, centers : (k, 2) and radii : (k,) the
     hole circles of Ξ (k = mesh.n_holes). Loop 0 is compared with the unit circle at the
     origin, loop j+1 with (centers[j], radii[j]); circle errors are relative
-    (mapper.circles.circle_error), hole_circle_error_max is 0.0 when there are no holes.
+    (poricov.mapper.circles.circle_error), hole_circle_error_max is 0.0 when there are no holes.
     """
     V, F, W = check_map_arrays(mesh.vertices, mesh.faces, W)
     centers = np.asanyarray(centers, dtype=np.float64).reshape(-1, 2)

@@ -69,12 +69,12 @@ def reference_map(
 
     balance_area : normalise by the paper's area-balancing automorphism (eq. tfm), then re-solve
                    the boundary in that gauge; False keeps the gauge of the initial guess.
-    The fixed rotation (mapper.normalize.normalise_rotation) is applied in both cases.
-    correct_angles : minimise the corner-angle errors directly (mapper.angle_correction) after
+    The fixed rotation (poricov.mapper.normalize.normalise_rotation) is applied in both cases.
+    correct_angles : minimise the corner-angle errors directly (poricov.mapper.angle_correction) after
                      untangling; the biggest single gain in mean angle distortion. Default: on
                      below LARGE_MESH_VERTICES (20k) vertices; above, its factorisations would
                      take minutes and most of the 4 GiB budget at 200k (measured: 202 s, 3.7 GB).
-    refine_iterations : projected-Newton iterations of mapper.refine (0 = off). Refinement lowers
+    refine_iterations : projected-Newton iterations of poricov.mapper.refine (0 = off). Refinement lowers
                         the worst distortion next to jagged holes at some cost in time.
     Raises RuntimeError if a flipped face survives untangling (never seen on the test meshes).
     """

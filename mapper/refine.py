@@ -1,7 +1,7 @@
 """Conformal refinement: minimise the per-face conformal distortion with boundary loops on circles.
 
 Ours, not the paper's: the correction step DESIGN.md §3 asks for. The conformal energy E_C
-(mapper.conformal) weighs each face's angle error by its mapped area, so faces that the map
+(poricov.mapper.conformal) weighs each face's angle error by its mapped area, so faces that the map
 shrinks — next to small or jagged holes — absorb most of the distortion. Starting from that map
 (which must have no flipped face), we minimise
 

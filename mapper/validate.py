@@ -1,7 +1,7 @@
 """The one gate into the mapper: check a triangle mesh, repair what is safe, build a SurfaceMesh.
 
 Safe repairs are dropping unused vertices and flipping faces to a consistent orientation;
-everything else raises a `mapper.errors.MeshError` subclass that says what to fix.
+everything else raises a `poricov.mapper.errors.MeshError` subclass that says what to fix.
 """
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def validate_mesh(V: np.ndarray, F: np.ndarray, outer_loop: int | None = None) -
 
 
 def load_mesh(path: str | os.PathLike, outer_loop: int | None = None) -> SurfaceMesh:
-    """Read a mesh file (mapper.mesh_io.read_mesh) and validate it (validate_mesh)."""
+    """Read a mesh file (poricov.mapper.mesh_io.read_mesh) and validate it (validate_mesh)."""
     from .mesh_io import read_mesh
 
     V, F = read_mesh(path)

@@ -1,4 +1,4 @@
-"""msgpack codec of protocol.messages: encode(message) -> bytes, decode(bytes) -> message.
+"""msgpack codec of poricov.protocol.messages: encode(message) -> bytes, decode(bytes) -> message.
 
 Wire form (one msgpack map, never pickle):
     {"v": PROTOCOL_VERSION, "t": TYPE tag, "e": [swarm, sender, epoch, round], "b": {field: value}}
@@ -13,7 +13,7 @@ DecodeError(ValueError) whose `reason` is a short machine-readable tag, for per-
 counters:
     oversize  malformed  version  type  schema  shape  nonfinite  range
 `encode` runs the same field checks and raises EncodeError, so nothing undecodable is sent.
-The per-round PartitionState goes through protocol.fastpath first: the same decisions in
+The per-round PartitionState goes through poricov.protocol.fastpath first: the same decisions in
 straight-line code, accept-only (anything it does not accept is decided here).
 """
 from __future__ import annotations
@@ -26,8 +26,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from protocol.keys import SWARM_RE as _SWARM_RE
-from protocol.messages import (
+from poricov.protocol.keys import SWARM_RE as _SWARM_RE
+from poricov.protocol.messages import (
     COMMAND_ACTIONS, INTERFACE_KINDS, MESSAGE_TYPES, PROTOCOL_VERSION, ROLES, WIRE_DTYPES as _DTYPES, Envelope,
     PartitionState,
 )
@@ -41,7 +41,7 @@ XI_MAX_NORM = 1.0 + 1e-9
 """|p̂| ≤ 1 for a point of Ξ, with slack for the map's rounding (PartitionState, Position)."""
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
-from protocol import fastpath  # noqa: E402 — after the limits above, which it shares
+from poricov.protocol import fastpath  # noqa: E402 — after the limits above, which it shares
 
 
 class DecodeError(ValueError):
@@ -384,7 +384,7 @@ def encode(message) -> bytes:
 
 
 def encode_generic(message) -> bytes:
-    """encode without protocol.fastpath (what the fast path must agree with)."""
+    """encode without poricov.protocol.fastpath (what the fast path must agree with)."""
     tag = getattr(type(message), "TYPE", None)
     if tag not in MESSAGE_TYPES or MESSAGE_TYPES[tag] is not type(message):
         raise EncodeError(f"{type(message).__name__} is not a protocol message.")
@@ -433,7 +433,7 @@ def decode(data: bytes):
 
 def decode_generic(obj):
     """The message of a msgpack-decoded payload by the schema walk alone (decode's checks after
-    msgpack, without protocol.fastpath; what the fast path must agree with)."""
+    msgpack, without poricov.protocol.fastpath; what the fast path must agree with)."""
     if not isinstance(obj, dict):
         raise MalformedError(f"payload must be a msgpack map, got {type(obj).__name__}.")
     if "v" not in obj:

@@ -1,7 +1,7 @@
 """The per-round message's encode and decode without the generic schema walk: fast accept only.
 
 Every cover round each agent encodes one PartitionState and decodes one from every ring
-neighbour, on the round's critical path. protocol.codec checks a message by walking its schema
+neighbour, on the round's critical path. poricov.protocol.codec checks a message by walking its schema
 (~95 Python calls for an encode, as many for a decode): 13 µs each back to back, and ~60 µs each
 in a running agent, where a round's compute has just evicted the interpreter's caches
 (bench-runtime's in-agent figures). This module makes the same decisions for this one message
@@ -9,7 +9,7 @@ type in straight-line code.
 
 The rule that keeps it safe: it only ever *accepts*. `encode_partition` returns the bytes or
 None, `decode_partition` the message or None; None means "not the plain form this path knows",
-and protocol.codec then runs the generic checks, which accept or raise their named errors. So
+and poricov.protocol.codec then runs the generic checks, which accept or raise their named errors. So
 what is accepted, the bytes sent, the messages decoded and every error are the generic codec's
 (tests/protocol/test_fastpath.py checks this against the generic path on hypothesis-generated
 messages and payloads).
@@ -22,9 +22,9 @@ import struct
 import msgpack
 import numpy as np
 
-from protocol.codec import MAX_INT as _MAX_INT, MAX_SENDER as _MAX_SENDER, TWO_PI as _TWO_PI, XI_MAX_NORM as _P_NORM
-from protocol.keys import SWARM_RE as _SWARM_RE  # the codec's envelope swarm pattern
-from protocol.messages import PROTOCOL_VERSION, WIRE_DTYPES, Envelope, PartitionState
+from poricov.protocol.codec import MAX_INT as _MAX_INT, MAX_SENDER as _MAX_SENDER, TWO_PI as _TWO_PI, XI_MAX_NORM as _P_NORM
+from poricov.protocol.keys import SWARM_RE as _SWARM_RE  # the codec's envelope swarm pattern
+from poricov.protocol.messages import PROTOCOL_VERSION, WIRE_DTYPES, Envelope, PartitionState
 
 TAG = PartitionState.TYPE
 _XY = struct.Struct("<dd")
@@ -69,7 +69,7 @@ def _xy_ok(x: float, y: float) -> bool:
 
 
 def encode_partition(message) -> bytes | None:
-    """PartitionState → the bytes protocol.codec.encode would produce, or None (let it decide)."""
+    """PartitionState → the bytes poricov.protocol.codec.encode would produce, or None (let it decide)."""
     if type(message) is not PartitionState:
         return None
     env = message.env

@@ -211,7 +211,7 @@ def parse_key(key: str, swarm: str | None = None) -> ParsedKey:
         return ParsedKey(sw, "cmd", agent=_int_chunk(rest[1], key, "agent id", 1))
     elif head in ("metrics", "alive") and len(rest) == 2:
         return ParsedKey(sw, head, agent=_int_chunk(rest[1], key, "agent id", 1))
-    raise MalformedKeyError(f"key {key!r} matches no key of the table (protocol.keys docstring).")
+    raise MalformedKeyError(f"key {key!r} matches no key of the table (poricov.protocol.keys docstring).")
 
 
 def key_matches(expr: str, key: str) -> bool:

@@ -5,7 +5,7 @@ the first field `env` of every message is the Envelope; the body fields follow. 
 `epoch` live in the envelope only (the `round` property reads it); each message's docstring
 says what its round means. Messages compare equal field by field (arrays by value) and are not
 hashable. Construction coerces arrays to their wire dtype and makes them read-only; it does not
-validate ranges — `protocol.codec.encode` and `decode` do (one validator, both directions), so
+validate ranges — `poricov.protocol.codec.encode` and `decode` do (one validator, both directions), so
 a message that cannot be decoded can never be sent.
 
 Agent ids are the paper's 1-based ids (≥ 1); envelope sender 0 means "not an agent" (the
@@ -180,7 +180,7 @@ class RectificationParams(_Message):
 @dataclass(frozen=True, eq=False)
 class MapData(_Message):
     """One agent's contribution to exchange `seq` of the distributed patch pipeline (agent.
-    patch_map_phase): the record of patch/piece `slot` (a mapper.patches.messages record, or a
+    patch_map_phase): the record of patch/piece `slot` (a poricov.mapper.patches.messages record, or a
     replicated solution block), flattened into an int64 `header` and a float64 `data` stream,
     cut into `parts` messages when large. round = seq."""
 
@@ -189,7 +189,7 @@ class MapData(_Message):
     env: Envelope
     attempt: int
     """Map attempt (≥ 0): 0 with every agent mapping, else a digest of the agents left out
-    (agent.patch_map_phase.attempt_of); messages of other attempts are kept apart."""
+    (poricov.agent.patch_map_phase.attempt_of); messages of other attempts are kept apart."""
     seq: int
     """Exchange number (≥ 0) in the pipeline's fixed sequence of exchanges."""
     stage: str

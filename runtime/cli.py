@@ -18,7 +18,7 @@ def _progress(stage: str, frac: float) -> None:
 
 
 def cmd_surface(args) -> int:
-    from mapper.surface import write_surface
+    from poricov.mapper.surface import write_surface
 
     path = write_surface(args.out, holes=args.holes, vertices=args.vertices, seed=args.seed)
     print(f"wrote {path}")
@@ -26,13 +26,13 @@ def cmd_surface(args) -> int:
 
 
 def cmd_map(args) -> int:
-    from mapper.reference import reference_map, save_map
-    from mapper.validate import load_mesh
+    from poricov.mapper.reference import reference_map, save_map
+    from poricov.mapper.validate import load_mesh
 
     mesh = load_mesh(args.mesh, outer_loop=args.outer_loop)
     extra = {}
     if args.pipeline == "patches":
-        from mapper.patches import run_pipeline
+        from poricov.mapper.patches import run_pipeline
 
         cmap, extra = run_pipeline(mesh, args.patches, progress=None if args.json else _progress)
     else:
@@ -42,7 +42,7 @@ def cmd_map(args) -> int:
     if args.out:
         save_map(args.out, cmap)
     if args.plot:
-        from mapper.plot import plot_map
+        from poricov.mapper.plot import plot_map
 
         plot_map(mesh, cmap.W, cmap.domain.centers, cmap.domain.radii, args.plot, title=Path(args.mesh).name)
     q = cmap.quality()
@@ -63,20 +63,20 @@ def cmd_run(args) -> int:
     """Main job: the supervisor and N agent processes over Zenoh on this machine.
 
     --map-source patches (default): the agents compute τ between them by the patch pipeline
-    (agent.patch_map_phase) and build the World of the agreed τ once per swarm (a cache in the
-    run directory, runtime.prepare.world_cache); nothing is prepared here. --map-source
+    (poricov.agent.patch_map_phase) and build the World of the agreed τ once per swarm (a cache in the
+    run directory, poricov.runtime.setup.prepare.world_cache); nothing is prepared here. --map-source
     reference: the reference map and the World are prepared once, here, into the run directory
-    (map.npz, world.npz + world.table.npy; runtime.prepare.prepare_run) and every agent loads them.
-    The report is runtime.simulate's JSON rebuilt from the agents' Metrics (runtime.run_report)
+    (map.npz, world.npz + world.table.npy; poricov.runtime.setup.prepare.prepare_run) and every agent loads them.
+    The report is poricov.runtime.sim.simulate's JSON rebuilt from the agents' Metrics (poricov.runtime.swarm.report)
     plus processes, messages, bytes. If the parser provides them: args.resolution (default|coarse;
     the default is the accurate one) and args.base_port (loopback ports; else the first free
     block from 20000).
     """
     import time
 
-    from runtime.prepare import prepare_run, resolution_from_option
-    from runtime.run_report import report_builder
-    from runtime.supervisor import run_swarm
+    from poricov.runtime.setup.prepare import prepare_run, resolution_from_option
+    from poricov.runtime.swarm.report import report_builder
+    from poricov.runtime.swarm.supervisor import run_swarm
 
     t0 = time.monotonic()
     scenario = _scenario_from_args(args)
@@ -92,7 +92,8 @@ def cmd_run(args) -> int:
         cmap, world, prepared = prepare_run(scenario, out, resolution=resolution, progress=progress)
         builder = report_builder(scenario, cmap, world)
     else:
-        from runtime.prepare import patches_report_builder, resolution_name
+        from poricov.runtime.setup.prepare import resolution_name
+        from poricov.runtime.swarm.report import patches_report_builder
 
         cache = out / "world-cache"
         if cache.exists():  # a World of an earlier run here is not this run's to reuse
@@ -130,13 +131,13 @@ def cmd_run(args) -> int:
 
 
 def _jsonable(x):
-    from runtime.recorder import to_jsonable
+    from poricov.runtime.node.recorder import to_jsonable
 
     return to_jsonable(x)
 
 
 def cmd_agent(args) -> int:
-    from runtime.agent_process import run_agent
+    from poricov.runtime.node.process import run_agent
 
     # By hand, without a run directory's map.npz/world.npz, the agent maps and builds the World
     # itself; args.map / args.world / args.resolution are honoured if the parser provides them.
@@ -146,14 +147,14 @@ def cmd_agent(args) -> int:
 
 
 def cmd_bench_map(args) -> int:
-    from runtime.bench_map import main as bench
+    from poricov.runtime.bench.map import main as bench
 
     sizes = [int(x) for x in args.sizes.split(",") if x]
     return bench(sizes, Path(args.meshes) if args.meshes else None, args.json)
 
 
 def _scenario_from_args(args):
-    from runtime.scenario_file import load_scenario
+    from poricov.runtime.setup.scenario_file import load_scenario
 
     overrides = list(args.set or [])
     if args.mesh:
@@ -164,19 +165,19 @@ def _scenario_from_args(args):
 
 
 def cmd_simulate(args) -> int:
-    from runtime.prepare import prepare
-    from runtime.simulate import simulate
+    from poricov.runtime.setup.prepare import prepare
+    from poricov.runtime.sim.simulate import simulate
 
     scenario = _scenario_from_args(args)
     progress = None if args.json else _progress
     cmap, world = prepare(scenario, progress=progress, map_source=getattr(args, "map_source", None) or "reference")
     report, trace = simulate(scenario, cmap, world, progress=progress)
     if args.baseline == "voronoi":
-        from runtime.baseline import voronoi_report
+        from poricov.runtime.sim.baseline import voronoi_report
 
         report["baseline"] = voronoi_report(scenario, cmap, world, trace)
     if args.plots:
-        from runtime.figures import write_figures
+        from poricov.runtime.sim.figures import write_figures
 
         paths = write_figures(Path(args.plots), scenario, cmap, world, report, trace)
         report["figures"] = [str(p) for p in paths]
@@ -206,13 +207,13 @@ def _print_phases(report: dict) -> None:
 
 
 def cmd_bench_coverage(args) -> int:
-    from runtime.bench_coverage import main as bench
+    from poricov.runtime.bench.coverage import main as bench
 
     return bench([int(x) for x in args.agents.split(",") if x], args.iterations)
 
 
 def cmd_bench_patches(args) -> int:
-    from mapper.patches.benchmark import benchmark
+    from poricov.mapper.patches.benchmark import benchmark
 
     benchmark(vertices=args.vertices, holes=5, patch_counts=tuple(int(x) for x in args.patches.split(",")), compare=True,
               meshes=tuple(args.meshes))
@@ -220,7 +221,7 @@ def cmd_bench_patches(args) -> int:
 
 
 def cmd_chaos(args) -> int:
-    from runtime.chaos import main as chaos
+    from poricov.runtime.chaos.suite import main as chaos
 
     return chaos(args.json, out=args.out, base_port=args.base_port, faults=args.faults, lockstep=not args.async_,
                  only=args.only)
@@ -267,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     ch.add_argument("--json", action="store_true")
     ch.add_argument("--out", help="run directory (default: a new temporary one)")
     ch.add_argument("--base-port", type=int, default=None, help="Zenoh ports from here, 10 per row (default: free ones)")
-    ch.add_argument("--faults", help="chaos TOML ([[fault]] tables, runtime.faults.load_chaos): run this one schedule")
+    ch.add_argument("--faults", help="chaos TOML ([[fault]] tables, poricov.runtime.chaos.faults.load_chaos): run this one schedule")
     ch.add_argument("--async", dest="async_", action="store_true", help="with --faults: async rounds (default lockstep)")
     ch.add_argument("--only", metavar="SUBSTRING", help="run only the matrix rows whose fault name contains SUBSTRING")
     ch.set_defaults(func=cmd_chaos)
@@ -324,7 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
     ro.add_argument("--connect", action="append", default=None, metavar="ENDPOINT")
     ro.add_argument("--ready-file", default=None, help="write the listening endpoints here as JSON once up")
-    ro.set_defaults(func=lambda a: __import__("runtime.router", fromlist=["main"]).main(
+    ro.set_defaults(func=lambda a: __import__("poricov.runtime.swarm.router", fromlist=["main"]).main(
         a.config, listen=a.listen, connect=a.connect, ready_file=a.ready_file))
 
     br = sub.add_parser("bench-runtime", help="per-round runtime overhead vs the raw Zenoh round trip, same run")
@@ -340,9 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="each swarm runs MS milliseconds, then the other (the one waiting is frozen)")
     br.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                     help="an option of the real agents (poricov agent --option), e.g. inline_dispatch=0")
-    br.set_defaults(func=lambda a: __import__("runtime.bench_runtime", fromlist=["main"]).main(
+    br.set_defaults(func=lambda a: __import__("poricov.runtime.bench.runtime", fromlist=["main"]).main(
         a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms,
-        __import__("runtime.bench_runtime", fromlist=["parse_options"]).parse_options(a.option)))
+        __import__("poricov.runtime.bench.runtime", fromlist=["parse_options"]).parse_options(a.option)))
 
     bs = sub.add_parser("bench-secure", help="per-round time plain vs secure mode (mTLS + ACL), same scenario, side by side")
     bs.add_argument("--scenario", default=None, help="scenario TOML (default deploy/scenarios/default.toml)")
@@ -352,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--base-port", type=int, default=19100)
     bs.add_argument("--json", action="store_true")
     bs.add_argument("--out", default=None, help="keep the run directories here (default: a temporary one)")
-    bs.set_defaults(func=lambda a: __import__("runtime.bench_secure", fromlist=["main"]).main(
+    bs.set_defaults(func=lambda a: __import__("poricov.runtime.bench.secure", fromlist=["main"]).main(
         a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json, a.out))
 
     bh = sub.add_parser("bench-hosts", help="the same scenario on one host and across network-namespace hosts: wall time, extra, ratio, iterations, imbalance")
@@ -364,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     bh.add_argument("--out", default=None)
     bh.add_argument("--repeat", type=int, default=1, help="runs per row, interleaved; the median wall is shown")
     bh.add_argument("--json", action="store_true")
-    bh.set_defaults(func=lambda a: __import__("runtime.bench_hosts", fromlist=["main"]).main(
+    bh.set_defaults(func=lambda a: __import__("poricov.runtime.bench.hosts", fromlist=["main"]).main(
         a.scenario, a.set or (), hosts=a.hosts, cut=a.cut, as_json=a.json, out=a.out, resolution=a.resolution,
         repeat=a.repeat))
     return p

@@ -1,10 +1,10 @@
-"""Small mesh oracles shared by the tests, written independently of mapper.validate so they can
+"""Small mesh oracles shared by the tests, written independently of poricov.mapper.validate so they can
 check it: boundary loops by walking unpaired half-edges, corner angles in degrees."""
 from __future__ import annotations
 
 import numpy as np
 
-from mapper.quality import corner_angles as _corner_angles_rad
+from poricov.mapper.quality import corner_angles as _corner_angles_rad
 
 
 def boundary_loops(F: np.ndarray) -> list[np.ndarray]:

@@ -1,11 +1,11 @@
-"""A toy robot hosting a Poricov agent through runtime.embed — the shape of a real robot program.
+"""A toy robot hosting a Poricov agent through poricov.runtime.node.embed — the shape of a real robot program.
 
     .venv/bin/python deploy/examples/toy_robot.py [--swarm toy] [--id 1] [--scenario FILE]
                      [--zenoh-config FILE] [--connect EP]... [--out DIR] [--seconds S]
 
 With no arguments: a one-agent swarm "toy" (a 1-agent, 40-iteration scenario written next to
 the run directory), loopback Zenoh, the coarse World — about 15 s. The robot moves on S
-(runtime.body.SimulatedKinematicBody) with actuator lag (its velocity follows the command with
+(poricov.runtime.node.body.SimulatedKinematicBody) with actuator lag (its velocity follows the command with
 time constant `lag`), integrated by its own 100 Hz loop on the main thread, as a robot's control loop would be; the
 agent runs on a background thread and commands it through RobotBody.command. Once the agent has
 its map, the robot is placed on S at the agent's start point (an operator putting it down).
@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from a checkout
 
-from runtime.embed import EmbeddedAgent  # noqa: E402
+from poricov.runtime.node.embed import EmbeddedAgent  # noqa: E402
 
 TOY_SCENARIO = "agents = 1\niterations = 40\nfaults = []\n"
 
@@ -33,7 +33,7 @@ TOY_SCENARIO = "agents = 1\niterations = 40\nfaults = []\n"
 class ToyRobot:
     """RobotBody: position() → p (3,), command(u) with u (3,) tangent to S. Thread-safe: the
     agent's driver thread commands, the robot's own loop integrates. The motion on S is
-    runtime.body.SimulatedKinematicBody (it stays on S and stops at holes); on top of it the
+    poricov.runtime.node.body.SimulatedKinematicBody (it stays on S and stops at holes); on top of it the
     toy has actuator lag (velocity follows the command with time constant `lag`)."""
 
     def __init__(self, lag: float = 0.1):
@@ -64,7 +64,7 @@ class ToyRobot:
 
     def place(self, surface_map, p_xi) -> None:
         """Put the robot down on S at τ⁻¹(p_xi)."""
-        from runtime.body import SimulatedKinematicBody
+        from poricov.runtime.node.body import SimulatedKinematicBody
 
         with self._lock:
             self._body = SimulatedKinematicBody(surface_map, p_xi)

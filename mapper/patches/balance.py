@@ -17,7 +17,7 @@ about 1/M of the unknowns while staying admissible:
    weights, carried out by moving border faces under the same topology rule (for removal: the
    face leaves its cell in one arc, no vertex is split).
 Every step is deterministic (ties broken by face and generator id). The result is re-checked by
-the caller (mapper.patches.decomposition._build_patches).
+the caller (poricov.mapper.patches.decomposition._build_patches).
 """
 from __future__ import annotations
 
@@ -63,7 +63,7 @@ def vertex_weights(n: int, boundary: np.ndarray) -> np.ndarray:
 
 def largest_solve_weights(n: int, boundary: np.ndarray, free_boundary: bool, angle_correction: bool) -> np.ndarray:
     """Unknowns a vertex brings to the largest per-patch solve of the pipeline, which the cells
-    even out (mapper.patches.roles.decomposition):
+    even out (poricov.mapper.patches.roles.decomposition):
 
     free_boundary    : steps 2–5 run free-boundary conformal maps of the pieces and Schwarz
                        sweeps on E_C (pipeline.SMALL): 2 per vertex, boundary included. That
@@ -75,7 +75,7 @@ def largest_solve_weights(n: int, boundary: np.ndarray, free_boundary: bool, ang
     Balanced on the angle correction's count instead, a patch with many boundary vertices gets
     more vertices, and its free-boundary solves (boundary counted twice) reached 1.010–1.023 ×
     1/M of the reference's largest solve without their interface on peaks_7 and lion_5; with
-    these weights 0.974–0.995 (alex_3 at M = 3 aside: see mapper.patches.roles.paper_map)."""
+    these weights 0.974–0.995 (alex_3 at M = 3 aside: see poricov.mapper.patches.roles.paper_map)."""
     if free_boundary:
         return np.full(n, 2.0)
     w = vertex_weights(n, boundary)
@@ -424,7 +424,7 @@ def balanced_labels(mesh, G, gens, vweight: np.ndarray | None = None) -> np.ndar
     for c in range(3):
         cost += D[:, F[:, c]]
     cost /= 3.0
-    from mapper.laplacian import face_areas
+    from poricov.mapper.laplacian import face_areas
 
     scale = float(np.sqrt(face_areas(mesh.vertices, F).sum() / k))
     off = offsets(cost, fw, seed, scale)

@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from mapper.validate import validate_mesh
+from poricov.mapper.validate import validate_mesh
 
 from .decomposition import DEFAULT_SPLIT, hole_is_star_shaped
 from .pipeline import run_pipeline
@@ -35,8 +35,8 @@ def benchmark(vertices: int = 200_000, holes: int = 5, patch_counts=(3, 6, 12), 
     pipeline_rounds, interface_bytes, flipped_faces, angle_distortion_mean_deg,
     correction_start (+ distance_to_reference when compare).
     """
-    from mapper.surface import generate_surface
-    from mapper.validate import load_mesh
+    from poricov.mapper.surface import generate_surface
+    from poricov.mapper.validate import load_mesh
 
     todo = []
     if vertices:

@@ -1,39 +1,39 @@
 """Step 6 (ours, not the paper's): close the gap between the paper's welded-and-rectified map and
 a conformal, bijective one, by running the reference method's own problems domain-decomposed.
 
-1. Boundary problem (mapper.conformal): E_C reduced to the boundary through the Dirichlet-to-
+1. Boundary problem (poricov.mapper.conformal): E_C reduced to the boundary through the Dirichlet-to-
    Neumann matrix S = L_BB − L_BI L_II⁻¹ L_IB. Here S is assembled from per-patch Schur
    complements onto each patch's boundary + interface unknowns (their sum is the global Schur
-   complement onto B ∪ Γ), then Γ is eliminated (mapper.patches.schur). Newton then updates the
+   complement onto B ∪ Γ), then Γ is eliminated (poricov.mapper.patches.schur). Newton then updates the
    circle centres, radii and boundary correspondence — Koebe-style updates of the boundary data
    that every patch needs — from boundary data only, starting from the paper's map (steps 1–5).
    Harmonic extensions (eq. thm) are per-patch back-substitutions.
 2. Area balancing (eq. tfm) with per-patch partial sums, then the boundary problem again in that
-   gauge, as mapper.reference does.
-3. Untangling per patch (mapper.patches.untangle, as mapper.untangle: only the vertices of flipped
+   gauge, as poricov.mapper.reference does.
+3. Untangling per patch (poricov.mapper.patches.untangle, as poricov.mapper.untangle: only the vertices of flipped
    faces and their one-ring move; interface vertices from neighbours' partial sums).
-4. Corner-angle correction (mapper.angle_correction's objective and Levenberg–Marquardt loop):
+4. Corner-angle correction (poricov.mapper.angle_correction's objective and Levenberg–Marquardt loop):
    the objective, gradient and Gauss–Newton matrix are sums over face corners, so every patch
    builds its own share H_p; each linear solve is the interface Schur complement of Σ_p H_p.
-The result equals mapper.reference.reference_map to rounding and Newton/LM tolerances.
+The result equals poricov.mapper.reference.reference_map to rounding and Newton/LM tolerances.
 This module holds the boundary-problem pieces; steps 2 and 4 run over an Exchange in
-mapper.patches.roles (area_balancing, the decomposed angle correction).
+poricov.mapper.patches.roles (area_balancing, the decomposed angle correction).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from mapper import constants
-from mapper.boundary_newton import newton_line_search
-from mapper.circles import CircleDomain
-from mapper.conformal import CircleMap, _BoundaryProblem, _newton, _theta_from_map
-from mapper.mesh import SurfaceMesh
+from poricov.mapper import constants
+from poricov.mapper.boundary_newton import newton_line_search
+from poricov.mapper.circles import CircleDomain
+from poricov.mapper.conformal import CircleMap, _BoundaryProblem, _newton, _theta_from_map
+from poricov.mapper.mesh import SurfaceMesh
 
 from .schur import DecomposedSystem
 
 
 class DecomposedBoundaryProblem(_BoundaryProblem):
-    """mapper.conformal's boundary problem with S and the harmonic extension from a
+    """poricov.mapper.conformal's boundary problem with S and the harmonic extension from a
     DecomposedSystem of the cotangent Laplacian (kept = all boundary vertices)."""
 
     def __init__(self, mesh: SurfaceMesh, system: DecomposedSystem, barrier: float):
@@ -79,7 +79,7 @@ def match_gauge(W: np.ndarray, domain: CircleDomain, theta_guess: np.ndarray, pr
     gauge; matching it makes the Newton end where the reference's does."""
     from scipy.optimize import brentq
 
-    from mapper.normalize import circle_image, disk_automorphism as mob
+    from poricov.mapper.normalize import circle_image, disk_automorphism as mob
 
     if prob.k == 0:
         return W, domain
@@ -126,7 +126,7 @@ BOUNDARY_RESTARTS = 3
 def boundary_solve(prob: DecomposedBoundaryProblem, theta: np.ndarray, large: bool):
     """Newton on the boundary problem (the reference's small- or large-mesh variant), restarted
     from where it stopped while it hits its iteration cap (at most BOUNDARY_RESTARTS times)."""
-    from mapper.boundary_newton import MAX_ITER as LARGE_MAX_ITER
+    from poricov.mapper.boundary_newton import MAX_ITER as LARGE_MAX_ITER
 
     cap = LARGE_MAX_ITER if large else constants.NEWTON_MAX_ITER
     total = 0

@@ -4,7 +4,7 @@ Generators: each star-shaped hole's boundary loop (its cell is an annulus, Type 
 is not star-shaped gets L ≥ 2 arcs of its loop as generators (L disk cells around it, Type I,
 welded in step 3); extra point generators by farthest-point sampling bring the count up to M
 (disk cells, Type I). Distances are graph geodesics on the mesh edges (scipy.sparse.csgraph).
-Ours, not the paper's: the cells are balanced (mapper.patches.balance: capacity offsets on the
+Ours, not the paper's: the cells are balanced (poricov.mapper.patches.balance: capacity offsets on the
 geodesic distance fields, then region growing and diffusion balancing that only ever move a face
 when both cells keep their topology), so every patch's private unknowns are at most 1/M of the
 whole; if that growth gets stuck, the plain cells (faces take the majority label of their
@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from mapper.mesh import SurfaceMesh
+from poricov.mapper.mesh import SurfaceMesh
 
 from .balance import balanced_labels
 
@@ -93,7 +93,7 @@ class Decomposition:
                    agent_order[agent_patches[a]:agent_patches[a + 1]] (N > M: several agents
                    share a patch, the lowest-numbered computes it, the others mirror it).
     agent_order  : (·,) int64 patch ids.
-    balanced     : whether the cells are the balanced ones (mapper.patches.balance) or, because
+    balanced     : whether the cells are the balanced ones (poricov.mapper.patches.balance) or, because
                    the balanced growth got stuck, the plain Voronoi cells.
     """
 
@@ -124,7 +124,7 @@ def edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
 
 def hole_is_star_shaped(V: np.ndarray, loop: np.ndarray) -> bool:
     """Whether the hole loop, projected on its best-fit plane, is a star-shaped polygon."""
-    from mapper.surface import is_star_shaped
+    from poricov.mapper.surface import is_star_shaped
 
     P = V[loop] - V[loop].mean(axis=0)
     _, _, vt = np.linalg.svd(P, full_matrices=False)
@@ -290,7 +290,7 @@ def decompose(
                   contiguous runs of about equal face count; with N > M agents share patches.
     split       : L ≥ 2, disk patches around a hole that is not star-shaped.
     star_shaped : (k,) bool override of the star-shapedness test.
-    balance     : balanced admissible cells (mapper.patches.balance, ours): every cell about 1/M
+    balance     : balanced admissible cells (poricov.mapper.patches.balance, ours): every cell about 1/M
                   of the unknowns, grown so each stays a disk or an annulus around its hole; if
                   that growth gets stuck, the plain Voronoi cells. False: the plain cells.
     vertex_weight : (n,) weight per vertex the balance evens out (default 1 each, the vertex
@@ -336,7 +336,7 @@ def decompose(
 
 
 def face_areas_3d(mesh) -> np.ndarray:
-    from mapper.laplacian import face_areas
+    from poricov.mapper.laplacian import face_areas
 
     return face_areas(mesh.vertices, mesh.faces)
 

@@ -16,7 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from mapper.laplacian import cotangent_laplacian
+from poricov.mapper.laplacian import cotangent_laplacian
 
 
 def record_solve(stats: dict | None, unknowns: int, interface: int = 0) -> None:
@@ -131,7 +131,7 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     V (n,3), F (m,3) local; inner : the hole loop (→ |z| = r), outer : the other loop (→ |z| = 1).
     r is the discrete conformal modulus exp(−2π/Q), Q the flux of the harmonic measure u.
     parts : for a welded ring ϑ_k, the (local) face ids of each of its patches: the two Laplace
-            solves then go patch by patch (mapper.patches.schur), no solve larger than one
+            solves then go patch by patch (poricov.mapper.patches.schur), no solve larger than one
             patch's private block.
     stats : if given, this map's solves are counted in it (record_solve).
     shared : (n,) bool, the vertices the patch shares with other patches (for the interface
@@ -139,7 +139,7 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     measure_parts, angle_parts : for a single patch (parts None or one part), (local) face ids
             of two or more parts of it (e.g. _halves): the harmonic measure's / the angle's
             solve then goes part by part through the interface Schur complement
-            (mapper.patches.schur), each part factorising only its private unknowns — the same
+            (poricov.mapper.patches.schur), each part factorising only its private unknowns — the same
             map to rounding, no solve larger than one part's private block (ours: the bound of
             roles.paper_map; annulus_solve_sizes gives the whole solves' sizes to decide it).
     """
@@ -167,7 +167,7 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
     s = 2 * np.pi / Q
     off = 2 * np.pi * _cut_offsets(F, n, inner, outer, V)
     # Dirichlet energy of θ with corner offsets: L θ = −r, r_a = Σ_edges w (o_a − o_b)
-    from mapper.laplacian import cotangent_weights
+    from poricov.mapper.laplacian import cotangent_weights
 
     w = cotangent_weights(V, F)
     r = np.zeros(n)
@@ -256,7 +256,7 @@ def conformal_map(V: np.ndarray, F: np.ndarray, stats: dict | None = None,
     ones at `shared` vertices ((n,) bool: shared with other patches) are interface unknowns.
 
     parts : (local) face ids of two or more parts of the patch (e.g. _halves): the solve then
-            goes part by part through the interface Schur complement (mapper.patches.schur),
+            goes part by part through the interface Schur complement (poricov.mapper.patches.schur),
             each part factorising only its private unknowns — the same map to rounding, no
             solve larger than one part's private block."""
     from .decomposition import boundary_loops

@@ -2,7 +2,7 @@
 
 Paper's steps: 1 decomposition (§3.A), 2 local disk/annulus maps (§3.C), 3 local partial welding
 (eq. lwe), 4 global partial welding (eq. eg), 5 rectification (eqs. tbm, tfm, thm).
-Ours: 6 correction (mapper.patches.correction) — the steps 1–5 map is the start and the source
+Ours: 6 correction (poricov.mapper.patches.correction) — the steps 1–5 map is the start and the source
 of boundary data; the end result is the reference map, computed without any whole-mesh solve.
 Every step is a function of one patch (or piece) and the messages its neighbours send; this
 module plays all patches in one process and counts rounds and bytes in a Ledger.
@@ -14,8 +14,8 @@ from typing import Callable
 
 import numpy as np
 
-from mapper.conformal import LARGE_MESH_VERTICES
-from mapper.mesh import SurfaceMesh
+from poricov.mapper.conformal import LARGE_MESH_VERTICES
+from poricov.mapper.mesh import SurfaceMesh
 
 from .messages import Ledger
 
@@ -55,9 +55,9 @@ def _area_centroid(p: np.ndarray) -> tuple[float, complex]:
     return float(a), complex(((p + q) * cr).sum() / (6 * a))
 
 
-# Steps 2–6 themselves live in mapper.patches.roles (paper_map, map_surface): one script whose
+# Steps 2–6 themselves live in poricov.mapper.patches.roles (paper_map, map_surface): one script whose
 # per-patch work is done by the patch's owner and whose exchanges go through an Exchange — the
-# agents run it between them (agent.patch_map_phase), run_pipeline below plays every patch.
+# agents run it between them (poricov.agent.patch_map_phase), run_pipeline below plays every patch.
 
 
 def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Progress | None = None,
@@ -67,8 +67,8 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
 
     mesh      : validated SurfaceMesh.  n_patches : M (default: fewest admissible).
     n_agents  : N for the agent assignment (default M).
-    compare   : also compute mapper.reference.reference_map and report distance_to_reference.
-    correct_angles : the decomposed angle correction; default as mapper.reference.reference_map
+    compare   : also compute poricov.mapper.reference.reference_map and report distance_to_reference.
+    correct_angles : the decomposed angle correction; default as poricov.mapper.reference.reference_map
                 (on below LARGE_MESH_VERTICES vertices), and the reference is computed alike.
     start     : "paper" (the correction starts from the steps 1–5 map, unless its circles do not
                 form a circle domain) or "free-boundary" (the reference's initial guess).
@@ -78,7 +78,7 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     local_largest_private_unknowns with its local_interface_unknowns (interface taken off),
     local_ratio / local_ratio_without_interface (× M / reference_largest_solve_unknowns).
     """
-    from mapper.reference import ConformalMap
+    from poricov.mapper.reference import ConformalMap
 
     from .roles import LocalExchange, decomposition, map_surface
 
@@ -115,7 +115,7 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     report["local_ratio"] = report["local_largest_solve_unknowns"] / ref_m
     report["local_ratio_without_interface"] = report["local_largest_private_unknowns"] / ref_m
     if compare:
-        from mapper.reference import reference_map
+        from poricov.mapper.reference import reference_map
 
         ref = reference_map(mesh, correct_angles=correct_angles)
         report["distance_to_reference"] = float(np.max(np.linalg.norm(result.W - ref.W, axis=1)))

@@ -1,5 +1,5 @@
 """Algorithm 3 patch by patch as ONE script that a single process (pipeline.run_pipeline, through
-LocalExchange) and a swarm of agents (agent.patch_map_phase) both run — the steps live here: every step split into per-patch work, done only by the
+LocalExchange) and a swarm of agents (poricov.agent.patch_map_phase) both run — the steps live here: every step split into per-patch work, done only by the
 patch's owner, and exchanges, done through an `Exchange`.
 
 Who does what (the same code path either way):
@@ -20,7 +20,7 @@ Who does what (the same code path either way):
                       — a coordinator that computes them and broadcasts the result would send
                       exactly these numbers one round later.
 Exchanges (`Exchange.exchange`) return every slot's records sorted by sender, as
-mapper.patches.messages.Ledger.exchange does, so sums are taken in one order whatever the
+poricov.mapper.patches.messages.Ledger.exchange does, so sums are taken in one order whatever the
 arrival order. `Exchange.replicate` hands the patch owners' solution pieces (back-substituted
 private unknowns, welded piece maps) to every participant, which the global steps above need;
 in one process it is free (nothing is counted), over a network it is a real exchange.
@@ -37,12 +37,12 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.optimize import minimize
 
-from mapper.circles import CircleDomain, fit_circle
-from mapper.conformal import LARGE_MESH_VERTICES, CircleMap
-from mapper.laplacian import face_areas
-from mapper.mesh import SurfaceMesh
-from mapper.normalize import Normalisation, circle_image, disk_automorphism, normalise_rotation
-from mapper.quality import flipped_faces, map_quality
+from poricov.mapper.circles import CircleDomain, fit_circle
+from poricov.mapper.conformal import LARGE_MESH_VERTICES, CircleMap
+from poricov.mapper.laplacian import face_areas
+from poricov.mapper.mesh import SurfaceMesh
+from poricov.mapper.normalize import Normalisation, circle_image, disk_automorphism, normalise_rotation
+from poricov.mapper.quality import flipped_faces, map_quality
 from . import correction
 from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
@@ -106,7 +106,7 @@ class LocalExchange:
 
 
 class OwnedSystem(DecomposedSystem):
-    """mapper.patches.schur.DecomposedSystem where a participant factorises only the patches it
+    """poricov.mapper.patches.schur.DecomposedSystem where a participant factorises only the patches it
     owns (patch_mats[p] may be None for the others): the Schur complements and reduced
     right-hand sides travel through `ex`, the interface solve is done by every participant, and
     the back-substituted private unknowns of every patch are replicated. Same arithmetic in the
@@ -276,7 +276,7 @@ def _piece_loops(pc):
 
 def area_balancing(W: np.ndarray, mesh: SurfaceMesh, dec: Decomposition, ex: Exchange,
                    face_images: np.ndarray | None = None) -> complex:
-    """ς* of eq. tfm (as mapper.normalize.area_balancing_parameter reads it), each objective
+    """ς* of eq. tfm (as poricov.mapper.normalize.area_balancing_parameter reads it), each objective
     evaluation one exchange of the owners' per-patch sums (Σ w, Σ w l, Σ w l²)."""
     F, V = mesh.faces, mesh.vertices
     Z = (W[:, 0] + 1j * W[:, 1])[F] if face_images is None else face_images
@@ -532,10 +532,10 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
 
 # -- step 6 (ours): the correction -----------------------------------------------------------
 def correct_angles(mesh: SurfaceMesh, dec: Decomposition, cmap: CircleMap, ex: Exchange, stats: dict):
-    """mapper.angle_correction.correct_map with each Gauss–Newton matrix built and
+    """poricov.mapper.angle_correction.correct_map with each Gauss–Newton matrix built and
     factorised by the patches' owners (their corners' share H_p) and each objective a sum of the
     owners' per-patch sums."""
-    from mapper.angle_correction import ANGLE_BARRIER, L1_SMOOTHING, correct_map
+    from poricov.mapper.angle_correction import ANGLE_BARRIER, L1_SMOOTHING, correct_map
 
     corners_of = [(3 * p.faces[:, None] + np.arange(3)).ravel() for p in dec.patches]
     slots = list(range(len(corners_of)))
@@ -593,7 +593,7 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     Returns (W (n, 2), CircleDomain, Normalisation, CircleMap energy/iterations, report fields,
     the Laplacian system). Every participant returns the same bits.
     """
-    from mapper.conformal import _initial_theta, _theta_from_map
+    from poricov.mapper.conformal import _initial_theta, _theta_from_map
 
     say = progress or (lambda stage, frac: None)
     report: dict = {}
@@ -635,7 +635,7 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     theta, E, iters2 = correction.boundary_solve(prob, theta, large)
     cmap = correction.circle_map_from_theta(prob, theta, E, iters + iters2)
     say("boundary problem", 1.0)
-    # untangling (pipeline: mapper.patches.untangle) on the full map every participant holds,
+    # untangling (pipeline: poricov.mapper.patches.untangle) on the full map every participant holds,
     # counted in one process only
     W, left = decomposed_untangle(mesh, dec, cmap.W, ex.virtual)
     if left:
@@ -657,9 +657,9 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
 def patch_map(mesh: SurfaceMesh, n_patches: int | None = None, n_agents: int | None = None, start: str = "paper",
               correct: bool | None = None):
     """The agents' script played by one process (LocalExchange): the τ a swarm of n_agents
-    computes between them, as a mapper.reference.ConformalMap, and the Ledger of its exchanges.
+    computes between them, as a poricov.mapper.reference.ConformalMap, and the Ledger of its exchanges.
     run_pipeline's τ (it runs this script too)."""
-    from mapper.reference import ConformalMap
+    from poricov.mapper.reference import ConformalMap
 
     ledger = Ledger()
     dec = decomposition(mesh, n_patches, n_agents, correct)

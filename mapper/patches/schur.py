@@ -8,7 +8,7 @@ S_p = A_SS − A_SP A_PP⁻¹ A_PS onto its interface unknowns; because the glob
 onto Γ is Σ_p S_p (each private block couples only to its own patch), the interface system is
 exact, and back-substitution in each patch gives the global solution to rounding. The largest
 factorisation is one patch's private block, not the whole mesh. Sums over patches are taken in
-ascending patch id (mapper.patches.messages.sorted_by_sender), so the result is bitwise the same
+ascending patch id (poricov.mapper.patches.messages.sorted_by_sender), so the result is bitwise the same
 whatever the order contributions arrive in.
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from mapper.dtn import schur_complement
+from poricov.mapper.dtn import schur_complement
 
 from .messages import InterfaceSolution, Ledger, SchurContribution, sorted_by_sender
 
@@ -45,7 +45,7 @@ class _PatchFactor:
         t0 = time.perf_counter()
         self._lu, self.S = None, None
         if with_matrix and self.P_idx.size >= _PARTIAL_FACTOR_FROM and self.S_idx.size:
-            # one partial factorisation with the shared unknowns last (mapper.dtn) instead of
+            # one partial factorisation with the shared unknowns last (poricov.mapper.dtn) instead of
             # |S| dense solves: measured ~10× faster on 8k–70k-unknown patches
             try:
                 S, solver = schur_complement(A, self.P_idx, self.S_idx)
@@ -215,7 +215,7 @@ class DecomposedSystem:
 
 def laplacian_pieces(V: np.ndarray, F: np.ndarray, decomposition) -> tuple[list, list]:
     """Per-patch (global vertex ids, local cotangent Laplacian) with L = Σ_p E_p L_p E_pᵀ exactly."""
-    from mapper.laplacian import cotangent_laplacian
+    from poricov.mapper.laplacian import cotangent_laplacian
 
     dofs, mats = [], []
     for p in decomposition.patches:

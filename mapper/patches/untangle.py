@@ -1,4 +1,4 @@
-"""Untangling patch by patch (ours, as mapper.untangle): move the vertices of flipped faces, and
+"""Untangling patch by patch (ours, as poricov.mapper.untangle): move the vertices of flipped faces, and
 their one-ring, to the uniform (Tutte) average of their neighbours until no face is flipped.
 
 Each round, every patch finds its own flipped faces; the interface vertices of those faces are
@@ -9,15 +9,15 @@ partial sums over the edges a patch owns (an edge shared by two patches is count
 id), summed by the vertex's owner (the lowest patch id holding it) and sent back to every patch
 that holds it. Boundary vertices never move. Sums go in ascending sender id, so the result does
 not depend on the order messages arrive in. With no flipped face the map is returned unchanged,
-as mapper.untangle does (the two differ only in the order vertices move in).
+as poricov.mapper.untangle does (the two differ only in the order vertices move in).
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
 
-from mapper.mesh import SurfaceMesh
-from mapper.untangle import signed_area
+from poricov.mapper.mesh import SurfaceMesh
+from poricov.mapper.untangle import signed_area
 
 from .messages import InterfaceValues, Ledger, PartialSums, sorted_by_sender
 

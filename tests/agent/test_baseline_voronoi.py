@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.baseline_voronoi import (
+from poricov.agent.baseline_voronoi import (
     EuclideanVoronoiBaseline,
     closest_points_on_mesh,
     run_voronoi_baseline,
@@ -234,7 +234,7 @@ def test_main_cost_callable_is_evaluated_on_every_assignment():
 
 
 def test_from_surface_mesh_uses_its_holes():
-    from mapper.mesh import SurfaceMesh
+    from poricov.mapper.mesh import SurfaceMesh
 
     V, F, holes = holed_bump(16, holes=((6, 6, 3),))
     outer = [l for l in boundary_loops(F) if not any(np.array_equal(l, h) for h in holes)][0]

@@ -7,7 +7,7 @@ import scipy.sparse as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.consensus import (
+from poricov.agent.consensus import (
     consensus_residual,
     consensus_step,
     convergence_rate,

@@ -6,11 +6,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.control import control_velocity, feasible_clearance, safe_step
-from agent.cost import CostModel, centroid
-from agent.geodesic import DistanceTable
-from agent.length_metric import LengthMetric
-from mapper.circles import CircleDomain
+from poricov.agent.control import control_velocity, feasible_clearance, safe_step
+from poricov.agent.cost import CostModel, centroid
+from poricov.agent.geodesic import DistanceTable
+from poricov.agent.length_metric import LengthMetric
+from poricov.mapper.circles import CircleDomain
 
 DOMAIN = CircleDomain(np.array([[0.35, 0.2], [-0.3, -0.3]]), np.array([0.15, 0.12]))
 R_A = 0.02
@@ -177,7 +177,7 @@ class _CountingCost(CostModel):
 
 
 def _world_of(model: CostModel):
-    from agent.world import World
+    from poricov.agent.world import World
 
     return World(domain=DOMAIN, workload=None, metric=model.table.metric, cost=model,
                  quad_points=model.table.quad_points, rho_hat=None)
@@ -186,7 +186,7 @@ def _world_of(model: CostModel):
 def test_agent_motion_holds_at_its_centroid_without_trying_a_step(model):
     """At the centroid the step's first-order decrease is below Ĵ_i's rounding: the agent holds
     without evaluating Ĵ_i (before RESOLVABLE_DECREASE it tried and refused all 30 halvings)."""
-    from agent.swarm import Gains, agent_motion
+    from poricov.agent.swarm import Gains, agent_motion
 
     labels = _sectors(model.table.quad_points, 3)
     star, _ = centroid(model, labels == 0)
@@ -199,7 +199,7 @@ def test_agent_motion_holds_at_its_centroid_without_trying_a_step(model):
 
 
 def test_agent_motion_away_from_its_centroid_steps_downhill(model):
-    from agent.swarm import Gains, agent_motion
+    from poricov.agent.swarm import Gains, agent_motion
 
     labels = _sectors(model.table.quad_points, 3)
     member = labels == 0

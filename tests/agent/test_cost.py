@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.cost import CostModel, centroid
-from agent.geodesic import DistanceTable
-from agent.length_metric import LengthMetric
-from mapper.circles import CircleDomain
+from poricov.agent.cost import CostModel, centroid
+from poricov.agent.geodesic import DistanceTable
+from poricov.agent.length_metric import LengthMetric
+from poricov.mapper.circles import CircleDomain
 
 TWO_HOLES = CircleDomain(np.array([[0.35, 0.2], [-0.3, -0.3]]), np.array([0.15, 0.12]))
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.density import (
+from poricov.agent.density import (
     PAPER_DENSITY,
     DensityError,
     density_on_surface,
@@ -16,7 +16,7 @@ from agent.density import (
     triangle_rule,
     xi_density_from_surface,
 )
-from mapper.circles import CircleDomain
+from poricov.mapper.circles import CircleDomain
 
 # --------------------------------------------------------------------------------------------
 # The expression language

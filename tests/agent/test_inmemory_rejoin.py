@@ -8,16 +8,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.inmemory import InMemorySwarm
-from agent.machine import AgentConfig, AgentMachine
-from agent.map_phase import MapResult
-from agent.scenario import scenario_from_dict
-from agent.world import COARSE
-from mapper.inverse import InverseMap
-from protocol import keys
-from protocol.messages import Command, PartitionState, Position, envelope
-from agent.events import MessageReceived
-from runtime.prepare import prepare
+from poricov.agent.inmemory import InMemorySwarm
+from poricov.agent.machine import AgentConfig, AgentMachine
+from poricov.agent.map_phase import MapResult
+from poricov.agent.scenario import scenario_from_dict
+from poricov.agent.world import COARSE
+from poricov.mapper.inverse import InverseMap
+from poricov.protocol import keys
+from poricov.protocol.messages import Command, PartitionState, Position, envelope
+from poricov.agent.events import MessageReceived
+from poricov.runtime.setup.prepare import prepare
 
 SWARM = "mem"
 BASE = dict(agents=4, iterations=150, surface=dict(generator=dict(holes=2, vertices=1000, seed=0)),
@@ -95,8 +95,8 @@ def test_a_joiners_token_arriving_after_its_join_hello_does_not_hold_the_rounds(
     before its token does. The join Hello says it is in no other ring, so the PeerJoined behind
     it must not make the member wait merge_wait for a view (`unresolved`) that never comes —
     in a real run the whole swarm stalled 2 s at the admission round."""
-    from agent.events import PeerJoined
-    from protocol.messages import Hello
+    from poricov.agent.events import PeerJoined
+    from poricov.protocol.messages import Hello
 
     bus = swarm(shared, True, seed=1)
     bus.run(until=at_round(20))

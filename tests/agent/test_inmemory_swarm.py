@@ -1,4 +1,4 @@
-"""A whole swarm of AgentMachines on the in-memory bus reproduces runtime.simulate exactly.
+"""A whole swarm of AgentMachines on the in-memory bus reproduces poricov.runtime.sim.simulate exactly.
 
 One World is built per module (the slow part, ~15 s) and handed to every machine.
 """
@@ -9,18 +9,18 @@ import math
 import numpy as np
 import pytest
 
-from agent.consensus import consensus_step
-from agent.inmemory import InMemorySwarm
-from agent.machine import AgentConfig, AgentMachine
-from agent.map_phase import MapResult
-from agent.scenario import scenario_from_dict
-from mapper.inverse import InverseMap
-from protocol.messages import CentreConsensus, Command, RingMembership, envelope
-from agent.world import COARSE
-from runtime.prepare import prepare
-from agent.planning import anchored, plan_episodes
-from agent.swarm import initial_state
-from runtime.simulate import Trace, gains_of, run_rounds, simulate
+from poricov.agent.consensus import consensus_step
+from poricov.agent.inmemory import InMemorySwarm
+from poricov.agent.machine import AgentConfig, AgentMachine
+from poricov.agent.map_phase import MapResult
+from poricov.agent.scenario import scenario_from_dict
+from poricov.mapper.inverse import InverseMap
+from poricov.protocol.messages import CentreConsensus, Command, RingMembership, envelope
+from poricov.agent.world import COARSE
+from poricov.runtime.setup.prepare import prepare
+from poricov.agent.planning import anchored, plan_episodes
+from poricov.agent.swarm import initial_state
+from poricov.runtime.sim.simulate import Trace, gains_of, run_rounds, simulate
 
 SWARM = "mem"
 BASE = dict(agents=4, iterations=60, surface=dict(generator=dict(holes=2, vertices=1000, seed=0)),
@@ -144,7 +144,7 @@ def test_unannounced_kill_mid_run_lands_on_one_round_for_everyone(shared):
 
 def test_follower_consensus_matches_the_global_iteration(shared):
     """Only agent 1 knows c*: the followers' published ĉ_j^r are the synchronous iteration of
-    agent.consensus on the ring, they stop within tol of c*, and coverage is unchanged."""
+    poricov.agent.consensus on the ring, they stop within tol of c*, and coverage is unchanged."""
     cmap, world, result = shared
     sc = scenario([])
     bus = make_swarm(sc, result, centre_leaders=(1,), centre_tol=1e-10)
@@ -213,7 +213,7 @@ def test_an_agent_lost_while_planning_is_absent_from_round_0(shared):
     bus.run(until=finished)
     survivors = [bus.machines[i] for i in (2, 3, 4)]
     assert all(m.state == "converged" and m.ring == (2, 3, 4) for m in survivors)
-    # runtime.simulate cannot report a fault at iteration 0 (its "pre-fault" phase is empty and
+    # poricov.runtime.sim.simulate cannot report a fault at iteration 0 (its "pre-fault" phase is empty and
     # phase_summary indexes recs[-1]), so run its own pieces: plan, anchor, run_rounds
     sc = scenario([])
     g = gains_of(sc)
@@ -234,7 +234,7 @@ def test_an_agent_lost_while_planning_is_absent_from_round_0(shared):
 
 class _LosesFirstPlanCopies(InMemorySwarm):
     """Drops the first copy of every EpisodeCost/EpisodeChoice on every link: planning must
-    survive lost messages by re-sending (agent.machine re-sends every hello_period)."""
+    survive lost messages by re-sending (poricov.agent.machine re-sends every hello_period)."""
 
     def __init__(self, *a, **kw):
         super().__init__(*a, **kw)

@@ -16,10 +16,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.geodesic import (DistanceTable, GeodesicGrid, round_hole_distance, segment_metric_lengths,
+from poricov.agent.geodesic import (DistanceTable, GeodesicGrid, round_hole_distance, segment_metric_lengths,
                             stencil_directions)
-from agent.length_metric import LengthMetric, _phi_of_clearance, _sigma_of_clearance
-from mapper.circles import CircleDomain
+from poricov.agent.length_metric import LengthMetric, _phi_of_clearance, _sigma_of_clearance
+from poricov.mapper.circles import CircleDomain
 
 ONE_HOLE = CircleDomain(np.array([[0.1, 0.05]]), np.array([0.25]))
 FOUR_HOLES = CircleDomain(np.array([[0.45, 0.1], [-0.35, 0.4], [-0.3, -0.45], [0.25, -0.55]]),

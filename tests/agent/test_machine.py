@@ -5,18 +5,18 @@ import dataclasses
 
 import pytest
 
-from agent import machine as mm
-from agent.events import (
+from poricov.agent import machine as mm
+from poricov.agent.events import (
     CancelTimer, CommandReceived, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Stop, Subscribe, Tick,
     TimerFired,
 )
-from agent.machine import (
+from poricov.agent.machine import (
     PHASES, TRANSITIONS, AgentConfig, AgentMachine, IllegalEventError, Transition, TransitionTableError,
     machine_from_scenario, validate_table,
 )
-from agent.scenario import scenario_from_dict
-from protocol import keys
-from protocol.messages import Command, Hello, Metrics, PartitionState, envelope
+from poricov.agent.scenario import scenario_from_dict
+from poricov.protocol import keys
+from poricov.protocol.messages import Command, Hello, Metrics, PartitionState, envelope
 
 SC = scenario_from_dict(dict(agents=3, faults=[]))
 

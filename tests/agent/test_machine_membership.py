@@ -1,15 +1,15 @@
-"""agent.membership's rules and the machine's membership decisions that need no World."""
+"""poricov.agent.membership's rules and the machine's membership decisions that need no World."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from agent.events import MessageReceived, Stop
-from agent.machine import AgentConfig, AgentMachine
-from agent.membership import ccw_gap, entry_phase, entry_position, insert_by_phase, view_key
-from agent.scenario import scenario_from_dict
-from protocol import keys
-from protocol.messages import Hello, PartitionState, envelope
+from poricov.agent.events import MessageReceived, Stop
+from poricov.agent.machine import AgentConfig, AgentMachine
+from poricov.agent.membership import ccw_gap, entry_phase, entry_position, insert_by_phase, view_key
+from poricov.agent.scenario import scenario_from_dict
+from poricov.protocol import keys
+from poricov.protocol.messages import Hello, PartitionState, envelope
 
 SC = scenario_from_dict(dict(agents=3, iterations=50, faults=[]))
 

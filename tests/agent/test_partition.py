@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
-from agent.partition import (
+from poricov.agent.partition import (
     TWO_PI,
     NMaxExceededError,
     PartitionGeometry,
@@ -19,7 +19,7 @@ from agent.partition import (
     sector_of,
     unwrap_ring,
 )
-from mapper.circles import CircleDomain
+from poricov.mapper.circles import CircleDomain
 
 # name → (domain, virtual centre)
 DOMAINS = {

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.iss import (
+from poricov.agent.iss import (
     NMaxExceededError,
     check_n_max,
     cycle_lambda2,
@@ -16,8 +16,8 @@ from agent.iss import (
     iss_numbers_for_field,
     min_separation,
 )
-from agent.partition import TWO_PI, ring_gaps, unwrap_ring
-from agent.partition_dynamics import (
+from poricov.agent.partition import TWO_PI, ring_gaps, unwrap_ring
+from poricov.agent.partition_dynamics import (
     balance_partition,
     cycle_lambda_max,
     cycle_laplacian_eigenvalues,
@@ -30,8 +30,8 @@ from agent.partition_dynamics import (
     stable_step_bound,
     step_stability_number,
 )
-from agent.workload import WorkloadField
-from mapper.circles import CircleDomain
+from poricov.agent.workload import WorkloadField
+from poricov.mapper.circles import CircleDomain
 
 FOUR_HOLES = CircleDomain([[0.45, 0.2], [-0.35, 0.4], [-0.3, -0.45], [0.25, -0.55]],
                           [0.12, 0.1, 0.13, 0.09])

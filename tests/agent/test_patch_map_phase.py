@@ -1,4 +1,4 @@
-"""The distributed map phase (agent.patch_map_phase): a swarm of machines on the in-memory bus
+"""The distributed map phase (poricov.agent.patch_map_phase): a swarm of machines on the in-memory bus
 computes τ between them by the patch pipeline and every agent ends with run_pipeline's τ to the
 last bit — whatever the delivery order, with lost messages, and when a patch owner dies while
 mapping (its patches are re-assigned)."""
@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.events import PeerJoined, PeerLeft
-from agent.inmemory import InMemorySwarm
-from agent.machine import AgentConfig, AgentMachine
-from agent.map_phase import MapResult
-from agent.patch_map_phase import PatchMapPhase, attempt_of, decode_records, encode_records, left_out, reassign
-from agent.scenario import scenario_from_dict
-from agent.world import COARSE, build_world
-from mapper.patches import run_pipeline
-from mapper.patches.messages import InterfaceValues, NormalEquations, PartialSums, SchurContribution
-from mapper.patches.roles import Block
-from runtime.prepare import scenario_mesh
+from poricov.agent.events import PeerJoined, PeerLeft
+from poricov.agent.inmemory import InMemorySwarm
+from poricov.agent.machine import AgentConfig, AgentMachine
+from poricov.agent.map_phase import MapResult
+from poricov.agent.patch_map_phase import PatchMapPhase, attempt_of, decode_records, encode_records, left_out, reassign
+from poricov.agent.scenario import scenario_from_dict
+from poricov.agent.world import COARSE, build_world
+from poricov.mapper.patches import run_pipeline
+from poricov.mapper.patches.messages import InterfaceValues, NormalEquations, PartialSums, SchurContribution
+from poricov.mapper.patches.roles import Block
+from poricov.runtime.setup.prepare import scenario_mesh
 
 SWARM = "pmap"
 
@@ -84,7 +84,7 @@ def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phas
     """Different seeded latencies per link: messages of one exchange arrive in other orders; in
     the second case every large record (Schur complements, solution blocks) travels cut into
     many MapData parts."""
-    import agent.patch_map_phase as pmp
+    import poricov.agent.patch_map_phase as pmp
 
     if part_values is not None:
         monkeypatch.setattr(pmp, "PART_VALUES", part_values)
@@ -110,7 +110,7 @@ def test_swarm_maps_the_default_surface_to_run_pipelines_tau(default, close_phas
     assert sorted(p for o in owners for p in o) == list(range(M))
     if M < sc.agents:
         assert owners[-1] == [] and bus.machines[sc.agents].map_phase.stats.followed
-        from protocol import keys
+        from poricov.protocol import keys
 
         # it stopped hearing the owners' exchanges (the final τ comes on agent/*/map/final)
         assert keys.agent_wildcard(SWARM, "map_data") not in bus.subs[sc.agents]
@@ -253,8 +253,8 @@ def test_left_out_keeps_someone_mapping():
 
 
 def test_an_agent_with_another_surface_is_refused_by_name(default, close_phases):
-    from mapper.surface import generate_surface
-    from mapper.validate import validate_mesh
+    from poricov.mapper.surface import generate_surface
+    from poricov.mapper.validate import validate_mesh
 
     sc, mesh, _ = default
     other = validate_mesh(*generate_surface(holes=4, vertices=1850, seed=1))
@@ -275,12 +275,12 @@ SHARED_MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
 @pytest.mark.parametrize("name", ["default", "peaks_7.ply"])
 def test_the_agents_script_in_one_process_is_run_pipeline(default, name):
-    """mapper.patches.roles.map_surface with LocalExchange (one process plays every patch) gives
+    """poricov.mapper.patches.roles.map_surface with LocalExchange (one process plays every patch) gives
     run_pipeline's τ and ledger bit for bit: the agents run the same steps. If this fails after a
     change to mapper/patches/pipeline.py, port the change into mapper/patches/roles.py."""
-    from mapper.patches.messages import Ledger
-    from mapper.patches.roles import LocalExchange, decomposition, map_surface
-    from mapper.validate import load_mesh
+    from poricov.mapper.patches.messages import Ledger
+    from poricov.mapper.patches.roles import LocalExchange, decomposition, map_surface
+    from poricov.mapper.validate import load_mesh
 
     if name == "default":
         mesh, ref = default[1], default[2]
@@ -347,10 +347,10 @@ def test_reassign_prefers_mirrors_then_the_least_loaded():
 
 
 def test_the_largest_part_fits_a_message():
-    from protocol import codec
-    from protocol.messages import MapData, envelope
+    from poricov.protocol import codec
+    from poricov.protocol.messages import MapData, envelope
 
-    import agent.patch_map_phase as pmp
+    import poricov.agent.patch_map_phase as pmp
 
     n = pmp.PART_VALUES
     m = MapData(envelope("s", 1), attempt=0, seq=0, stage="x" * 128, slot=1, reply=False, part=0, parts=1,

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.density import PAPER_DENSITY
-from agent.scenario import (
+from poricov.agent.density import PAPER_DENSITY
+from poricov.agent.scenario import (
     _KEYS,
     DEFAULT_SCENARIO,
     Fault,
@@ -18,7 +18,7 @@ from agent.scenario import (
     default_scenario,
     scenario_from_dict,
 )
-from runtime.scenario_file import DEFAULT_SCENARIO_PATH, load_per_vertex_density, load_scenario, read_scenario_dict
+from poricov.runtime.setup.scenario_file import DEFAULT_SCENARIO_PATH, load_per_vertex_density, load_scenario, read_scenario_dict
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.partition import TWO_PI, NMaxExceededError, bar_detours, sector_of, unwrap_ring
-from agent.workload import WorkloadField
-from mapper.circles import CircleDomain
+from poricov.agent.partition import TWO_PI, NMaxExceededError, bar_detours, sector_of, unwrap_ring
+from poricov.agent.workload import WorkloadField
+from poricov.mapper.circles import CircleDomain
 
 FOUR_HOLES = CircleDomain([[0.45, 0.2], [-0.35, 0.4], [-0.3, -0.45], [0.25, -0.55]],
                           [0.12, 0.1, 0.13, 0.09])

@@ -1,15 +1,15 @@
-"""Tests of mapper.angle_correction: the angle Jacobian by finite differences, a circle domain
+"""Tests of poricov.mapper.angle_correction: the angle Jacobian by finite differences, a circle domain
 left alone, and on a bumpy square with a square hole — no flips, loops on circles, lower
 distortion, deterministic."""
 import numpy as np
 import pytest
 
-from mapper.angle_correction import _MappedAngles, conformal_energy, correct_map
-from mapper.circles import CircleDomain, circle_error
-from mapper.conformal import CircleMap, circle_domain_map
-from mapper.quality import angle_distortion_deg, corner_angles, flipped_faces
-from mapper.untangle import untangle
-from mapper.validate import validate_mesh
+from poricov.mapper.angle_correction import _MappedAngles, conformal_energy, correct_map
+from poricov.mapper.circles import CircleDomain, circle_error
+from poricov.mapper.conformal import CircleMap, circle_domain_map
+from poricov.mapper.quality import angle_distortion_deg, corner_angles, flipped_faces
+from poricov.mapper.untangle import untangle
+from poricov.mapper.validate import validate_mesh
 
 
 def bumpy_square_with_hole(n=17, hole=(6, 10), jitter=0.25, seed=0):

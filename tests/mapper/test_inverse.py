@@ -1,10 +1,10 @@
-"""Tests of mapper.inverse: τ⁻¹∘τ = id, Jacobians against displacements, tangency, outside points."""
+"""Tests of poricov.mapper.inverse: τ⁻¹∘τ = id, Jacobians against displacements, tangency, outside points."""
 import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from mapper.inverse import InverseMap, face_conformal_factor, face_jacobians
-from mapper.mesh import SurfaceMesh
+from poricov.mapper.inverse import InverseMap, face_conformal_factor, face_jacobians
+from poricov.mapper.mesh import SurfaceMesh
 
 
 def cross2(u, v):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from mapper.laplacian import InteriorSolver, cotangent_laplacian, cotangent_weights, face_areas
+from poricov.mapper.laplacian import InteriorSolver, cotangent_laplacian, cotangent_weights, face_areas
 
 
 def test_one_right_triangle_by_hand():

@@ -6,9 +6,9 @@ import struct
 import numpy as np
 import pytest
 
-from mapper.errors import IndexOutOfRangeError, MeshError, MeshFileError, NonTriangleFacesError
-from mapper.mesh_io import read_mesh, write_mesh
-from mapper.validate import load_mesh, validate_mesh
+from poricov.mapper.errors import IndexOutOfRangeError, MeshError, MeshFileError, NonTriangleFacesError
+from poricov.mapper.mesh_io import read_mesh, write_mesh
+from poricov.mapper.validate import load_mesh, validate_mesh
 
 
 def annulus_mesh():

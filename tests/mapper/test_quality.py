@@ -1,10 +1,10 @@
-"""Tests of mapper.quality (and the map plot): hand-worked triangles, identities, a planar annulus."""
+"""Tests of poricov.mapper.quality (and the map plot): hand-worked triangles, identities, a planar annulus."""
 import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from mapper.mesh import SurfaceMesh
-from mapper.quality import (
+from poricov.mapper.mesh import SurfaceMesh
+from poricov.mapper.quality import (
     angle_distortion_deg,
     beltrami_coefficient,
     corner_angles,
@@ -227,7 +227,7 @@ def test_bad_inputs_raise_value_error(V, F, W, match):
 # --- the map plot -------------------------------------------------------------------------
 
 def test_plot_map_writes_a_png(tmp_path):
-    from mapper.plot import plot_map
+    from poricov.mapper.plot import plot_map
 
     mesh = annulus_mesh()
     V = mesh.vertices.copy()

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapper.circles import inversive_distances
-from mapper.inverse import InverseMap
-from mapper.known_meshes import known_mobius, known_planar, known_sphere
-from mapper.reference import load_map, reference_map, save_map
-from mapper.validate import validate_mesh
+from poricov.mapper.circles import inversive_distances
+from poricov.mapper.inverse import InverseMap
+from poricov.mapper.known_meshes import known_mobius, known_planar, known_sphere
+from poricov.mapper.reference import load_map, reference_map, save_map
+from poricov.mapper.validate import validate_mesh
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
@@ -69,7 +69,7 @@ def test_planar_circle_domain_maps_by_a_disk_automorphism():
     the known vertex positions; fit (a, φ) and check every vertex."""
     from scipy.optimize import least_squares
 
-    from mapper.normalize import disk_automorphism
+    from poricov.mapper.normalize import disk_automorphism
 
     answer = known_planar()
     mesh, cmap = _map_known(answer)
@@ -121,7 +121,7 @@ GOALS = {"peaks_7.ply": 2.6, "alex_3.ply": 0.64, "lion_5.ply": 3.4}
 @pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/meshes is absent")
 @pytest.mark.parametrize("name", sorted(GOALS))
 def test_shared_meshes_meet_the_quality_bar(name):
-    out = subprocess.run([sys.executable, "-m", "runtime.cli", "map", str(SHARED / name), "--json"],
+    out = subprocess.run([sys.executable, "-m", "poricov.runtime.cli", "map", str(SHARED / name), "--json"],
                          capture_output=True, text=True, timeout=300, check=True)
     q = json.loads(out.stdout)
     assert q["flipped_faces"] == 0
@@ -132,6 +132,6 @@ def test_shared_meshes_meet_the_quality_bar(name):
 def test_cli_rejects_a_malformed_mesh(tmp_path):
     bad = tmp_path / "bad.obj"
     bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3 4\n")
-    out = subprocess.run([sys.executable, "-m", "runtime.cli", "map", str(bad)], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-m", "poricov.runtime.cli", "map", str(bad)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert out.stderr.startswith("error:") and "face" in out.stderr

@@ -1,4 +1,4 @@
-"""The large-mesh path of the circle-domain map (mapper.dtn + mapper.boundary_newton), forced on
+"""The large-mesh path of the circle-domain map (poricov.mapper.dtn + poricov.mapper.boundary_newton), forced on
 moderate meshes: no flipped faces, boundary circles exact, same minimum as the small-mesh path.
 No wall-clock assertions (timings are in DESIGN.md §3 / the commit message)."""
 from pathlib import Path
@@ -6,13 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapper import conformal
-from mapper.conformal import _BoundaryProblem, circle_domain_map
-from mapper.dtn import schur_complement
-from mapper.laplacian import cotangent_laplacian
-from mapper.quality import flipped_faces, map_quality
-from mapper.reference import reference_map
-from mapper.validate import load_mesh, validate_mesh
+from poricov.mapper import conformal
+from poricov.mapper.conformal import _BoundaryProblem, circle_domain_map
+from poricov.mapper.dtn import schur_complement
+from poricov.mapper.laplacian import cotangent_laplacian
+from poricov.mapper.quality import flipped_faces, map_quality
+from poricov.mapper.reference import reference_map
+from poricov.mapper.validate import load_mesh, validate_mesh
 
 LION = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "lion_5.ply"
 
@@ -24,7 +24,7 @@ def _circle_errors(mesh, cmap):
 
 @pytest.fixture(scope="module")
 def generated():
-    surface = pytest.importorskip("mapper.surface")
+    surface = pytest.importorskip("poricov.mapper.surface")
     V, F = surface.generate_surface(holes=5, vertices=20000)
     return validate_mesh(V, F)
 

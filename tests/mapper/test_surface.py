@@ -8,8 +8,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial.distance import cdist, pdist
 
-import mapper.surface as surface
-from mapper.surface import (CCurve, RadialCurve, generate_surface, is_star_shaped, surface_height,
+import poricov.mapper.surface as surface
+from poricov.mapper.surface import (CCurve, RadialCurve, generate_surface, is_star_shaped, surface_height,
                             surface_holes, surface_outline, write_surface)
 from tests.meshtools import corner_angles_deg as corner_angles
 

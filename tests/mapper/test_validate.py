@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mapper import constants
-from mapper.errors import (
+from poricov.mapper import constants
+from poricov.mapper.errors import (
     BoundaryLoopError,
     DegenerateFacesError,
     GenusError,
@@ -24,7 +24,7 @@ from mapper.errors import (
     NonTriangleFacesError,
     VertexShapeError,
 )
-from mapper.validate import load_mesh, validate_mesh, validate_mesh_report
+from poricov.mapper.validate import load_mesh, validate_mesh, validate_mesh_report
 
 SHARED_MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 

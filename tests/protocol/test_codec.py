@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import codec
-from protocol.codec import (
+from poricov.protocol import codec
+from poricov.protocol.codec import (
     DecodeError, EncodeError, MalformedError, NonFiniteError, OversizeError, RangeError, SchemaError,
     ShapeError, UnknownTypeError, UnknownVersionError, decode, encode,
 )
-from protocol.messages import (
+from poricov.protocol.messages import (
     MESSAGE_TYPES, PROTOCOL_VERSION, CentreConsensus, Command, EpisodeChoice, EpisodeCost, Envelope, Hello,
     MapData, Metrics, PartitionState, PatchAssignment, PatchInterface, Position, RectificationParams, RingMembership,
     WeldingParams, envelope,

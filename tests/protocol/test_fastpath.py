@@ -1,4 +1,4 @@
-"""protocol.fastpath agrees with the generic codec: same bytes, same messages, same errors."""
+"""poricov.protocol.fastpath agrees with the generic codec: same bytes, same messages, same errors."""
 from __future__ import annotations
 
 import math
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import codec, fastpath
-from protocol.messages import PROTOCOL_VERSION, Envelope, PartitionState, envelope
+from poricov.protocol import codec, fastpath
+from poricov.protocol.messages import PROTOCOL_VERSION, Envelope, PartitionState, envelope
 
 ODD = st.one_of(  # values a field may hold on a foreign wire or in a hand-built message
     st.none(), st.booleans(), st.integers(-3, 3), st.integers(-(1 << 64), 1 << 64),
@@ -126,7 +126,7 @@ def test_what_the_fast_path_leaves_to_the_generic_codec(body, why):
 
 
 def test_other_messages_never_take_it():
-    from protocol.messages import Position
+    from poricov.protocol.messages import Position
     pos = Position(envelope("bench", 1, round=3), p_xi=np.array([0.1, 0.2]))
     assert fastpath.encode_partition(pos) is None
     assert fastpath.decode_partition(msgpack.unpackb(codec.encode(pos), raw=False)) is None

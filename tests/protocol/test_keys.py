@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import pytest
 
-from protocol import keys
-from protocol.keys import ForeignKeyError, KeyExprError, MalformedKeyError, ParsedKey, key_matches, parse_key
-from protocol.messages import MESSAGE_TYPES
+from poricov.protocol import keys
+from poricov.protocol.keys import ForeignKeyError, KeyExprError, MalformedKeyError, ParsedKey, key_matches, parse_key
+from poricov.protocol.messages import MESSAGE_TYPES
 
 
 @pytest.mark.parametrize("key,parsed", [

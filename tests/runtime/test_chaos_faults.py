@@ -4,7 +4,7 @@ killed — each bounded by its own time limit,
 every process it started stopped and reaped (ChaosSupervisor's context manager; the
 supervisor-kill case kills leftover agents by pid), no swarm process left behind.
 
-One small scenario for all (runtime.chaos.CHAOS_OVERRIDES: 4 agents, 1000 vertices, K*=2,
+One small scenario for all (poricov.runtime.chaos.suite.CHAOS_OVERRIDES: 4 agents, 1000 vertices, K*=2,
 T_ε=5, 120 rounds), its COARSE map/World prepared once for the module and loaded by every agent.
 """
 from __future__ import annotations
@@ -13,9 +13,9 @@ import signal
 
 import pytest
 
-from runtime.chaos import ChaosCase, prepare_small, run_case
-from runtime.faults import ChaosFault
-from runtime.transport import FaultSettings
+from poricov.runtime.chaos.suite import ChaosCase, prepare_small, run_case
+from poricov.runtime.chaos.faults import ChaosFault
+from poricov.runtime.node.transport import FaultSettings
 from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
 LIMIT = 120  # seconds per test, start-up included (two loaded cores)

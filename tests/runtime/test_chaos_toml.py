@@ -1,10 +1,10 @@
-"""Chaos schedules from TOML (runtime.faults.load_chaos) and as one `poricov chaos` row."""
+"""Chaos schedules from TOML (poricov.runtime.chaos.faults.load_chaos) and as one `poricov chaos` row."""
 from __future__ import annotations
 
 import pytest
 
-from runtime.chaos import case_from_file
-from runtime.faults import load_chaos
+from poricov.runtime.chaos.suite import case_from_file
+from poricov.runtime.chaos.faults import load_chaos
 
 
 def test_a_schedule_of_every_kind_is_read(tmp_path):

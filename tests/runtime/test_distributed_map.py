@@ -1,6 +1,6 @@
-"""Real agent processes computing τ between them (agent.patch_map_phase over Zenoh): an agent
+"""Real agent processes computing τ between them (poricov.agent.patch_map_phase over Zenoh): an agent
 SIGKILLed while the swarm is mapping has its patches re-assigned, the survivors still agree on
-the τ of their script played by one process (mapper.patches.roles.patch_map, which is
+the τ of their script played by one process (poricov.mapper.patches.roles.patch_map, which is
 run_pipeline's) to the last bit, and the run goes on without it. (Lockstep equality with
 `poricov simulate --map-source patches`: tests/runtime/test_lockstep_equality.py.)"""
 from __future__ import annotations
@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.patch_map_phase import attempt_of
-from mapper.reference import load_map
-from runtime.prepare import scenario_map
-from runtime.recorder import read_events
-from runtime.scenario_file import load_scenario
-from runtime.supervisor import Supervisor
+from poricov.agent.patch_map_phase import attempt_of
+from poricov.mapper.reference import load_map
+from poricov.runtime.setup.prepare import scenario_map
+from poricov.runtime.node.recorder import read_events
+from poricov.runtime.setup.scenario_file import load_scenario
+from poricov.runtime.swarm.supervisor import Supervisor
 from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
 OVERRIDES = ["agents=4", "iterations=30", "surface.generator.vertices=1000", "gains.K_star=2", "gains.T_eps=5",

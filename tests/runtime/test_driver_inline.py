@@ -1,4 +1,4 @@
-"""runtime.driver's inline dispatch: an event that finds the driver idle is handled on the
+"""poricov.runtime.node.driver's inline dispatch: an event that finds the driver idle is handled on the
 offering thread; order, timers, hand-over of unsafe actions and crashes stay as with post()."""
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from runtime.core_api import Publish, SetTimer, Subscribe, events
-from runtime.driver import Driver
-from runtime.fixture_core import Ping
+from poricov.runtime.node.core_api import Publish, SetTimer, Subscribe, events
+from poricov.runtime.node.driver import Driver
+from poricov.runtime.bench.echo_core import Ping
 from tests.runtime.test_zenoh_helpers import wait_for
 
 EV = events()
@@ -215,7 +215,7 @@ def test_the_inline_predicate_is_asked_holding_the_core_and_can_refuse(driver):
 
 
 def test_agents_go_inline_only_while_covering():
-    from runtime.agent_process import inline_while_covering
+    from poricov.runtime.node.process import inline_while_covering
 
     class Core:
         state = "map"

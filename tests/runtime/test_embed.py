@@ -1,4 +1,4 @@
-"""runtime.embed: one real agent (the real core, `poricov agent`'s run_agent path) inside this
+"""poricov.runtime.node.embed: one real agent (the real core, `poricov agent`'s run_agent path) inside this
 process, driving deploy/examples/toy_robot.py's robot; loopback port 18931, multicast off."""
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ def _toy():
 
 
 def test_an_embedded_agent_drives_a_toy_robot_to_its_converged_position(tmp_path):
-    from runtime.embed import EmbeddedAgent
+    from poricov.runtime.node.embed import EmbeddedAgent
 
     toy = _toy()
     sc = tmp_path / "toy.toml"
@@ -41,7 +41,7 @@ def test_an_embedded_agent_drives_a_toy_robot_to_its_converged_position(tmp_path
 
 
 def test_a_body_without_the_protocol_is_refused():
-    from runtime.embed import EmbeddedAgent
+    from poricov.runtime.node.embed import EmbeddedAgent
 
     with pytest.raises(TypeError, match="position"):
         EmbeddedAgent(object(), swarm="emb2", agent_id=1)

@@ -1,4 +1,4 @@
-"""The paper's figures from one small simulated run, end to end (runtime/figures.py)."""
+"""The paper's figures from one small simulated run, end to end (runtime/sim/figures.py)."""
 from __future__ import annotations
 
 import hashlib
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from agent.scenario import scenario_from_dict
-from agent.world import COARSE, World, build_world
-from mapper.reference import reference_map
-from runtime.figures import _finite_runs, _resample, _Run, write_figures
-from runtime.prepare import scenario_mesh
-from runtime.simulate import simulate
+from poricov.agent.scenario import scenario_from_dict
+from poricov.agent.world import COARSE, World, build_world
+from poricov.mapper.reference import reference_map
+from poricov.runtime.sim.figures import _finite_runs, _resample, _Run, write_figures
+from poricov.runtime.setup.prepare import scenario_mesh
+from poricov.runtime.sim.simulate import simulate
 
 SMALL = dict(agents=3, iterations=60, faults=[dict(at_iteration=40, kind="kill", agents=[3])],
              gains=dict(K_star=2, T_eps=5), surface=dict(generator=dict(vertices=1000)))

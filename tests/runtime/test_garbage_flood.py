@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import pytest
 
-from protocol import keys
-from runtime.chaos import ChaosCase, prepare_small, run_case
-from runtime.faults import ChaosFault, garbage_corpus
+from poricov.protocol import keys
+from poricov.runtime.chaos.suite import ChaosCase, prepare_small, run_case
+from poricov.runtime.chaos.faults import ChaosFault, garbage_corpus
 from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
 PER_KEY = 2_000

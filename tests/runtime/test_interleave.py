@@ -1,9 +1,9 @@
-"""runtime.interleave: two swarms in alternating blocks (bench-runtime), pure parts on a fake clock."""
+"""poricov.runtime.bench.interleave: two swarms in alternating blocks (bench-runtime), pure parts on a fake clock."""
 from __future__ import annotations
 
 import pytest
 
-from runtime.interleave import Swarm, alternate, periods_in_windows, rounds_in_windows
+from poricov.runtime.bench.interleave import Swarm, alternate, periods_in_windows, rounds_in_windows
 
 
 class FakeClock:

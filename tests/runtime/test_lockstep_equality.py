@@ -1,10 +1,10 @@
 """Real agent processes over Zenoh (loopback, fixed ports, multicast off) in lockstep equal
-runtime.simulate on the same scenario — ψ, positions and workloads to 1e-9 at every round,
+poricov.runtime.sim.simulate on the same scenario — ψ, positions and workloads to 1e-9 at every round,
 mapping included (both sides hold the same reference map; or the agents compute τ between them
 by the patch pipeline and simulate uses run_pipeline's, bit-identical), a real SIGKILL of an agent at round
 40 — and `poricov run` itself exits 0 with report.json and no process left behind.
 
-The scenario is small and the World COARSE (runtime.prepare.resolution_from_option, the agents'
+The scenario is small and the World COARSE (poricov.runtime.setup.prepare.resolution_from_option, the agents'
 `resolution` option) so the whole file runs in about a minute on two loaded cores.
 """
 from __future__ import annotations
@@ -19,14 +19,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.world import COARSE
-from mapper.reference import load_map
-from runtime.prepare import load_prepared, patches_report_builder, prepare, prepare_run
-from runtime.recorder import read_events
-from runtime.run_report import metric_rows_from_run, report_builder, trace_from_metrics
-from runtime.scenario_file import load_scenario
-from runtime.simulate import simulate
-from runtime.supervisor import run_swarm
+from poricov.agent.world import COARSE
+from poricov.mapper.reference import load_map
+from poricov.runtime.setup.prepare import load_prepared, prepare, prepare_run
+from poricov.runtime.swarm.report import patches_report_builder
+from poricov.runtime.node.recorder import read_events
+from poricov.runtime.swarm.report import metric_rows_from_run, report_builder, trace_from_metrics
+from poricov.runtime.setup.scenario_file import load_scenario
+from poricov.runtime.sim.simulate import simulate
+from poricov.runtime.swarm.supervisor import run_swarm
 from tests.runtime.test_zenoh_helpers import REPO, swarm_processes, time_limit
 
 OVERRIDES = ["agents=4", "iterations=60", "surface.generator.vertices=1000", "gains.K_star=2", "gains.T_eps=5",
@@ -78,7 +79,7 @@ def _assert_equal_to_simulate(report, trace, run_report, rows):
     assert np.max(np.abs(np.array(report["positions_s"]) - np.array(run_report["positions_s"]))) <= TOL
     assert run_report["ids"] == report["ids"] == [1, 3, 4]
     assert [p["name"] for p in run_report["phases"]] == ["nominal", "pre-fault", "post-fault"]
-    for a, b in zip(report["phases"][1:], run_report["phases"][1:]):  # nominal: see runtime.run_report
+    for a, b in zip(report["phases"][1:], run_report["phases"][1:]):  # nominal: see poricov.runtime.swarm.report
         for k in ("agents", "iterations"):
             assert a[k] == b[k], (a["name"], k)
         for k in ("m_bar", "imbalance", "rmse", "cost"):
@@ -103,7 +104,7 @@ def small_patches():
 def test_lockstep_swarm_equals_simulate(tmp_path, small, small_patches, mode, port):
     """prepared: the agents load the run directory's map.npz/world.npz; self-built: each agent
     maps the surface (reference map) and builds the COARSE World itself (an agent started by
-    hand); patches: the agents compute τ between them (agent.patch_map_phase) and build the
+    hand); patches: the agents compute τ between them (poricov.agent.patch_map_phase) and build the
     World of the agreed τ together — equal to `poricov simulate --map-source patches`."""
     scenario, cmap, world, report, trace = small_patches if mode == "patches" else small
     swarm = f"lse{port}"
@@ -148,7 +149,7 @@ def test_lockstep_swarm_equals_simulate(tmp_path, small, small_patches, mode, po
 def test_poricov_run_exits_0_writes_the_report_and_leaves_no_process(tmp_path):
     swarm = "lsecli"
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "runtime.cli", "run", "--swarm", swarm, "--out", str(out), "--timeout", "200",
+    cmd = [sys.executable, "-m", "poricov.runtime.cli", "run", "--swarm", swarm, "--out", str(out), "--timeout", "200",
            "--base-port", "19650"]
     for o in OVERRIDES:
         cmd += ["--set", o]

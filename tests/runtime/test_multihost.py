@@ -1,11 +1,11 @@
 """Issue 7's multi-host test and issue 6 (b)'s real network faults: agent processes on three
-network-namespace hosts (runtime.netns), a Zenoh router per host (routers in a full mesh), each
+network-namespace hosts (poricov.runtime.chaos.netns), a Zenoh router per host (routers in a full mesh), each
 agent a client of its own host's router; the supervisor watches from the root namespace through
 host 1's router. Faults are real: a host's link set down, hosts split onto separate bridges,
 tc tbf on a link. netem (delay/loss) is refused by this kernel — that test skips with the reason.
 
-One small scenario for all (runtime.chaos.CHAOS_OVERRIDES: 4 agents, 1000 vertices, K*=2,
-T_ε=5, 120 rounds), prepared once; its one-process run (runtime.simulate) is the one-host
+One small scenario for all (poricov.runtime.chaos.suite.CHAOS_OVERRIDES: 4 agents, 1000 vertices, K*=2,
+T_ε=5, 120 rounds), prepared once; its one-process run (poricov.runtime.sim.simulate) is the one-host
 reference: lockstep rounds across hosts must equal it to 1e-9 until the fault.
 Every test is bounded by time_limit, leaves no namespace and no swarm process behind.
 """
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime import netns
-from runtime.multihost import IMBALANCE_TARGET, HostFault, run_hosts, spread
+from poricov.runtime.chaos import netns
+from poricov.runtime.chaos.multihost import IMBALANCE_TARGET, HostFault, run_hosts, spread
 from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
 REASON = netns.skip_reason()
@@ -28,9 +28,9 @@ PLACEMENT = {1: 1, 2: 1, 3: 2, 4: 3}  # host 1: agents 1, 2; host 2: agent 3; ho
 def small(tmp_path_factory):
     """(scenario, scenario_path, options, cmap, world, one-host reference report) — prepared and
     simulated before any Zenoh session is open in this process (the table build forks)."""
-    from runtime.chaos import prepare_small
-    from runtime.prepare import load_prepared, resolution_from_option
-    from runtime.simulate import simulate
+    from poricov.runtime.chaos.suite import prepare_small
+    from poricov.runtime.setup.prepare import load_prepared, resolution_from_option
+    from poricov.runtime.sim.simulate import simulate
 
     scenario, path, options = prepare_small(tmp_path_factory.mktemp("multihost-prepared"))
     cmap, world = load_prepared(scenario, options["map"], options["world"],
@@ -103,7 +103,7 @@ def test_partition_of_hosts_for_5s_then_heal_no_agent_stuck(small, tmp_path):
     for a in (3, 4):  # … and the other side's, over the ring they hold
         assert row["isolated_agents"][a]["imbalance"] <= IMBALANCE_TARGET
     # after the heal the two sides are one swarm again: every agent re-admitted into one ring
-    # (agent.machine's membership), re-balanced over it, no duplicate bars, no agent stuck
+    # (poricov.agent.machine's membership), re-balanced over it, no duplicate bars, no agent stuck
     assert row["ring_of"] == {a: [1, 2, 3, 4] for a in (1, 2, 3, 4)}, row["ring_of"]
     assert row["reconverge"] is not None
 

@@ -1,4 +1,4 @@
-"""`poricov bench-hosts` (runtime.bench_hosts) on the chaos suite's small scenario with a SIGKILL of
+"""`poricov bench-hosts` (poricov.runtime.bench.hosts) on the chaos suite's small scenario with a SIGKILL of
 agent 4 at 40: one host, 3 namespace hosts, 3 hosts with agent 4's host cut — the hosts rows reach
 the one-host targets, the printed table carries the extra wall time and ratio. Real processes,
 real namespaces; skips with the reason where namespaces cannot be made."""
@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from runtime import netns
-from runtime.bench_hosts import format_table, run_bench
-from runtime.chaos import CHAOS_OVERRIDES
+from poricov.runtime.chaos import netns
+from poricov.runtime.bench.hosts import format_table, run_bench
+from poricov.runtime.chaos.suite import CHAOS_OVERRIDES
 from tests.runtime.test_zenoh_helpers import time_limit
 
 REASON = netns.skip_reason()

@@ -1,4 +1,4 @@
-"""runtime.netns: a virtual network of hosts in Linux network namespaces (issues 6 (b), 7).
+"""poricov.runtime.chaos.netns: a virtual network of hosts in Linux network namespaces (issues 6 (b), 7).
 
 Real namespaces, veth pairs, a bridge, TCP between hosts (a tiny Python echo server inside one
 host, a client inside another); link cut/restore, partition/heal, tc tbf; teardown, atexit and
@@ -14,8 +14,8 @@ import time
 
 import pytest
 
-from runtime import netns
-from runtime.netns import NetemUnavailable, VirtualNetwork
+from poricov.runtime.chaos import netns
+from poricov.runtime.chaos.netns import NetemUnavailable, VirtualNetwork
 from tests.runtime.test_zenoh_helpers import REPO, time_limit
 
 REASON = netns.skip_reason()
@@ -176,7 +176,7 @@ def test_two_networks_at_once_never_collide():
 
 BUILDER = textwrap.dedent("""
     import sys, time
-    from runtime.netns import VirtualNetwork
+    from poricov.runtime.chaos.netns import VirtualNetwork
     net = VirtualNetwork(2).build()
     print(" ".join(net.namespaces()), flush=True)
     if sys.argv[1] == "hang":

@@ -1,4 +1,4 @@
-"""runtime.procmem and the supervisor's memory sampling: RSS often (a read of /proc/<pid>/status),
+"""poricov.runtime.node.procmem and the supervisor's memory sampling: RSS often (a read of /proc/<pid>/status),
 PSS seldom (smaps_rollup walks every mapping of the agent)."""
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import runtime.supervisor as supervisor_mod
-from runtime.procmem import proc_memory
-from runtime.supervisor import AgentProcess, Supervisor
+import poricov.runtime.swarm.supervisor as supervisor_mod
+from poricov.runtime.node.procmem import proc_memory
+from poricov.runtime.swarm.supervisor import AgentProcess, Supervisor
 
 
 def test_proc_memory_of_this_process_with_and_without_pss():

@@ -1,5 +1,5 @@
-"""bench-runtime's baseline (runtime.raw_lockstep): real processes over bare Zenoh that must play
-exactly the rounds runtime.simulate plays — a baseline doing less work would flatter the runtime."""
+"""bench-runtime's baseline (poricov.runtime.bench.raw_lockstep): real processes over bare Zenoh that must play
+exactly the rounds poricov.runtime.sim.simulate plays — a baseline doing less work would flatter the runtime."""
 from __future__ import annotations
 
 import json
@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from agent.world import COARSE
-from runtime.bench_runtime import Baseline, _scenario
-from runtime.interleave import periods_in_windows
-from runtime.prepare import prepare_run
-from runtime.simulate import simulate
+from poricov.agent.world import COARSE
+from poricov.runtime.bench.runtime import Baseline, _scenario
+from poricov.runtime.bench.interleave import periods_in_windows
+from poricov.runtime.setup.prepare import prepare_run
+from poricov.runtime.sim.simulate import simulate
 from tests.runtime.test_zenoh_helpers import time_limit
 
 BASE_PORT = 19700
@@ -36,7 +36,7 @@ def test_two_raw_processes_reproduce_the_simulator_bit_for_bit(tmp_path):
 
 
 def test_bench_plot_draws_both_period_distributions(tmp_path):
-    from runtime.bench_runtime import plot
+    from poricov.runtime.bench.runtime import plot
 
     rng = np.random.default_rng(0)
     r = dict(agents=2, periods_us=list(2000 + 300 * rng.random(200)), baseline_periods_us=list(1400 + 200 * rng.random(200)),
@@ -46,7 +46,7 @@ def test_bench_plot_draws_both_period_distributions(tmp_path):
 
 
 def test_repeated_pairs_are_summarized_by_their_median():
-    from runtime.bench_runtime import summarize
+    from poricov.runtime.bench.runtime import summarize
 
     pairs = [dict(overhead_over_raw=x, overhead_per_round_us=100 * x, raw_rtt_median_us=200.0 + k)
              for k, x in enumerate([3.1, 0.9, 1.5, 2.4, 1.2])]
@@ -70,7 +70,7 @@ def test_a_result_larger_than_a_pipe_survives_sigstop_and_sigcont_while_written(
     import threading
     import time
 
-    code = "import os; from runtime.raw_lockstep import write_all; write_all(1, b'x' * 1_000_000 + b'\\n'); os._exit(0)"
+    code = "import os; from poricov.runtime.bench.raw_lockstep import write_all; write_all(1, b'x' * 1_000_000 + b'\\n'); os._exit(0)"
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
 
     def stop_and_go():

@@ -1,4 +1,4 @@
-"""runtime.router: a Zenoh router from zenoh-python as a real process (ports 18941–18945).
+"""poricov.runtime.swarm.router: a Zenoh router from zenoh-python as a real process (ports 18941–18945).
 
 Two routers linked router ↔ router, one client on each: a put on one side arrives on the other
 and liveliness crosses; SIGTERM stops a router with exit 0; a config Zenoh refuses exits 2."""
@@ -18,7 +18,7 @@ CLIENT = REPO / "deploy" / "zenoh" / "client.json5"
 
 def _router(procs, tmp_path, name, listen, connect=()):
     ready = tmp_path / f"{name}.json"
-    cmd = [sys.executable, "-m", "runtime.router", "--listen", listen, "--ready-file", str(ready)]
+    cmd = [sys.executable, "-m", "poricov.runtime.swarm.router", "--listen", listen, "--ready-file", str(ready)]
     for c in connect:
         cmd += ["--connect", c]
     p = procs.popen(cmd, stdout=open(tmp_path / f"{name}.out", "wb"), stderr=subprocess.STDOUT)
@@ -30,7 +30,7 @@ def _router(procs, tmp_path, name, listen, connect=()):
 def test_two_routers_carry_puts_and_liveliness_between_their_clients(tmp_path, procs):
     import zenoh
 
-    from runtime.zenoh_session import load_config
+    from poricov.runtime.node.session import load_config
 
     with time_limit(60):
         r1 = _router(procs, tmp_path, "r1", "tcp/127.0.0.1:18941")
@@ -68,7 +68,7 @@ def test_a_config_zenoh_refuses_exits_2(tmp_path, procs):
     bad.write_text('{ mode: "router", listen: { endpoints: ["tls/127.0.0.1:18945"] }, transport: { link: { tls: {'
                    f' listen_certificate: "{tmp_path}/missing.pem", listen_private_key: "{tmp_path}/missing.key" }} }} }}')
     with time_limit(60):
-        p = procs.popen([sys.executable, "-m", "runtime.router", "--config", str(bad)],
+        p = procs.popen([sys.executable, "-m", "poricov.runtime.swarm.router", "--config", str(bad)],
                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         out, err = p.communicate(timeout=30)
     assert p.returncode == 2 and b"error:" in err

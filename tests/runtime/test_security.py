@@ -1,12 +1,12 @@
 """Secure mode and swarm isolation with real processes on loopback (fixed ports 18911–18929).
 
-A router (runtime.router, a subprocess) with the config deploy/certs.sh writes for swarm "sec1":
+A router (poricov.runtime.swarm.router, a subprocess) with the config deploy/certs.sh writes for swarm "sec1":
 mutual TLS with the swarm's CA, access control allowing poricov/sec1/** only to the
 agent/router certificates. Checked: a peer without the swarm's certificate cannot connect; a
 peer with a certificate of the swarm's CA whose name is not in the ACL ("guest") cannot publish
 into the swarm's keys; a real agent of swarm A ignores a real agent of swarm B on the same
 (plain) network; a forged message of valid format with a wrong sender reaches a real agent in
-secure mode and is rejected and counted (agent.machine counters sender_mismatch, unknown_sender).
+secure mode and is rejected and counted (poricov.agent.machine counters sender_mismatch, unknown_sender).
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def make_certs(swarm: str, out: Path, *names: str, listen: str = ROUTER_EP) -> P
 
 def start_router(ps: Procs, config: Path, out: Path) -> subprocess.Popen:
     ready = out / "router-ready.json"
-    p = ps.popen([sys.executable, "-m", "runtime.router", "--config", str(config), "--ready-file", str(ready)],
+    p = ps.popen([sys.executable, "-m", "poricov.runtime.swarm.router", "--config", str(config), "--ready-file", str(ready)],
                  stdout=open(out / "router.out", "wb"), stderr=subprocess.STDOUT)
     wait_for(lambda: ready.exists() or p.poll() is not None, 30, "the router's ready file")
     assert p.poll() is None, (out / "router.out").read_text()
@@ -66,7 +66,7 @@ def secure(tmp_path_factory):
 def open_session(config: Path, **extra):
     import zenoh
 
-    from runtime.zenoh_session import load_config
+    from poricov.runtime.node.session import load_config
 
     return zenoh.open(load_config(config, extra=extra or None))
 
@@ -160,13 +160,13 @@ def _agent_report(proc: subprocess.Popen, out: Path) -> dict:
 
 def _start_agent(ps: Procs, out: Path, swarm: str, agent_id: int, scenario: Path, zenoh_args: list[str]):
     out.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "runtime.agent_process", "--swarm", swarm, "--id", str(agent_id),
+    cmd = [sys.executable, "-m", "poricov.runtime.node.process", "--swarm", swarm, "--id", str(agent_id),
            "--scenario", str(scenario), "--out", str(out), *zenoh_args]
     return ps.popen(cmd, stdout=subprocess.DEVNULL, stderr=open(out / "stderr.log", "wb"))
 
 
 def _hello_counter(session, swarm: str, agent_id: int):
-    from protocol.codec import decode
+    from poricov.protocol.codec import decode
 
     seen: list[float] = []
 
@@ -188,9 +188,9 @@ def test_agents_of_another_swarm_on_the_same_network_are_ignored(tmp_path, procs
     its envelope on one of A's keys is dropped and counted as foreign_swarm."""
     import zenoh
 
-    from protocol.codec import encode
-    from protocol.messages import Hello, envelope
-    from runtime.zenoh_session import load_config
+    from poricov.protocol.codec import encode
+    from poricov.protocol.messages import Hello, envelope
+    from poricov.runtime.node.session import load_config
 
     sc = _scenario(tmp_path, 2)
     ports = {"A": 18921, "B": 18922, "test": 18923}
@@ -231,8 +231,8 @@ def test_a_forged_sender_is_rejected_and_counted_in_secure_mode(secure, tmp_path
     envelope says sender 3, and a Hello from sender 7 of a 3-agent swarm. A real agent in secure
     mode (client of the router) drops both and counts sender_mismatch and unknown_sender; a
     genuine Hello from 2 is accepted (agent 1 answers it)."""
-    from protocol.codec import encode
-    from protocol.messages import Hello, envelope
+    from poricov.protocol.codec import encode
+    from poricov.protocol.messages import Hello, envelope
 
     certs = secure["certs"]
     sc = _scenario(tmp_path, 3)
@@ -344,11 +344,11 @@ def test_an_agent_certificate_writes_only_its_own_keys(per_agent):
 def test_a_lockstep_swarm_runs_to_the_end_in_secure_mode_with_per_agent_certificates(tmp_path):
     """Three agents and the supervisor, each with its own certificate (certs.sh --agents 3),
     through the secure router: the per-agent ACL lets through everything a whole run needs —
-    every round completes and every agent exits 0 (runtime.bench_secure's secure deployment)."""
-    from agent.world import COARSE
-    from runtime.bench_secure import make_certs as bench_certs, run_once
-    from runtime.prepare import prepare_run
-    from runtime.scenario_file import load_scenario
+    every round completes and every agent exits 0 (poricov.runtime.bench.secure's secure deployment)."""
+    from poricov.agent.world import COARSE
+    from poricov.runtime.bench.secure import make_certs as bench_certs, run_once
+    from poricov.runtime.setup.prepare import prepare_run
+    from poricov.runtime.setup.scenario_file import load_scenario
 
     scenario = load_scenario(None, ["agents=3", "iterations=30", "faults=[]", "gains.K_star=1", "gains.T_eps=2",
                                     "surface.generator.vertices=1000"])

@@ -8,13 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from agent.planning import anchor_of, anchored
-from agent.scenario import scenario_from_dict
-from agent.swarm import Gains, balanced_phases, initial_state, remove_agents, swarm_round
-from agent.world import COARSE, build_world
-from mapper.reference import reference_map
-from runtime.prepare import scenario_mesh
-from runtime.simulate import simulate
+from poricov.agent.planning import anchor_of, anchored
+from poricov.agent.scenario import scenario_from_dict
+from poricov.agent.swarm import Gains, balanced_phases, initial_state, remove_agents, swarm_round
+from poricov.agent.world import COARSE, build_world
+from poricov.mapper.reference import reference_map
+from poricov.runtime.setup.prepare import scenario_mesh
+from poricov.runtime.sim.simulate import simulate
 
 SMALL = dict(agents=4, iterations=120, faults=[dict(at_iteration=80, kind="kill", agents=[2])],
              gains=dict(K_star=3, T_eps=10), surface=dict(generator=dict(vertices=1000)))
@@ -115,14 +115,14 @@ def test_removing_agents_relinks_the_ring(run):
 
 
 def test_cli_refuses_too_many_agents():
-    out = subprocess.run([sys.executable, "-m", "runtime.cli", "simulate", "--agents", "200", "--set", "faults=[]", "--json"],
+    out = subprocess.run([sys.executable, "-m", "poricov.runtime.cli", "simulate", "--agents", "200", "--set", "faults=[]", "--json"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 2
     assert "exceeds N_max" in out.stderr and "agents" in out.stderr
 
 
 def test_cli_refuses_unknown_scenario_key():
-    out = subprocess.run([sys.executable, "-m", "runtime.cli", "simulate", "--set", "gains.k_spi=0.3"],
+    out = subprocess.run([sys.executable, "-m", "poricov.runtime.cli", "simulate", "--set", "gains.k_spi=0.3"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "k_spi" in out.stderr
@@ -131,6 +131,6 @@ def test_cli_refuses_unknown_scenario_key():
 def test_bench_runtime_refuses_a_swarm_without_a_peer():
     """One agent has no peer message on its round's path: nothing to measure (it used to print
     a negative overhead)."""
-    out = subprocess.run([sys.executable, "-m", "runtime.cli", "bench-runtime", "--agents", "1"],
+    out = subprocess.run([sys.executable, "-m", "poricov.runtime.cli", "bench-runtime", "--agents", "1"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "--agents ≥ 2" in out.stderr and "got 1" in out.stderr

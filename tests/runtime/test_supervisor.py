@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import pytest
 
-from runtime.fixture_core import TinyCodec
-from runtime.supervisor import Supervisor
+from poricov.runtime.bench.echo_core import TinyCodec
+from poricov.runtime.swarm.supervisor import Supervisor
 from tests.runtime.test_zenoh_helpers import REPO, procs, swarm_processes, time_limit, wait_for  # noqa: F401
 
-COUNTER = "runtime.fixture_core:counter_machine"
+COUNTER = "poricov.runtime.bench.echo_core:counter_machine"
 
 
 @dataclass(frozen=True)
@@ -71,10 +71,10 @@ def test_supervisor_stop_terminates_every_agent_cleanly(tmp_path):
 
 SUPERVISOR_SCRIPT = """
 import sys
-from runtime.fixture_core import TinyCodec
-from runtime.supervisor import run_swarm
+from poricov.runtime.bench.echo_core import TinyCodec
+from poricov.runtime.swarm.supervisor import run_swarm
 r = run_swarm(swarm="sv3", out=sys.argv[1], n_agents=3, base_port=17820,
-              machine="runtime.fixture_core:counter_machine", options={"rounds": 10**6, "period_s": 0.05},
+              machine="poricov.runtime.bench.echo_core:counter_machine", options={"rounds": 10**6, "period_s": 0.05},
               codec=TinyCodec, timeout=60)
 print(r["outcome"], flush=True)
 """
@@ -102,7 +102,7 @@ def test_sigterm_of_a_benchmark_stops_its_swarm(tmp_path, procs):
     """Benchmarks drive a Supervisor themselves (not run_swarm): a SIGTERM to `poricov
     bench-runtime` must still unwind through the supervisor and stop its agent processes."""
     with time_limit(150):
-        p = procs.popen([sys.executable, "-m", "runtime.cli", "bench-runtime", "--agents", "2",
+        p = procs.popen([sys.executable, "-m", "poricov.runtime.cli", "bench-runtime", "--agents", "2",
                          "--iterations", "1000000", "--base-port", "16990"], stdout=subprocess.PIPE,
                         stderr=subprocess.STDOUT, text=True)
         swarm = f"benchrt{p.pid}"

@@ -1,12 +1,12 @@
-"""runtime.telemetry: every round row to the agent's run directory, a live sample over Zenoh."""
+"""poricov.runtime.node.telemetry: every round row to the agent's run directory, a live sample over Zenoh."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from agent.events import Publish
-from protocol.messages import Metrics, PartitionState, envelope
-from runtime.telemetry import RowLog, RowPublisher, agent_rows_in, clear_rows, read_rows, with_agent_rows
+from poricov.agent.events import Publish
+from poricov.protocol.messages import Metrics, PartitionState, envelope
+from poricov.runtime.node.telemetry import RowLog, RowPublisher, agent_rows_in, clear_rows, read_rows, with_agent_rows
 
 
 class Clock:

@@ -1,4 +1,4 @@
-"""runtime.thread_state: a Zenoh thread that runs our direct callbacks keeps its Python thread
+"""poricov.runtime.node.thread_state: a Zenoh thread that runs our direct callbacks keeps its Python thread
 state between messages. Two real Zenoh sessions in this process on loopback (fixed ports 17640,
 17641, multicast off): the subscriber's callbacks run on Zenoh's receiving threads.
 
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from runtime.thread_state import THREAD_STATES, ThreadStates
-from runtime.zenoh_session import LOOPBACK_CONFIG, ZenohLink, load_config, loopback_endpoint
+from poricov.runtime.node.thread_state import THREAD_STATES, ThreadStates
+from poricov.runtime.node.session import LOOPBACK_CONFIG, ZenohLink, load_config, loopback_endpoint
 from tests.runtime.test_zenoh_helpers import time_limit, wait_for
 
 N = 200

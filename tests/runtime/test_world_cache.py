@@ -1,4 +1,4 @@
-"""runtime.prepare.world_cache: the World of an agreed τ built once per swarm — by at most
+"""poricov.runtime.setup.prepare.world_cache: the World of an agreed τ built once per swarm — by at most
 `builders` processes sharing the distance table's rows, the others waiting and memory-mapping
 the saved table; a builder slot whose holder died is taken over."""
 from __future__ import annotations
@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from runtime.scenario_file import load_scenario
-from agent.world import COARSE
-from runtime.prepare import map_digest, scenario_map, world_cache
+from poricov.runtime.setup.scenario_file import load_scenario
+from poricov.agent.world import COARSE
+from poricov.runtime.setup.prepare import map_digest, scenario_map, world_cache
 
 SMALL = ["agents=3", "iterations=10", "surface.generator.vertices=1000", "faults=[]"]
 
@@ -25,7 +25,7 @@ def small():
 
 def _one(args):
     cache, index, workers, builders = args
-    import runtime  # noqa: F401  (thread pins before numpy)
+    import poricov.runtime  # noqa: F401  (thread pins before numpy)
 
     sc = load_scenario(None, SMALL)
     world, info = world_cache(sc, scenario_map(sc, "patches"), cache, COARSE, share=(index, workers), builders=builders)
@@ -60,7 +60,7 @@ def test_a_dead_builders_slot_is_taken_over(small, tmp_path):
 def test_a_loaded_world_has_the_built_workload_bit_for_bit(small, tmp_path):
     """load_world restores the WorkloadField from world.npz instead of integrating ρ̂ again:
     the same tables, the same sector workloads."""
-    from runtime.prepare import WORLD_FILE, load_world
+    from poricov.runtime.setup.prepare import WORLD_FILE, load_world
 
     sc, cmap = small
     built, info = world_cache(sc, cmap, tmp_path, COARSE)

@@ -47,7 +47,7 @@ class Procs:
 
     def agent(self, out: Path, swarm: str, agent_id: int, port: int, peers: list[int], machine: str,
               **options) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", "runtime.agent_process", "--swarm", swarm, "--id", str(agent_id),
+        cmd = [sys.executable, "-m", "poricov.runtime.node.process", "--swarm", swarm, "--id", str(agent_id),
                "--zenoh-config", LOOPBACK, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out),
                "--machine", machine]
         for p in peers:

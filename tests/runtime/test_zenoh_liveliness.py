@@ -9,7 +9,7 @@ import pytest
 
 from tests.runtime.test_zenoh_helpers import events, find_log, procs, time_limit, wait_for  # noqa: F401
 
-ECHO = "runtime.fixture_core:echo_machine"
+ECHO = "poricov.runtime.bench.echo_core:echo_machine"
 
 
 def test_sigkill_of_a_peer_yields_peer_left_within_a_second(tmp_path, procs):
@@ -50,7 +50,7 @@ def test_a_late_joiner_sees_the_peers_already_there(tmp_path, procs):
 def test_every_pair_of_a_loopback_swarm_is_dialled_from_one_side_only():
     """Both sides dialling one another is what lost a resumed agent's token (issue 6: Zenoh kept
     one side's transport and closed the other's); a newcomer, last in the order, dials all."""
-    from runtime.zenoh_session import loopback_config_dict, loopback_endpoint, loopback_ports
+    from poricov.runtime.node.session import loopback_config_dict, loopback_endpoint, loopback_ports
 
     ports = loopback_ports(17800, [1, 2, 3, 4])
     dials = {me: {p for p in loopback_config_dict(me, ports)["connect"]} for me in ports}
@@ -67,7 +67,7 @@ def test_an_agent_stopped_past_its_lease_is_seen_again_by_everyone_when_resumed(
     """SIGSTOP 4 s (the lease is 3 s), SIGCONT, twice: each time every peer sees it leave and come
     back, and it sees every peer again — with each pair dialled from one side (as the supervisor
     configures them)."""
-    from runtime.zenoh_session import loopback_config_dict, loopback_ports
+    from poricov.runtime.node.session import loopback_config_dict, loopback_ports
 
     ports = loopback_ports(17730, [1, 2, 3, 4])
     with time_limit(120):

@@ -9,16 +9,16 @@ import time
 
 import pytest
 
-from runtime.core_api import CancelTimer, Publish, SetTimer, Subscribe, events
-from runtime.driver import Driver
-from runtime.fixture_core import Ping, TinyCodec
-from runtime.transport import FaultSettings, Transport
+from poricov.runtime.node.core_api import CancelTimer, Publish, SetTimer, Subscribe, events
+from poricov.runtime.node.driver import Driver
+from poricov.runtime.bench.echo_core import Ping, TinyCodec
+from poricov.runtime.node.transport import FaultSettings, Transport
 from tests.runtime.test_zenoh_helpers import (find_log, procs, time_limit, wait_for)  # noqa: F401
 
-EV = events()  # the core's event classes (agent.events) once they exist, else the stand-ins
+EV = events()  # the core's event classes (poricov.agent.events) once they exist, else the stand-ins
 MessageReceived, PeerJoined, PeerLeft, TimerFired = EV.MessageReceived, EV.PeerJoined, EV.PeerLeft, EV.TimerFired
-ECHO = "runtime.fixture_core:echo_machine"
-PING = "runtime.fixture_core:ping_machine"
+ECHO = "poricov.runtime.bench.echo_core:echo_machine"
+PING = "poricov.runtime.bench.echo_core:ping_machine"
 
 
 def test_two_processes_exchange_messages_through_the_driver(tmp_path, procs):
@@ -41,7 +41,7 @@ def test_garbage_on_a_subscribed_key_is_counted_never_fatal(tmp_path, procs):
     """Random bytes, truncated and wrong-version messages: rejected per reason, agent still answers."""
     import random
 
-    from runtime.zenoh_session import ZenohLink, load_config, loopback_endpoint, LOOPBACK_CONFIG
+    from poricov.runtime.node.session import ZenohLink, load_config, loopback_endpoint, LOOPBACK_CONFIG
 
     with time_limit(40):
         echo = procs.agent(tmp_path / "a1", "tx2", 1, 17621, [17622], ECHO)
@@ -90,7 +90,7 @@ class FakeLink:
         self.on_peer = on_change
 
     def statistics(self):
-        from runtime.zenoh_session import LinkStatistics
+        from poricov.runtime.node.session import LinkStatistics
         return LinkStatistics(len(self.sent), 0, 0, 0)
 
     def close(self):

@@ -1,4 +1,4 @@
-"""Balanced admissible decomposition (mapper.patches.balance): admissibility as a property over
+"""Balanced admissible decomposition (poricov.mapper.patches.balance): admissibility as a property over
 meshes and patch counts, the 1/M bound on the largest per-patch solve, the topology rule of the
 face moves, determinism."""
 from pathlib import Path
@@ -8,10 +8,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mapper.patches.balance import _can_move, _Regions, face_neighbours, vertex_weights
-from mapper.patches.decomposition import TYPE_ANNULUS, TYPE_DISK, boundary_loops, decompose, patch_topology
-from mapper.surface import generate_surface
-from mapper.validate import load_mesh, validate_mesh
+from poricov.mapper.patches.balance import _can_move, _Regions, face_neighbours, vertex_weights
+from poricov.mapper.patches.decomposition import TYPE_ANNULUS, TYPE_DISK, boundary_loops, decompose, patch_topology
+from poricov.mapper.surface import generate_surface
+from poricov.mapper.validate import load_mesh, validate_mesh
 
 MESHES = Path(__file__).resolve().parents[4] / "shared" / "meshes"
 
@@ -165,10 +165,10 @@ def test_face_moves_keep_every_cell_topology(surface):
 
 
 def test_decomposed_untangle_removes_flips_patch_by_patch(surface):
-    from mapper.patches.messages import Ledger
-    from mapper.patches.untangle import decomposed_untangle
-    from mapper.reference import reference_map
-    from mapper.untangle import signed_area
+    from poricov.mapper.patches.messages import Ledger
+    from poricov.mapper.patches.untangle import decomposed_untangle
+    from poricov.mapper.reference import reference_map
+    from poricov.mapper.untangle import signed_area
 
     ref = reference_map(surface, correct_angles=False)
     dec = decompose(surface, 9)

@@ -1,22 +1,22 @@
-"""The patch pipeline (mapper.patches): each step on its own, then end to end."""
+"""The patch pipeline (poricov.mapper.patches): each step on its own, then end to end."""
 from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
 
-from mapper.circles import inversive_distances
-from mapper.known_meshes import known_planar
-from mapper.laplacian import cotangent_laplacian
-from mapper.patches.decomposition import TYPE_ANNULUS, TYPE_DISK, decompose, patch_topology
-from mapper.patches.local_maps import annulus_map
-from mapper.patches.messages import Ledger
-from mapper.patches.pipeline import run_pipeline
-from mapper.patches.schur import DecomposedSystem, decomposed_dirichlet, laplacian_pieces
-from mapper.patches.welding import (compose_automorphisms, disk_automorphism, distributed_similarities,
+from poricov.mapper.circles import inversive_distances
+from poricov.mapper.known_meshes import known_planar
+from poricov.mapper.laplacian import cotangent_laplacian
+from poricov.mapper.patches.decomposition import TYPE_ANNULUS, TYPE_DISK, decompose, patch_topology
+from poricov.mapper.patches.local_maps import annulus_map
+from poricov.mapper.patches.messages import Ledger
+from poricov.mapper.patches.pipeline import run_pipeline
+from poricov.mapper.patches.schur import DecomposedSystem, decomposed_dirichlet, laplacian_pieces
+from poricov.mapper.patches.welding import (compose_automorphisms, disk_automorphism, distributed_similarities,
                                     fit_disk_automorphism, normal_equations, solve_similarities)
-from mapper.surface import generate_surface
-from mapper.validate import load_mesh, validate_mesh
+from poricov.mapper.surface import generate_surface
+from poricov.mapper.validate import load_mesh, validate_mesh
 
 MESHES = Path(__file__).resolve().parents[4] / "shared" / "meshes"
 
@@ -124,8 +124,8 @@ def test_similarities_recovered_and_distributed_solve_matches():
 
 
 def test_annulus_modulus_of_round_annulus():
-    from mapper.known_meshes import circle_domain_mesh
-    from mapper.patches.decomposition import boundary_loops
+    from poricov.mapper.known_meshes import circle_domain_mesh
+    from poricov.mapper.patches.decomposition import boundary_loops
 
     V, F = circle_domain_mesh(np.array([[0.0, 0.0]]), np.array([0.4]), 2500, 0)
     loops, _ = boundary_loops(F)
@@ -228,7 +228,7 @@ def test_local_map_solves_at_most_one_mth_of_the_reference(name, M):
 
 
 def test_conformal_map_by_halves_equals_the_whole_solve():
-    from mapper.patches.local_maps import _halves, conformal_map, record_solve
+    from poricov.mapper.patches.local_maps import _halves, conformal_map, record_solve
 
     known = known_planar(vertices=800)
     V, F = known.vertices, known.faces
@@ -245,9 +245,9 @@ def test_annulus_map_by_halves_equals_the_whole_solve():
     """A hole's annulus patch above the bound (at 200k: its angle solve counts the hole loop)
     is solved in two halves through their Schur complement: the same map to rounding, each
     half's private block about half the whole solve."""
-    from mapper.known_meshes import circle_domain_mesh
-    from mapper.patches.decomposition import boundary_loops
-    from mapper.patches.local_maps import _halves, annulus_solve_sizes
+    from poricov.mapper.known_meshes import circle_domain_mesh
+    from poricov.mapper.patches.decomposition import boundary_loops
+    from poricov.mapper.patches.local_maps import _halves, annulus_solve_sizes
 
     V, F = circle_domain_mesh(np.array([[0.1, 0.05]]), np.array([0.35]), 2500, 0)
     loops, _ = boundary_loops(F)

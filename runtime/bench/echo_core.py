@@ -1,0 +1,193 @@
+"""Tiny agent cores for testing and measuring the runtime without the real agent.
+
+A one-type msgpack codec (Ping) and two machines with the core's shape — handle(event, now) →
+actions, plus start(now) → actions — EchoMachine answers pings, PingMachine measures round
+trips. Used by tests/runtime and poricov.runtime.bench.zenoh; `poricov run/agent` use the real core.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import msgpack
+
+from poricov.runtime.node.core_api import CancelTimer, Log, Publish, SetTimer, Subscribe
+
+
+class DecodeError(ValueError):
+    """Bytes that are not a Ping; `reason` names why (counted by the transport)."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Ping:
+    sender: int  # agent id of the publisher
+    seq: int  # round-trip number
+    pad: bytes = b""  # filler to a realistic message size
+
+
+class TinyCodec:
+    """Codec for Ping only: msgpack [1, sender, seq, pad]."""
+
+    DecodeError = DecodeError
+
+    @staticmethod
+    def encode(message: Ping) -> bytes:
+        return msgpack.packb([1, message.sender, message.seq, message.pad], use_bin_type=True)
+
+    @staticmethod
+    def decode(data: bytes) -> Ping:
+        try:
+            obj = msgpack.unpackb(data, raw=False)
+        except Exception as exc:  # msgpack raises several types on garbage
+            raise DecodeError("malformed", type(exc).__name__) from None
+        if not isinstance(obj, list) or len(obj) != 4:
+            raise DecodeError("shape")
+        if obj[0] != 1:
+            raise DecodeError("version", repr(obj[0]))
+        if not (isinstance(obj[1], int) and isinstance(obj[2], int) and isinstance(obj[3], bytes)):
+            raise DecodeError("types")
+        return Ping(obj[1], obj[2], obj[3])
+
+
+def ping_key(swarm: str, sender: int) -> str:
+    return f"poricov/{swarm}/ping/{sender}"
+
+
+def pong_key(swarm: str, sender: int) -> str:
+    return f"poricov/{swarm}/pong/{sender}"
+
+
+class EchoMachine:
+    """Answers every Ping on poricov/<swarm>/ping/* with the same seq on pong/<id>; logs peers."""
+
+    codec = TinyCodec
+
+    def __init__(self, swarm: str, agent_id: int, pad: int = 180):
+        self.swarm, self.id, self.pad = swarm, agent_id, bytes(pad)
+
+    def start(self, now: float) -> list:
+        return [Subscribe(f"poricov/{self.swarm}/ping/*")]
+
+    def handle(self, event, now: float) -> list:
+        name = type(event).__name__
+        if name == "MessageReceived":
+            m = event.message
+            return [Publish(pong_key(self.swarm, self.id), Ping(self.id, m.seq, self.pad))]
+        if name in ("PeerJoined", "PeerLeft"):
+            return [Log("info", name, {"peer": event.agent_id})]
+        return []
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Fixture action: the agent is done (the driver maps it to Driver.stop_action)."""
+
+
+class PingMachine:
+    """Sends Ping seq 0, 1, … one at a time to `target`; records each round trip.
+
+    auto: the first PeerJoined(target) starts warmup + rounds pings, then the machine logs the
+    figures and emits Stop. Otherwise each CommandReceived(("run", n)) runs n more round trips
+    and emits BlockDone (interleaved benchmarks). The round trip is measured on the driver's
+    clock: from the handle() that published ping k to the handle() that received pong k — so it
+    includes both ends' callback, queue, core and codec.
+    """
+
+    codec = TinyCodec
+
+    def __init__(self, swarm: str, agent_id: int, target: int, rounds: int = 200, pad: int = 180,
+                 warmup: int = 20, retry_s: float = 0.2, auto: bool = True):
+        self.swarm, self.id, self.target = swarm, agent_id, target
+        self.rounds, self.warmup, self.retry_s, self.pad, self.auto = rounds, warmup, retry_s, bytes(pad), auto
+        self.seq = -1
+        self.stop_at = 0
+        self.sent_at = 0.0
+        self.rtts: list[float] = []
+
+    def start(self, now: float) -> list:
+        return [Subscribe(pong_key(self.swarm, self.target))]
+
+    def _send(self, now: float) -> list:
+        self.sent_at = now
+        return [Publish(ping_key(self.swarm, self.id), Ping(self.id, self.seq, self.pad)),
+                SetTimer("retry", self.retry_s)]
+
+    def handle(self, event, now: float) -> list:
+        name = type(event).__name__
+        if name == "PeerJoined" and self.auto and event.agent_id == self.target and self.seq < 0:
+            self.seq, self.stop_at = 0, self.warmup + self.rounds
+            return [Log("info", "PeerJoined", {"peer": event.agent_id})] + self._send(now)
+        if name == "CommandReceived" and event.command[0] == "run":
+            self.seq = max(self.seq, 0)
+            self.stop_at = self.seq + int(event.command[1])
+            return self._send(now)
+        if name == "TimerFired" and event.name == "retry" and 0 <= self.seq < self.stop_at:
+            return self._send(now)  # first pings may beat the peer's subscription
+        if name == "MessageReceived" and event.message.seq == self.seq and self.seq < self.stop_at:
+            if self.seq >= self.warmup or not self.auto:
+                self.rtts.append(now - self.sent_at)
+            self.seq += 1
+            if self.seq < self.stop_at:
+                return self._send(now)
+            if not self.auto:
+                return [CancelTimer("retry"), BlockDone()]
+            s = sorted(self.rtts)
+            return [CancelTimer("retry"),
+                    Log("info", "rtt", {"n": len(s), "median_s": s[len(s) // 2], "p90_s": s[int(0.9 * len(s))],
+                                        "min_s": s[0]}),
+                    Stop()]
+        if name in ("PeerJoined", "PeerLeft"):
+            return [Log("info", name, {"peer": event.agent_id})]
+        return []
+
+
+@dataclass(frozen=True)
+class BlockDone:
+    """Fixture action: a commanded block of round trips is complete."""
+
+
+def echo_machine(ctx) -> EchoMachine:
+    """Factory for `python -m poricov.runtime.node.process --machine poricov.runtime.bench.echo_core:echo_machine`."""
+    return EchoMachine(ctx.swarm, ctx.agent_id)
+
+
+def ping_machine(ctx) -> PingMachine:
+    """Factory: pings agent `ctx.options['target']` (default 1) `rounds` times, then stops."""
+    o = ctx.options
+    return PingMachine(ctx.swarm, ctx.agent_id, int(o.get("target", 1)), rounds=int(o.get("rounds", 200)))
+
+
+class CounterMachine:
+    """Publishes Ping(id, round) on poricov/<swarm>/metrics/<id> every `period_s`, `rounds`
+    times, then stops: a stand-in for an agent's round-by-round Metrics (supervisor tests)."""
+
+    codec = TinyCodec
+
+    def __init__(self, swarm: str, agent_id: int, rounds: int = 100, period_s: float = 0.02):
+        self.swarm, self.id, self.rounds, self.period_s = swarm, agent_id, rounds, period_s
+        self.round = 0
+
+    def start(self, now: float) -> list:
+        return [SetTimer("round", self.period_s)]
+
+    def handle(self, event, now: float) -> list:
+        name = type(event).__name__
+        if name == "TimerFired" and event.name == "round":
+            out = [Publish(f"poricov/{self.swarm}/metrics/{self.id}", Ping(self.id, self.round))]
+            self.round += 1
+            return out + ([Stop()] if self.round >= self.rounds else [SetTimer("round", self.period_s)])
+        if name in ("PeerJoined", "PeerLeft"):
+            return [Log("info", name, {"peer": event.agent_id})]
+        return []
+
+    def report(self) -> dict:
+        return {"rounds": self.round}
+
+
+def counter_machine(ctx) -> CounterMachine:
+    o = ctx.options
+    return CounterMachine(ctx.swarm, ctx.agent_id, rounds=int(o.get("rounds", 100)),
+                          period_s=float(o.get("period_s", 0.02)))

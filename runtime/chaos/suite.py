@@ -1,0 +1,476 @@
+"""The chaos suite (issue 6): a matrix of fault scenarios on real agent processes over Zenoh,
+one table row each — fault, detection latency, iterations to re-converge, final imbalance and
+RMSE, crashes, messages rejected, wall time.
+
+    main(as_json=False)  # `poricov chaos [--json]`
+
+Every row runs the same small scenario (CHAOS_OVERRIDES: 4 agents, a 1000-vertex generated
+surface, K*=2, T_ε=5, 120 rounds, COARSE World prepared once and loaded by every agent) on
+explicit loopback endpoints (multicast off). Lockstep rows: kill, pause, garbage; async rows:
+loss+delay (lockstep waits for every member's round-t values and has no retransmission, so one
+lost PartitionState would stall it forever) and partition (5 s of wall time must fall inside the
+run: async rounds are paced by round_period, lockstep rounds are not).
+
+Measures (poricov.runtime.chaos.suite.analyse):
+  detection_s   wall time from the fault to the first survivor logging "peer left"/"departure
+                notice" for a victim (agents' own events.jsonl, time.time() on one host);
+  reconverge    rounds from the first round a survivor computes without the victims (kill,
+                pause), or the first round after heal / after the fault (others), to the round
+                from which the max imbalance reported by every survivor stays ≤ 1.005;
+  imbalance, rmse  at the last round every survivor reported (the very last round is skipped:
+                peers that finish exit and may be seen leaving before their last values arrive);
+  crashes       "crash" events in any agent's log + agents that exited with an unexpected code;
+  rejected      drops counted per reason by every agent (transport DecodeError reasons, fault
+                control key, the machine's garbage counters) and by the supervisor;
+  rings         distinct final ring views of the survivors (1 = one swarm).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from poricov.runtime.chaos.faults import ChaosFault, ChaosSupervisor, counted_rejections, expected_by_reason
+from poricov.runtime.node.recorder import read_events, to_jsonable
+from poricov.runtime.swarm.report import first_round_after, metric_rows_from_run
+from poricov.runtime.node.transport import FaultSettings
+
+CHAOS_OVERRIDES = ["agents=4", "iterations=120", "surface.generator.vertices=1000", "gains.K_star=2",
+                   "gains.T_eps=5", "faults=[]"]
+IMBALANCE_TARGET = 1.005
+
+
+@dataclass
+class ChaosCase:
+    name: str
+    chaos: Callable[[], list[ChaosFault]] = lambda: []
+    lockstep: bool = True
+    round_period: float = 0.05
+    victims: tuple[int, ...] = ()  # agents expected to be dead at the end (SIGKILL, crash)
+    timeout: float = 150.0
+    supervisor_kill_at: int | None = None  # supervisor SIGKILLed once this round is seen
+    overrides: tuple[str, ...] = ()  # scenario overrides of this case (e.g. a longer run)
+    expected_crashes: int = 0  # injected crash faults: counted as crashes, not a failure
+
+
+GARBAGE_PER_KEY = 10_000
+"""Random payloads the matrix's garbage row sends on EVERY key of the swarm (issue 6): 51 keys for
+4 agents, 510,000 payloads, each key cycling through its variants (poricov.runtime.chaos.faults.garbage_corpus),
+sent unpaced and lossless (ChaosSupervisor._garbage: BLOCK publishers)."""
+GARBAGE_ITERATIONS = 1500
+"""Lockstep rounds of the garbage row: the flood (fired at round 5) slows rounds to ~10–20/s while
+it lasts and is over by round ~400 here; the run must outlast it (every payload meets a running
+agent — the row's `garbage.done_round` shows where it ended)."""
+
+
+def default_cases() -> list[ChaosCase]:
+    lossy = FaultSettings(loss=0.2, delay_s=0.05, jitter_s=0.02, seed=7)
+    long = ("iterations=400",)
+    return [
+        ChaosCase("none (lockstep)"),
+        ChaosCase("kill 2 of 4 @30 (SIGKILL)", lambda: [ChaosFault("sigkill", 30, agents=(3, 4))], victims=(3, 4)),
+        ChaosCase("kill 3 of 4 @30 (SIGKILL, k = N-1)", lambda: [ChaosFault("sigkill", 30, agents=(2, 3, 4))],
+                  victims=(2, 3, 4)),
+        ChaosCase("crash 1 of 4 @30 (exception)", lambda: [ChaosFault("crash", 30, agents=(4,))], victims=(4,),
+                  expected_crashes=1),
+        # lockstep rounds run ~100/s here: 600 leave the run going well past the resume (5 s)
+        ChaosCase("pause 1 for 5 s @20", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)],
+                  overrides=("iterations=600",), timeout=200),
+        ChaosCase(f"garbage {GARBAGE_PER_KEY:,} on every key @5",
+                  lambda: [ChaosFault("garbage", 5, count=GARBAGE_PER_KEY)], overrides=(f"iterations={GARBAGE_ITERATIONS}",),
+                  timeout=200),
+        # a restarted process needs a few seconds to start: 1500 lockstep rounds outlast it
+        ChaosCase("restart 4 (same id) after SIGKILL @20", lambda: [ChaosFault("sigkill", 20, agents=(4,)),
+                                                                  ChaosFault("restart", 40, agents=(4,))],
+                  overrides=("iterations=1500",), timeout=200),
+        ChaosCase("join new agent 5 after SIGKILL of 4 @20",
+                  lambda: [ChaosFault("sigkill", 20, agents=(4,)), ChaosFault("join", 40, agents=(5,))],
+                  victims=(4,), overrides=("iterations=1500",), timeout=200),
+        ChaosCase("none (async)", lockstep=False),
+        ChaosCase("loss 20% + 50±20 ms from start (async)", lambda: [ChaosFault("net", from_start=True, settings=lossy)],
+                  lockstep=False),
+        ChaosCase("partition 2|2 for 5 s @10 (async)",
+                  lambda: [ChaosFault("partition", 10, groups=((1, 2), (3, 4)), duration_s=5.0)],
+                  lockstep=False, round_period=0.1),
+        ChaosCase("restart 4 (same id) after SIGKILL @20 (async)",
+                  lambda: [ChaosFault("sigkill", 20, agents=(4,)), ChaosFault("restart", 40, agents=(4,))],
+                  lockstep=False, overrides=long),
+        ChaosCase("join new agent 5 after SIGKILL of 4 @20 (async)",
+                  lambda: [ChaosFault("sigkill", 20, agents=(4,)), ChaosFault("join", 40, agents=(5,))],
+                  victims=(4,), lockstep=False, overrides=long),
+        ChaosCase("supervisor SIGKILL @20", supervisor_kill_at=20),
+    ]
+
+
+# -- preparation ---------------------------------------------------------------------------------
+def prepare_small(out: str | Path, overrides: Sequence[str] = CHAOS_OVERRIDES):
+    """Scenario + map/World prepared once into `out` (COARSE); returns (scenario, scenario_path, options).
+    Call before any Zenoh session is open in this process (the table build forks)."""
+    from poricov.agent.world import COARSE
+    from poricov.runtime.setup.prepare import prepare_run
+    from poricov.runtime.setup.scenario_file import load_scenario
+
+    out = Path(out)
+    scenario = load_scenario(None, list(overrides))
+    _, _, options = prepare_run(scenario, out / "prepared", resolution=COARSE, workers=2)
+    path = out / "scenario.json"
+    path.write_text(json.dumps(scenario.to_dict(), indent=2))
+    return scenario, str(path), options
+
+
+# -- running one case ----------------------------------------------------------------------------
+def run_case(case: ChaosCase, *, scenario, scenario_path: str, prepared: dict, out: str | Path,
+             base_port: int, swarm: str) -> dict:
+    out = Path(out)
+    options = dict(prepared, lockstep="1" if case.lockstep else "0", round_period=str(case.round_period))
+    if case.overrides:  # same surface, density and N: the prepared map and World still fit (world_key)
+        from poricov.runtime.setup.scenario_file import load_scenario
+
+        scenario = load_scenario(None, list(CHAOS_OVERRIDES) + list(case.overrides))
+        out.mkdir(parents=True, exist_ok=True)
+        scenario_path = str(out / "scenario.json")
+        Path(scenario_path).write_text(json.dumps(scenario.to_dict(), indent=2))
+    if case.supervisor_kill_at is not None:
+        return _run_supervisor_kill(case, scenario=scenario, scenario_path=scenario_path, options=options, out=out,
+                                    base_port=base_port, swarm=swarm)
+    chaos = case.chaos()
+    t0 = time.monotonic()
+    sup = ChaosSupervisor(swarm=swarm, out=out, n_agents=scenario.agents, scenario_path=scenario_path,
+                          base_port=base_port, options=options, chaos=chaos)
+    with sup:
+        outcome = sup.wait(case.timeout)
+        sup.garbage_done(5.0)
+    wall = time.monotonic() - t0
+    report = sup.report()
+    report["outcome"] = outcome
+    row = analyse(case, scenario, report, sup.metric_history(), sup.chaos_report(), out, wall, sup.rejected)
+    row["garbage"] = _garbage_accounting(swarm, chaos, report["agents"])
+    (out / "chaos.json").write_text(json.dumps(to_jsonable(row), indent=2) + "\n")
+    return row
+
+
+def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict) -> dict | None:
+    """Sent vs counted: per agent, the payloads on keys it hears (expected_by_reason) against what
+    it counted (counted_rejections), reason by reason; `exact` when every reason matches."""
+    g = [f for f in chaos if f.kind == "garbage"]
+    if not g:
+        return None
+    sent_by_key = sum((Counter(f.sent_by_key) for f in g), Counter())
+    per_key = Counter()
+    for (key, _), v in sent_by_key.items():
+        per_key[key] += v
+    per = {}
+    for a, s in agents.items():
+        if s is None:
+            continue
+        want = expected_by_reason(swarm, int(a), sent_by_key)
+        got = counted_rejections(s)
+        diff = {r: got.get(r, 0) - want.get(r, 0) for r in sorted(set(want) | set(got)) if got.get(r, 0) != want.get(r, 0)}
+        per[int(a)] = dict(expected=sum(want.values()), counted=sum(got.values()), by_reason=got,
+                           expected_by_reason=want, exact=not diff, diff=diff)
+    sent_by_counter = dict(sum((Counter(f.sent) for f in g), Counter()))
+    return dict(sent=sum(sent_by_counter.values()), sent_by_counter=sent_by_counter, keys=len(per_key),
+                per_key_min=min(per_key.values(), default=0), per_key_max=max(per_key.values(), default=0),
+                send_s=sum(f.garbage_s or 0.0 for f in g), done_round=max((f.garbage_done_round or 0) for f in g),
+                complete=all(f.garbage_s is not None for f in g) and min(per_key.values(), default=0) >= max(f.count for f in g),
+                exact=bool(per) and all(v["exact"] for v in per.values()), agents=per)
+
+
+SUPERVISOR_SCRIPT = """
+import json, sys
+from poricov.runtime.swarm.supervisor import run_swarm
+a = json.loads(sys.argv[1])
+r = run_swarm(**a)
+print(r["outcome"], flush=True)
+"""
+
+
+def _run_supervisor_kill(case: ChaosCase, *, scenario, scenario_path, options, out: Path, base_port, swarm) -> dict:
+    """The supervisor runs as its own process; SIGKILL it once round `supervisor_kill_at` is in its
+    log; the agents (own sessions) must finish alone and leave agent.json on disk."""
+    t0 = time.monotonic()
+    args = dict(swarm=swarm, out=str(out), n_agents=scenario.agents, scenario_path=scenario_path,
+                base_port=base_port, options=options, timeout=case.timeout)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    out.mkdir(parents=True, exist_ok=True)
+    sup = subprocess.Popen([sys.executable, "-c", SUPERVISOR_SCRIPT, json.dumps(args)], env=env,
+                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                           stderr=open(out / "supervisor.stderr.log", "wb"), start_new_session=True)
+    pids: dict[int, int] = {}
+    killed_round = None
+    kill_wall = None
+    try:
+        deadline = time.monotonic() + case.timeout
+        while time.monotonic() < deadline and killed_round is None:
+            time.sleep(0.1)
+            ev = read_events(out / "events.jsonl") if (out / "events.jsonl").exists() else []
+            rounds = [e["round"] for e in ev if e.get("kind") == "metric" and "psi" in (e.get("value") or {})]
+            if rounds and max(rounds) >= case.supervisor_kill_at:
+                killed_round = max(rounds)
+            if sup.poll() is not None:
+                break
+        pids = _agent_pids(out, scenario.agents)
+        kill_wall = time.time()
+        if sup.poll() is None:
+            os.kill(sup.pid, signal.SIGKILL)
+        sup.wait(timeout=10)
+        while time.monotonic() < deadline and any(_alive(p) for p in pids.values()):
+            time.sleep(0.1)
+    finally:
+        if sup.poll() is None:
+            os.kill(sup.pid, signal.SIGKILL)
+            sup.wait(timeout=10)
+        stuck = [a for a, p in pids.items() if _alive(p)]
+        for a in stuck:
+            try:
+                os.killpg(pids[a], signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    wall = time.monotonic() - t0
+    summaries = {}
+    for a in range(1, scenario.agents + 1):
+        p = out / "agents" / str(a) / "agent.json"
+        summaries[a] = json.loads(p.read_text()) if p.exists() else None
+    crashes = sum(_crash_events(out, a) for a in summaries) + sum(
+        1 for s in summaries.values() if s is not None and s.get("exit_code") != 0)
+    last = [s["core"]["last_round"] for s in summaries.values() if s and s.get("core", {}).get("last_round")]
+    m = max((np.array(x["m"]) for x in last), key=len, default=None)
+    return dict(fault=case.name, detection_s=None, reconverge=None,
+                imbalance=None if m is None else float(m.max() / m.min()),
+                rmse=None if m is None else float(np.sqrt(np.mean((m - m.mean()) ** 2))),
+                crashes=crashes, rejected=sum(sum(counted_rejections(s).values()) for s in summaries.values() if s),
+                wall_s=wall, rings=len({tuple(s["core"]["ring"]) for s in summaries.values() if s}),
+                stuck=stuck, supervisor_killed_round=killed_round, supervisor_exit=sup.returncode,
+                kill_wall=kill_wall,
+                agents_finished={a: (s is not None and s.get("exit_code") == 0 and s["core"]["phase"] == "converged")
+                                 for a, s in summaries.items()},
+                rounds={a: (s or {}).get("core", {}).get("rounds") for a, s in summaries.items()})
+
+
+def _agent_pids(out: Path, n: int) -> dict[int, int]:
+    pids = {}
+    for a in range(1, n + 1):
+        p = out / "agents" / str(a) / "events.jsonl"
+        for e in (read_events(p) if p.exists() else []):
+            if e.get("kind") == "starting":
+                pids[a] = int(e["pid"])
+    return pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+def _crash_events(out: Path, a: int) -> int:
+    p = out / "agents" / str(a) / "events.jsonl"
+    return sum(1 for e in (read_events(p) if p.exists() else []) if e.get("kind") == "crash")
+
+
+# -- analysis ------------------------------------------------------------------------------------
+def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos: list[dict], out: Path,
+            wall: float, supervisor_rejected: dict) -> dict:
+    n = scenario.agents
+    codes = {p["agent"]: p["exit_code"] for p in report["processes"]}
+    survivors = sorted(a for a in codes if a not in case.victims)
+    # a crash: a "crash" event (the traceback) in an agent's log, or an exit code nobody asked for
+    events = {a: _crash_events(out, a) for a in codes}
+    crashes = sum(events.values())
+    crashes += sum(1 for a, c in codes.items() if c not in (0, None) and not (a in case.victims and c == -signal.SIGKILL)
+                   and not events[a])
+    stuck = [a for a, c in codes.items() if c is None or (a not in case.victims and c != 0)]
+    by_round: dict[int, dict[int, dict]] = {}
+    for h in history:
+        v = h.get("values") or {}
+        if h.get("type") == "Metrics" and "imbalance" in v:
+            by_round.setdefault(int(h["round"]), {})[int(h["agent"])] = v
+    complete = [r for r, d in by_round.items() if all(a in d for a in survivors)]
+    complete = sorted(complete)
+    r_final = complete[-2] if len(complete) > 1 else (complete[-1] if complete else None)
+    # where re-convergence is counted from
+    start = 0
+    joined = [int(h["values"]["joined_round"]) for h in history
+              if h.get("type") == "Metrics" and "joined_round" in (h.get("values") or {})]
+    if joined:  # re-admissions (pause, partition, restart, join): from the last one placed
+        start = max(joined)
+    elif any(f["kind"] in ("sigkill", "pause", "crash") for f in chaos):
+        shrunk = [r for r, d in by_round.items() if any(int(v["agents"]) < n for a, v in d.items() if a in survivors)]
+        start = min(shrunk) if shrunk else None
+    elif any(f["kind"] in ("partition", "net", "garbage") for f in chaos):
+        marks = [f.get("undone_wall") or f.get("fired_wall") for f in chaos]
+        t_mark = max(m for m in marks if m is not None) if any(m is not None for m in marks) else None
+        start = first_round_after(metric_rows_from_run(out), survivors, t_mark) if t_mark is not None else 0
+    reconverge = None
+    if r_final is not None and start is not None:
+        ok = {r: max(float(d[a]["imbalance"]) for a in survivors if a in d) <= IMBALANCE_TARGET
+              for r, d in by_round.items() if r <= r_final and any(a in d for a in survivors)}
+        first = None
+        for r in sorted(ok):
+            if r < start:
+                continue
+            if ok[r] and first is None:
+                first = r
+            elif not ok[r]:
+                first = None
+        reconverge = None if first is None else first - start
+    imbalance = rmse = None
+    if r_final is not None:
+        d = by_round[r_final]
+        imbalance = max(float(d[a]["imbalance"]) for a in survivors)
+        m = np.array([float(d[a]["m"]) for a in survivors])
+        sizes = {int(d[a]["agents"]) for a in survivors}
+        if len(sizes) == 1 and sizes == {len(survivors)}:
+            rmse = float(np.sqrt(np.mean((m - m.mean()) ** 2)))
+    agents = report.get("agents") or {}
+    rejected = sum(sum(counted_rejections(s).values()) for s in agents.values() if s)
+    rejected += sum(supervisor_rejected.values())
+    rings = {tuple(s["core"]["ring"]) for a, s in agents.items() if s and int(a) in survivors}
+    dropped = sum(((s or {}).get("transport") or {}).get("dropped_by_faults", 0) for s in agents.values())
+    return dict(fault=case.name, mode="lockstep" if case.lockstep else "async",
+                detection_s=_detection(out, chaos, survivors), reconverge=reconverge, reconverge_from_round=start,
+                imbalance=imbalance, rmse=rmse, crashes=crashes, expected_crashes=case.expected_crashes,
+                crash_events=events, readmitted_rounds=joined, rejected=rejected, dropped_by_faults=dropped, wall_s=wall,
+                rings=len(rings), ring_views=[list(r) for r in sorted(rings)], stuck=stuck, exit_codes=codes,
+                outcome=report.get("outcome"), final_round=r_final,
+                supervisor_detected_s=[f["detected_s"] for f in report.get("faults", [])],
+                counters={a: (s or {}).get("core", {}).get("counters") for a, s in agents.items()})
+
+
+def _detection(out: Path, chaos: list[dict], survivors: Sequence[int]) -> float | None:
+    """Fault → first survivor log naming a victim as gone (peer left / departure notice)."""
+    lat = []
+    for f in chaos:
+        if f["fired_wall"] is None or f["kind"] not in ("sigkill", "pause", "partition", "crash"):
+            continue
+        victims = set(f["agents"]) if f["kind"] != "partition" else {a for g in f["groups"] for a in g}
+        firsts = []
+        for a in survivors:
+            p = out / "agents" / str(a) / "events.jsonl"
+            for e in (read_events(p) if p.exists() else []):
+                if e.get("kind") == "log" and e.get("text") in ("peer left", "departure notice") \
+                        and e.get("peer") in victims and e["t"] >= f["fired_wall"] - 0.5:
+                    firsts.append(e["t"])
+                    break
+        if firsts:
+            lat.append(max(0.0, min(firsts) - f["fired_wall"]))
+    return max(lat) if lat else None
+
+
+# -- the matrix ----------------------------------------------------------------------------------
+COLUMNS = [("fault", "fault", 50), ("mode", "mode", 9), ("detect s", "detection_s", 9), ("reconv", "reconverge", 7),
+           ("imbalance", "imbalance", 10), ("RMSE", "rmse", 9), ("crashes", "crashes", 8), ("rejected", "rejected", 9),
+           ("rings", "rings", 6), ("wall s", "wall_s", 7)]
+
+
+def _fmt(v, key):
+    if v is None:
+        return "—"
+    if key == "detection_s":
+        return f"{v:.3f}"
+    if key == "imbalance":
+        return f"{v:.5f}"
+    if key == "rmse":
+        return f"{v:.1e}"
+    if key == "wall_s":
+        return f"{v:.1f}"
+    return str(v)
+
+
+def format_table(rows: list[dict]) -> str:
+    head = "".join(f"{h:<{w}}" for h, _, w in COLUMNS)
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append("".join(f"{_fmt(r.get(k), k):<{w}}" for _, k, w in COLUMNS))
+    return "\n".join(lines)
+
+
+def run_matrix(out: str | Path, cases: Sequence[ChaosCase] | None = None, base_port: int | None = None,
+               progress: Callable[[dict], None] | None = None) -> list[dict]:
+    from poricov.runtime.swarm.supervisor import free_base_port
+
+    out = Path(out)
+    scenario, scenario_path, prepared = prepare_small(out)
+    rows = []
+    for i, case in enumerate(cases if cases is not None else default_cases()):
+        port = base_port + 10 * i if base_port is not None else free_base_port(scenario.agents)
+        try:
+            row = run_case(case, scenario=scenario, scenario_path=scenario_path, prepared=prepared,
+                           out=out / f"case-{i}", base_port=port, swarm=f"chaos{os.getpid()}x{i}")
+        except Exception as exc:  # noqa: BLE001 — one broken row must not hide the others
+            row = dict(fault=case.name, error=repr(exc), crashes=None)
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+    return rows
+
+
+def case_from_file(path: str | Path, lockstep: bool = True) -> ChaosCase:
+    """One row from a chaos TOML (poricov.runtime.chaos.faults.load_chaos) on the matrix's small scenario:
+    victims are the SIGKILLed or crashed agents that no restart brings back."""
+    from poricov.runtime.chaos.faults import load_chaos
+
+    faults = load_chaos(path)
+    back = {a for f in faults if f.kind == "restart" for a in f.agents}
+    victims = tuple(sorted({a for f in faults if f.kind in ("sigkill", "crash") for a in f.agents} - back))
+    crashes = sum(len(f.agents) for f in faults if f.kind == "crash")
+    return ChaosCase(Path(path).stem, lambda: load_chaos(path), lockstep=lockstep, victims=victims,
+                     expected_crashes=crashes)
+
+
+def main(as_json: bool = False, out: str | Path | None = None, base_port: int | None = None,
+         faults: str | Path | None = None, lockstep: bool = True, only: str | None = None) -> int:
+    """`poricov chaos [--json] [--base-port P] [--faults FILE [--async]] [--only SUBSTRING]`: run
+    the matrix (or its rows whose fault name contains SUBSTRING, or the one schedule of a chaos
+    TOML), print the table (or JSON rows). Exit 0 when no row crashed beyond its injected
+    crashes, none got stuck and every garbage row's accounting is exact; 1 otherwise."""
+    import tempfile
+
+    out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="poricov-chaos-"))
+    progress = None if as_json else (lambda r: print(f"  {r['fault']}: done ({_fmt(r.get('wall_s'), 'wall_s')} s)",
+                                                     file=sys.stderr, flush=True))
+    cases = default_cases() if faults is None else [case_from_file(faults, lockstep)]
+    if only is not None:
+        cases = [c for c in cases if only.lower() in c.name.lower()]
+        if not cases:
+            print(f"poricov chaos: no row's fault name contains {only!r}; rows: "
+                  + "; ".join(c.name for c in default_cases()), file=sys.stderr)
+            return 2
+    rows = run_matrix(out, cases=cases, base_port=base_port, progress=progress)
+    (out / "chaos.json").write_text(json.dumps(to_jsonable(rows), indent=2) + "\n")
+    if as_json:
+        print(json.dumps(to_jsonable(rows)))
+    else:
+        print(format_table(rows))
+        for r in rows:
+            g = r.get("garbage")
+            if g:
+                each = ", ".join(f"{a}: {v['counted']:,}/{v['expected']:,}{'' if v['exact'] else ' NOT EXACT ' + str(v['diff'])}"
+                                 for a, v in sorted(g["agents"].items()))
+                print(f"{r['fault']}: {g['sent']:,} payloads sent on {g['keys']} keys ({g['per_key_min']:,}–"
+                      f"{g['per_key_max']:,} per key) in {g['send_s']:.1f} s, flood over at round "
+                      f"{g.get('done_round')}; rejected by each agent (counted/expected) {each}; "
+                      f"per reason {'exact' if g['exact'] else 'NOT exact'}")
+                if g["agents"]:
+                    first = g["agents"][min(g["agents"])]["by_reason"]
+                    print("  agent %d by reason: %s" % (min(g["agents"]), ", ".join(
+                        f"{k} {v:,}" for k, v in sorted(first.items()))))
+        print(f"wrote {out}/chaos.json")
+    bad = [r for r in rows if r.get("error") or (r.get("crashes") or 0) > (r.get("expected_crashes") or 0)
+           or r.get("stuck") or (r.get("garbage") and not (r["garbage"]["exact"] and r["garbage"]["complete"]))]
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main("--json" in sys.argv[1:]))

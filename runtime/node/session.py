@@ -1,0 +1,280 @@
+"""Zenoh sessions for Poricov: configs from deploy/zenoh/*.json5, liveliness keys, one link object.
+
+The only module (with its users in runtime/) that touches zenoh. Facts it relies on (DESIGN §4):
+values given to Config.insert_json5 are JSON5 strings; callbacks run on Zenoh threads and never
+declare or undeclare (they enqueue, or put — poricov.runtime.node.driver's inline dispatch); subscribers are
+declared before the liveliness token; a session is never
+opened before fork (agents are started with subprocess) and is always closed.
+"""
+from __future__ import annotations
+
+import json
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+from poricov.deploy import deploy_file
+from poricov.runtime.node.thread_state import THREAD_STATES
+
+DEPLOY_ZENOH = deploy_file("zenoh")
+PEER_CONFIG = DEPLOY_ZENOH / "peer.json5"  # one host, multicast scouting
+LOOPBACK_CONFIG = DEPLOY_ZENOH / "loopback.json5"  # explicit tcp/127.0.0.1:<port>, multicast off
+DEFAULT_BASE_PORT = 17447
+
+
+def alive_key(swarm: str, agent_id: int) -> str:
+    """poricov/<swarm>/alive/<id>: agent `agent_id`'s liveliness token."""
+    return f"poricov/{swarm}/alive/{int(agent_id)}"
+
+
+def alive_prefix(swarm: str) -> str:
+    return f"poricov/{swarm}/alive/*"
+
+
+def agent_id_of_alive_key(key: str) -> int | None:
+    """The id in poricov/<swarm>/alive/<id>, or None for any other key (e.g. the supervisor's)."""
+    tail = str(key).rsplit("/", 1)[-1]
+    return int(tail) if tail.isdigit() else None
+
+
+def loopback_endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{int(port)}"
+
+
+def load_config(path: str | Path | None = None, *, mode: str | None = None,
+                listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
+                multicast: bool | None = None, lease_ms: int | None = None,
+                extra: dict | None = None):
+    """A zenoh.Config from a JSON5 file (default deploy/zenoh/peer.json5) plus overrides.
+
+    `extra` maps config paths ("transport/link/tx/lease") to Python values; like every other
+    override they are passed to insert_json5 as JSON text.
+    """
+    import zenoh
+
+    conf = zenoh.Config.from_file(str(path if path is not None else PEER_CONFIG))
+    items: dict[str, object] = {}
+    if mode is not None:
+        items["mode"] = mode
+    if listen is not None:
+        items["listen/endpoints"] = list(listen)
+    if connect is not None:
+        items["connect/endpoints"] = list(connect)
+    if multicast is not None:
+        items["scouting/multicast/enabled"] = bool(multicast)
+    if lease_ms is not None:
+        items["transport/link/tx/lease"] = int(lease_ms)
+    items.update(extra or {})
+    for key, value in items.items():
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
+def loopback_ports(base_port: int, agent_ids: Iterable[int], supervisor: bool = True) -> dict[int, int]:
+    """Port of every participant: agent i on base + i, the supervisor (id 0) on base."""
+    ports = {int(i): base_port + int(i) for i in agent_ids}
+    if supervisor:
+        ports[0] = base_port
+    return ports
+
+
+def loopback_config_dict(me: int, ports: dict[int, int], template: str | Path = LOOPBACK_CONFIG,
+                         order: Sequence[int] | None = None) -> dict:
+    """Overrides for participant `me` of a loopback swarm: listen on its port, dial the
+    participants that come before it in `order`, the order they arrive (default: the supervisor 0,
+    then the agents by id).
+
+    Each pair of participants is dialled from ONE side. When both dial each other — the pair
+    whose link a SIGSTOP let lapse, both re-dialling as the stopped one resumes — Zenoh (1.10,
+    max_links 1) can keep one side's transport while the other side closes it: one side holds
+    the other's liveliness token and routes, the other never gets them back (measured with five
+    plain Zenoh peers, one stopped 5 s: 4 of 24 trials with both sides dialling, 0 of 36 with
+    one). A participant that comes later (a new id) dials everyone before it; one that restarts
+    keeps its place, and those after it re-dial its port (Zenoh retries a lost connect
+    endpoint).
+    """
+    order = list(order) if order is not None else sorted(ports)
+    if me not in order:
+        order.append(me)
+    before = order[:order.index(me)]
+    return dict(listen=[loopback_endpoint(ports[me])],
+                connect=[loopback_endpoint(ports[i]) for i in before if i in ports and i != me],
+                multicast=False)
+
+
+def write_loopback_config(path: str | Path, me: int, ports: dict[int, int],
+                          template: str | Path = LOOPBACK_CONFIG, order: Sequence[int] | None = None) -> Path:
+    """Write a complete JSON config for participant `me` (the supervisor hands one to each agent).
+
+    Built from the template's own JSON (via zenoh.Config.get_json, so the template's JSON5
+    comments and syntax are parsed by Zenoh itself), with this participant's endpoints.
+    """
+    import zenoh
+
+    base = zenoh.Config.from_file(str(template))
+    o = loopback_config_dict(me, ports, template, order)
+    doc = {
+        "mode": "peer",
+        "listen": {"endpoints": o["listen"]},
+        "connect": {**_defined(json.loads(base.get_json("connect"))), "endpoints": o["connect"]},
+        "scouting": {"multicast": {"enabled": False},
+                     "gossip": _defined(json.loads(base.get_json("scouting/gossip")))},
+        "transport": {"link": {"tx": _defined(json.loads(base.get_json("transport/link/tx")))}},
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    return path
+
+
+def _defined(d):
+    """A config section without its null (unset) entries, recursively."""
+    if isinstance(d, dict):
+        return {k: _defined(v) for k, v in d.items() if v is not None}
+    return d
+
+
+@dataclass(frozen=True)
+class LinkStatistics:
+    """Counters of one ZenohLink (bytes are payload bytes, not wire bytes)."""
+
+    published: int
+    published_bytes: int
+    received: int
+    received_bytes: int
+
+
+class ZenohLink:
+    """One Zenoh session of one participant: raw bytes out, raw bytes in, liveliness.
+
+    Callbacks given to `subscribe` and `watch_peers` run on Zenoh threads: they may put (the
+    z_pong pattern; poricov.runtime.node.driver's inline dispatch does) but never declare, undeclare or
+    close anything, and they hold that Zenoh thread while they run.
+    """
+
+    MAX_PUBLISHERS = 1024  # keys beyond this many are put without a cached publisher
+    LOCAL_ECHO = False
+    DIRECT_CALLBACKS = True
+
+    def __init__(self, config, *, local_echo: bool | None = None, direct_callbacks: bool | None = None):
+        import zenoh
+
+        self._zenoh = zenoh
+        # local_echo=False: subscribers hear only other sessions (Locality.REMOTE) — a participant
+        # never decodes its own publications (an agent subscribed to agent/*/… would, twice a round).
+        self.local_echo = self.LOCAL_ECHO if local_echo is None else bool(local_echo)
+        # direct_callbacks: run `subscribe` listeners on Zenoh's receiving thread (Callback
+        # indirect=False) instead of a Python thread fed by a channel — one thread hand-off less;
+        # each such thread keeps its Python thread state (poricov.runtime.node.thread_state: no per-message
+        # create/delete, whose munmap interrupted the other core)
+        self.direct_callbacks = self.DIRECT_CALLBACKS if direct_callbacks is None else bool(direct_callbacks)
+        self.session = zenoh.open(config)
+        self._subs: dict[str, object] = {}
+        self._publishers: dict[str, object] = {}
+        self._liveliness_subs: list[object] = []
+        self._token = None
+        self._lock = threading.Lock()
+        self._published = self._published_bytes = 0
+        self._received = self._received_bytes = 0
+        self._closed = False
+
+    # -- data ------------------------------------------------------------------------------
+    def put(self, key: str, payload: bytes) -> None:
+        # A declared Publisher keeps its routes; session.put(str) re-resolves the key on every
+        # call, which costs more than the rest of a driver round (measured: ~10 µs of ~17).
+        pub = self._publishers.get(key)
+        if pub is None:
+            if len(self._publishers) >= self.MAX_PUBLISHERS:
+                self.session.put(key, payload)
+                pub = False
+            else:
+                pub = self._publishers[key] = self.session.declare_publisher(key)
+        if pub is not False:
+            pub.put(payload)
+        with self._lock:
+            self._published += 1
+            self._published_bytes += len(payload)
+
+    def subscribe(self, key_expr: str, on_bytes: Callable[[str, bytes], None]) -> None:
+        """Deliver every sample on key_expr as on_bytes(key, payload). Idempotent per key_expr."""
+        if key_expr in self._subs:
+            return
+
+        keep = THREAD_STATES.keep if self.direct_callbacks else (lambda: None)
+
+        def listener(sample) -> None:
+            keep()  # a Zenoh thread's Python state survives the callback (poricov.runtime.node.thread_state)
+            data = sample.payload.to_bytes()
+            with self._lock:
+                self._received += 1
+                self._received_bytes += len(data)
+            on_bytes(str(sample.key_expr), data)
+
+        z = self._zenoh
+        handler = z.handlers.Callback(listener, indirect=False) if self.direct_callbacks else listener
+        origin = z.Locality.ANY if self.local_echo else z.Locality.REMOTE
+        self._subs[key_expr] = self.session.declare_subscriber(key_expr, handler, allowed_origin=origin)
+
+    def unsubscribe(self, key_expr: str) -> None:
+        sub = self._subs.pop(key_expr, None)
+        if sub is not None:
+            sub.undeclare()
+
+    # -- liveliness -------------------------------------------------------------------------
+    def watch_peers(self, swarm: str, on_change: Callable[[int, bool], None], exclude: int | None = None) -> None:
+        """on_change(agent_id, alive) for every token under poricov/<swarm>/alive/*, present
+        ones included (history=True)."""
+        kind_put = self._zenoh.SampleKind.PUT
+
+        def listener(sample) -> None:
+            agent_id = agent_id_of_alive_key(sample.key_expr)
+            if agent_id is None or agent_id == exclude:
+                return
+            on_change(agent_id, sample.kind == kind_put)
+
+        self._liveliness_subs.append(
+            self.session.liveliness().declare_subscriber(alive_prefix(swarm), listener, history=True))
+
+    def declare_alive(self, swarm: str, agent_id: int) -> None:
+        """Declare our token — after every subscriber, so peers that see us can reach us."""
+        self._token = self.session.liveliness().declare_token(alive_key(swarm, agent_id))
+
+    def alive_peers(self, swarm: str, timeout: float = 1.0) -> set[int]:
+        """Ids whose token exists now (a liveliness query; blocking, never call in a callback)."""
+        ids = set()
+        for reply in self.session.liveliness().get(alive_prefix(swarm), timeout=timeout):
+            if reply.ok is not None:
+                i = agent_id_of_alive_key(reply.ok.key_expr)
+                if i is not None:
+                    ids.add(i)
+        return ids
+
+    def statistics(self) -> LinkStatistics:
+        with self._lock:
+            return LinkStatistics(self._published, self._published_bytes, self._received, self._received_bytes)
+
+    def close(self) -> None:
+        """Withdraw the token first (peers see a clean PeerLeft at once), then close."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                pass
+        for sub in list(self._subs.values()) + self._liveliness_subs + list(self._publishers.values()):
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        self._publishers.clear()
+        self.session.close()
+
+    def __enter__(self) -> "ZenohLink":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
