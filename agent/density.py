@@ -14,6 +14,7 @@ import numpy as np
 from matplotlib.tri import Triangulation, TrapezoidMapTriFinder
 
 from poricov.mapper.circles import CircleDomain
+from poricov.mapper.laplacian import face_areas
 
 PAPER_DENSITY = "exp(sin(theta)**2 + cos(theta)) + 0.01*r"
 """The paper's simulation density ρ(θ, r) on Ξ (§5); ∫ over the unit disk = 6.6332."""
@@ -241,15 +242,6 @@ def _mesh_arrays(V: np.ndarray, F: np.ndarray, dim: int | None = None) -> tuple[
     if F.size and (F.min() < 0 or F.max() >= V.shape[0]):
         raise ValueError(f"faces index vertices 0..{V.shape[0] - 1}, found {F.min()}..{F.max()}.")
     return V, F
-
-
-def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """(m,) unsigned areas of the faces of a mesh in R² or R³."""
-    V, F = _mesh_arrays(V, F)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    if V.shape[1] == 2:
-        return 0.5 * np.abs(_cross2(b - a, c - a))
-    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
 
 def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -125,7 +125,7 @@ class Stop(Action):
 
 @dataclass(frozen=True)
 class Crash(Action):
-    """A "crash" fault (issue 6): the runtime must fail the way a bug in the agent would — the
+    """A "crash" fault: the runtime must fail the way a bug in the agent would — the
     driver raises (poricov.runtime.node.process maps Crash to an exception: the process dies with a
     traceback and exit code 1); the in-memory bus kills the agent. The core stays in its phase."""
 

@@ -76,35 +76,43 @@ def segment_metric_lengths(metric: LengthMetric, a: np.ndarray, b: np.ndarray) -
 
 def _segment_chunk(metric: LengthMetric, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     dom = metric.domain
+    n, k = a.shape[0], dom.n_holes
     d = b - a
-    seg = np.linalg.norm(d, axis=1)
+    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
     l2 = np.where(seg > 0, seg * seg, 1.0)
-    # Candidate parameters of least clearance: the two ends and each hole's closest point (the
-    # clearance to the unit circle is concave along a chord, so its minimum is at an end).
-    cand = [np.zeros(len(a)), np.ones(len(a))]
-    for c in dom.centers:
-        cand.append(np.clip(np.einsum("ij,ij->i", c[None] - a, d) / l2, 0.0, 1.0))
-    cand = np.stack(cand, axis=1)  # (n, 2 + k)
-    pts = a[:, None, :] + cand[..., None] * d[:, None, :]
-    clear = metric.clearance(pts.reshape(-1, 2)).reshape(cand.shape)
-    arg = np.argmin(clear, axis=1)
-    t_min = cand[np.arange(len(a)), arg]
-    visible = clear[np.arange(len(a)), arg] > 0
-    out = np.full(len(a), np.inf)
+    # Least clearance along the segment, boundary by boundary: a hole's is at the segment point
+    # closest to its centre, the unit circle's at an end (its clearance is concave along a chord).
+    s_min = np.empty((k + 1, n))
+    t_at = np.empty((k + 1, n))
+    for j, ((cx, cy), r) in enumerate(zip(dom.centers.tolist(), dom.radii.tolist())):
+        t = np.clip(((cx - a[:, 0]) * d[:, 0] + (cy - a[:, 1]) * d[:, 1]) / l2, 0.0, 1.0)
+        px, py = a[:, 0] + t * d[:, 0] - cx, a[:, 1] + t * d[:, 1] - cy
+        s_min[j] = np.sqrt(px * px + py * py) - r
+        t_at[j] = t
+    s0 = 1.0 - np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1])
+    s1 = 1.0 - np.sqrt(b[:, 0] * b[:, 0] + b[:, 1] * b[:, 1])
+    s_min[k] = np.minimum(s0, s1)
+    t_at[k] = np.where(s0 <= s1, 0.0, 1.0)
+    arg = np.argmin(s_min, axis=0)
+    visible = s_min[arg, np.arange(n)] > 0
+    out = np.full(n, np.inf)
     if np.isinf(metric.mu):
         out[visible] = seg[visible]
         return out, visible
     idx = np.flatnonzero(visible)
-    a, d, seg, t_min = a[idx], d[idx], seg[idx], t_min[idx]
+    a, d, seg = a[idx], d[idx], seg[idx]
+    t_min = t_at[arg[idx], idx]
+    rows = s_min[:, idx] if metric.outer_term else s_min[:k, idx]   # σ-carrying boundaries
+    # distance to the nearest σ-carrying boundary at the least-clearance point and at both ends
+    s_a = _sigma_clearance_along(metric, a, d, t_min)
     xg, wg = np.polynomial.legendre.leggauss(_GAUSS_ORDER)
     v = 0.5 * (xg + 1.0)
     wv = 0.5 * wg
-    s_a = metric.sigma_clearance(a + t_min[:, None] * d)
-    total = np.zeros(len(idx))
+    ts, cs = [], []
     for end in (0.0, 1.0):
         span = np.abs(end - t_min)  # in units of the whole segment
         direction = np.sign(end - t_min)
-        s_b = metric.sigma_clearance(a + end * d)
+        s_b = _sigma_clearance_along(metric, a, d, np.full(len(idx), end))
         # s grows roughly linearly from s_a (least clearance) to s_b; with t = span·expm1(λv)/expm1(λ),
         # λ = ln(s_b / s_a), the dominant (μ s)⁻¹ part of σ becomes constant in v.
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -116,12 +124,47 @@ def _segment_chunk(metric: LengthMetric, a: np.ndarray, b: np.ndarray) -> tuple[
         em = np.expm1(lam_safe)
         u = np.where(small[:, None], v[None], np.expm1(lam_safe[:, None] * v[None]) / em[:, None])
         du = np.where(small[:, None], 1.0, lam_safe[:, None] * np.exp(lam_safe[:, None] * v[None]) / em[:, None])
-        t = t_min[:, None] + direction[:, None] * span[:, None] * u  # (m, g)
-        pts = a[:, None, :] + t[..., None] * d[:, None, :]
-        w = metric.weight(pts.reshape(-1, 2)).reshape(t.shape)
-        total += span * seg * np.sum(wv[None] * du * w, axis=1)
-    out[idx] = total
+        ts.append(t_min[:, None] + direction[:, None] * span[:, None] * u)
+        cs.append((span * seg)[:, None] * wv[None] * du)
+    t = np.hstack(ts)          # (m, 2g) parameters of the Gauss points of both pieces
+    coef = np.hstack(cs)
+    out[idx] = coef.sum(axis=1) + np.einsum("mg,mg->m", coef, _sigma_on_segments(metric, a, d, t, rows))
     return out, visible
+
+
+# A boundary whose least clearance along a segment exceeds ln(1 + 1/_SIGMA_DROP)/μ contributes
+# σ_k < _SIGMA_DROP everywhere on it and is left out of the segment's integrand.
+_SIGMA_DROP = 1e-10
+
+
+def _sigma_on_segments(metric: LengthMetric, a: np.ndarray, d: np.ndarray, t: np.ndarray,
+                       s_min: np.ndarray) -> np.ndarray:
+    """(m, g) σ_0 at the points a + t·d of m segments (t (m, g)); s_min (k', m): each σ-carrying
+    boundary's least clearance along each segment (holes first, the unit circle last)."""
+    dom, mu = metric.domain, metric.mu
+    s_cut = math.log1p(1.0 / _SIGMA_DROP) / mu
+    out = np.zeros(t.shape)
+    x = a[:, 0, None] + t * d[:, 0, None]
+    y = a[:, 1, None] + t * d[:, 1, None]
+    circles = list(zip(dom.centers.tolist(), dom.radii.tolist()))
+    if metric.outer_term:
+        circles.append(None)
+    for j, circle in enumerate(circles):
+        sel = np.flatnonzero(s_min[j] < s_cut)
+        if sel.size == 0:
+            continue
+        xs, ys = x[sel], y[sel]
+        if circle is None:
+            s = 1.0 - np.sqrt(xs * xs + ys * ys)
+        else:
+            (cx, cy), r = circle
+            s = np.sqrt((xs - cx) ** 2 + (ys - cy) ** 2) - r
+        out[sel] += 1.0 / np.expm1(mu * s)
+    return out
+
+
+def _sigma_clearance_along(metric: LengthMetric, a: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return metric.sigma_clearance(a + t[:, None] * d)
 
 
 class GeodesicGrid:

@@ -11,7 +11,7 @@ clock. A machine that emits Stop exits (as the runtime's driver does), and one t
 dropped and the others get PeerLeft behind its last data. A Crash action kills the agent
 the same way (the runtime's process dies with a traceback).
 
-Faults of issue 6, as the runtime produces them: pause/expire/resume (SIGSTOP, the link lease
+Faults as the runtime produces them: pause/expire/resume (SIGSTOP, the link lease
 running out, SIGCONT: the resumed agent first loses then re-finds every peer), partition/heal
 (the fault layer's groups: no traffic across, PeerLeft/PeerJoined for the hidden peers), add
 (a restarted agent with its old id, or a new id, started mid-run).

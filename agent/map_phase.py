@@ -20,7 +20,7 @@ from poricov.agent.events import Action, Log
 from poricov.agent.scenario import Scenario
 from poricov.agent.world import World
 
-MAP_MESSAGE_TYPES = ("patch_assignment", "patch_interface", "welding_params", "rectification_params", "map_data")
+MAP_MESSAGE_TYPES = ("patch_assignment", "map_data")
 """TYPE tags the machine forwards to MapPhase.on_message while mapping — and after it (from
 centre on: only the Publish actions of the returned MapStep are executed, so an agent done
 mapping still answers the re-sends of a peer that is not)."""

@@ -117,19 +117,15 @@ def balance_partition(workloads: Callable[[np.ndarray], np.ndarray], psi0: np.nd
 
 
 # -- failures (Appendix F) ------------------------------------------------------------------
-def remove_agents(psi: np.ndarray, indices: Sequence[int]) -> np.ndarray:
-    """Phases of the survivors, still in ring order: each failed bar disappears, so its
-    predecessor's sector now reaches the next surviving bar."""
+def remove_bars(psi: np.ndarray, positions: Sequence[int]) -> np.ndarray:
+    """Phases of the survivors, still in ring order, when the bars at these ring positions fail:
+    each failed bar disappears, so its predecessor's sector now reaches the next surviving bar.
+    (The swarm's state by agent id: poricov.agent.swarm.remove_agents.)"""
     p = np.asarray(psi, dtype=float).reshape(-1)
-    idx = sorted({int(i) % p.size for i in indices})
+    idx = sorted({int(i) % p.size for i in positions})
     if len(idx) >= p.size:
         raise ValueError(f"Removing {len(idx)} of {p.size} agents leaves no one to cover Ξ.")
     return np.delete(p, idx)
-
-
-def remove_agent(psi: np.ndarray, index: int) -> np.ndarray:
-    """`remove_agents` for one failed agent."""
-    return remove_agents(psi, [index])
 
 
 def ring_neighbors(ring: Sequence[Hashable]) -> dict[Hashable, tuple[Hashable, Hashable]]:

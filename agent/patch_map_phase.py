@@ -15,10 +15,11 @@ exactly these numbers and send them one round later — so every agent ends with
 last bit, and equal to poricov.mapper.patches.run_pipeline's (tests/agent/test_patch_map_phase.py).
 
 The script is ordinary sequential code (it calls scipy's Nelder–Mead and the angle correction's
-Levenberg–Marquardt loop, which call back into the exchanges), so it runs as a coroutine: a
-worker thread that runs only while the machine waits for it and hands every exchange back as a
-request — one thread runs at a time, nothing here reads a clock, and the phase stays a pure
-function of the events it is fed.
+Levenberg–Marquardt loop, which call back into the exchanges), so it runs as a coroutine
+(poricov.agent.patch_exchange): a worker thread that runs only while the machine waits for it and
+hands every exchange back as a request — one thread runs at a time, nothing here reads a clock, and
+the phase stays a pure function of the events it is fed. Records travel as MapData payloads
+(poricov.agent.patch_records).
 
 Loss: while waiting at exchange s an agent re-publishes its own exchange-s records every
 `resend_period` (timer "map.resend"); an agent that is past s (or done mapping — the machine
@@ -40,15 +41,15 @@ decomposition differs is refused by name.
 from __future__ import annotations
 
 import hashlib
-import queue
-import threading
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from poricov.agent.events import Log, Publish, SetTimer, Subscribe, Unsubscribe
 from poricov.agent.map_phase import MapResult, MapStep
+from poricov.agent.patch_exchange import NetExchange, ScriptCoroutine
+from poricov.agent.patch_records import FinalMap, decode_records, encode_records
 from poricov.agent.scenario import Scenario
 from poricov.protocol import keys
 from poricov.protocol.messages import MapData, PatchAssignment, envelope
@@ -68,216 +69,6 @@ patch subscribes to while the owners exchange on agent/<id>/map."""
 PART_VALUES = 1 << 15
 """Largest header/data cut per MapData: 32 Ki values = 256 KiB each, so a part's header and data
 together stay well under the codec's 1 MiB (MAX_MESSAGE_BYTES)."""
-
-
-# -- records ↔ (header, data) ----------------------------------------------------------------
-def _record_types():
-    from poricov.mapper.patches import messages as m
-    from poricov.mapper.patches.roles import Block
-
-    return [m.InterfaceValues, m.NormalEquations, m.SimilarityEstimate, m.SchurContribution, m.InterfaceSolution,
-            m.PartialSums, Block, _Final]
-
-
-@dataclass(frozen=True)
-class _Final:
-    """A finished agent's τ, for a peer that restarted after it finished (adopted as is)."""
-
-    sender: int
-    W: np.ndarray
-    centers: np.ndarray
-    radii: np.ndarray
-    norm: np.ndarray  # (ς re, ς im, rotation, energy, iterations)
-
-
-_INT, _F8, _I8, _C16 = 0, 1, 2, 3
-
-
-def encode_records(records: list) -> tuple[np.ndarray, np.ndarray]:
-    """Records (dataclasses of ints and float64/int64/complex128 arrays) → int64 header, float64 data."""
-    types = _record_types()
-    head: list[int] = [len(records)]
-    ints: list[np.ndarray] = []
-    data: list[np.ndarray] = []
-    for r in records:
-        fs = fields(r)
-        head += [types.index(type(r)), len(fs)]
-        for f in fs:
-            v = getattr(r, f.name)
-            if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
-                head += [_INT, int(v)]
-                continue
-            a = np.asarray(v)
-            if a.dtype.kind == "c":
-                tag, flat = _C16, np.ascontiguousarray(a, dtype=np.complex128).view(np.float64).ravel()
-            elif a.dtype.kind in "iu":
-                tag, flat = _I8, None
-            else:
-                tag, flat = _F8, np.ascontiguousarray(a, dtype=np.float64).ravel()
-            head += [tag, a.ndim, *a.shape]
-            if tag == _I8:
-                head.append(len(ints))
-                ints.append(np.ascontiguousarray(a, dtype=np.int64).ravel())
-            else:
-                data.append(flat)
-    header = np.concatenate([np.array(head, np.int64)] + ints) if ints else np.array(head, np.int64)
-    return header, (np.concatenate(data) if data else np.zeros(0))
-
-
-def decode_records(header: np.ndarray, data: np.ndarray) -> list:
-    """Inverse of encode_records; ValueError on any inconsistency (a malformed peer message)."""
-    types = _record_types()
-    h = np.asarray(header, np.int64)
-    pos, dpos = 1, 0
-    if h.size < 1 or not 0 <= h[0] <= 1 << 16:
-        raise ValueError("map record header: bad record count.")
-    pending = []  # (record index, field name, shape, int array index)
-
-    def take(k=1):
-        nonlocal pos
-        if pos + k > h.size:
-            raise ValueError("map record header is truncated.")
-        out = h[pos : pos + k]
-        pos += k
-        return out
-
-    recs = []
-    for _ in range(int(h[0])):
-        kind, nf = (int(x) for x in take(2))
-        if not 0 <= kind < len(types):
-            raise ValueError(f"map record kind {kind} is unknown.")
-        cls = types[kind]
-        fs = fields(cls)
-        if nf != len(fs):
-            raise ValueError(f"map record {cls.__name__} has {nf} fields, expected {len(fs)}.")
-        vals = {}
-        for f in fs:
-            tag = int(take()[0])
-            if tag == _INT:
-                vals[f.name] = int(take()[0])
-                continue
-            if tag not in (_F8, _I8, _C16):
-                raise ValueError(f"map record field tag {tag} is unknown.")
-            ndim = int(take()[0])
-            if not 0 <= ndim <= 4:
-                raise ValueError("map record array rank out of range.")
-            shape = tuple(int(x) for x in take(ndim))
-            if any(s < 0 for s in shape):
-                raise ValueError("map record array shape is negative.")
-            size = int(np.prod(shape)) if shape else 1
-            if tag == _I8:
-                pending.append((len(recs), f.name, shape, int(take()[0])))
-                vals[f.name] = None
-                continue
-            k = size * (2 if tag == _C16 else 1)
-            if dpos + k > data.size:
-                raise ValueError("map record data is truncated.")
-            a = np.array(data[dpos : dpos + k])
-            dpos += k
-            vals[f.name] = (a.view(np.complex128) if tag == _C16 else a).reshape(shape)
-        recs.append((cls, vals))
-    if dpos != data.size:
-        raise ValueError("map record data has trailing values.")
-    # int arrays follow the layout in the header, in order
-    for ri, name, shape, idx in pending:
-        size = int(np.prod(shape)) if shape else 1
-        if pos + size > h.size:
-            raise ValueError("map record int arrays are truncated.")
-        recs[ri][1][name] = np.array(h[pos : pos + size]).reshape(shape)
-        pos += size
-    if pos != h.size:
-        raise ValueError("map record header has trailing values.")
-    return [cls(**vals) for cls, vals in recs]
-
-
-# -- the coroutine -----------------------------------------------------------------------------
-class _Abort(BaseException):
-    """Raised inside the worker to end an abandoned script (a restart)."""
-
-
-class _Coroutine:
-    """fn(suspend) run in a worker thread that runs only between resume() and its next suspend."""
-
-    def __init__(self, fn: Callable):
-        self._fn = fn
-        self._to_worker: queue.Queue = queue.Queue()
-        self._to_main: queue.Queue = queue.Queue()
-        self._thread = threading.Thread(target=self._run, name="patch-map-script", daemon=True)
-        self.finished = False
-
-    def _run(self):
-        try:
-            if self._to_worker.get()[0] == "abort":
-                return
-            self._to_main.put(("done", self._fn(self._suspend)))
-        except _Abort:
-            pass
-        except BaseException as exc:  # noqa: BLE001 — handed to the machine's thread
-            self._to_main.put(("error", exc))
-
-    def _suspend(self, request):
-        self._to_main.put(("wait", request))
-        cmd = self._to_worker.get()
-        if cmd[0] == "abort":
-            raise _Abort()
-        return cmd[1]
-
-    def start(self):
-        self._thread.start()
-        return self.resume(None)
-
-    def resume(self, value):
-        self._to_worker.put(("go", value))
-        out = self._to_main.get()
-        if out[0] != "wait":
-            self.finished = True
-        if out[0] == "error":
-            raise out[1]
-        return out
-
-    def abort(self):
-        if not self.finished and self._thread.is_alive():
-            self._to_worker.put(("abort",))
-            self._thread.join(timeout=5.0)
-        self.finished = True
-
-
-class _NetExchange:
-    """poricov.mapper.patches.roles.Exchange over the swarm: every call suspends the script."""
-
-    virtual = None
-
-    def __init__(self, owner_of_patch: dict[int, int], me: int, suspend: Callable):
-        self._owner = owner_of_patch
-        self._me = me
-        self._suspend = suspend
-
-    def owns(self, patch: int) -> bool:
-        return self._owner[int(patch)] == self._me
-
-    def _slot_owner(self, owners, slot):
-        return self._owner[int(owners[slot])]
-
-    def exchange(self, stage, messages, slots, owners, rounds=1):
-        from poricov.mapper.patches.messages import sorted_by_sender
-
-        mine: dict[int, list] = {}
-        for m in messages:
-            s = int(getattr(m, "sender", getattr(m, "receiver", -1)))
-            mine.setdefault(s, []).append(m)
-        expect = {int(s): self._slot_owner(owners, s) for s in slots}
-        got = self._suspend((stage, mine, expect))
-        return sorted_by_sender([r for s in sorted(got) for r in got[s]])
-
-    def replicate(self, stage, blocks, slots, owners):
-        expect = {int(s): self._slot_owner(owners, s) for s in slots}
-        got = self._suspend((stage, {int(b.sender): [b] for b in blocks}, expect))
-        return {s: recs[0].values for s, recs in got.items()}
-
-    def local_only(self, stage, messages, rounds=1):
-        from poricov.mapper.patches.messages import sorted_by_sender
-
-        return sorted_by_sender(messages)
 
 
 def reassign(patch_agent: np.ndarray, served: list[list[int]], dead: set[int]) -> dict[int, int]:
@@ -354,7 +145,7 @@ class PatchMapPhase:
         self.stats = PatchMapStats()
         self.cmap = None
         self.result: MapResult | None = None
-        self._co: _Coroutine | None = None
+        self._co: ScriptCoroutine | None = None
         self._excluded: set[int] = set()  # every failure seen here or heard of (only grows)
         self._suspects: set[int] = set()  # left, within restart_grace
         self._waiting = None  # (seq, stage, expect)
@@ -559,9 +350,9 @@ class PatchMapPhase:
             out += self._beacon()  # followers learn the new attempt (and whether they own a patch now)
 
         def script(suspend):
-            return map_surface(self.mesh, self.dec, _NetExchange(owner, self.me, suspend))
+            return map_surface(self.mesh, self.dec, NetExchange(owner, self.me, suspend))
 
-        self._co = _Coroutine(script)
+        self._co = ScriptCoroutine(script)
         self._handle(self._co.start(), out)
         if self.result is None and self._final is None:
             out.append(SetTimer(RESEND_TIMER, self.resend_period))
@@ -673,7 +464,6 @@ class PatchMapPhase:
         return MapStep(out, self.result)
 
     def _finish(self, value, out: list):
-        from poricov.mapper.normalize import Normalisation
         from poricov.mapper.reference import ConformalMap
 
         W, dom, norm, cmap, report, _system = value
@@ -695,7 +485,7 @@ class PatchMapPhase:
 
     def _publish_final(self) -> list:
         W, dom, norm, cmap = self._final
-        rec = _Final(0, W, dom.centers, dom.radii,
+        rec = FinalMap(0, W, dom.centers, dom.radii,
                      np.array([norm.varsigma.real, norm.varsigma.imag, norm.phi, cmap.energy, cmap.iterations], float))
         return self._final_key(self._messages(self.stats.attempt, 0, "final map", -1, [rec]))
 
@@ -705,7 +495,7 @@ class PatchMapPhase:
         from poricov.mapper.reference import ConformalMap
 
         r = recs[0]
-        if not isinstance(r, _Final) or r.W.shape != (self.mesh.n_vertices, 2):
+        if not isinstance(r, FinalMap) or r.W.shape != (self.mesh.n_vertices, 2):
             self.stats.dropped += 1
             return MapStep(out)
         if self._co is not None:

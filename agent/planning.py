@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from poricov.agent.swarm import Gains, SwarmState, balanced_phases, swarm_round, total_cost
+from poricov.agent.swarm import ControlParams, SwarmState, balanced_phases, swarm_round, total_cost
 from poricov.agent.world import World
 
 
@@ -48,7 +48,7 @@ def anchored(state: SwarmState, k: int, K: int, balanced: World | None = None) -
     return SwarmState(state.ids, psi, state.p.copy(), state.iteration), a, phase
 
 
-def run_episode(world: World, state: SwarmState, k: int, K: int, steps: int, g: Gains,
+def run_episode(world: World, state: SwarmState, k: int, K: int, steps: int, g: ControlParams,
                 balanced: bool = True) -> tuple[SwarmState, float]:
     s, a, _ = anchored(state, k, K, world if balanced else None)
     for _ in range(steps):
@@ -56,7 +56,7 @@ def run_episode(world: World, state: SwarmState, k: int, K: int, steps: int, g: 
     return s, total_cost(world, s)
 
 
-def plan_episodes(world: World, state: SwarmState, K: int, steps: int, g: Gains, balanced: bool = True) -> Plan:
+def plan_episodes(world: World, state: SwarmState, K: int, steps: int, g: ControlParams, balanced: bool = True) -> Plan:
     """Evaluate all K episodes of T_ε = steps rounds from `state`; return the lowest-J one."""
     costs = np.array([run_episode(world, state, k, K, steps, g, balanced)[1] for k in range(1, K + 1)])
     k_star = int(np.argmin(costs))

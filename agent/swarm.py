@@ -40,7 +40,10 @@ class RoundRecord:
 
 
 @dataclass(frozen=True)
-class Gains:
+class ControlParams:
+    """The constants of one round: the gains k_ψ (eq. 5) and k_p (eq. u) of the scenario's Table I
+    (poricov.agent.scenario.Gains), the step Δt and the agent radius r_a (the safe step's margin)."""
+
     k_psi: float
     k_p: float
     dt: float
@@ -60,7 +63,7 @@ MAX_STEP_HALVINGS = 30
 RESOLVABLE_DECREASE = 4.0 * float(np.finfo(float).eps)
 
 
-def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Gains) -> tuple[np.ndarray, np.ndarray, float]:
+def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: ControlParams) -> tuple[np.ndarray, np.ndarray, float]:
     """Agent i's control and step: (p̂_i^{t+1}, u_i, Ĵ_i). p (N,2) all positions at round t.
 
     u_i is eq. u. The executed step is Δt u_i clipped to the clearance (poricov.agent.control.safe_step)
@@ -87,7 +90,7 @@ def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Gai
     return new, u, J_i
 
 
-def agent_round(world: World, i: int, psi: np.ndarray, p: np.ndarray, g: Gains,
+def agent_round(world: World, i: int, psi: np.ndarray, p: np.ndarray, g: ControlParams,
                 anchor: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
     """Ring member i's share of swarm_round, from the ring's ψ^t and p̂^t: (m^t, p̂_i^{t+1}, u_i,
     Ĵ_i, ψ^{t+1}) — the same calls in the same order, so bit for bit what swarm_round gives it
@@ -98,7 +101,7 @@ def agent_round(world: World, i: int, psi: np.ndarray, p: np.ndarray, g: Gains,
     return m, new_p, u, J_i, partition_step(psi, m, g.k_psi, g.dt, anchor=anchor)
 
 
-def swarm_round(world: World, state: SwarmState, g: Gains, anchor: int | None = None) -> tuple[SwarmState, RoundRecord]:
+def swarm_round(world: World, state: SwarmState, g: ControlParams, anchor: int | None = None) -> tuple[SwarmState, RoundRecord]:
     """Advance every agent by one round (module docstring)."""
     m = world.workload.sector_workloads(state.psi)
     labels = sector_labels(world, state.psi)
@@ -120,7 +123,8 @@ def total_cost(world: World, state: SwarmState) -> float:
 
 
 def remove_agents(state: SwarmState, failed: tuple[int, ...]) -> SwarmState:
-    """Agents with these ids fail: their bars disappear and the ring re-links (Appendix F)."""
+    """Agents with these ids fail: their bars disappear and the ring re-links (Appendix F; on ψ
+    alone, by ring position: poricov.agent.partition_dynamics.remove_bars)."""
     keep = np.array([i not in failed for i in state.ids])
     if not keep.any():
         raise ValueError("every agent failed; at least one must survive.")

@@ -242,7 +242,6 @@ class WorkloadField:
 
     def _finish(self, bin_mass: np.ndarray, density: Density, rho_max: float, ring_bins: int,
                 ring_theta_nodes: int, ring_radial_nodes: int) -> None:
-        g = self.geometry
         bins = bin_mass.size
         self._h = TWO_PI / bins
         self._edges = np.linspace(0.0, TWO_PI, bins + 1)

@@ -100,7 +100,9 @@ def world_parts(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
     if workload_state is not None:
         workload = WorkloadField.from_state(domain, n, beta, workload_state)
     elif face_mass is None:
-        workload = WorkloadField(domain, rho_hat, n, beta)
+        # The field integrates along exact ray chords outside the holes, where the masked ρ̂
+        # equals the bare expression: skip the mask (a point-in-hole test per sample).
+        workload = WorkloadField(domain, density_on_xi(scenario.density.expr), n, beta)
     else:
         centroids = cmap.W[cmap.mesh.faces].mean(axis=1)
         workload = WorkloadField.from_weighted_points(domain, centroids, face_mass, rho_hat, n, beta)

@@ -1,16 +1,17 @@
-"""Newton on the boundary problem of poricov.mapper.conformal for large boundaries (thousands of unknowns).
+"""Newton on the boundary problem of poricov.mapper.conformal (one angle per boundary vertex,
+centre and radius per hole).
 
-Ours (DESIGN.md §3). The small-mesh solver (poricov.mapper.conformal._newton) controls its step only
-by Levenberg–Marquardt damping: a trial step that reorders two boundary vertices makes the
-barrier energy infinite and is answered by ×10 damping. With ~2.5k boundary vertices some vertex
-nearly always would cross a neighbour, so the damping saturates at λ ≈ 1 and Newton crawls
-(measured: 60 iterations at 200k vertices, E_C 0.122 → 0.069, far from converged, 2.4k flipped
-faces). Here the step is instead cut back along its direction (interior-point fraction-to-
-boundary rule: no angular gap or radius shrinks by more than FRACTION_TO_BOUNDARY of itself),
-followed by an Armijo backtracking line search on the true energy; the damping λ only serves to
-make the Hessian positive definite (raised ×10 while Cholesky fails, lowered ÷10 after every
-accepted step). Measured on the 200k-vertex, 5-hole generated surface (2,479 boundary vertices):
-12 iterations to the same minimum the capped search reaches after 73, E_C = 0.0120531, no flips.
+Ours (DESIGN.md §3). Plain Levenberg–Marquardt damping controls the step badly here: a trial
+step that reorders two boundary vertices makes the barrier energy infinite and is answered by
+×10 damping, and with hundreds of boundary vertices some vertex nearly always would cross a
+neighbour, so the damping saturates and Newton crawls (measured: on an elongated 2k-vertex sheet
+of the generated family, 60 iterations end at E_C 2.0 with 197 folded faces; at 200k vertices
+E_C 0.122 → 0.069 in 60). Here the step is instead cut back along its direction (interior-point
+fraction-to-boundary rule: no angular gap or radius shrinks by more than FRACTION_TO_BOUNDARY
+of itself), followed by an Armijo backtracking line search on the true energy; the damping λ
+only serves to make the Hessian positive definite (raised ×10 while Cholesky fails, lowered ÷10
+after every accepted step). Measured: the elongated sheet above reaches E_C 0.019 in 32
+iterations; the 200k-vertex, 5-hole generated surface (2,479 boundary vertices) 0.0120531 in 12.
 """
 from __future__ import annotations
 
@@ -47,12 +48,23 @@ def _max_step(prob, theta: np.ndarray, d: np.ndarray) -> float:
     return float(min(1.0, np.min(-FRACTION_TO_BOUNDARY * vals[neg] / dv[neg])))
 
 
+def gauge(prob, pin_first_hole: bool = True) -> list[int]:
+    """The θ entries held fixed: the first outer angle (rotation) and, with pin_first_hole, the
+    first hole's centre — or, on a disk (k = 0), the outer angles a third and two thirds along
+    the loop (three boundary points fix a Möbius map of the disk)."""
+    if not pin_first_hole:
+        return [0]
+    if prob.k:
+        return [0, prob.nB, prob.nB + 1]
+    return [0, prob.nB // 3, (2 * prob.nB) // 3]
+
+
 def newton_line_search(prob, theta: np.ndarray, progress: Progress | None = None, pin_first_hole: bool = True,
                        max_iter: int = MAX_ITER):
-    """Minimise prob.energy from θ; returns (θ, E, iterations). Same gauge and stopping rules as
-    poricov.mapper.conformal._newton."""
-    fixed = [0] + ([prob.nB, prob.nB + 1] if pin_first_hole and prob.k else [])
-    free = np.setdiff1d(np.arange(theta.size), fixed)
+    """Minimise prob.energy from θ; returns (θ, E, iterations). The gauge entries stay fixed;
+    stops when an iteration lowers E by less than NEWTON_RTOL relative or moves θ by less than
+    NEWTON_STEP_TOL (poricov.mapper.constants), or after max_iter iterations."""
+    free = np.setdiff1d(np.arange(theta.size), gauge(prob, pin_first_hole))
     E = prob.energy(theta)
     lam = 1e-8
     it = 0

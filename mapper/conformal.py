@@ -22,33 +22,21 @@ from typing import Callable
 import numpy as np
 import scipy.linalg as sla
 
-from . import constants
 from .boundary_newton import newton_line_search
 from .circles import CircleDomain
-from .dtn import schur_complement
-from .laplacian import InteriorSolver, cotangent_laplacian
+from .dirichlet_to_neumann import schur_complement
+from .initial_guess import filled_disk_start
+from .laplacian import cotangent_laplacian
 from .mesh import SurfaceMesh
 
 Progress = Callable[[str, float], None]
 
-# Columns of L_IB solved per batch when forming the Schur complement: bounds memory to
-# n_interior × _SCHUR_BATCH doubles (≈ 400 MB at 200k vertices).
-_SCHUR_BATCH = 256
-
-# Meshes from this many vertices take the large-mesh path: S by one partial factorisation
-# (poricov.mapper.dtn) and Newton with a fraction-to-boundary line search (poricov.mapper.boundary_newton);
-# its boundary problem is kept for the next call on the same mesh (reference_map's second solve).
-# Measured on generated 5-hole surfaces: at 20k vertices (784 boundary vertices) the small-mesh
-# Newton stops at its 60-iteration cap with E_C 0.0438 and 216 flipped faces where this path
-# reaches 0.00304 with none in 12 iterations (2.0 s vs 8.5 s); at 10k both reach the same E_C.
-# The shared benchmark meshes (≤ 16.7k vertices) stay on the small-mesh path.
+# Weight of the log-barrier that keeps each loop's boundary angles in order.
+BOUNDARY_BARRIER = 1e-6
+# From this many vertices on, the reference mapper skips its angle correction (whose sparse
+# factorisations would take minutes and most of the memory at 200k vertices) and the patch
+# pipeline switches to its large-mesh settings.
 LARGE_MESH_VERTICES = 20_000
-_large_cache: list = []  # [(mesh, barrier, _BoundaryProblem)] for the last large mesh
-
-
-def clear_cache() -> None:
-    """Release the kept large-mesh boundary problem (≈ 0.5 GB at 200k vertices)."""
-    _large_cache.clear()
 
 
 @dataclass(frozen=True)
@@ -75,16 +63,11 @@ class _BoundaryProblem:
     for the harmonic interior u_I = −L_II⁻¹ L_IB u_B (paper eq. thm).
     """
 
-    def __init__(self, mesh: SurfaceMesh, progress: Progress | None = None, barrier: float = 0.0, large: bool = False):
+    def __init__(self, mesh: SurfaceMesh, progress: Progress | None = None, barrier: float = 0.0):
         self._set_topology(mesh)
         L = cotangent_laplacian(mesh.vertices, mesh.faces)
-        if large:
-            self.L_IB = L[self.I][:, self.B].tocsc()
-            S, self.solver = schur_complement(L, self.I, self.B, progress)
-        else:
-            self.solver = InteriorSolver(L, self.I)
-            self.L_IB = L[self.I][:, self.B].tocsc()
-            S = self._schur(L[self.B][:, self.B], progress)
+        self.L_IB = L[self.I][:, self.B].tocsc()
+        S, self.solver = schur_complement(L, self.I, self.B, progress)
         self._set_energy(S, barrier)
 
     def _set_topology(self, mesh: SurfaceMesh) -> None:
@@ -118,17 +101,6 @@ class _BoundaryProblem:
         self.Hxx, self.Hxy, self.Hyx, self.Hyy = S, -P, P, S
         self.H = np.block([[S, -P], [P, S]])
 
-    def _schur(self, L_BB, progress: Progress | None) -> np.ndarray:
-        S = L_BB.toarray()
-        nz = np.flatnonzero(np.diff(self.L_IB.indptr) > 0)
-        for start in range(0, nz.size, _SCHUR_BATCH):
-            cols = nz[start : start + _SCHUR_BATCH]
-            X = self.solver.solve(self.L_IB[:, cols].toarray())
-            S[:, cols] -= self.L_IB.T @ X
-            if progress:
-                progress("dirichlet-to-neumann", min(1.0, (start + cols.size) / max(nz.size, 1)))
-        return 0.5 * (S + S.T)
-
     def _area_form(self) -> np.ndarray:
         """P with A(u) = x_Bᵀ P y_B: ½ (x_a y_b − x_b y_a) over boundary half-edges a → b."""
         P = np.zeros((self.nB, self.nB))
@@ -145,6 +117,10 @@ class _BoundaryProblem:
         """(n_I, 2) harmonic interior positions for boundary values u_B (2 n_B,)."""
         rhs = -(self.L_IB @ np.column_stack([u_B[: self.nB], u_B[self.nB :]]))
         return self.solver.solve(rhs)
+
+    def interior_load(self, f_I: np.ndarray) -> np.ndarray:
+        """(n_B,) L_BI L_II⁻¹ f_I: what an interior load f_I adds to (L u)_B of the harmonic u."""
+        return self.L_IB.T @ self.solver.solve(f_I)
 
     def energy_u(self, u: np.ndarray) -> float:
         return 0.5 * float(u @ (self.H @ u))
@@ -238,7 +214,8 @@ class _BoundaryProblem:
 
 
 def _initial_theta(prob: _BoundaryProblem, u0: np.ndarray) -> np.ndarray:
-    """Circles of equal area and arc-length angles from the free-boundary map."""
+    """θ from boundary positions u0 (2 n_B,) (poricov.mapper.initial_guess): circles of equal
+    area about each loop's area centroid, angles by arc length along each loop's image."""
     nB = prob.nB
     z = u0[:nB] + 1j * u0[nB:]
     loops, off = [], 0
@@ -255,6 +232,12 @@ def _initial_theta(prob: _BoundaryProblem, u0: np.ndarray) -> np.ndarray:
         return a, cen
 
     a0, c0 = area_centroid(loops[0])
+    if a0 <= 0:
+        # The free-boundary map drew loop 0 as an inner boundary (e.g. a 3-D annulus whose two
+        # loops are about as long): w = 1/(z − c), c inside loop 0's image, is conformal and
+        # makes loop 0 the outer one, counter-clockwise.
+        z = 1.0 / (z - c0)
+        a0, c0 = area_centroid(loops[0])
     scale = np.sqrt(np.pi / a0)
     z = (z - c0) * scale
     theta = np.empty(nB + 3 * prob.k)
@@ -287,56 +270,17 @@ def _theta_from_map(prob: _BoundaryProblem, W: np.ndarray, domain: CircleDomain)
     return np.concatenate([phi, np.column_stack([domain.centers, domain.radii]).ravel()])
 
 
-def _newton(prob: _BoundaryProblem, theta: np.ndarray, progress: Progress | None, pin_first_hole: bool = False):
-    """Damped Newton (Levenberg–Marquardt) on E_C(θ).
-
-    The first outer angle is the rotation gauge; with pin_first_hole the first hole's centre is
-    held too, which fixes the Möbius gauge (E_C is only nearly Möbius-invariant on a mesh).
-    """
-    fixed = [0] + ([prob.nB, prob.nB + 1] if pin_first_hole and prob.k else [])
-    free = np.setdiff1d(np.arange(theta.size), fixed)
-    E = prob.energy(theta)
-    lam = 1e-6
-    it = 0
-    for it in range(1, constants.NEWTON_MAX_ITER + 1):
-        g, Hm = prob.gradient_hessian(theta)
-        gf, Hf = g[free], Hm[np.ix_(free, free)]
-        scale = np.maximum(np.abs(np.diag(Hf)), 1e-12)
-        accepted = False
-        for _ in range(40):
-            A = Hf + lam * np.diag(scale)
-            try:
-                cf = sla.cho_factor(A, check_finite=False)
-            except np.linalg.LinAlgError:
-                lam *= 10
-                continue
-            step = -sla.cho_solve(cf, gf, check_finite=False)
-            trial = theta.copy()
-            trial[free] += step
-            if np.all(trial[prob.nB + 2 :: 3] > 0):
-                E_new = prob.energy(trial)
-                if E_new <= E:
-                    accepted = True
-                    break
-            lam *= 10
-        if not accepted:
-            break
-        dE = E - E_new
-        theta, E = trial, E_new
-        lam = max(lam / 10, 1e-12)
-        if progress:
-            progress("boundary-newton", it / constants.NEWTON_MAX_ITER) if it % 5 == 0 else None
-        if dE <= constants.NEWTON_RTOL * max(E, 1e-300) or np.max(np.abs(step)) < constants.NEWTON_STEP_TOL:
-            break
-    return theta, E, it
+def boundary_problem(mesh: SurfaceMesh, barrier: float = BOUNDARY_BARRIER, progress: Progress | None = None) -> _BoundaryProblem:
+    """The boundary problem of a validated mesh (its Dirichlet-to-Neumann matrix and interior
+    factorisation), to hand to circle_domain_map for more than one solve on the same mesh."""
+    return _BoundaryProblem(mesh, progress, barrier)
 
 
 def circle_domain_map(
     mesh: SurfaceMesh,
-    barrier: float = 1e-6,
     start: CircleMap | None = None,
     progress: Progress | None = None,
-    large: bool | None = None,
+    problem: _BoundaryProblem | None = None,
 ) -> CircleMap:
     """Conformal map of a validated mesh onto a circle domain (not yet normalised).
 
@@ -349,27 +293,21 @@ def circle_domain_map(
     The first hole's centre stays where the start (or the initial guess) puts it: that fixes the
     Möbius gauge. E_C is only nearly Möbius-invariant on a mesh, and leaving the gauge free lets
     Newton crawl along a nearly flat valley toward a gauge with *worse* angle distortion.
-
-    large : take the large-mesh path (default: from LARGE_MESH_VERTICES vertices on).
+    problem : the mesh's boundary_problem, if already built (it is the costly part).
     """
-    if large is None:
-        large = mesh.n_vertices >= LARGE_MESH_VERTICES
-    if large:
-        kept = [p for m, b, p in _large_cache if m is mesh and b == barrier]
-        prob = kept[0] if kept else _BoundaryProblem(mesh, progress, barrier, large=True)
-        _large_cache[:] = [(mesh, barrier, prob)]
-    else:
-        prob = _BoundaryProblem(mesh, progress, barrier)
+    prob = problem if problem is not None else _BoundaryProblem(mesh, progress, BOUNDARY_BARRIER)
     if start is None:
-        theta = _initial_theta(prob, prob.free_boundary())
+        theta = _initial_theta(prob, filled_disk_start(prob))
     else:
         theta = _theta_from_map(prob, start.W, start.domain)
-    if large:
-        theta, E, iters = newton_line_search(prob, theta, progress, pin_first_hole=True)
-    else:
-        theta, E, iters = _newton(prob, theta, progress, pin_first_hole=True)
+    theta, E, iters = newton_line_search(prob, theta, progress, pin_first_hole=True)
+    return circle_map_from_theta(prob, theta, E, iters)
+
+
+def circle_map_from_theta(prob: _BoundaryProblem, theta: np.ndarray, E: float, iters: int) -> CircleMap:
+    """The CircleMap of boundary data θ: boundary on the circles, interior harmonic (eq. thm)."""
     u_B = prob.positions(theta)
-    W = np.empty((mesh.n_vertices, 2))
+    W = np.empty((prob.mesh.n_vertices, 2))
     W[prob.B, 0], W[prob.B, 1] = u_B[: prob.nB], u_B[prob.nB :]
     W[prob.I] = prob.interior(u_B)
     hp = theta[prob.nB :].reshape(prob.k, 3)

@@ -77,6 +77,10 @@ class BoundaryLoopError(MeshError):
     """The caller asked for an outer boundary loop that does not exist."""
 
 
+class EmbeddingError(MeshError):
+    """A valid mesh whose faces no circle-domain map found could embed (names faces and hole)."""
+
+
 def plural(count: int, singular: str, plural_form: str | None = None) -> str:
     """'1 face' / '12 faces'."""
     word = singular if count == 1 else (plural_form or singular + "s")

@@ -16,14 +16,14 @@ from typing import Callable
 import numpy as np
 
 from .circles import CircleDomain
-from .conformal import LARGE_MESH_VERTICES, CircleMap, circle_domain_map
+from .conformal import LARGE_MESH_VERTICES, CircleMap, boundary_problem, circle_domain_map
 from .inverse import face_conformal_factor, face_jacobians
 from .mesh import SurfaceMesh
 from .normalize import Normalisation, area_balancing_parameter, circle_image, disk_automorphism, normalise_rotation
 from .quality import flipped_faces, map_quality
 from .angle_correction import correct_map
 from .refine import refine_conformal
-from .untangle import untangle
+from .untangle import untangled_map
 
 Progress = Callable[[str, float], None]
 
@@ -76,10 +76,11 @@ def reference_map(
                      take minutes and most of the 4 GiB budget at 200k (measured: 202 s, 3.7 GB).
     refine_iterations : projected-Newton iterations of poricov.mapper.refine (0 = off). Refinement lowers
                         the worst distortion next to jagged holes at some cost in time.
-    Raises RuntimeError if a flipped face survives untangling (never seen on the test meshes).
+    Raises poricov.mapper.errors.EmbeddingError (a ValueError) if no bijective map is found.
     """
     t0 = time.perf_counter()
-    cmap = circle_domain_map(mesh, progress=progress)
+    prob = boundary_problem(mesh, progress=progress)
+    cmap = circle_domain_map(mesh, progress=progress, problem=prob)
     s = 0j
     if balance_area:
         # Area balancing (eq. tfm) moves the map by a disk automorphism; the boundary solve then
@@ -88,11 +89,10 @@ def reference_map(
         z = disk_automorphism(cmap.W[:, 0] + 1j * cmap.W[:, 1], s)
         circles = [circle_image(c, r, s) for c, r in zip(cmap.domain.centers, cmap.domain.radii)]
         domain = CircleDomain(np.array([c for c, _ in circles]).reshape(-1, 2), np.array([r for _, r in circles]))
-        cmap = circle_domain_map(mesh, start=CircleMap(np.column_stack([z.real, z.imag]), domain, 0.0, 0), progress=progress)
-    W, left = untangle(mesh, cmap.W)
-    if left:
-        raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
-    cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
+        start = CircleMap(np.column_stack([z.real, z.imag]), domain, 0.0, 0)
+        cmap = circle_domain_map(mesh, start=start, progress=progress, problem=prob)
+    del prob
+    cmap = untangled_map(mesh, cmap)
     if correct_angles is None:
         correct_angles = mesh.n_vertices < LARGE_MESH_VERTICES
     if correct_angles:

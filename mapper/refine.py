@@ -25,8 +25,12 @@ from .laplacian import face_areas
 from .mesh import SurfaceMesh
 
 
-def _reference_inverse(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """(m,3,2) G with J = Σ_j w_j ⊗ G[j] for each face (isometric local frame of the S face)."""
+def reference_gradients(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(m,3,2) G with J = Σ_j w_j ⊗ G[j] for each face (isometric local frame of the S face).
+
+    V : (n,3) float, F : (m,3) int. G[f, j] is the gradient of the hat function of corner j on
+    face f, so J_f = Wᵀ_f G_f is the Jacobian of the affine map from the S face to its image.
+    """
     p0, p1, p2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     e1, e2 = p1 - p0, p2 - p0
     l1 = np.linalg.norm(e1, axis=1)
@@ -49,7 +53,7 @@ class _Distortion:
     def __init__(self, mesh: SurfaceMesh):
         self.F = mesh.faces
         self.n = mesh.n_vertices
-        self.G = _reference_inverse(mesh.vertices, mesh.faces)
+        self.G = reference_gradients(mesh.vertices, mesh.faces)
         a = face_areas(mesh.vertices, mesh.faces)
         self.a = a / a.mean()
         # global coordinate index of the 6 local coordinates (x0, x1, x2, y0, y1, y2)

@@ -1,7 +1,7 @@
 """The one gate into the mapper: check a triangle mesh, repair what is safe, build a SurfaceMesh.
 
-Safe repairs are dropping unused vertices and flipping faces to a consistent orientation;
-everything else raises a `poricov.mapper.errors.MeshError` subclass that says what to fix.
+Safe repairs are dropping unused vertices, flipping faces to a consistent orientation and
+splitting loop chords (edges no circle-domain map can embed); everything else raises a `poricov.mapper.errors.MeshError` subclass that says what to fix.
 """
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ from .errors import (
     plural,
     verb,
 )
+from .chords import split_loop_chords
 from .mesh import SurfaceMesh
 
 
@@ -62,14 +63,19 @@ def validate_mesh_report(
     degenerate faces (a repeated vertex, or area < DEGENERATE_AREA_REL × mean edge length²);
     then unused vertices are dropped (the others keep their order); then manifold edges
     (≤ 2 faces each), manifold vertices (one fan of faces each), orientation (faces are flipped
-    to agree with the lowest-numbered face of their component), one component, at least two
-    boundary loops, and genus 0 (χ = V − E + F = 1 − k for k holes).
+    to agree with the lowest-numbered face of their component), one component, at least one
+    boundary loop (the outer one; k ≥ 0 holes), and genus 0 (χ = V − E + F = 1 − k for k holes).
 
     Face order is kept; a flipped face (a, b, c) becomes (a, c, b). Indices quoted in error
     messages are those of the caller's V and F.
 
-    Returns (mesh, report) with report = {"dropped_vertices", "flipped_faces", "n_vertices",
-    "n_edges", "n_faces", "n_holes", "euler_characteristic"} (all ints).
+    Then every loop chord (an interior edge with both ends on one boundary loop, e.g. the inner
+    edge of an ear) is split at its midpoint (poricov.mapper.chords): no map with the loops on
+    circles can embed it. The mesh's vertices are the kept input vertices, then the midpoints.
+
+    Returns (mesh, report) with report = {"inserted_vertices", "dropped_vertices",
+    "flipped_faces", "n_vertices", "n_edges", "n_faces", "n_holes", "euler_characteristic"} (all
+    ints; the counts other than inserted_vertices are those of the checked input).
     """
     if outer_loop is not None:
         outer_loop = operator.index(outer_loop)
@@ -125,8 +131,10 @@ def validate_mesh_report(
     _check_holes_and_genus(len(loops), chi)
     loops = _order_loops(V, loops, outer_loop)
 
-    mesh = SurfaceMesh(vertices=V, faces=F, loops=tuple(loops))
+    V2, F2, parents = split_loop_chords(V, F, loops)
+    mesh = SurfaceMesh(vertices=V2, faces=F2, loops=tuple(loops), parents=parents)
     report = {
+        "inserted_vertices": int(parents.shape[0]),
         "dropped_vertices": int(used.size - kept.size),
         "flipped_faces": int(np.count_nonzero(flip)),
         "n_vertices": n,
@@ -337,14 +345,9 @@ def _check_holes_and_genus(n_loops: int, chi: int) -> None:
     handles = f"; it also has genus {genus} (χ = {chi})" if genus else ""
     if n_loops == 0:
         raise NoHoleError(
-            f"The surface is closed (it has 0 boundary loops), so it has 0 holes{handles}; the "
-            f"mapper needs an outer boundary and at least one hole — cut them into the surface.",
+            f"The surface is closed (it has 0 boundary loops){handles}; the mapper needs an outer "
+            f"boundary — cut the surface open (e.g. remove one face).",
             count=0)
-    if n_loops == 1:
-        raise NoHoleError(
-            f"The surface has 1 boundary loop, so it is a disk with 0 holes{handles}; the mapper "
-            f"needs at least one hole besides the outer boundary — cut one, or use a disk "
-            f"parameterisation instead.", count=0)
     if genus != 0:
         k = n_loops - 1
         raise GenusError(

@@ -2,7 +2,7 @@
 
 Wire form (one msgpack map, never pickle):
     {"v": PROTOCOL_VERSION, "t": TYPE tag, "e": [swarm, sender, epoch, round], "b": {field: value}}
-numpy arrays travel as [dtype, shape, raw bytes] with dtype one of '<f8', '<i8', '<c16'
+numpy arrays travel as [dtype, shape, raw bytes] with dtype '<f8' or '<i8'
 (little-endian, C order), so floats arrive bit-identical — lockstep equality depends on it.
 
 Decoding checks, in order: size (≤ MAX_MESSAGE_BYTES, and msgpack container limits), msgpack
@@ -26,22 +26,14 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from poricov.protocol import fastpath
 from poricov.protocol.keys import SWARM_RE as _SWARM_RE
+from poricov.protocol.limits import MAX_INT, MAX_MESSAGE_BYTES, MAX_SENDER, TWO_PI, XI_MAX_NORM
 from poricov.protocol.messages import (
-    COMMAND_ACTIONS, INTERFACE_KINDS, MESSAGE_TYPES, PROTOCOL_VERSION, ROLES, WIRE_DTYPES as _DTYPES, Envelope,
-    PartitionState,
+    COMMAND_ACTIONS, MESSAGE_TYPES, PROTOCOL_VERSION, ROLES, WIRE_DTYPES as _DTYPES, Envelope, PartitionState,
 )
 
-MAX_MESSAGE_BYTES = 1 << 20
-"""Largest payload decode accepts (1 MiB: a 40k-vertex patch interface)."""
-MAX_INT = 1 << 62
-MAX_SENDER = 1 << 31
-TWO_PI = 2.0 * math.pi
-XI_MAX_NORM = 1.0 + 1e-9
-"""|p̂| ≤ 1 for a point of Ξ, with slack for the map's rounding (PartitionState, Position)."""
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-
-from poricov.protocol import fastpath  # noqa: E402 — after the limits above, which it shares
 
 
 class DecodeError(ValueError):
@@ -215,7 +207,6 @@ def _array(dtype: str, shape: tuple[int | str, ...], lo: float | None = None, hi
            hi_open: bool = False, max_norm: float | None = None):
     """An array of wire dtype and shape; str entries of `shape` are dimensions shared by name."""
     want_dt = _DTYPES[dtype]
-    complex_ = want_dt.kind == "c"
 
     def check(v, where, dims):
         if isinstance(v, np.ndarray):  # encode side
@@ -246,9 +237,9 @@ def _array(dtype: str, shape: tuple[int | str, ...], lo: float | None = None, hi
             elif want != got:
                 raise ShapeError(f"{where} must have shape {shape}, got {a.shape}.")
         if a.size <= _SMALL:
-            _check_small(a, where, complex_, lo, hi, hi_open, max_norm)
+            _check_small(a, where, lo, hi, hi_open, max_norm)
         else:
-            if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
                 raise NonFiniteError(f"{where} has non-finite entries.")
             if lo is not None and a.size and a.min() < lo:
                 raise RangeError(f"{where} has entries < {lo}.")
@@ -264,14 +255,10 @@ def _array(dtype: str, shape: tuple[int | str, ...], lo: float | None = None, hi
     return check
 
 
-def _check_small(a: np.ndarray, where: str, complex_: bool, lo, hi, hi_open: bool, max_norm) -> None:
+def _check_small(a: np.ndarray, where: str, lo, hi, hi_open: bool, max_norm) -> None:
     """The large-array checks of _array on Python numbers: same decisions (the norm is summed in
     numpy's order for rows this short), a tenth of the time for a 2- or 3-vector."""
     vals = a.ravel().tolist()
-    if complex_:
-        if not all(math.isfinite(z.real) and math.isfinite(z.imag) for z in vals):
-            raise NonFiniteError(f"{where} has non-finite entries.")
-        return  # no ranges on complex fields (mobius)
     if a.dtype.kind == "f" and not all(map(math.isfinite, vals)):
         raise NonFiniteError(f"{where} has non-finite entries.")
     if not vals:
@@ -298,13 +285,6 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "hello": {"role": _str(16, ROLES), "capabilities": _strs()},
     "patch_assignment": {"patch": _patch, "owner": _id, "vertices": _array("<i8", ("k",), lo=0),
                          "neighbours": _ints(0, 4096, distinct=True)},
-    "patch_interface": {"patch": _patch, "neighbour": _patch, "kind": _str(16, INTERFACE_KINDS),
-                        "vertices": _array("<i8", ("k",), lo=0), "coords": _array("<f8", ("k", 2)),
-                        "values": _array("<f8", ("k",))},
-    "welding_params": {"patch": _patch, "mobius": _array("<c16", (4,))},
-    "rectification_params": {"centres": _array("<f8", ("k", 2), max_norm=1.0),
-                             "radii": _array("<f8", ("k",), lo=0.0, hi=1.0, hi_open=True),
-                             "mobius": _array("<c16", (4,))},
     "map_data": {"attempt": _int(0), "seq": _int(0), "stage": _str(128, allow_empty=False), "slot": _int(-1, 1 << 31),
                  "reply": _bool, "part": _int(0, 1 << 20), "parts": _int(1, 1 << 20),
                  "header": _array("<i8", ("h",)), "data": _array("<f8", ("d",)),
@@ -329,8 +309,6 @@ def _cross_checks(tag: str, body: dict[str, Any]):
         raise RangeError(f"k_star = {body['k_star']} exceeds K = {body['K']}.")
     if tag == "map_data" and body["part"] >= body["parts"]:
         raise RangeError(f"map_data part = {body['part']} must be < parts = {body['parts']}.")
-    if tag == "rectification_params" and body["radii"].size and (body["radii"] <= 0).any():
-        raise RangeError("radii must be > 0.")
 
 
 _ENVELOPE = (("swarm", _str(64, pattern=_SWARM_RE, allow_empty=False)), ("sender", _int(0, MAX_SENDER)),

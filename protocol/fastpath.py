@@ -22,8 +22,8 @@ import struct
 import msgpack
 import numpy as np
 
-from poricov.protocol.codec import MAX_INT as _MAX_INT, MAX_SENDER as _MAX_SENDER, TWO_PI as _TWO_PI, XI_MAX_NORM as _P_NORM
 from poricov.protocol.keys import SWARM_RE as _SWARM_RE  # the codec's envelope swarm pattern
+from poricov.protocol.limits import MAX_INT as _MAX_INT, MAX_SENDER as _MAX_SENDER, TWO_PI as _TWO_PI, XI_MAX_NORM as _P_NORM
 from poricov.protocol.messages import PROTOCOL_VERSION, WIRE_DTYPES, Envelope, PartitionState
 
 TAG = PartitionState.TYPE

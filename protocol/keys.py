@@ -11,9 +11,6 @@
   poricov/<swarm>/agent/<id>/map             MapData               agent <id>, each patch-pipeline exchange
   poricov/<swarm>/agent/<id>/map/final       MapData               agent <id>: final τ, requests, attempt beacons
   poricov/<swarm>/patch/<patch>/assignment    PatchAssignment       patch owner / supervisor
-  poricov/<swarm>/patch/<patch>/interface     PatchInterface        owner of <patch>
-  poricov/<swarm>/welding/<patch>             WeldingParams         owner of <patch>
-  poricov/<swarm>/rectification               RectificationParams   the rectifying agent
   poricov/<swarm>/ring                        RingMembership        every agent, on each re-link
   poricov/<swarm>/cmd/<id>                    Command               supervisor → agent <id>
   poricov/<swarm>/cmd/all                     Command               supervisor → every agent
@@ -45,14 +42,13 @@ AGENT_KINDS = {
 }
 """Kind name → key suffix under agent/<id>/; the kind names equal the message TYPE tags, except
 map_final (MapData too: the few messages an agent without a patch still listens to)."""
-PATCH_KINDS = {"patch_assignment": "assignment", "patch_interface": "interface"}
+PATCH_KINDS = {"patch_assignment": "assignment"}
 
 KIND_MESSAGE = {
     "hello": "hello", "centre": "centre", "partition": "partition", "position": "position",
     "episode_cost": "episode_cost", "episode_choice": "episode_choice", "map_data": "map_data",
     "map_final": "map_data",
-    "patch_assignment": "patch_assignment", "patch_interface": "patch_interface",
-    "welding": "welding_params", "rectification": "rectification_params", "ring": "ring",
+    "patch_assignment": "patch_assignment", "ring": "ring",
     "cmd": "command", "metrics": "metrics", "alive": None,
 }
 """Key kind → TYPE tag of the message that key carries (None: liveliness, no payload)."""
@@ -107,18 +103,10 @@ def agent_wildcard(swarm: str, kind: str) -> str:
 
 
 def patch_key(swarm: str, patch: int, kind: str) -> str:
-    """poricov/<swarm>/patch/<patch>/assignment|interface (kind patch_assignment|patch_interface)."""
+    """poricov/<swarm>/patch/<patch>/assignment (kind patch_assignment)."""
     if kind not in PATCH_KINDS:
         raise MalformedKeyError(f"unknown patch key kind {kind!r}; known: {', '.join(PATCH_KINDS)}.")
     return f"{swarm_prefix(swarm)}/patch/{_patch(patch)}/{PATCH_KINDS[kind]}"
-
-
-def welding_key(swarm: str, patch: int) -> str:
-    return f"{swarm_prefix(swarm)}/welding/{_patch(patch)}"
-
-
-def rectification_key(swarm: str) -> str:
-    return f"{swarm_prefix(swarm)}/rectification"
 
 
 def ring_key(swarm: str) -> str:
@@ -201,9 +189,7 @@ def parse_key(key: str, swarm: str | None = None) -> ParsedKey:
         patch = _int_chunk(rest[1], key, "patch id", 0)
         if rest[2] in _PATCH_SUFFIX:
             return ParsedKey(sw, _PATCH_SUFFIX[rest[2]], patch=patch)
-    elif head == "welding" and len(rest) == 2:
-        return ParsedKey(sw, "welding", patch=_int_chunk(rest[1], key, "patch id", 0))
-    elif head in ("rectification", "ring") and len(rest) == 1:
+    elif head == "ring" and len(rest) == 1:
         return ParsedKey(sw, head)
     elif head == "cmd" and len(rest) == 2:
         if rest[1] == "all":

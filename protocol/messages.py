@@ -26,7 +26,6 @@ SUPERVISOR_ID = 0
 
 ROLES = ("agent", "supervisor", "recorder")
 COMMAND_ACTIONS = ("start", "stop", "fault")
-INTERFACE_KINDS = ("weld", "dirichlet", "neumann")
 
 
 @dataclass(frozen=True)
@@ -50,7 +49,7 @@ def envelope(swarm: str, sender: int, round: int = 0, epoch: int = 0) -> Envelop
     return Envelope(PROTOCOL_VERSION, swarm, int(sender), int(epoch), int(round))
 
 
-WIRE_DTYPES: dict[str, np.dtype] = {"<f8": np.dtype("<f8"), "<i8": np.dtype("<i8"), "<c16": np.dtype("<c16")}
+WIRE_DTYPES: dict[str, np.dtype] = {"<f8": np.dtype("<f8"), "<i8": np.dtype("<i8")}
 """The array dtypes of the wire (ARRAYS values), parsed once: messages are built every round."""
 
 
@@ -58,7 +57,7 @@ class _Message:
     """Base of all messages: array-aware equality, the `round` shortcut, array coercion."""
 
     TYPE: ClassVar[str]
-    ARRAYS: ClassVar[dict[str, str]] = {}  # field → wire dtype ('<f8', '<i8', '<c16')
+    ARRAYS: ClassVar[dict[str, str]] = {}  # field → wire dtype ('<f8' or '<i8')
 
     env: Envelope
 
@@ -122,59 +121,6 @@ class PatchAssignment(_Message):
     """(k,) int64 mesh vertex indices of the patch (≥ 0)."""
     neighbours: tuple[int, ...] = ()
     """Ids (≥ 0) of the patches sharing an interface with this one."""
-
-
-@dataclass(frozen=True, eq=False)
-class PatchInterface(_Message):
-    """Interface data of `patch` along its border with `neighbour`, for welding (kind "weld":
-    the patch's disk coordinates of the shared vertices) or for the domain-decomposed solve
-    (kind "dirichlet": values, kind "neumann": fluxes). round = solver iteration."""
-
-    TYPE: ClassVar[str] = "patch_interface"
-    ARRAYS: ClassVar[dict[str, str]] = {"vertices": "<i8", "coords": "<f8", "values": "<f8"}
-    env: Envelope
-    patch: int
-    """Sending patch id (≥ 0)."""
-    neighbour: int
-    """The neighbouring patch id (≥ 0) this interface is shared with."""
-    kind: str
-    """One of INTERFACE_KINDS."""
-    vertices: np.ndarray
-    """(k,) int64 mesh vertex indices along the interface (≥ 0)."""
-    coords: np.ndarray
-    """(k, 2) float64 coordinates of those vertices in the patch's chart (finite)."""
-    values: np.ndarray
-    """(k,) float64 per-vertex values: Dirichlet data or fluxes; zeros for "weld" (finite)."""
-
-
-@dataclass(frozen=True, eq=False)
-class WeldingParams(_Message):
-    """The global welding result for one patch: the Möbius map (a z + b)/(c z + d) taking its
-    chart into the common one. round = welding iteration."""
-
-    TYPE: ClassVar[str] = "welding_params"
-    ARRAYS: ClassVar[dict[str, str]] = {"mobius": "<c16"}
-    env: Envelope
-    patch: int
-    """Patch id (≥ 0)."""
-    mobius: np.ndarray
-    """(4,) complex128 (a, b, c, d), finite."""
-
-
-@dataclass(frozen=True, eq=False)
-class RectificationParams(_Message):
-    """Rectification (Alg. 3, last step): hole circles and the normalising Möbius map of Ξ.
-    round = rectification iteration."""
-
-    TYPE: ClassVar[str] = "rectification_params"
-    ARRAYS: ClassVar[dict[str, str]] = {"centres": "<f8", "radii": "<f8", "mobius": "<c16"}
-    env: Envelope
-    centres: np.ndarray
-    """(k, 2) float64 hole centres ô_k in Ξ (inside the unit disk)."""
-    radii: np.ndarray
-    """(k,) float64 hole radii r̂_k, in (0, 1)."""
-    mobius: np.ndarray
-    """(4,) complex128 (a, b, c, d) of the normalising Möbius map, finite."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -331,7 +277,7 @@ class Metrics(_Message):
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.TYPE: cls
-    for cls in (Hello, PatchAssignment, PatchInterface, WeldingParams, RectificationParams, MapData, CentreConsensus,
-                RingMembership, PartitionState, Position, EpisodeCost, EpisodeChoice, Command, Metrics)
+    for cls in (Hello, PatchAssignment, MapData, CentreConsensus, RingMembership, PartitionState, Position,
+                EpisodeCost, EpisodeChoice, Command, Metrics)
 }
 """Wire type tag → message class."""

@@ -10,8 +10,8 @@ a conformal, bijective one, by running the reference method's own problems domai
    Harmonic extensions (eq. thm) are per-patch back-substitutions.
 2. Area balancing (eq. tfm) with per-patch partial sums, then the boundary problem again in that
    gauge, as poricov.mapper.reference does.
-3. Untangling per patch (poricov.mapper.patches.untangle, as poricov.mapper.untangle: only the vertices of flipped
-   faces and their one-ring move; interface vertices from neighbours' partial sums).
+3. Untangling (poricov.mapper.untangle, the reference's own: local to bands around the folds,
+   run by every participant on the full map it holds).
 4. Corner-angle correction (poricov.mapper.angle_correction's objective and Levenberg–Marquardt loop):
    the objective, gradient and Gauss–Newton matrix are sums over face corners, so every patch
    builds its own share H_p; each linear solve is the interface Schur complement of Σ_p H_p.
@@ -23,10 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from poricov.mapper import constants
 from poricov.mapper.boundary_newton import newton_line_search
 from poricov.mapper.circles import CircleDomain
-from poricov.mapper.conformal import CircleMap, _BoundaryProblem, _newton, _theta_from_map
+from poricov.mapper.conformal import _BoundaryProblem, _theta_from_map
 from poricov.mapper.mesh import SurfaceMesh
 
 from .schur import DecomposedSystem
@@ -40,6 +39,16 @@ class DecomposedBoundaryProblem(_BoundaryProblem):
         self._set_topology(mesh)
         self.system = system
         self._set_energy(system.schur_onto(self.B), barrier)
+
+    def interior_load(self, f_I: np.ndarray) -> np.ndarray:
+        """(n_B,) L_BI L_II⁻¹ f_I, by one decomposed solve (u_B = 0) and the rows of L at B."""
+        from poricov.mapper.laplacian import cotangent_laplacian
+
+        b = np.zeros(self.mesh.n_vertices)
+        b[self.I] = f_I
+        x = self.system.solve(b, self.B, np.zeros(self.nB))
+        L = cotangent_laplacian(self.mesh.vertices, self.mesh.faces)
+        return L[self.B] @ x
 
     def interior(self, u_B: np.ndarray) -> np.ndarray:
         vals = np.column_stack([u_B[: self.nB], u_B[self.nB :]])
@@ -117,34 +126,7 @@ def valid_circles(domain: CircleDomain) -> bool:
     return bool(np.all(d[np.triu_indices(len(r), 1)] > 0))
 
 
-# Newton restarts when a solve stops at its iteration cap (a start far from the minimiser, e.g.
-# the paper's steps 1–5 map, can need more than the reference's cap; the minimiser in the pinned
-# gauge is the same, so the result then matches the reference's).
-BOUNDARY_RESTARTS = 3
-
-
-def boundary_solve(prob: DecomposedBoundaryProblem, theta: np.ndarray, large: bool):
-    """Newton on the boundary problem (the reference's small- or large-mesh variant), restarted
-    from where it stopped while it hits its iteration cap (at most BOUNDARY_RESTARTS times)."""
-    from poricov.mapper.boundary_newton import MAX_ITER as LARGE_MAX_ITER
-
-    cap = LARGE_MAX_ITER if large else constants.NEWTON_MAX_ITER
-    total = 0
-    for _ in range(BOUNDARY_RESTARTS + 1):
-        if large:
-            theta, E, it = newton_line_search(prob, theta, None, pin_first_hole=True)
-        else:
-            theta, E, it = _newton(prob, theta, None, pin_first_hole=True)
-        total += it
-        if it < cap:
-            break
-    return theta, E, total
-
-
-def circle_map_from_theta(prob: DecomposedBoundaryProblem, theta: np.ndarray, E: float, iters: int) -> CircleMap:
-    u_B = prob.positions(theta)
-    W = np.empty((prob.mesh.n_vertices, 2))
-    W[prob.B, 0], W[prob.B, 1] = u_B[: prob.nB], u_B[prob.nB :]
-    W[prob.I] = prob.interior(u_B)
-    hp = theta[prob.nB :].reshape(prob.k, 3)
-    return CircleMap(W=W, domain=CircleDomain(hp[:, :2].copy(), hp[:, 2].copy()), energy=float(E), iterations=iters)
+def boundary_solve(prob: DecomposedBoundaryProblem, theta: np.ndarray):
+    """Newton on the boundary problem: the reference's own solver (poricov.mapper.boundary_newton),
+    so from the same start in the same gauge both end at the same minimiser."""
+    return newton_line_search(prob, theta, None, pin_first_hole=True)

@@ -335,12 +335,6 @@ def decompose(
                          balanced)
 
 
-def face_areas_3d(mesh) -> np.ndarray:
-    from poricov.mapper.laplacian import face_areas
-
-    return face_areas(mesh.vertices, mesh.faces)
-
-
 def _build_patches(mesh, gens, label, star):
     F = mesh.faces
     patches = []

@@ -38,11 +38,13 @@ import scipy.sparse as sp
 from scipy.optimize import minimize
 
 from poricov.mapper.circles import CircleDomain, fit_circle
-from poricov.mapper.conformal import LARGE_MESH_VERTICES, CircleMap
+from poricov.mapper.conformal import LARGE_MESH_VERTICES, CircleMap, circle_map_from_theta
+from poricov.mapper.initial_guess import filled_disk_start
 from poricov.mapper.laplacian import face_areas
 from poricov.mapper.mesh import SurfaceMesh
 from poricov.mapper.normalize import Normalisation, circle_image, disk_automorphism, normalise_rotation
 from poricov.mapper.quality import flipped_faces, map_quality
+from poricov.mapper.untangle import untangled_map
 from . import correction
 from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
@@ -50,7 +52,6 @@ from .local_maps import (SchwarzSmoother, _halves, annulus_map, annulus_solve_si
                          disk_map, record_solve)
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
 from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
-from .untangle import decomposed_untangle
 from .welding import distributed_similarities, fit_disk_automorphism, normal_equations, solve_similarities
 
 
@@ -609,11 +610,10 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     report["reference_largest_solve_unknowns"] = reference = reference_largest_solve(mesh, correct)
     tau, domain = paper_map(mesh, dec, ex, system, report, bound=reference / dec.n_patches)
     say("paper steps 1-5", 1.0)
-    large = mesh.n_vertices >= LARGE_MESH_VERTICES
     prob = correction.DecomposedBoundaryProblem(mesh, system, barrier=1e-6)
     ex.local_only("boundary problem: S gathered", [], rounds=0)
-    theta_guess = _initial_theta(prob, prob.free_boundary())
-    theta, report["correction_start"] = theta_guess, "free-boundary"
+    theta_guess = _initial_theta(prob, filled_disk_start(prob))
+    theta, report["correction_start"] = theta_guess, "filled-disk"
     if start == "paper":
         try:
             tau_g, domain_g = correction.match_gauge(tau, domain, theta_guess, prob)
@@ -622,25 +622,22 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
         except (RuntimeError, ValueError):
             E_paper = np.inf
         E_guess = prob.energy(theta_guess)
-        report["correction_start_energy"] = dict(paper=float(E_paper), free_boundary=float(E_guess))
+        report["correction_start_energy"] = dict(paper=float(E_paper), filled_disk=float(E_guess))
         if np.isfinite(E_paper):
             theta, report["correction_start"] = theta_paper, "paper"
-    theta, E, iters = correction.boundary_solve(prob, theta, large)
-    cmap = correction.circle_map_from_theta(prob, theta, E, iters)
+    theta, E, iters = correction.boundary_solve(prob, theta)
+    cmap = circle_map_from_theta(prob, theta, E, iters)
     s = area_balancing(cmap.W, mesh, dec, ex)
     zz = disk_automorphism(cmap.W[:, 0] + 1j * cmap.W[:, 1], s)
     circ = [circle_image(c, r, s) for c, r in zip(cmap.domain.centers, cmap.domain.radii)]
     dom = CircleDomain(np.array([c for c, _ in circ]).reshape(-1, 2), np.array([r for _, r in circ]))
     theta = _theta_from_map(prob, np.column_stack([zz.real, zz.imag]), dom)
-    theta, E, iters2 = correction.boundary_solve(prob, theta, large)
-    cmap = correction.circle_map_from_theta(prob, theta, E, iters + iters2)
+    theta, E, iters2 = correction.boundary_solve(prob, theta)
+    cmap = circle_map_from_theta(prob, theta, E, iters + iters2)
     say("boundary problem", 1.0)
-    # untangling (pipeline: poricov.mapper.patches.untangle) on the full map every participant holds,
-    # counted in one process only
-    W, left = decomposed_untangle(mesh, dec, cmap.W, ex.virtual)
-    if left:
-        raise RuntimeError(f"{left} faces stay flipped after untangling; the map is not bijective.")
-    cmap = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
+    # untangling (poricov.mapper.untangle, the reference's own) on the full map every participant
+    # holds: local to the bands around folds, a deterministic function of identical inputs
+    cmap = untangled_map(mesh, cmap)
     stats: dict = dict(lm_largest_patch_unknowns=0, lm_interface_unknowns=0)
     if correct:
         cmap = correct_angles(mesh, dec, cmap, ex, stats)

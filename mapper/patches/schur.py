@@ -20,7 +20,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from poricov.mapper.dtn import schur_complement
+from poricov.mapper.dirichlet_to_neumann import schur_complement
 
 from .messages import InterfaceSolution, Ledger, SchurContribution, sorted_by_sender
 
@@ -45,7 +45,7 @@ class _PatchFactor:
         t0 = time.perf_counter()
         self._lu, self.S = None, None
         if with_matrix and self.P_idx.size >= _PARTIAL_FACTOR_FROM and self.S_idx.size:
-            # one partial factorisation with the shared unknowns last (poricov.mapper.dtn) instead of
+            # one partial factorisation with the shared unknowns last (poricov.mapper.dirichlet_to_neumann) instead of
             # |S| dense solves: measured ~10× faster on 8k–70k-unknown patches
             try:
                 S, solver = schur_complement(A, self.P_idx, self.S_idx)

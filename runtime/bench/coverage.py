@@ -3,27 +3,26 @@ Euclidean-Voronoi Lloyd baseline (Fig. 9) run side by side on the same start, an
 Table II figures (19.6 ms per agent per iteration, 134 iterations; not re-run) for scale.
 
 The map and the distance table are built once; each N gets its own workload field (its tables
-hold buffer ranks 1…N) and a fault-free run.
+hold buffer ranks 1…N) and a fault-free run. The numerics are imported when it runs: the
+`poricov` command line imports this module to register the command.
 """
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from dataclasses import replace
-
-import numpy as np
-
-from poricov.agent.scenario import default_scenario, scenario_from_dict
-from poricov.agent.workload import WorkloadField
-from poricov.agent.world import World
-from poricov.runtime.sim.baseline import voronoi_report
-from poricov.runtime.setup.prepare import prepare
-from poricov.runtime.sim.simulate import simulate
 
 PAPER_T_AVG_S, PAPER_ITERATIONS = 0.0196, 134
 
 
 def main(agents: list[int], iterations: int = 300) -> int:
+    from poricov.agent.scenario import default_scenario, scenario_from_dict
+    from poricov.agent.workload import WorkloadField
+    from poricov.runtime.setup.prepare import prepare
+    from poricov.runtime.sim.baseline import voronoi_report
+    from poricov.runtime.sim.simulate import simulate
+
     base = default_scenario().to_dict()
     base.update(faults=[], iterations=iterations, agents=max(agents))
     scenario = scenario_from_dict(base)
@@ -49,3 +48,15 @@ def main(agents: list[int], iterations: int = 300) -> int:
           "J = eq. cost at the end; Lloyd J scored with the same cost; bad cells = disconnected + holding a hole + "
           "centroid in a hole + centroid off S")
     return 0
+
+
+def _command(args: argparse.Namespace) -> int:
+    return main([int(x) for x in args.agents.split(",") if x], args.iterations)
+
+
+def register(sub) -> None:
+    """`poricov bench-coverage`."""
+    bc = sub.add_parser("bench-coverage", help="t_avg and iterations for N agents, Voronoi baseline side by side")
+    bc.add_argument("--agents", default="6,12,24,48")
+    bc.add_argument("--iterations", type=int, default=300)
+    bc.set_defaults(func=_command)

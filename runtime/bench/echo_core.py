@@ -1,8 +1,10 @@
 """Tiny agent cores for testing and measuring the runtime without the real agent.
 
-A one-type msgpack codec (Ping) and two machines with the core's shape — handle(event, now) →
-actions, plus start(now) → actions — EchoMachine answers pings, PingMachine measures round
-trips. Used by tests/runtime and poricov.runtime.bench.zenoh; `poricov run/agent` use the real core.
+A one-type msgpack codec (Ping) and machines with the core's shape — handle(event, now) →
+actions, plus start(now) → actions, in the events and actions of poricov.agent.events —
+EchoMachine answers pings, PingMachine measures round trips, CounterMachine stands in for an
+agent's Metrics. Used by tests/runtime and poricov.runtime.bench.zenoh; `poricov run/agent` use
+the real core.
 """
 from __future__ import annotations
 
@@ -10,7 +12,8 @@ from dataclasses import dataclass
 
 import msgpack
 
-from poricov.runtime.node.core_api import CancelTimer, Log, Publish, SetTimer, Subscribe
+from poricov.agent.events import (CancelTimer, CommandReceived, Log, MessageReceived, PeerJoined, PeerLeft, Publish,
+                                  SetTimer, Stop, Subscribe, TimerFired)
 
 
 class DecodeError(ValueError):
@@ -72,18 +75,16 @@ class EchoMachine:
         return [Subscribe(f"poricov/{self.swarm}/ping/*")]
 
     def handle(self, event, now: float) -> list:
-        name = type(event).__name__
-        if name == "MessageReceived":
-            m = event.message
-            return [Publish(pong_key(self.swarm, self.id), Ping(self.id, m.seq, self.pad))]
-        if name in ("PeerJoined", "PeerLeft"):
-            return [Log("info", name, {"peer": event.agent_id})]
+        match event:
+            case MessageReceived(message=m):
+                return [Publish(pong_key(self.swarm, self.id), Ping(self.id, m.seq, self.pad))]
+            case PeerJoined() | PeerLeft():
+                return [_peer_log(event)]
         return []
 
 
-@dataclass(frozen=True)
-class Stop:
-    """Fixture action: the agent is done (the driver maps it to Driver.stop_action)."""
+def _peer_log(event: PeerJoined | PeerLeft) -> Log:
+    return Log("info", type(event).__name__, {"peer": event.agent_id})
 
 
 class PingMachine:
@@ -116,32 +117,35 @@ class PingMachine:
                 SetTimer("retry", self.retry_s)]
 
     def handle(self, event, now: float) -> list:
-        name = type(event).__name__
-        if name == "PeerJoined" and self.auto and event.agent_id == self.target and self.seq < 0:
-            self.seq, self.stop_at = 0, self.warmup + self.rounds
-            return [Log("info", "PeerJoined", {"peer": event.agent_id})] + self._send(now)
-        if name == "CommandReceived" and event.command[0] == "run":
-            self.seq = max(self.seq, 0)
-            self.stop_at = self.seq + int(event.command[1])
-            return self._send(now)
-        if name == "TimerFired" and event.name == "retry" and 0 <= self.seq < self.stop_at:
-            return self._send(now)  # first pings may beat the peer's subscription
-        if name == "MessageReceived" and event.message.seq == self.seq and self.seq < self.stop_at:
-            if self.seq >= self.warmup or not self.auto:
-                self.rtts.append(now - self.sent_at)
-            self.seq += 1
-            if self.seq < self.stop_at:
+        match event:
+            case PeerJoined(agent_id=peer) if self.auto and peer == self.target and self.seq < 0:
+                self.seq, self.stop_at = 0, self.warmup + self.rounds
+                return [_peer_log(event)] + self._send(now)
+            case CommandReceived(command=("run", n)):
+                self.seq = max(self.seq, 0)
+                self.stop_at = self.seq + int(n)
                 return self._send(now)
-            if not self.auto:
-                return [CancelTimer("retry"), BlockDone()]
-            s = sorted(self.rtts)
-            return [CancelTimer("retry"),
-                    Log("info", "rtt", {"n": len(s), "median_s": s[len(s) // 2], "p90_s": s[int(0.9 * len(s))],
-                                        "min_s": s[0]}),
-                    Stop()]
-        if name in ("PeerJoined", "PeerLeft"):
-            return [Log("info", name, {"peer": event.agent_id})]
+            case TimerFired(name="retry") if 0 <= self.seq < self.stop_at:
+                return self._send(now)  # first pings may beat the peer's subscription
+            case MessageReceived(message=m) if m.seq == self.seq and self.seq < self.stop_at:
+                return self._pong(now)
+            case PeerJoined() | PeerLeft():
+                return [_peer_log(event)]
         return []
+
+    def _pong(self, now: float) -> list:
+        if self.seq >= self.warmup or not self.auto:
+            self.rtts.append(now - self.sent_at)
+        self.seq += 1
+        if self.seq < self.stop_at:
+            return self._send(now)
+        if not self.auto:
+            return [CancelTimer("retry"), BlockDone()]
+        s = sorted(self.rtts)
+        return [CancelTimer("retry"),
+                Log("info", "rtt", {"n": len(s), "median_s": s[len(s) // 2], "p90_s": s[int(0.9 * len(s))],
+                                    "min_s": s[0]}),
+                Stop("converged")]
 
 
 @dataclass(frozen=True)
@@ -174,13 +178,13 @@ class CounterMachine:
         return [SetTimer("round", self.period_s)]
 
     def handle(self, event, now: float) -> list:
-        name = type(event).__name__
-        if name == "TimerFired" and event.name == "round":
-            out = [Publish(f"poricov/{self.swarm}/metrics/{self.id}", Ping(self.id, self.round))]
-            self.round += 1
-            return out + ([Stop()] if self.round >= self.rounds else [SetTimer("round", self.period_s)])
-        if name in ("PeerJoined", "PeerLeft"):
-            return [Log("info", name, {"peer": event.agent_id})]
+        match event:
+            case TimerFired(name="round"):
+                out = [Publish(f"poricov/{self.swarm}/metrics/{self.id}", Ping(self.id, self.round))]
+                self.round += 1
+                return out + ([Stop("converged")] if self.round >= self.rounds else [SetTimer("round", self.period_s)])
+            case PeerJoined() | PeerLeft():
+                return [_peer_log(event)]
         return []
 
     def report(self) -> dict:

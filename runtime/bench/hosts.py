@@ -1,6 +1,6 @@
 """`poricov bench-hosts`: the same scenario on one host (loopback) and across namespace hosts,
 side by side — wall time of each, the extra wall time and ratio over one host, iterations and
-imbalance of every phase (issue 7: "its extra wall time over one host is printed by a benchmark").
+imbalance of every phase.
 
     main(scenario_path=None, overrides=(), hosts=3, cut=True, as_json=False, out=None, repeat=1)
 
@@ -17,6 +17,7 @@ and router set-up is shown apart as setup s); extra = K hosts − one host.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
@@ -179,3 +180,22 @@ def main(scenario_path: str | None = None, overrides: Sequence[str] = (), hosts:
         print(f"wrote {result['out']}/bench-hosts.json")
     bad = [r for r in result["rows"] if r.get("outcome") != "exited"]
     return 1 if bad else 0
+
+
+def register(sub) -> None:
+    """`poricov bench-hosts`."""
+    bh = sub.add_parser("bench-hosts", help="the same scenario on one host and across network-namespace hosts: wall time, extra, ratio, iterations, imbalance")
+    bh.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper's)")
+    bh.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    bh.add_argument("--hosts", type=int, default=3)
+    bh.add_argument("--no-cut", dest="cut", action="store_false", help="skip the row where the victims' host is cut instead of killed")
+    bh.add_argument("--resolution", choices=["default", "coarse"], default=None)
+    bh.add_argument("--out", default=None)
+    bh.add_argument("--repeat", type=int, default=1, help="runs per row, interleaved; the median wall is shown")
+    bh.add_argument("--json", action="store_true")
+    bh.set_defaults(func=_command)
+
+
+def _command(a: argparse.Namespace) -> int:
+    return main(a.scenario, a.set or (), hosts=a.hosts, cut=a.cut, as_json=a.json, out=a.out, resolution=a.resolution,
+                repeat=a.repeat)

@@ -3,10 +3,11 @@
 Each case runs `poricov map --json` in a fresh process so its peak RSS is its own (os.wait4).
 Side by side: the free-boundary least-squares conformal map of the same mesh (holes left
 unround — the floor any conformal map of the triangulation can reach), and PACM's published
-figures as measured for the issue (GNU Octave 7.3, 2 cores; not re-run here).
+figures as measured once (GNU Octave 7.3, 2 cores; not re-run here).
 """
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -14,7 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-PACM = {  # mesh: (seconds, mean deg, std deg, max |mu|, flips) — from the mapper issue
+PACM = {  # mesh: (seconds, mean deg, std deg, max |mu|, flips) — PACM measured once in GNU Octave
     "peaks_7.ply": (0.89, 5.24, 8.26, 0.87, 0),
     "alex_3.ply": (3.72, 1.27, 2.12, 0.92, 0),
     "lion_5.ply": (6.52, 6.75, 6.79, 0.94, 0),
@@ -90,6 +91,20 @@ def main(sizes: list[int], meshes_dir: Path | None, as_json: bool) -> int:
         )
     print("ratio = our mean angle distortion / PACM's; LSCM = free-boundary floor of the same mesh (holes not round)")
     return 0
+
+
+def _command(args: argparse.Namespace) -> int:
+    sizes = [int(x) for x in args.sizes.split(",") if x]
+    return main(sizes, Path(args.meshes) if args.meshes else None, args.json)
+
+
+def register(sub) -> None:
+    """`poricov bench-map`."""
+    b = sub.add_parser("bench-map", help="time, peak memory and quality of the mapper (2k/20k/200k + shared meshes)")
+    b.add_argument("--sizes", default="2000,20000,200000", help="generated surface sizes, comma separated")
+    b.add_argument("--meshes", default=str(Path(__file__).resolve().parents[3] / "shared" / "meshes"))
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=_command)
 
 
 if __name__ == "__main__" and len(sys.argv) == 3 and sys.argv[1] == "--floor":

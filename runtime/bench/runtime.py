@@ -16,7 +16,7 @@
    baseline's processes have met, each runs `--block-ms` (150 ms, ~80 rounds) while the other is
    frozen (SIGSTOP), real, baseline, real, … until the real swarm nears its last round or the
    baseline ends. On a shared 2-core VM whose speed drifts by 10–25 % over seconds, one swarm
-   after the other compared windows seconds apart (earlier stops: one pair measured anywhere
+   after the other compared windows seconds apart (one such pair measured anywhere
    from −0.2× to 3×); in turns both see the same machine at a 150 ms scale. The supervisor
    works only in the real swarm's turns (it is part of the runtime's cost).
 6. Round periods come from the processes' own round records (when each round's computing event
@@ -25,7 +25,7 @@
    starts lie in one turn, the first three of each turn dropped (a resumed process starts cold:
    its first three periods ran 15–40 % slower, in both swarms).
    Overhead per round = median real period − median baseline period, printed with its ratio to
-   the raw round trip (the issue's goal: ≤ 2×). A lockstep round has ONE one-way trip on its
+   the raw round trip (goal: ≤ 2×). A lockstep round has ONE one-way trip on its
    critical path, so comparing with a full round trip is generous to the runtime. The CPU view:
    CPU seconds per round inside the turns of the busiest real agent process (/proc, every
    thread) minus the busiest baseline process's (process_time, every thread).
@@ -444,7 +444,39 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
     return 0
 
 
-if __name__ == "__main__":  # the same command as `poricov bench-runtime` (one parser, SIGTERM unwinds)
-    from poricov.runtime.cli import main as cli_main
+def _add_arguments(br) -> None:
+    br.add_argument("--agents", type=int, default=2)
+    br.add_argument("--iterations", type=int, default=150)
+    br.add_argument("--raw-rounds", type=int, default=1000)
+    br.add_argument("--json", action="store_true")
+    br.add_argument("--base-port", type=int, default=None, help="Zenoh ports base … base+2·agents+5 (default: free ones)")
+    br.add_argument("--plot", default=None, metavar="PNG", help="also write the round periods' CDF to this PNG")
+    br.add_argument("--repeat", type=int, default=1, metavar="K",
+                    help="K measurements (the two swarms alternating in blocks); the figure is their median")
+    br.add_argument("--block-ms", type=float, default=150.0, metavar="MS",
+                    help="each swarm runs MS milliseconds, then the other (the one waiting is frozen)")
+    br.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="an option of the real agents (poricov agent --option), e.g. inline_dispatch=0")
 
-    sys.exit(cli_main(["bench-runtime", *sys.argv[1:]]))
+
+def _command(a) -> int:
+    return main(a.agents, a.iterations, a.raw_rounds, a.json, a.base_port, a.plot, a.repeat, a.block_ms,
+                parse_options(a.option))
+
+
+def register(sub) -> None:
+    """`poricov bench-runtime`."""
+    br = sub.add_parser("bench-runtime", help="per-round runtime overhead vs the raw Zenoh round trip, same run")
+    _add_arguments(br)
+    br.set_defaults(func=_command)
+
+
+if __name__ == "__main__":  # the same command as `poricov bench-runtime`
+    import argparse
+
+    from poricov.runtime.commands.common import dispatch
+
+    parser = argparse.ArgumentParser(prog="poricov bench-runtime", description=__doc__.splitlines()[0])
+    _add_arguments(parser)
+    parser.set_defaults(func=_command)
+    sys.exit(dispatch(parser.parse_args()))

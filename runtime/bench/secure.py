@@ -21,7 +21,7 @@
    3 after its failures), over the ring sizes every run completed. A deployment's figure per
    ring size is the median over its repeats; a ratio is taken per ring size, then the median.
 
-Prints each deployment's per-round time and the ratios secure/plain (issue 7's goal: ≤ 1.20)
+Prints each deployment's per-round time and the ratios secure/plain (goal: ≤ 1.20)
 and secure/router. A benchmark prints figures; it asserts nothing.
 """
 from __future__ import annotations
@@ -225,14 +225,28 @@ def main(scenario_path: str | None = None, overrides: list[str] = (), repeats: i
     return 0
 
 
-if __name__ == "__main__":
-    p = argparse.ArgumentParser(prog="bench_secure", description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", default=None)
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default=None, help="scenario TOML (default deploy/scenarios/default.toml)")
     p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
-    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=2, help="interleaved runs per deployment")
     p.add_argument("--resolution", default=None, help="World resolution: default | coarse")
     p.add_argument("--base-port", type=int, default=19100)
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", default=None, help="keep the run directories here (default: a temporary one)")
-    a = p.parse_args()
-    sys.exit(main(a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json, a.out))
+
+
+def _command(a: argparse.Namespace) -> int:
+    return main(a.scenario, a.overrides, a.repeats, a.resolution, a.base_port, a.json, a.out)
+
+
+def register(sub) -> None:
+    """`poricov bench-secure`."""
+    p = sub.add_parser("bench-secure", help="per-round time plain vs secure mode (mTLS + ACL), same scenario, side by side")
+    _add_arguments(p)
+    p.set_defaults(func=_command)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="bench_secure", description=__doc__.splitlines()[0])
+    _add_arguments(parser)
+    sys.exit(_command(parser.parse_args()))

@@ -17,19 +17,16 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import queue  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
-from poricov.runtime.node.core_api import events as core_events  # noqa: E402
+from poricov.agent.events import CommandReceived  # noqa: E402
+from poricov.runtime.bench.echo_core import BlockDone, EchoMachine, Ping, PingMachine, TinyCodec  # noqa: E402
 from poricov.runtime.node.driver import Driver  # noqa: E402
-from poricov.runtime.bench.echo_core import EchoMachine, Ping, PingMachine, TinyCodec  # noqa: E402
-from poricov.runtime.node.transport import Transport  # noqa: E402
 from poricov.runtime.node.session import LOOPBACK_CONFIG, ZenohLink, load_config, loopback_endpoint  # noqa: E402
-
+from poricov.runtime.node.transport import Transport  # noqa: E402
 
 
 def _link(port: int, peer: int) -> ZenohLink:
@@ -38,10 +35,8 @@ def _link(port: int, peer: int) -> ZenohLink:
 
 
 def _agent(link: ZenohLink, machine, swarm: str, agent_id: int) -> tuple[Driver, Transport]:
-    ev = core_events()
-    tr = Transport(link, TinyCodec, ev, None, swarm=swarm, agent_id=agent_id)
-    d = Driver(machine, tr, events=ev, clock=time.perf_counter, inline=True)  # as the agents cover
-    d._handlers["Stop"] = d.stop_action
+    tr = Transport(link, TinyCodec, None, swarm=swarm, agent_id=agent_id)
+    d = Driver(machine, tr, clock=time.perf_counter, inline=True)  # as the agents cover
     tr.sink = d.offer
     d.bootstrap()
     tr.watch_peers()
@@ -118,17 +113,16 @@ def measure(rounds: int = 2000, size: int = 200, block: int = 100, port: int | N
                 pass
             ping = PingMachine(swarm, 2, target=1, pad=pad, auto=False)
             done = threading.Event()
-            ev = core_events()
-            transport = Transport(link, TinyCodec, ev, None, swarm=swarm, agent_id=2)
-            driver = Driver(ping, transport, events=ev, clock=time.perf_counter, inline=True,
-                            action_handlers={"BlockDone": lambda _a: done.set()})
+            transport = Transport(link, TinyCodec, None, swarm=swarm, agent_id=2)
+            driver = Driver(ping, transport, clock=time.perf_counter, inline=True,
+                            action_handlers={BlockDone: lambda _a: done.set()})
             transport.sink = driver.offer
             driver.bootstrap()
             driver.start()
 
             def driver_block(n: int) -> None:
                 done.clear()
-                driver.post(ev.CommandReceived(("run", n)))
+                driver.post(CommandReceived(("run", n)))
                 if not done.wait(30):
                     raise RuntimeError("driver block did not finish within 30 s")
 

@@ -1,4 +1,4 @@
-"""Fault schedules and injection helpers for the chaos suite (issue 6), on top of the Supervisor.
+"""Fault schedules and injection helpers for the chaos suite, on top of the Supervisor.
 
     sup = ChaosSupervisor(swarm=..., out=..., n_agents=4, ..., chaos=[
         ChaosFault("sigkill", at_iteration=30, agents=(3, 4)),              # unannounced SIGKILL
@@ -42,12 +42,11 @@ with a wrong swarm, sender or round.
 """
 from __future__ import annotations
 
-import os
 import random
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Sequence
+from typing import Iterator, Sequence
 
 import msgpack
 import numpy as np
@@ -455,9 +454,7 @@ def garbage_keys(swarm: str, ids: Sequence[int]) -> list[tuple[str, str, int | N
     out += [(keys.ring_key(swarm), "ring", None), (keys.cmd_key(swarm, "all"), "cmd", None)]
     out += [(keys.cmd_key(swarm, a), "cmd", a) for a in ids]
     out += [(keys.agent_key(swarm, fake, "partition"), "unknown", fake)]
-    out += [(k, "unheard", None) for k in (keys.patch_key(swarm, 0, "patch_assignment"),
-                                           keys.patch_key(swarm, 1, "patch_interface"),
-                                           keys.welding_key(swarm, 0), keys.rectification_key(swarm))]
+    out += [(keys.patch_key(swarm, 0, "patch_assignment"), "unheard", None)]
     out += [(keys.metrics_key(swarm, a), "metrics", fake) for a in ids]
     out += [(fault_control_key(swarm, a), "faults", a) for a in ids]
     return out
@@ -486,8 +483,8 @@ def garbage_corpus(swarm: str, ids: Sequence[int], rng: random.Random, count: in
     Expected counters: transport.<DecodeError reason> (random bytes: the reason the codec gives
     them) or machine.<counter>; "control.faults" for the runtime's fault-settings key (the
     transport counts it as fault_settings); "supervisor" for metrics keys (only the supervisor
-    and recorders listen there); "unheard" for keys no agent subscribes to (patch, welding,
-    rectification: the reference map phase has no subscriptions).
+    and recorders listen there); "unheard" for the key no agent subscribes to (a patch assignment:
+    the reference map phase has no subscriptions).
     """
     ids = list(ids)
     n = max(ids)

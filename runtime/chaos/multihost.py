@@ -1,6 +1,6 @@
 """A swarm spread over several "hosts" — Linux network namespaces of poricov.runtime.chaos.netns — each with
-its own Zenoh router, routers linked to each other, agents Zenoh clients of their host's router
-(issue 7), plus real network faults on those hosts (issue 6 (b)).
+its own Zenoh router, routers linked to each other, agents Zenoh clients of their host's router —
+and real network faults on those hosts.
 
     with Hosts(3, out=run_dir) as hosts:                   # namespaces + one router per host
         sup = HostSupervisor(hosts, placement={1: 1, 2: 1, 3: 2, 4: 3}, swarm=…, out=…,
@@ -40,15 +40,16 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from poricov.runtime.chaos.analysis import (count_crashes, departure_latency, first_shrunk_round, last_complete_round,
+                                            metrics_by_round, rounds_to_reconverge)
 from poricov.runtime.chaos.netns import VirtualNetwork
-from poricov.runtime.node.recorder import read_events, to_jsonable
+from poricov.runtime.node.recorder import to_jsonable
 from poricov.runtime.swarm.report import first_round_after, metric_rows_from_run
 from poricov.runtime.swarm.supervisor import Supervisor
 from poricov.runtime.node.session import DEPLOY_ZENOH
 
 ROUTER_PORT = 7447  # inside each host's namespace
 CLIENT_CONFIG = DEPLOY_ZENOH / "client.json5"  # tcp/127.0.0.1:7447 = the own host's router
-IMBALANCE_TARGET = 1.005
 
 
 def spread(agent_ids: Sequence[int], hosts: int) -> dict[int, int]:
@@ -320,37 +321,16 @@ def analyse(scenario, report: dict, history: list[dict], out: Path, host_faults:
     gone = sorted(set(isolated) | set(killed))
     survivors = sorted(a for a in placement if a not in gone)
     codes = {p["agent"]: p["exit_code"] for p in report["processes"]}
-    crashes = sum(_crash_events(out, a) for a in codes) + sum(
-        1 for a, c in codes.items() if c not in (0, None) and not (a in killed and c == -signal.SIGKILL))
-    by_round: dict[int, dict[int, dict]] = {}
-    for h in history:
-        v = h.get("values") or {}
-        if h.get("type") == "Metrics" and "imbalance" in v:
-            by_round.setdefault(int(h["round"]), {})[int(h["agent"])] = v
-    complete = sorted(r for r, d in by_round.items() if all(a in d for a in survivors))
-    r_final = (complete[-2] if len(complete) > 1 else complete[-1]) if complete else None
-    n = len(placement)
+    crashes, _ = count_crashes(out, codes, killed)
+    by_round = metrics_by_round(history)
+    r_final = last_complete_round(by_round, survivors)
     if gone:
-        shrunk = [r for r, d in by_round.items() if any(int(d[a]["agents"]) < n for a in survivors if a in d)]
-        start = min(shrunk) if shrunk else None
+        start = first_shrunk_round(by_round, survivors, len(placement))
     else:
         marks = [f.undone_wall or f.fired_wall for f in host_faults if f.fired_wall is not None]
         start = first_round_after(metric_rows_from_run(out), survivors, max(marks)) if marks else 0
-    reconverge = None
-    if r_final is not None and start is not None:
-        first = None
-        for r in sorted(by_round):
-            if r < start or r > r_final:
-                continue
-            seen = [float(v["imbalance"]) for a, v in by_round[r].items() if a in survivors]
-            if not seen:  # only far-side agents' values for this round reached the supervisor
-                continue
-            ok = max(seen) <= IMBALANCE_TARGET
-            if ok and first is None:
-                first = r
-            elif not ok:
-                first = None
-        reconverge = None if first is None else first - start
+    # (a round only far-side agents' values reached the supervisor for is skipped)
+    reconverge = rounds_to_reconverge(by_round, survivors, start, r_final)
     imbalance = None if r_final is None else max(float(by_round[r_final][a]["imbalance"]) for a in survivors)
     phases = _phases(scenario, by_round, sorted(placement), survivors, start if gone else None, r_final)
     ring_size = None if r_final is None else sorted({int(by_round[r_final][a]["agents"]) for a in survivors})
@@ -441,19 +421,8 @@ def phases_from_events(scenario, events_path: str | Path, agents: Sequence[int],
             by_round.setdefault(int(r["round"]), {})[int(r["agent"])] = v
     everyone = sorted(int(a) for a in agents)
     survivors = [a for a in everyone if a not in set(killed)]
-    n = len(everyone)
-    start = None
-    if killed:
-        shrunk = [r for r, d in by_round.items() if any(int(d[a]["agents"]) < n for a in survivors if a in d)]
-        start = min(shrunk) if shrunk else None
-    complete = sorted(r for r, d in by_round.items() if all(a in d for a in survivors))
-    r_final = (complete[-2] if len(complete) > 1 else complete[-1]) if complete else None
-    return _phases(scenario, by_round, everyone, survivors, start, r_final)
-
-
-def _crash_events(out: Path, a: int) -> int:
-    p = out / "agents" / str(a) / "events.jsonl"
-    return sum(1 for e in (read_events(p) if p.exists() else []) if e.get("kind") == "crash")
+    start = first_shrunk_round(by_round, survivors, len(everyone)) if killed else None
+    return _phases(scenario, by_round, everyone, survivors, start, last_complete_round(by_round, survivors))
 
 
 def _detection(out: Path, host_faults: Sequence[HostFault], survivors: Sequence[int],
@@ -462,14 +431,7 @@ def _detection(out: Path, host_faults: Sequence[HostFault], survivors: Sequence[
     for f in host_faults:
         if f.fired_wall is None or f.kind not in ("cut", "partition") or not isolated:
             continue
-        firsts = []
-        for a in survivors:
-            p = out / "agents" / str(a) / "events.jsonl"
-            for e in (read_events(p) if p.exists() else []):
-                if e.get("kind") == "log" and e.get("text") in ("peer left", "departure notice") \
-                        and e.get("peer") in isolated and e["t"] >= f.fired_wall - 0.5:
-                    firsts.append(e["t"])
-                    break
-        if firsts:
-            lat.append(max(0.0, min(firsts) - f.fired_wall))
+        seen = departure_latency(out, survivors, set(isolated), f.fired_wall)
+        if seen is not None:
+            lat.append(seen)
     return max(lat) if lat else None

@@ -1,5 +1,5 @@
 """A virtual network of K "hosts" in Linux network namespaces, for multi-host tests and real
-network faults (issues 6 (b) and 7). Only runtime/ knows about it.
+network faults. Only runtime/ knows about it.
 
     from poricov.runtime.chaos.netns import VirtualNetwork, capability
     cap = capability()
@@ -39,6 +39,8 @@ import threading
 import time
 from dataclasses import dataclass
 from typing import Iterable, Sequence
+
+from poricov.runtime.node.procmem import pid_alive
 
 PREFIX = "pcv"
 SUBNET = "10.231.0"  # host h is SUBNET.h/24; namespace-local, never routed outside the hub
@@ -169,19 +171,6 @@ def our_namespaces() -> list[str]:
     return [n for n in names if _NAME_RE.match(n)]
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # a zombie owner is dead too
-        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def ns_pids(ns: str) -> list[int]:
     r = _sh([_ip() or "ip", "netns", "pids", ns], check=False)
     return [int(x) for x in r.stdout.split() if x.isdigit()]
@@ -209,7 +198,7 @@ def cleanup_stale() -> list[str]:
     gone = []
     for ns in our_namespaces():
         m = _NAME_RE.match(ns)
-        if m and not _pid_alive(int(m.group(1))):
+        if m and not pid_alive(int(m.group(1))):
             delete_namespace(ns)
             gone.append(ns)
     return gone

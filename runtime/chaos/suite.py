@@ -1,4 +1,4 @@
-"""The chaos suite (issue 6): a matrix of fault scenarios on real agent processes over Zenoh,
+"""The chaos suite: a matrix of fault scenarios on real agent processes over Zenoh,
 one table row each — fault, detection latency, iterations to re-converge, final imbalance and
 RMSE, crashes, messages rejected, wall time.
 
@@ -39,14 +39,16 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from poricov.runtime.chaos.analysis import (count_crashes, crash_events, departure_latency, first_shrunk_round,
+                                            last_complete_round, metrics_by_round, rounds_to_reconverge)
 from poricov.runtime.chaos.faults import ChaosFault, ChaosSupervisor, counted_rejections, expected_by_reason
+from poricov.runtime.node.procmem import pid_alive
 from poricov.runtime.node.recorder import read_events, to_jsonable
 from poricov.runtime.swarm.report import first_round_after, metric_rows_from_run
 from poricov.runtime.node.transport import FaultSettings
 
 CHAOS_OVERRIDES = ["agents=4", "iterations=120", "surface.generator.vertices=1000", "gains.K_star=2",
                    "gains.T_eps=5", "faults=[]"]
-IMBALANCE_TARGET = 1.005
 
 
 @dataclass
@@ -63,8 +65,8 @@ class ChaosCase:
 
 
 GARBAGE_PER_KEY = 10_000
-"""Random payloads the matrix's garbage row sends on EVERY key of the swarm (issue 6): 51 keys for
-4 agents, 510,000 payloads, each key cycling through its variants (poricov.runtime.chaos.faults.garbage_corpus),
+"""Random payloads the matrix's garbage row sends on EVERY key of the swarm: 48 keys for
+4 agents, 480,000 payloads, each key cycling through its variants (poricov.runtime.chaos.faults.garbage_corpus),
 sent unpaced and lossless (ChaosSupervisor._garbage: BLOCK publishers)."""
 GARBAGE_ITERATIONS = 1500
 """Lockstep rounds of the garbage row: the flood (fired at round 5) slows rounds to ~10–20/s while
@@ -223,13 +225,13 @@ def _run_supervisor_kill(case: ChaosCase, *, scenario, scenario_path, options, o
         if sup.poll() is None:
             os.kill(sup.pid, signal.SIGKILL)
         sup.wait(timeout=10)
-        while time.monotonic() < deadline and any(_alive(p) for p in pids.values()):
+        while time.monotonic() < deadline and any(pid_alive(p) for p in pids.values()):
             time.sleep(0.1)
     finally:
         if sup.poll() is None:
             os.kill(sup.pid, signal.SIGKILL)
             sup.wait(timeout=10)
-        stuck = [a for a, p in pids.items() if _alive(p)]
+        stuck = [a for a, p in pids.items() if pid_alive(p)]
         for a in stuck:
             try:
                 os.killpg(pids[a], signal.SIGKILL)
@@ -240,7 +242,7 @@ def _run_supervisor_kill(case: ChaosCase, *, scenario, scenario_path, options, o
     for a in range(1, scenario.agents + 1):
         p = out / "agents" / str(a) / "agent.json"
         summaries[a] = json.loads(p.read_text()) if p.exists() else None
-    crashes = sum(_crash_events(out, a) for a in summaries) + sum(
+    crashes = sum(crash_events(out, a) for a in summaries) + sum(
         1 for s in summaries.values() if s is not None and s.get("exit_code") != 0)
     last = [s["core"]["last_round"] for s in summaries.values() if s and s.get("core", {}).get("last_round")]
     m = max((np.array(x["m"]) for x in last), key=len, default=None)
@@ -266,39 +268,16 @@ def _agent_pids(out: Path, n: int) -> dict[int, int]:
     return pids
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return state != "Z"
-
-
-def _crash_events(out: Path, a: int) -> int:
-    p = out / "agents" / str(a) / "events.jsonl"
-    return sum(1 for e in (read_events(p) if p.exists() else []) if e.get("kind") == "crash")
-
-
 # -- analysis ------------------------------------------------------------------------------------
 def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos: list[dict], out: Path,
             wall: float, supervisor_rejected: dict) -> dict:
     n = scenario.agents
     codes = {p["agent"]: p["exit_code"] for p in report["processes"]}
     survivors = sorted(a for a in codes if a not in case.victims)
-    # a crash: a "crash" event (the traceback) in an agent's log, or an exit code nobody asked for
-    events = {a: _crash_events(out, a) for a in codes}
-    crashes = sum(events.values())
-    crashes += sum(1 for a, c in codes.items() if c not in (0, None) and not (a in case.victims and c == -signal.SIGKILL)
-                   and not events[a])
+    crashes, events = count_crashes(out, codes, killed=case.victims)
     stuck = [a for a, c in codes.items() if c is None or (a not in case.victims and c != 0)]
-    by_round: dict[int, dict[int, dict]] = {}
-    for h in history:
-        v = h.get("values") or {}
-        if h.get("type") == "Metrics" and "imbalance" in v:
-            by_round.setdefault(int(h["round"]), {})[int(h["agent"])] = v
-    complete = [r for r, d in by_round.items() if all(a in d for a in survivors)]
-    complete = sorted(complete)
-    r_final = complete[-2] if len(complete) > 1 else (complete[-1] if complete else None)
+    by_round = metrics_by_round(history)
+    r_final = last_complete_round(by_round, survivors)
     # where re-convergence is counted from
     start = 0
     joined = [int(h["values"]["joined_round"]) for h in history
@@ -306,25 +285,12 @@ def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos:
     if joined:  # re-admissions (pause, partition, restart, join): from the last one placed
         start = max(joined)
     elif any(f["kind"] in ("sigkill", "pause", "crash") for f in chaos):
-        shrunk = [r for r, d in by_round.items() if any(int(v["agents"]) < n for a, v in d.items() if a in survivors)]
-        start = min(shrunk) if shrunk else None
+        start = first_shrunk_round(by_round, survivors, n)
     elif any(f["kind"] in ("partition", "net", "garbage") for f in chaos):
         marks = [f.get("undone_wall") or f.get("fired_wall") for f in chaos]
         t_mark = max(m for m in marks if m is not None) if any(m is not None for m in marks) else None
         start = first_round_after(metric_rows_from_run(out), survivors, t_mark) if t_mark is not None else 0
-    reconverge = None
-    if r_final is not None and start is not None:
-        ok = {r: max(float(d[a]["imbalance"]) for a in survivors if a in d) <= IMBALANCE_TARGET
-              for r, d in by_round.items() if r <= r_final and any(a in d for a in survivors)}
-        first = None
-        for r in sorted(ok):
-            if r < start:
-                continue
-            if ok[r] and first is None:
-                first = r
-            elif not ok[r]:
-                first = None
-        reconverge = None if first is None else first - start
+    reconverge = rounds_to_reconverge(by_round, survivors, start, r_final)
     imbalance = rmse = None
     if r_final is not None:
         d = by_round[r_final]
@@ -349,22 +315,16 @@ def analyse(case: ChaosCase, scenario, report: dict, history: list[dict], chaos:
 
 
 def _detection(out: Path, chaos: list[dict], survivors: Sequence[int]) -> float | None:
-    """Fault → first survivor log naming a victim as gone (peer left / departure notice)."""
+    """Fault → first survivor log naming a victim as gone (peer left / departure notice); the
+    slowest fault's."""
     lat = []
     for f in chaos:
         if f["fired_wall"] is None or f["kind"] not in ("sigkill", "pause", "partition", "crash"):
             continue
         victims = set(f["agents"]) if f["kind"] != "partition" else {a for g in f["groups"] for a in g}
-        firsts = []
-        for a in survivors:
-            p = out / "agents" / str(a) / "events.jsonl"
-            for e in (read_events(p) if p.exists() else []):
-                if e.get("kind") == "log" and e.get("text") in ("peer left", "departure notice") \
-                        and e.get("peer") in victims and e["t"] >= f["fired_wall"] - 0.5:
-                    firsts.append(e["t"])
-                    break
-        if firsts:
-            lat.append(max(0.0, min(firsts) - f["fired_wall"]))
+        seen = departure_latency(out, survivors, victims, f["fired_wall"])
+        if seen is not None:
+            lat.append(seen)
     return max(lat) if lat else None
 
 

@@ -1,22 +1,26 @@
 """The robot body: where the agent's velocity command meets the world.
 
-Interface (what a real robot implements): position() → p on S, (3,) in R³; command(u) with u a
-(3,) tangent vector of S at p; step(dt) advances the body by dt seconds. The agent computes in Ξ
-(p̂, dp̂/dt); its runtime converts with the map (u = J_τ⁻¹ dp̂/dt) before commanding the body.
+RobotBody is what a real robot implements: position() → p on S, (3,) in R³; command(u) with u a
+(3,) tangent vector of S at p. The agent computes in Ξ (p̂, dp̂/dt); its runtime converts with the
+map (u = J_τ⁻¹ dp̂/dt) before commanding the body (poricov.runtime.node.embed).
+SimulatedKinematicBody is one, for simulations: step(dt) advances it by dt seconds.
 """
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 
-class Body(Protocol):
-    def position(self) -> np.ndarray: ...
+@runtime_checkable
+class RobotBody(Protocol):
+    """What a robot gives the agent (SimulatedKinematicBody is one)."""
 
-    def command(self, velocity: np.ndarray) -> None: ...
+    def position(self) -> np.ndarray:
+        """The robot's position on S: (3,) in R³, in the frame of the scenario's mesh."""
 
-    def step(self, dt: float) -> None: ...
+    def command(self, velocity: np.ndarray) -> None:
+        """Move with this velocity (3,) ∈ T_pS until the next command."""
 
 
 class SimulatedKinematicBody:

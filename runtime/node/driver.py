@@ -4,9 +4,9 @@ Everything reaches the core through one queue (queue.SimpleQueue) — Zenoh call
 poricov.runtime.node.transport) enqueue, or with inline dispatch (below) run the core themselves when it is
 idle — and the core's actions are executed in order, one event at a time (the `_core` lock):
 Publish, Subscribe/Unsubscribe, SetTimer/CancelTimer (serviced by this loop's own wait, no
-timer threads), Log. Actions are dispatched by class name, so the core's own classes and the
-stand-ins of poricov.runtime.node.core_api work alike. An exception in the core stops the driver and is
-re-raised by `join()` (a crashed agent must look crashed, not hang).
+timer threads), Log. Actions are dispatched on their class (a table keyed by the classes of
+poricov.agent.events, plus any the caller adds: Stop, Crash, a body command). An exception in the
+core stops the driver and is re-raised by `join()` (a crashed agent must look crashed, not hang).
 
 Inline dispatch (`inline=True`; the sink is then `offer`): an event offered while the driver is
 idle — nothing queued or in hand — is handled on the offering thread (a Zenoh callback) instead
@@ -37,13 +37,20 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
-from poricov.runtime.node import core_api
+from poricov.agent.events import CancelTimer, Log, Publish, SetTimer, Stop, Subscribe, Tick, TimerFired, Unsubscribe
 
 _STOP = object()
 _WAKE = object()  # re-compute the wait (an inline dispatch set an earlier timer)
-INLINE_ACTIONS = frozenset({"Publish", "SetTimer", "CancelTimer", "Log"})  # safe on a Zenoh callback thread
+INLINE_ACTIONS = frozenset({Publish, SetTimer, CancelTimer, Log})  # safe on a Zenoh callback thread
+
+
+class Machine(Protocol):
+    """What the driver needs of an agent core: `handle(event, now) -> list[Action]` (and, if it has
+    one, `start(now) -> list[Action]`), events and actions those of poricov.agent.events."""
+
+    def handle(self, event: Any, now: float) -> list[Any]: ...
 
 
 class _Handover:
@@ -79,7 +86,8 @@ class Driver:
 
     machine: has handle(event, now) -> list of actions. transport: poricov.runtime.node.transport.Transport
     (or anything with publish/subscribe/unsubscribe). recorder: poricov.runtime.node.recorder.Recorder or
-    None. action_handlers: extra actions by class name (e.g. a body command) → callable(action).
+    None. action_handlers: action class → callable(action), added to (or replacing) the built-in
+    ones for Publish, Subscribe, Unsubscribe, SetTimer, CancelTimer, Log and Stop.
     tick_interval: if set, a Tick(now) event every tick_interval seconds.
     inline: False, True or a predicate of the event: `offer` may handle it on the caller's thread
     (module docstring); inline_max_s: a longer inline handling turns it off.
@@ -90,14 +98,13 @@ class Driver:
 
     MAX_ROUND_RECORDS = 100_000
 
-    def __init__(self, machine: core_api.Machine, transport, *, recorder=None, events=None,
+    def __init__(self, machine: Machine, transport, *, recorder=None,
                  clock: Callable[[], float] = time.monotonic, tick_interval: float | None = None,
-                 action_handlers: dict[str, Callable[[Any], None]] | None = None,
+                 action_handlers: dict[type, Callable[[Any], None]] | None = None,
                  round_of: Callable[[list], int | None] | None = None,
                  defer: Callable[[Any], bool] | None = None, overtake: Callable[[Any], bool] | None = None,
                  inline: bool | Callable[[Any], bool] = False, inline_max_s: float = 0.5):
         self.machine, self.transport, self.recorder = machine, transport, recorder
-        self.ev = events if events is not None else core_api.events()
         self.clock = clock
         self.queue: queue.SimpleQueue = queue.SimpleQueue()  # C-level: half the handoff cost of queue.Queue (5 vs 10 µs)
         self.tick_interval = tick_interval
@@ -107,13 +114,14 @@ class Driver:
         self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
         self._error: BaseException | None = None
-        self._handlers: dict[str, Callable[[Any], None]] = {
-            "Publish": lambda a: self.transport.publish(a.key, a.message),
-            "Subscribe": lambda a: self.transport.subscribe(a.key_expr),
-            "Unsubscribe": lambda a: self.transport.unsubscribe(a.key_expr),
-            "SetTimer": lambda a: self._set_timer(a.name, float(a.delay)),
-            "CancelTimer": lambda a: self._timers.pop(a.name, None),
-            "Log": self._log,
+        self._handlers: dict[type, Callable[[Any], None]] = {
+            Publish: lambda a: self.transport.publish(a.key, a.message),
+            Subscribe: lambda a: self.transport.subscribe(a.key_expr),
+            Unsubscribe: lambda a: self.transport.unsubscribe(a.key_expr),
+            SetTimer: lambda a: self._set_timer(a.name, float(a.delay)),
+            CancelTimer: lambda a: self._timers.pop(a.name, None),
+            Log: self._log,
+            Stop: self.stop_action,
         }
         self._handlers.update(action_handlers or {})
         self._events = 0
@@ -139,9 +147,9 @@ class Driver:
         self.inline_max_s = float(inline_max_s)
         self._inline_off_after: float | None = None
 
-    def set_handler(self, action_name: str, handler: Callable[[Any], None]) -> None:
-        """Carry out actions of this class name with handler(action) from now on."""
-        self._handlers[action_name] = handler
+    def set_handler(self, action_type: type, handler: Callable[[Any], None]) -> None:
+        """Carry out actions of this class with handler(action) from now on."""
+        self._handlers[action_type] = handler
 
     # -- input (any thread) ------------------------------------------------------------------
     def post(self, event: Any) -> None:  # noqa: D401
@@ -274,7 +282,7 @@ class Driver:
         self._handle_s += t1 - t0
         self._events += 1
         self._by_event[type(event).__name__] += 1
-        if inline and actions and not all(type(a).__name__ in INLINE_ACTIONS for a in actions):
+        if inline and actions and not all(type(a) in INLINE_ACTIONS for a in actions):
             with self._plock:
                 self._pending += 1
             self.queue.put(_Handover(actions))  # carried out by the driver thread, before anything later
@@ -295,9 +303,9 @@ class Driver:
         if defer is not None and actions:
             actions = self._reorder(actions, defer, self._overtake)
         for action in actions or ():
-            name = type(action).__name__
-            handler = self._handlers.get(name)
+            handler = self._handlers.get(type(action))
             if handler is None:
+                name = type(action).__name__
                 self._unknown[name] += 1
                 if self.recorder is not None:
                     self.recorder.event("unknown_action", action=name)
@@ -311,7 +319,7 @@ class Driver:
     def _reorder(actions, defer, overtake) -> list:
         out, held = [], []
         for a in actions:
-            is_pub = type(a).__name__ == "Publish"
+            is_pub = type(a) is Publish
             if is_pub and defer(a):
                 held.append(a)
             elif is_pub and overtake(a):
@@ -347,9 +355,9 @@ class Driver:
             del self._timers[name]
             if name == "__tick__":
                 self._set_timer("__tick__", self.tick_interval)
-                self._dispatch(self.ev.Tick(now))
+                self._dispatch(Tick(now))
             else:
-                self._dispatch(self.ev.TimerFired(name))
+                self._dispatch(TimerFired(name))
 
     # -- actions -----------------------------------------------------------------------------
     def _log(self, a) -> None:
@@ -357,7 +365,7 @@ class Driver:
             self.recorder.log(a.level, a.text, **dict(getattr(a, "fields", None) or {}))
 
     def stop_action(self, _action=None) -> None:
-        """Handler for a core action that ends the agent (map e.g. "Stop" to it)."""
+        """What a Stop action does: stop after the event in hand."""
         self._stopping.set()
 
     def statistics(self) -> DriverStatistics:

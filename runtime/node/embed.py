@@ -2,7 +2,7 @@
 
     from poricov.runtime.node.embed import EmbeddedAgent
 
-    class MyRobot:                      # anything with these two methods (RobotBody)
+    class MyRobot:                      # anything with these two methods (body.RobotBody)
         def position(self):             # the robot's position p on S: (3,) in R³, the mesh's frame
             ...
         def command(self, velocity):    # a velocity u ∈ T_pS: (3,) in R³, tangent to S at p
@@ -42,27 +42,17 @@ from __future__ import annotations
 
 import itertools
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, Sequence, runtime_checkable
+from typing import Any, Sequence
 
 import numpy as np
 
+from poricov.agent.events import Stop, Tick
+from poricov.runtime.node.body import RobotBody
 from poricov.runtime.node.process import DEFAULT_MACHINE, AgentContext, resolve_factory, run_agent
 
 EMBED_MACHINE = "poricov.runtime.node.embed:embedded_machine"
-
-
-@runtime_checkable
-class RobotBody(Protocol):
-    """What a robot gives the agent (poricov.runtime.node.body.SimulatedKinematicBody is one)."""
-
-    def position(self) -> np.ndarray:
-        """The robot's position on S: (3,) in R³, in the frame of the scenario's mesh."""
-
-    def command(self, velocity: np.ndarray) -> None:
-        """Move with this velocity (3,) ∈ T_pS until the next command."""
 
 
 @dataclass
@@ -79,13 +69,6 @@ class _Coupling:
 
 _COUPLINGS: dict[str, _Coupling] = {}
 _tokens = itertools.count(1)
-
-
-class _StopAction:  # the driver dispatches actions by class name: "Stop" → driver.stop_action
-    pass
-
-
-_StopAction.__name__ = "Stop"
 
 
 class BodyCoupledMachine:
@@ -108,11 +91,11 @@ class BodyCoupledMachine:
 
     def handle(self, event, now: float):
         actions = list(self.core.handle(event, now) or ())
-        if type(event).__name__ == "Tick":
+        if isinstance(event, Tick):
             self._track()
             if self.coupling.stop.is_set():
                 self._command(np.zeros(3))
-                actions.append(_StopAction())
+                actions.append(Stop("stopped"))  # EmbeddedAgent.stop()
         return actions
 
     # -- the tracking step ------------------------------------------------------------------
@@ -196,7 +179,7 @@ class EmbeddedAgent:
                  max_speed: float | None = None, machine: str = DEFAULT_MACHINE):
         for name in ("position", "command"):
             if not callable(getattr(body, name, None)):
-                raise TypeError(f"body must have a callable {name}() (poricov.runtime.node.embed.RobotBody)")
+                raise TypeError(f"body must have a callable {name}() (poricov.runtime.node.body.RobotBody)")
         if control_period <= 0 or gain <= 0 or (max_speed is not None and max_speed <= 0):
             raise ValueError("control_period, gain and max_speed must be > 0")
         self.body = body
@@ -260,8 +243,3 @@ class EmbeddedAgent:
         error |target − position|, ticks, commands; {} before the first step."""
         with self._coupling.lock:
             return dict(self._coupling.status)
-
-
-def run_embedded(body: RobotBody, **kwargs) -> int:
-    """EmbeddedAgent(body, **kwargs).run(): block until the agent stops."""
-    return EmbeddedAgent(body, **kwargs).run()

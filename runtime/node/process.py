@@ -27,6 +27,9 @@ from dataclasses import asdict, dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any, Callable, Sequence  # noqa: E402
 
+from poricov.agent.events import Crash, Publish  # noqa: E402
+from poricov.protocol.messages import Metrics, PartitionState, Position  # noqa: E402
+
 DEFAULT_MACHINE = "poricov.runtime.node.process:core_machine"
 
 
@@ -106,7 +109,7 @@ def published_round(actions) -> int | None:
     round computation and its publishing, per round — bench-runtime reads them from agent.json)."""
     for a in actions:
         m = getattr(a, "message", None)
-        if m is not None and type(m).__name__ == "PartitionState":
+        if isinstance(m, PartitionState):
             return getattr(getattr(m, "env", None), "round", None)
     return None
 
@@ -145,7 +148,7 @@ def _patch_map_phase(ctx: AgentContext):
 
 
 class InjectedCrash(RuntimeError):
-    """A "crash" fault (issue 6): the core asked to fail (poricov.agent.events.Crash); raised in the driver."""
+    """A "crash" fault: the core asked to fail (poricov.agent.events.Crash); raised in the driver."""
 
 
 def _crash(action) -> None:
@@ -155,14 +158,14 @@ def _crash(action) -> None:
 def is_metrics(action) -> bool:
     """A Publish of Metrics: only the supervisor/recorder reads it, so the driver sends the
     round's PartitionState/Position (what peers wait for) first."""
-    return type(getattr(action, "message", None)).__name__ == "Metrics"
+    return isinstance(getattr(action, "message", None), Metrics)
 
 
 def is_round_data(action) -> bool:
     """A Publish of a round's PartitionState or Position: what the peers wait for. It may go
     ahead of a Metrics right before it — nothing else is reordered (a departure notice after a
     round's Metrics still follows it: the supervisor kills a parked agent on the others' rounds)."""
-    return type(getattr(action, "message", None)).__name__ in ("PartitionState", "Position")
+    return isinstance(getattr(action, "message", None), (PartitionState, Position))
 
 
 def inline_while_covering(core) -> Callable[[Any], bool]:
@@ -192,7 +195,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     poricov.runtime.node.driver, inline_while_covering), metrics_live=S: publish a round's Metrics row live at
     most every S seconds (default 0.02; every row goes to <out>/rows.msgpack; 0: every row live —
     for a supervisor that cannot read <out>; poricov.runtime.node.telemetry)."""
-    from poricov.runtime.node import core_api
+    from poricov.protocol import codec as protocol_codec
     from poricov.runtime.node.driver import Driver
     from poricov.runtime.node.recorder import Recorder
     from poricov.runtime.node.telemetry import LIVE_PERIOD_DEFAULT, ROWS_FILE, RowLog, RowPublisher
@@ -205,8 +208,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
               scenario=scenario_path, zenoh_config=zenoh_config)
     ctx = AgentContext(scenario_path, swarm, agent_id, out, dict(options or {}), rec)
     core = resolve_factory(machine)(ctx)
-    codec = getattr(core, "codec", None) or core_api.default_codec()
-    events = core_api.events()
+    codec = getattr(core, "codec", None) or protocol_codec
 
     link = ZenohLink(load_config(zenoh_config, listen=listen, connect=connect))
     driver: Driver | None = None
@@ -215,15 +217,15 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     code = 0
     t_start = time.monotonic()
     try:
-        transport = Transport(link, codec, events, None, swarm=swarm, agent_id=agent_id)
-        driver = Driver(core, transport, recorder=rec, events=events, tick_interval=tick_interval,
-                        action_handlers={"Stop": lambda _a: driver.stop_action(), "Crash": _crash}, round_of=published_round,
+        transport = Transport(link, codec, None, swarm=swarm, agent_id=agent_id)
+        driver = Driver(core, transport, recorder=rec, tick_interval=tick_interval,
+                        action_handlers={Crash: _crash}, round_of=published_round,
                         defer=is_metrics, overtake=is_round_data,
                         inline=inline_while_covering(core) if ctx.options.get("inline_dispatch", "1") not in ("0", "false") else False)
         transport.sink = driver.offer  # Zenoh callbacks → the core when it is idle, else the driver's queue
         rows = RowPublisher(transport.publish, RowLog(out / ROWS_FILE), agent_id,
                             float(ctx.options.get("metrics_live", LIVE_PERIOD_DEFAULT)))
-        driver.set_handler("Publish", rows)  # round rows to our run directory (poricov.runtime.node.telemetry)
+        driver.set_handler(Publish, rows)  # round rows to our run directory (poricov.runtime.node.telemetry)
         if install_signals:
             def on_signal(signum, _frame):
                 rec.event("signal", signum=signum)

@@ -1,10 +1,28 @@
-"""Memory of a process from /proc (Linux): resident set, its peak, and the proportional share.
+"""A process seen from /proc (Linux): whether it still runs, and its memory — resident set, its
+peak, and the proportional share.
 
 RSS counts shared pages in full in every process (the memory-mapped distance table, shared
 libraries); PSS divides each shared page by the number of processes mapping it, so the PSS of
 the agents adds up to what the swarm really uses.
 """
 from __future__ import annotations
+
+import os
+
+
+def pid_alive(pid: int) -> bool:
+    """Does process `pid` still run? A zombie (exited, not yet reaped) does not."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's: it exists
+        pass
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
 
 
 def proc_memory(pid: int | str = "self", pss: bool = True) -> dict[str, int] | None:

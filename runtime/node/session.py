@@ -15,21 +15,13 @@ from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 from poricov.deploy import deploy_file
+from poricov.protocol.keys import alive_key, alive_wildcard
 from poricov.runtime.node.thread_state import THREAD_STATES
 
 DEPLOY_ZENOH = deploy_file("zenoh")
 PEER_CONFIG = DEPLOY_ZENOH / "peer.json5"  # one host, multicast scouting
 LOOPBACK_CONFIG = DEPLOY_ZENOH / "loopback.json5"  # explicit tcp/127.0.0.1:<port>, multicast off
 DEFAULT_BASE_PORT = 17447
-
-
-def alive_key(swarm: str, agent_id: int) -> str:
-    """poricov/<swarm>/alive/<id>: agent `agent_id`'s liveliness token."""
-    return f"poricov/{swarm}/alive/{int(agent_id)}"
-
-
-def alive_prefix(swarm: str) -> str:
-    return f"poricov/{swarm}/alive/*"
 
 
 def agent_id_of_alive_key(key: str) -> int | None:
@@ -234,7 +226,7 @@ class ZenohLink:
             on_change(agent_id, sample.kind == kind_put)
 
         self._liveliness_subs.append(
-            self.session.liveliness().declare_subscriber(alive_prefix(swarm), listener, history=True))
+            self.session.liveliness().declare_subscriber(alive_wildcard(swarm), listener, history=True))
 
     def declare_alive(self, swarm: str, agent_id: int) -> None:
         """Declare our token — after every subscriber, so peers that see us can reach us."""
@@ -243,7 +235,7 @@ class ZenohLink:
     def alive_peers(self, swarm: str, timeout: float = 1.0) -> set[int]:
         """Ids whose token exists now (a liveliness query; blocking, never call in a callback)."""
         ids = set()
-        for reply in self.session.liveliness().get(alive_prefix(swarm), timeout=timeout):
+        for reply in self.session.liveliness().get(alive_wildcard(swarm), timeout=timeout):
             if reply.ok is not None:
                 i = agent_id_of_alive_key(reply.ok.key_expr)
                 if i is not None:

@@ -23,6 +23,8 @@ from typing import Callable
 
 import msgpack
 
+from poricov.protocol.messages import Metrics
+
 ROWS_FILE = "rows.msgpack"
 LIVE_PERIOD_DEFAULT = 0.02
 
@@ -34,7 +36,7 @@ def is_round_row_values(values) -> bool:
 
 def is_round_row(message) -> bool:
     """A cover round's Metrics."""
-    return type(message).__name__ == "Metrics" and is_round_row_values(getattr(message, "values", None))
+    return isinstance(message, Metrics) and is_round_row_values(message.values)
 
 
 class RowLog:

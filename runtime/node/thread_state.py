@@ -8,7 +8,7 @@ mapped (mmap) and unmapped (munmap). The munmap of a multi-threaded process make
 flush the TLB of every core running one of its threads (an inter-processor interrupt), and the
 next callback starts on cold state. strace of a covering 2-agent agent: one mmap + munmap pair
 per round, in the callback that delivers the peer's state; the baseline (no Python callback) has
-none. bench-runtime, 6 A/B pairs in turns: 107 µs less overhead per round with it (5 of 6 better).
+none. bench-runtime, with and without it in turns: 107 µs less overhead per round with it.
 
 `ThreadStates.keep()`, called first thing in a callback, takes one extra PyGILState_Ensure on a
 thread the first time it runs there. pyo3's Release then brings the thread's count back to 1,

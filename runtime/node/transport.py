@@ -2,7 +2,7 @@
 
 Inbound path (a Zenoh thread): bytes → decode (a DecodeError is counted per reason, never
 raised) → fault layer → sink(event). The fault layer is pass-through unless the supervisor sets
-FaultSettings (issue 6): loss, delay with jitter, duplication, reordering, and a partition that
+FaultSettings: loss, delay with jitter, duplication, reordering, and a partition that
 also hides the peers outside this agent's group (PeerLeft on partition, PeerJoined on heal).
 Faults act on what *this* agent receives; a link-wide fault is the same settings on every agent.
 A fault active from the very start (discovery and planning included) comes in the environment:
@@ -18,9 +18,21 @@ import threading
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
+from poricov.agent.events import CommandReceived, MessageReceived, PeerJoined, PeerLeft
 from poricov.runtime.node.session import ZenohLink
+
+
+class Codec(Protocol):
+    """What the transport needs of a codec (poricov.protocol.codec is one): encode(message) -> bytes,
+    decode(bytes) -> message, and the DecodeError it raises, whose `reason` is counted."""
+
+    DecodeError: type[Exception]
+
+    def encode(self, message: Any) -> bytes: ...
+
+    def decode(self, data: bytes) -> Any: ...
 
 
 @dataclass(frozen=True)
@@ -146,13 +158,12 @@ class Transport:
 
     sink(event) must be thread-safe and must never declare or undeclare anything in Zenoh
     (Driver.post enqueues; Driver.offer may run the core on the calling Zenoh thread, whose
-    actions are then only puts, timers and logs). `events` is the event vocabulary
-    (poricov.runtime.node.core_api.events()); `codec` has encode/decode/DecodeError.
+    actions are then only puts, timers and logs). The events are poricov.agent.events'.
     """
 
-    def __init__(self, link: ZenohLink, codec, events, sink: Callable[[Any], None], *,
+    def __init__(self, link: ZenohLink, codec: Codec, sink: Callable[[Any], None] | None, *,
                  swarm: str, agent_id: int | None):
-        self.link, self.codec, self.ev, self.sink = link, codec, events, sink
+        self.link, self.codec, self.sink = link, codec, sink
         self.swarm, self.agent_id = swarm, agent_id
         self.faults = FaultSettings()
         self._passthrough = True  # cached faults.passthrough: the hot path reads one attribute
@@ -198,7 +209,7 @@ class Transport:
             with self._lock:
                 self._rejected["foreign_swarm"] += 1
             return
-        ev = self.ev.CommandReceived(message) if is_cmd else self.ev.MessageReceived(key, message)
+        ev = CommandReceived(message) if is_cmd else MessageReceived(key, message)
         self._inbound(ev, sender_of(message))
 
     def _inbound(self, event: Any, sender: int | None) -> None:
@@ -237,7 +248,7 @@ class Transport:
         g = self.faults.group
         if g is not None and agent_id not in g:
             return  # hidden by the partition; re-announced on heal
-        self.sink(self.ev.PeerJoined(agent_id) if alive else self.ev.PeerLeft(agent_id))
+        self.sink(PeerJoined(agent_id) if alive else PeerLeft(agent_id))
 
     def announce(self) -> None:
         """Declare our liveliness token: call after every subscriber is declared."""
@@ -272,9 +283,9 @@ class Transport:
         for i in sorted(alive):
             was, now = (old is None or i in old), (new is None or i in new)
             if was and not now:
-                self.sink(self.ev.PeerLeft(i))
+                self.sink(PeerLeft(i))
             elif now and not was:
-                self.sink(self.ev.PeerJoined(i))
+                self.sink(PeerJoined(i))
 
     def statistics(self) -> TransportStatistics:
         s = self.link.statistics()

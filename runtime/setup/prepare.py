@@ -35,6 +35,7 @@ from poricov.mapper.mesh import SurfaceMesh
 from poricov.mapper.reference import ConformalMap, load_map, reference_map, save_map
 from poricov.mapper.surface import generate_surface
 from poricov.mapper.validate import load_mesh, validate_mesh
+from poricov.runtime.node.procmem import pid_alive
 from poricov.runtime.setup.scenario_file import load_per_vertex_density
 
 
@@ -339,16 +340,6 @@ def map_digest(scenario: Scenario, cmap: ConformalMap, resolution: Resolution) -
     return h.hexdigest()[:32]
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _claim(path: Path) -> bool:
     """Create `path` exclusively (O_EXCL) holding our pid: True if it was ours to take."""
     try:
@@ -371,7 +362,7 @@ def _holder(path: Path) -> int:
 def _free_if_dead(path: Path, done: Path) -> bool:
     """Remove the claim `path` if its holder died before `done` appeared: True if freed."""
     holder = _holder(path)
-    if not holder or _pid_alive(holder) or done.exists():
+    if not holder or pid_alive(holder) or done.exists():
         return False
     try:
         path.unlink()

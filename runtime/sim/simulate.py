@@ -14,7 +14,7 @@ import numpy as np
 from poricov.agent.iss import iss_numbers_for_field
 from poricov.agent.planning import anchored, plan_episodes
 from poricov.agent.scenario import Scenario
-from poricov.agent.swarm import Gains, RoundRecord, SwarmState, initial_state, remove_agents, swarm_round
+from poricov.agent.swarm import ControlParams, RoundRecord, SwarmState, initial_state, remove_agents, swarm_round
 from poricov.agent.world import World
 from poricov.mapper.inverse import InverseMap
 from poricov.mapper.reference import ConformalMap
@@ -30,11 +30,11 @@ class Trace:
     seconds: list[float] = field(default_factory=list)
 
 
-def gains_of(scenario: Scenario) -> Gains:
-    return Gains(scenario.gains.k_psi, scenario.gains.k_p, scenario.dt, scenario.metric.r_a)
+def gains_of(scenario: Scenario) -> ControlParams:
+    return ControlParams(scenario.gains.k_psi, scenario.gains.k_p, scenario.dt, scenario.metric.r_a)
 
 
-def run_rounds(world: World, state: SwarmState, g: Gains, start: int, stop: int, anchor: tuple[int, int] | None,
+def run_rounds(world: World, state: SwarmState, g: ControlParams, start: int, stop: int, anchor: tuple[int, int] | None,
                faults: dict[int, tuple[int, ...]], trace: Trace, progress=None) -> SwarmState:
     """Rounds start … stop−1; anchor = (ring index, last anchored round + 1) or None."""
     for t in range(start, stop):

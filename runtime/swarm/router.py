@@ -76,18 +76,34 @@ def main(config_path: str | Path | None = None, *, listen: Sequence[str] | None 
     return 0
 
 
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None,
+                   help="Zenoh JSON5 config (default deploy/zenoh/router.json5); mode is forced to router")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="override listen endpoints")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="override connect endpoints (other routers)")
+    p.add_argument("--ready-file", default=None, help="write {zid, locators, pid} as JSON here once listening")
+
+
+def _command(a: argparse.Namespace) -> int:
+    return main(a.config, listen=a.listen, connect=a.connect, ready_file=a.ready_file)
+
+
+def register(sub) -> None:
+    """`poricov router`."""
+    p = sub.add_parser("router", help="a Zenoh router from zenoh-python (several hosts, secure mode: deploy/README.md)")
+    _add_arguments(p)
+    p.set_defaults(func=_command)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="poricov router", description="a Zenoh router (zenoh-python, no zenohd)")
-    p.add_argument("--config", help="Zenoh JSON5 config (default deploy/zenoh/router.json5); mode is forced to router")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="override listen endpoints")
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="override connect endpoints (other routers)")
-    p.add_argument("--ready-file", help="write {zid, locators, pid} as JSON here once listening")
+    _add_arguments(p)
     return p
 
 
 def cli(argv: Sequence[str] | None = None) -> int:
-    a = build_parser().parse_args(argv)
-    return main(a.config, listen=a.listen, connect=a.connect, ready_file=a.ready_file)
+    return _command(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

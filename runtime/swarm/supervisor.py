@@ -22,6 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from poricov.protocol import codec as protocol_codec
+from poricov.protocol.keys import cmd_key
+from poricov.protocol.messages import Command, Metrics, envelope
 from poricov.runtime.node.process import DEFAULT_MACHINE
 from poricov.runtime.node.procmem import proc_memory
 from poricov.runtime.node.recorder import Recorder, to_jsonable
@@ -115,10 +118,7 @@ class Supervisor:
         self.machine, self.options = machine, dict(options or {})
         self.faults = [FaultRecord(int(f.at_iteration), str(f.kind), tuple(int(a) for a in f.agents))
                        for f in sorted(faults, key=lambda f: f.at_iteration)]
-        if codec is None:
-            from poricov.runtime.node.core_api import default_codec
-            codec = default_codec()
-        self.codec = codec
+        self.codec = codec if codec is not None else protocol_codec
         self.python, self.stop_timeout, self.tick_interval = python, stop_timeout, tick_interval
         self.round_keys = list(round_keys) if round_keys is not None else [
             f"poricov/{swarm}/metrics/*"]
@@ -270,7 +270,7 @@ class Supervisor:
             self.last_metrics[sender] = values
         self.history.append(dict(t=t - self.t0, agent=sender, round=rnd, key=key, type=type(msg).__name__,
                                  values=to_jsonable(values)))
-        if type(msg).__name__ == "Metrics":
+        if isinstance(msg, Metrics):
             self.rec.metric("agent", values, agent=sender, round=rnd)
 
     def _sample_memory(self) -> None:
@@ -296,13 +296,8 @@ class Supervisor:
     def _arm_kill_faults(self) -> None:
         """Tell each live kill victim to park at the start of round at_iteration (protocol
         Command fault/kill), so a lockstep failure lands exactly where poricov.runtime.sim.simulate puts it;
-        the SIGKILL follows once it parked. Without poricov.protocol.messages: SIGKILL on rounds alone."""
-        try:
-            from poricov.protocol.keys import cmd_key
-            from poricov.protocol.messages import Command, envelope
-        except ImportError:
-            return
-        if not hasattr(self.codec, "encode") or self.codec.__name__ != "poricov.protocol.codec" or self.link is None:
+        the SIGKILL follows once it parked. With another codec (test cores): SIGKILL on rounds alone."""
+        if self.codec is not protocol_codec or self.link is None:
             return
         for f in self.faults:
             if f.kind != "kill" or f.fired_t is not None:

@@ -186,26 +186,26 @@ def _world_of(model: CostModel):
 def test_agent_motion_holds_at_its_centroid_without_trying_a_step(model):
     """At the centroid the step's first-order decrease is below Ĵ_i's rounding: the agent holds
     without evaluating Ĵ_i (before RESOLVABLE_DECREASE it tried and refused all 30 halvings)."""
-    from poricov.agent.swarm import Gains, agent_motion
+    from poricov.agent.swarm import ControlParams, agent_motion
 
     labels = _sectors(model.table.quad_points, 3)
     star, _ = centroid(model, labels == 0)
     counting = _CountingCost(model)
     p = np.array([star, [-0.7, 0.1], [0.1, -0.75]])
-    new, u, J = agent_motion(_world_of(counting), 0, p, labels, Gains(k_psi=1.0, k_p=0.12, dt=0.1, r_a=R_A))
+    new, u, J = agent_motion(_world_of(counting), 0, p, labels, ControlParams(k_psi=1.0, k_p=0.12, dt=0.1, r_a=R_A))
     assert np.array_equal(new, star)
     assert counting.evaluations == 0
     assert J == pytest.approx(model.agent_cost(star, labels == 0))
 
 
 def test_agent_motion_away_from_its_centroid_steps_downhill(model):
-    from poricov.agent.swarm import Gains, agent_motion
+    from poricov.agent.swarm import ControlParams, agent_motion
 
     labels = _sectors(model.table.quad_points, 3)
     member = labels == 0
     p = np.array([[0.55, 0.45], [-0.7, 0.1], [0.1, -0.75]])
     counting = _CountingCost(model)
-    new, u, J = agent_motion(_world_of(counting), 0, p, labels, Gains(k_psi=1.0, k_p=0.12, dt=0.1, r_a=R_A))
+    new, u, J = agent_motion(_world_of(counting), 0, p, labels, ControlParams(k_psi=1.0, k_p=0.12, dt=0.1, r_a=R_A))
     assert counting.evaluations >= 1
     assert np.linalg.norm(new - p[0]) > 1e-6
     assert model.agent_cost(new, member) < J

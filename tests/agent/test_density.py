@@ -9,7 +9,6 @@ from poricov.agent.density import (
     DensityError,
     density_on_surface,
     density_on_xi,
-    face_areas,
     face_masses_from_surface,
     face_masses_from_xi,
     parse_expression,
@@ -17,6 +16,8 @@ from poricov.agent.density import (
     xi_density_from_surface,
 )
 from poricov.mapper.circles import CircleDomain
+from poricov.mapper.laplacian import face_areas
+from tests.agent.grids import grid
 
 # --------------------------------------------------------------------------------------------
 # The expression language
@@ -178,23 +179,9 @@ def test_per_vertex_density_is_linear_on_each_face():
 
 def _grid_with_hole(n: int = 16):
     """Planar grid on [0, 1]² without the cells of a central square hole: (P (n, 2), F)."""
-    xs = np.linspace(0.0, 1.0, n + 1)
-    X, Y = np.meshgrid(xs, xs, indexing="ij")
-    P = np.column_stack([X.ravel(), Y.ravel()])
-    idx = lambda i, j: i * (n + 1) + j  # noqa: E731
-    F = []
-    lo, hi = n // 2 - 2, n // 2 + 2
-    for i in range(n):
-        for j in range(n):
-            if lo <= i < hi and lo <= j < hi:
-                continue
-            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1)
-            F += [[a, b, c], [a, c, d]]
-    F = np.array(F)
-    used = np.unique(F)
-    remap = -np.ones(P.shape[0], dtype=int)
-    remap[used] = np.arange(used.size)
-    return P[used], remap[F]
+    hole = np.zeros((n, n), dtype=bool)
+    hole[n // 2 - 2:n // 2 + 2, n // 2 - 2:n // 2 + 2] = True
+    return grid(n, n, removed=hole)
 
 
 def _lift(P):

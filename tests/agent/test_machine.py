@@ -11,9 +11,14 @@ from poricov.agent.events import (
     TimerFired,
 )
 from poricov.agent.machine import (
-    PHASES, TRANSITIONS, AgentConfig, AgentMachine, IllegalEventError, Transition, TransitionTableError,
-    machine_from_scenario, validate_table,
+    PHASE_CLASSES, PHASES, TRANSITIONS, AgentConfig, AgentMachine, IllegalEventError, Transition,
+    TransitionTableError, machine_from_scenario, validate_table,
 )
+from poricov.agent.machine.phases.base import Phase
+from poricov.agent.machine.phases.converged import Converged
+from poricov.agent.machine.phases.cover import Cover
+from poricov.agent.machine.phases.discover import Discover
+from poricov.agent.machine.phases.map import Map
 from poricov.agent.scenario import scenario_from_dict
 from poricov.protocol import keys
 from poricov.protocol.messages import Command, Hello, Metrics, PartitionState, envelope
@@ -39,42 +44,92 @@ def published(actions, cls=None):
 
 # -- the table -----------------------------------------------------------------------------
 def test_the_table_is_valid_and_complete():
-    validate_table(TRANSITIONS, owner=AgentMachine)
-    for phase in PHASES:
+    validate_table(TRANSITIONS)
+    assert PHASES == tuple(PHASE_CLASSES) and PHASES[0] == "discover"
+    for phase, cls in PHASE_CLASSES.items():
         for ev in mm.EVENT_TYPES:
-            allowed = (phase, ev) in TRANSITIONS
-            # only a timer in "stopped" is illegal: it cancels its timers (converged keeps a re-send)
-            assert allowed == (not (phase == "stopped" and ev is TimerFired)), (phase, ev)
+            if ev is not TimerFired:
+                assert (phase, ev, None) in TRANSITIONS, (phase, ev)
+                continue
+            timers = {t for p, e, t in TRANSITIONS if p == phase and e is TimerFired}
+            # every timer the phase sets has a row of its own; None only for a delegate's timers
+            assert timers - {None} == set(cls.TIMERS), phase
+            assert (None in timers) == (cls.DELEGATE_TIMERS is not None), phase
+            # only a timer in "stopped" is illegal: it sets none (converged keeps a re-send)
+            assert bool(timers) == (phase != "stopped"), phase
+
+
+class _Napping(Cover):
+    TIMERS = Cover.TIMERS + ("cover.nap",)
+
+
+class _Limbo(Phase):
+    NAME = "limbo"
+
+
+_LIMBO_ROWS = {("limbo", ev, None): Transition("on_tick", frozenset({"limbo"}))
+               for ev in (MessageReceived, PeerJoined, PeerLeft, CommandReceived)}
 
 
 @pytest.mark.parametrize("table,phases,message", [
-    ({k: v for k, v in TRANSITIONS.items() if k != ("cover", PeerLeft)}, PHASES, "'cover' does not handle PeerLeft"),
-    (TRANSITIONS | {("map", TimerFired): Transition("map_timr", frozenset({"centre"}))}, PHASES,
-     "handler 'map_timr' does not exist"),
-    (TRANSITIONS | {("plan", TimerFired): Transition("plan_timer", frozenset({"plan", "nowhere"}))}, PHASES,
-     "targets unknown phases ['nowhere']"),
-    (TRANSITIONS | {("stopped", CommandReceived): Transition("ignore", frozenset({"discover"}))}, PHASES,
+    ({k: v for k, v in TRANSITIONS.items() if k != ("cover", PeerLeft, None)}, PHASE_CLASSES,
+     "'cover' does not handle PeerLeft"),
+    (TRANSITIONS | {("map", TimerFired, "map.begin"): Transition("map_timr", frozenset({"centre"}))}, PHASE_CLASSES,
+     "handler 'map_timr' does not exist on Map"),
+    (TRANSITIONS | {("plan", TimerFired, "plan.episode"): Transition("episode_timer", frozenset({"plan", "nowhere"}))},
+     PHASE_CLASSES, "targets unknown phases ['nowhere']"),
+    (TRANSITIONS | {("stopped", CommandReceived, None): Transition("ignore", frozenset({"discover"}))}, PHASE_CLASSES,
      "terminal phase 'stopped' leads out"),
-    (TRANSITIONS | {(p, ev): Transition("on_tick", frozenset({"limbo"})) for p, ev in
-                    [("limbo", MessageReceived), ("limbo", PeerJoined), ("limbo", PeerLeft), ("limbo", CommandReceived)]},
-     PHASES + ("limbo",), "phase 'limbo' is unreachable"),
+    (TRANSITIONS | _LIMBO_ROWS, PHASE_CLASSES | {"limbo": _Limbo}, "phase 'limbo' is unreachable"),
     ({k: (Transition(v.handler, frozenset({"plan"})) if k[0] == "plan" else v) for k, v in TRANSITIONS.items()},
-     PHASES, "phase 'plan' is a trap"),
-    (TRANSITIONS | {("cover", str): Transition("on_tick", frozenset({"cover"}))}, PHASES, "unknown event type"),
+     PHASE_CLASSES, "phase 'plan' is a trap"),
+    (TRANSITIONS | {("cover", str, None): Transition("on_tick", frozenset({"cover"}))}, PHASE_CLASSES,
+     "unknown event type"),
+    # timers: one a phase sets without a row, a row for one it never sets, a name where none belongs
+    ({k: v for k, v in TRANSITIONS.items() if k != ("cover", TimerFired, "cover.views")}, PHASE_CLASSES,
+     "phase 'cover' sets timer 'cover.views' but has no row for it"),
+    (TRANSITIONS, PHASE_CLASSES | {"cover": _Napping}, "phase 'cover' sets timer 'cover.nap' but has no row for it"),
+    (TRANSITIONS | {("plan", TimerFired, "plan.nap"): Transition("stall_timer", frozenset({"plan"}))}, PHASE_CLASSES,
+     "names a timer that phase 'plan' never sets"),
+    (TRANSITIONS | {("cover", TimerFired, None): Transition("stall_timer", frozenset({"cover"}))}, PHASE_CLASSES,
+     "phase 'cover' has no delegate"),
+    (TRANSITIONS | {("cover", Tick, "cover.round"): Transition("on_tick", frozenset({"cover"}))}, PHASE_CLASSES,
+     "names a timer for an event that is no timer"),
+    (TRANSITIONS | {("cover", PeerLeft): Transition("on_peer_left", frozenset({"cover"}))}, PHASE_CLASSES,
+     "is not (phase, event type, timer name)"),
 ])
 def test_malformed_tables_fail_at_definition(table, phases, message):
     with pytest.raises(TransitionTableError) as err:
-        validate_table(table, phases=phases, owner=AgentMachine)
+        validate_table(table, phases=phases)
     assert message in str(err.value)
 
 
 def test_declared_targets_are_enforced(monkeypatch):
     m = machine()
     m.start(0.0)
-    monkeypatch.setitem(TRANSITIONS, ("discover", Tick), Transition("_to_cover", frozenset({"discover"})))
-    monkeypatch.setattr(AgentMachine, "_to_cover", lambda self, ev: self._goto("cover"), raising=False)
-    with pytest.raises(AssertionError, match="outside its declared targets"):
+    monkeypatch.setitem(TRANSITIONS, ("discover", Tick, None), Transition("to_converged", frozenset({"discover"})))
+    monkeypatch.setattr(Discover, "to_converged", lambda self, ev: Converged(self.m, rounds_done=False), raising=False)
+    with pytest.raises(AssertionError, match="from 'discover' to 'converged', outside its declared targets"):
         m.handle(Tick(1.0), 1.0)
+    assert m.state == "discover" and isinstance(m.phase, Discover)  # refused before it was entered
+
+
+def test_a_phase_sets_only_the_timers_it_declares(monkeypatch):
+    monkeypatch.setattr(Discover, "TIMERS", ())
+    with pytest.raises(AssertionError, match="phase 'discover' sets timer 'discover.hello', which it does not declare"):
+        machine().start(0.0)
+
+
+def test_timers_die_with_their_phase_and_are_dispatched_by_name():
+    m = machine(1)
+    m.start(0.0)
+    m.handle(TimerFired("map.begin"), 0.05)  # not armed: stale, whatever phase it names
+    assert m.counters == {"stale_timer": 1} and m.state == "discover"
+    m.handle(hello(2), 0.1)
+    a = m.handle(hello(3), 0.1)
+    assert m.state == "map" and isinstance(m.phase, Map) and not hasattr(m.phase, "go")  # discover's data is gone
+    assert a.index(CancelTimer("discover.hello")) < a.index(SetTimer("map.begin", 0.0))
+    assert m.handle(TimerFired("discover.hello"), 0.5) == [] and m.counters["stale_timer"] == 2
 
 
 # -- illegal events ------------------------------------------------------------------------

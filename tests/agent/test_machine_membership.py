@@ -84,7 +84,7 @@ def test_entry_position_clears_holes_and_members_and_is_seeded():
 def test_a_covering_swarm_makes_a_discovering_agent_join_without_waiting_for_everyone():
     m = machine(2)
     m.handle(hello(1, "cover", round=40), 0.1)
-    assert m.state == "map" and m.joining  # agent 3 never said Hello: no matter
+    assert m.state == "map" and m.phase.joining  # agent 3 never said Hello: no matter
 
 
 def test_a_finished_swarm_stops_a_latecomer():

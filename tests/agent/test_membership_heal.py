@@ -16,13 +16,12 @@ the in-memory bus (seeded: deterministic):
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from poricov.agent.events import MessageReceived
 from poricov.agent.inmemory import InMemorySwarm
 from poricov.protocol import keys
 from poricov.protocol.messages import RingMembership, envelope
-from tests.agent.test_inmemory_rejoin import BASE, SWARM, finished, machine, one_ring, shared  # noqa: F401
+from tests.agent.test_inmemory_rejoin import SWARM, finished, machine, one_ring
 
 PARTITION_S = 0.5  # 50 rounds of 0.01 s (the namespace test: 5 s of 0.1 s rounds)
 

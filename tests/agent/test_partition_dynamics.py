@@ -24,8 +24,7 @@ from poricov.agent.partition_dynamics import (
     imbalance,
     partition_step,
     relink_ring,
-    remove_agent,
-    remove_agents,
+    remove_bars,
     ring_neighbors,
     stable_step_bound,
     step_stability_number,
@@ -181,7 +180,7 @@ def test_a_failed_bar_disappears_and_its_predecessor_takes_its_sector(fields):
     far = np.all(np.abs(delta) > g.alpha[:, -1:] + 0.05, axis=0)
     j = int(np.nonzero(far)[0][0])
     m = f.sector_workloads(psi)
-    out = remove_agent(psi, j)
+    out = remove_bars(psi, [j])
     np.testing.assert_array_equal(out, np.delete(psi, j))
     m2 = f.sector_workloads(out)
     pred = (j - 1) % 6
@@ -192,7 +191,7 @@ def test_a_failed_bar_disappears_and_its_predecessor_takes_its_sector(fields):
 def test_survivors_rebalance_to_the_new_mean_after_three_failures(fields):
     f = fields[6]
     run = balance_partition(f.sector_workloads, TWO_PI * np.arange(6) / 6, K_PSI, DT, 1.001, 200)
-    survivors = remove_agents(run.psi, [3, 4, 5])
+    survivors = remove_bars(run.psi, [3, 4, 5])
     after = balance_partition(f.sector_workloads, survivors, K_PSI, DT, 1.001, 200)
     print(f"after failure of 3 agents: balanced in {after.iterations} iterations")
     assert after.converged
@@ -207,7 +206,7 @@ def test_ring_relinking():
     with pytest.raises(ValueError, match="not on the ring"):
         relink_ring(["a", "b"], ["z"])
     with pytest.raises(ValueError, match="leaves no one"):
-        remove_agents(np.array([0.0, 1.0]), [0, 1])
+        remove_bars(np.array([0.0, 1.0]), [0, 1])
 
 
 # -- ISS numbers and N_max -------------------------------------------------------------------------

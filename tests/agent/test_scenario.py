@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,8 +18,7 @@ from poricov.agent.scenario import (
     scenario_from_dict,
 )
 from poricov.runtime.setup.scenario_file import DEFAULT_SCENARIO_PATH, load_per_vertex_density, load_scenario, read_scenario_dict
-
-REPO = Path(__file__).resolve().parents[2]
+from tests.paths import REPO
 
 
 def test_defaults_are_the_papers():

@@ -114,7 +114,7 @@ def test_deterministic():
     assert np.array_equal(c1.W, c2.W)
 
 
-# PACM's mean angle distortion (the measurement); the goal is at most half of it.
+# PACM's mean angle distortion (measured once in GNU Octave); the goal is at most half of it.
 GOALS = {"peaks_7.ply": 2.6, "alex_3.ply": 0.64, "lion_5.ply": 3.4}
 
 

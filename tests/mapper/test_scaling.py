@@ -1,4 +1,4 @@
-"""The large-mesh path of the circle-domain map (poricov.mapper.dtn + poricov.mapper.boundary_newton), forced on
+"""The large-mesh path of the circle-domain map (poricov.mapper.dirichlet_to_neumann + poricov.mapper.boundary_newton), forced on
 moderate meshes: no flipped faces, boundary circles exact, same minimum as the small-mesh path.
 No wall-clock assertions (timings are in DESIGN.md §3 / the commit message)."""
 from pathlib import Path
@@ -8,7 +8,7 @@ import pytest
 
 from poricov.mapper import conformal
 from poricov.mapper.conformal import _BoundaryProblem, circle_domain_map
-from poricov.mapper.dtn import schur_complement
+from poricov.mapper.dirichlet_to_neumann import schur_complement
 from poricov.mapper.laplacian import cotangent_laplacian
 from poricov.mapper.quality import flipped_faces, map_quality
 from poricov.mapper.reference import reference_map

@@ -15,9 +15,8 @@ from poricov.protocol.codec import (
     ShapeError, UnknownTypeError, UnknownVersionError, decode, encode,
 )
 from poricov.protocol.messages import (
-    MESSAGE_TYPES, PROTOCOL_VERSION, CentreConsensus, Command, EpisodeChoice, EpisodeCost, Envelope, Hello,
-    MapData, Metrics, PartitionState, PatchAssignment, PatchInterface, Position, RectificationParams, RingMembership,
-    WeldingParams, envelope,
+    MESSAGE_TYPES, CentreConsensus, Command, EpisodeChoice, EpisodeCost, Envelope, Hello, MapData, Metrics,
+    PartitionState, PatchAssignment, Position, RingMembership, envelope,
 )
 
 ENV = envelope("swarm-1", 3, round=17, epoch=2)
@@ -29,13 +28,7 @@ def examples():
         Hello(ENV, role="agent", capabilities=("lockstep", "map.reference")),
         Hello(envelope("s", 0), role="supervisor"),
         PatchAssignment(ENV, patch=0, owner=3, vertices=np.arange(5), neighbours=(1, 4)),
-        PatchInterface(ENV, patch=2, neighbour=5, kind="weld", vertices=np.array([7, 8, 9]),
-                       coords=np.array([[0.1, 0.2], [0.3, -0.4], [1e-300, -0.0]]), values=np.zeros(3)),
-        PatchInterface(ENV, patch=2, neighbour=5, kind="dirichlet", vertices=np.zeros(0, int),
-                       coords=np.zeros((0, 2)), values=np.zeros(0)),
-        WeldingParams(ENV, patch=1, mobius=np.array([1 + 2j, 0.5, -0.25j, 1.0])),
-        RectificationParams(ENV, centres=np.array([[0.3, 0.1], [-0.4, 0.2]]), radii=np.array([0.1, 0.05]),
-                            mobius=np.array([1, 0, 0, 1], dtype=complex)),
+        PatchAssignment(ENV, patch=2, owner=5, vertices=np.zeros(0, int)),
         MapData(ENV, attempt=0, seq=17, stage="laplacian: Schur complements", slot=3, reply=False, part=0, parts=2,
                 header=np.array([4, -1, 1 << 40]), data=np.array([0.1, -0.0, 1e-300])),
         MapData(ENV, attempt=2, seq=0, stage="x", slot=-1, reply=True, part=0, parts=1,
@@ -108,9 +101,8 @@ def test_oversize_rejected_before_parsing():
 
 
 def test_encode_refuses_oversize():
-    n = codec.MAX_MESSAGE_BYTES // 16
-    msg = PatchInterface(ENV, patch=0, neighbour=1, kind="weld", vertices=np.arange(n), coords=np.zeros((n, 2)),
-                         values=np.zeros(n))
+    msg = MapData(ENV, attempt=0, seq=0, stage="x", slot=0, reply=False, part=0, parts=1, header=np.zeros(0, int),
+                  data=np.zeros(codec.MAX_MESSAGE_BYTES // 8))  # 1 MiB of floats, plus the rest
     with pytest.raises(EncodeError, match="MAX_MESSAGE_BYTES"):
         encode(msg)
 
@@ -178,10 +170,11 @@ def test_array_shape_dtype_and_finiteness():
 
 
 def test_shared_dimensions_must_agree():
-    obj = _raw(examples()[3])
-    obj["b"]["values"] = ["<f8", [2], np.zeros(2).tobytes()]
+    """A dimension named in two fields' shapes (the schemas' _array(dtype, ("k", 2))) has one length."""
+    dims: dict = {}
+    codec._array("<i8", ("k",))(["<i8", [3], np.arange(3).tobytes()], "b.vertices", dims)
     with pytest.raises(ShapeError, match="k = 3"):
-        decode(_pack(obj))
+        codec._array("<f8", ("k", 2))(["<f8", [2, 2], np.zeros(4).tobytes()], "b.coords", dims)
 
 
 def test_cross_field_ranges():

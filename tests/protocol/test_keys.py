@@ -13,10 +13,7 @@ from poricov.protocol.messages import MESSAGE_TYPES
     (keys.agent_key("s1", 4, "episode_cost"), ParsedKey("s1", "episode_cost", agent=4)),
     (keys.agent_key("s1", 12, "episode_choice"), ParsedKey("s1", "episode_choice", agent=12)),
     (keys.agent_key("s1", 2, "map_data"), ParsedKey("s1", "map_data", agent=2)),
-    (keys.patch_key("s1", 0, "patch_interface"), ParsedKey("s1", "patch_interface", patch=0)),
     (keys.patch_key("s1", 3, "patch_assignment"), ParsedKey("s1", "patch_assignment", patch=3)),
-    (keys.welding_key("s1", 2), ParsedKey("s1", "welding", patch=2)),
-    (keys.rectification_key("s1"), ParsedKey("s1", "rectification")),
     (keys.ring_key("s1"), ParsedKey("s1", "ring")),
     (keys.cmd_key("s1", 2), ParsedKey("s1", "cmd", agent=2)),
     (keys.cmd_key("s1", "all"), ParsedKey("s1", "cmd", all_agents=True)),
@@ -41,7 +38,7 @@ def test_every_kind_names_a_message_type():
 
 def test_table_example_keys():
     assert keys.agent_key("demo", 3, "position") == "poricov/demo/agent/3/position"
-    assert keys.patch_key("demo", 5, "patch_interface") == "poricov/demo/patch/5/interface"
+    assert keys.patch_key("demo", 5, "patch_assignment") == "poricov/demo/patch/5/assignment"
     assert keys.alive_key("demo", 3) == "poricov/demo/alive/3"
 
 
@@ -58,7 +55,8 @@ def test_other_swarm_is_foreign():
 
 @pytest.mark.parametrize("key", [
     "poricov/s1/agent/0/partition", "poricov/s1/agent/01/partition", "poricov/s1/agent/x/partition",
-    "poricov/s1/agent/1/teleport", "poricov/s1/agent/1", "poricov/s1/patch/-1/interface",
+    "poricov/s1/agent/1/teleport", "poricov/s1/agent/1", "poricov/s1/patch/-1/assignment",
+    "poricov/s1/patch/0/interface", "poricov/s1/welding/0", "poricov/s1/rectification",  # no such messages
     "poricov/s1/ring/extra", "poricov/s1/cmd/everyone", "poricov/s1/metrics", "poricov/s!/ring",
     "poricov/s1/agent/*/partition", "poricov/s1/nothing",
 ])

@@ -7,13 +7,10 @@ import time
 
 import pytest
 
-from poricov.runtime.node.core_api import Publish, SetTimer, Subscribe, events
-from poricov.runtime.node.driver import Driver
+from poricov.agent.events import MessageReceived, PeerJoined, Publish, SetTimer, Subscribe, TimerFired
 from poricov.runtime.bench.echo_core import Ping
+from poricov.runtime.node.driver import Driver
 from tests.runtime.test_zenoh_helpers import wait_for
-
-EV = events()
-MessageReceived, TimerFired, PeerJoined = EV.MessageReceived, EV.TimerFired, EV.PeerJoined
 
 
 class Link:
@@ -73,7 +70,7 @@ def driver():
     made = []
 
     def make(inline=True):
-        d = Driver(Recording(), Link(), events=EV, inline=inline)
+        d = Driver(Recording(), Link(), inline=inline)
         made.append(d)
         return d.start()
     yield make
@@ -176,7 +173,7 @@ def test_a_crash_in_an_inline_dispatch_stops_the_driver_and_is_reraised(driver):
 
 
 def test_no_inline_dispatch_before_the_driver_runs():
-    d = Driver(Recording(), Link(), events=EV, inline=True)
+    d = Driver(Recording(), Link(), inline=True)
     d.offer(PeerJoined(3))  # not started: queued for the driver thread
     assert d.machine.seen == [] and d.queue.qsize() == 1
 
@@ -184,7 +181,7 @@ def test_no_inline_dispatch_before_the_driver_runs():
 def test_an_offer_waits_for_an_event_posted_before_it_even_with_the_core_free():
     """The driver thread may have an event out of the queue but not yet in hand (or not have woken
     for it yet): the core is free, yet an offer must queue behind it."""
-    d = Driver(Recording(), Link(), events=EV, inline=True)
+    d = Driver(Recording(), Link(), inline=True)
     d._thread = threading.current_thread()  # "running", but this thread never takes from the queue
     d.post(MessageReceived("k", Ping(2, 1)))
     d.offer(MessageReceived("k", Ping(2, 2)))
@@ -203,7 +200,7 @@ def test_the_inline_predicate_is_asked_holding_the_core_and_can_refuse(driver):
         asked.append(d._core.locked())
         return event.message.seq % 2 == 1
 
-    d = Driver(Recording(), Link(), events=EV, inline=only_odd).start()
+    d = Driver(Recording(), Link(), inline=only_odd).start()
     try:
         d.offer(MessageReceived("k", Ping(2, 1)))
         assert d.machine.threads == [threading.get_ident()]
@@ -229,7 +226,7 @@ def test_agents_go_inline_only_while_covering():
 
 def test_a_long_inline_handling_turns_inline_dispatch_off():
     """DESIGN §4: a slow callback stalls the whole Zenoh session — past inline_max_s, queue."""
-    d = Driver(Recording(), Link(), events=EV, inline=True, inline_max_s=0.05).start()
+    d = Driver(Recording(), Link(), inline=True, inline_max_s=0.05).start()
     try:
         d.machine.gate.set()
         d.offer(MessageReceived("k", Ping(2, 1)))  # quick: inline, stays on
@@ -247,7 +244,7 @@ def test_an_inline_handling_that_only_waits_leaves_inline_dispatch_on():
     """A handling stopped from outside — SIGSTOP (a pause fault, bench-runtime's turns) or waiting
     for a core — is long by the clock, not by its own work: by wall time one such stop turned
     inline dispatch off for the rest of a run."""
-    d = Driver(Recording(), Link(), events=EV, inline=True, inline_max_s=0.05).start()
+    d = Driver(Recording(), Link(), inline=True, inline_max_s=0.05).start()
     try:
         threading.Timer(0.2, d.machine.gate.set).start()
         d.offer(MessageReceived("gate", Ping(2, 1)))  # 0.2 s on this thread, ~no CPU

@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from tests.runtime.test_zenoh_helpers import LOOPBACK, REPO, time_limit
+from tests.paths import REPO
+from tests.runtime.test_zenoh_helpers import LOOPBACK, time_limit
 
 
 def _toy():

@@ -1,8 +1,8 @@
-"""Issue 6's garbage goal, scaled down: a flood of 2,000 payloads on EVERY key of the swarm (102,000 on 51 keys
+"""Issue 6's garbage goal, scaled down: a flood of 2,000 payloads on EVERY key of the swarm (96,000 on 48 keys
 in all, the matrix row's sender: one BLOCK publisher per key, no pacing) into a lockstep run of 4
 real agent processes on loopback — 0 crashes, every payload counted by every agent that hears
 its key under its expected reason (exact, reason by reason), the run converges. `poricov chaos
---only garbage` runs the full 10,000 per key (510,000).
+--only garbage` runs the full 10,000 per key (480,000).
 """
 from __future__ import annotations
 
@@ -14,10 +14,10 @@ from poricov.runtime.chaos.faults import ChaosFault, garbage_corpus
 from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
 PER_KEY = 2_000
-N_KEYS = 4 * (len(keys.AGENT_KINDS) + 3) + 1 + 1 + 1 + 4
+N_KEYS = 4 * (len(keys.AGENT_KINDS) + 3) + 1 + 1 + 1 + 1
 """Keys of a 4-agent swarm: per agent its AGENT_KINDS keys, cmd/<id>, metrics/<id>, fault control;
-plus ring, cmd/all, an unknown sender's partition key and the 4 nobody hears (patch ×2, welding,
-rectification)."""
+plus ring, cmd/all, an unknown sender's partition key and the one nobody hears (a patch
+assignment)."""
 LIMIT = 150  # seconds, start-up included (two loaded cores)
 
 

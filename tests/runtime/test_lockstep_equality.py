@@ -28,7 +28,8 @@ from poricov.runtime.swarm.report import metric_rows_from_run, report_builder, t
 from poricov.runtime.setup.scenario_file import load_scenario
 from poricov.runtime.sim.simulate import simulate
 from poricov.runtime.swarm.supervisor import run_swarm
-from tests.runtime.test_zenoh_helpers import REPO, swarm_processes, time_limit
+from tests.paths import REPO
+from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
 OVERRIDES = ["agents=4", "iterations=60", "surface.generator.vertices=1000", "gains.K_star=2", "gains.T_eps=5",
              'faults=[{at_iteration=40, kind="kill", agents=[2]}]']

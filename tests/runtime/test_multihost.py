@@ -1,4 +1,4 @@
-"""Issue 7's multi-host test and issue 6 (b)'s real network faults: agent processes on three
+"""The multi-host test and real network faults: agent processes on three
 network-namespace hosts (poricov.runtime.chaos.netns), a Zenoh router per host (routers in a full mesh), each
 agent a client of its own host's router; the supervisor watches from the root namespace through
 host 1's router. Faults are real: a host's link set down, hosts split onto separate bridges,
@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from poricov.runtime.chaos import netns
-from poricov.runtime.chaos.multihost import IMBALANCE_TARGET, HostFault, run_hosts, spread
+from poricov.runtime.chaos.analysis import IMBALANCE_TARGET
+from poricov.runtime.chaos.multihost import HostFault, run_hosts, spread
 from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
 REASON = netns.skip_reason()

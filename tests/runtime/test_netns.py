@@ -1,4 +1,4 @@
-"""poricov.runtime.chaos.netns: a virtual network of hosts in Linux network namespaces (issues 6 (b), 7).
+"""poricov.runtime.chaos.netns: a virtual network of hosts in Linux network namespaces.
 
 Real namespaces, veth pairs, a bridge, TCP between hosts (a tiny Python echo server inside one
 host, a client inside another); link cut/restore, partition/heal, tc tbf; teardown, atexit and
@@ -10,13 +10,14 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
 from poricov.runtime.chaos import netns
 from poricov.runtime.chaos.netns import NetemUnavailable, VirtualNetwork
-from tests.runtime.test_zenoh_helpers import REPO, time_limit
+from poricov.runtime.node.procmem import pid_alive
+from tests.paths import REPO
+from tests.runtime.test_zenoh_helpers import time_limit
 
 REASON = netns.skip_reason()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
@@ -83,7 +84,7 @@ def test_hosts_have_their_own_addresses_and_reach_each_other_then_everything_is_
             assert inside
         assert not set(names) & set(netns.our_namespaces())
         for pid in inside:  # teardown killed what ran inside
-            assert not netns._pid_alive(pid)
+            assert not pid_alive(pid)
 
 
 def test_cut_and_restore_a_hosts_link():

@@ -1,5 +1,6 @@
-"""poricov.runtime.node.procmem and the supervisor's memory sampling: RSS often (a read of /proc/<pid>/status),
-PSS seldom (smaps_rollup walks every mapping of the agent)."""
+"""poricov.runtime.node.procmem — is a process alive, its memory — and the supervisor's memory
+sampling: RSS often (a read of /proc/<pid>/status), PSS seldom (smaps_rollup walks every mapping
+of the agent)."""
 from __future__ import annotations
 
 import os
@@ -8,7 +9,7 @@ import sys
 from pathlib import Path
 
 import poricov.runtime.swarm.supervisor as supervisor_mod
-from poricov.runtime.node.procmem import proc_memory
+from poricov.runtime.node.procmem import pid_alive, proc_memory
 from poricov.runtime.swarm.supervisor import AgentProcess, Supervisor
 
 
@@ -18,6 +19,19 @@ def test_proc_memory_of_this_process_with_and_without_pss():
     lite = proc_memory(os.getpid(), pss=False)
     assert set(lite) == {"rss_kb", "hwm_kb"}
     assert proc_memory(2 ** 22 + 12345) is None  # no such process
+
+
+def test_pid_alive_until_the_process_exits_a_zombie_counts_as_gone():
+    assert pid_alive(os.getpid())
+    p = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read()"], stdin=subprocess.PIPE)
+    try:
+        assert pid_alive(p.pid)
+        p.stdin.close()
+        os.waitid(os.P_PID, p.pid, os.WEXITED | os.WNOWAIT)  # exited, not reaped: a zombie
+        assert not pid_alive(p.pid)
+    finally:
+        p.wait()
+    assert not pid_alive(p.pid)
 
 
 def test_supervisor_samples_rss_every_half_second_and_pss_every_five(tmp_path, monkeypatch):

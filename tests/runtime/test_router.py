@@ -11,7 +11,8 @@ import sys
 import threading
 import time
 
-from tests.runtime.test_zenoh_helpers import REPO, procs, time_limit, wait_for  # noqa: F401
+from tests.paths import REPO
+from tests.runtime.test_zenoh_helpers import time_limit, wait_for
 
 CLIENT = REPO / "deploy" / "zenoh" / "client.json5"
 

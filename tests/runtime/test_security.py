@@ -22,7 +22,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.runtime.test_zenoh_helpers import REPO, LOOPBACK, Procs, procs, time_limit, wait_for  # noqa: F401
+from tests.paths import REPO
+from tests.runtime.test_zenoh_helpers import LOOPBACK, Procs, time_limit, wait_for
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make certificates")
 

@@ -1,7 +1,6 @@
 """The in-process reference simulation end to end on a small scenario (coarse cost table)."""
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 
@@ -10,7 +9,7 @@ import pytest
 
 from poricov.agent.planning import anchor_of, anchored
 from poricov.agent.scenario import scenario_from_dict
-from poricov.agent.swarm import Gains, balanced_phases, initial_state, remove_agents, swarm_round
+from poricov.agent.swarm import ControlParams, balanced_phases, initial_state, remove_agents, swarm_round
 from poricov.agent.world import COARSE, build_world
 from poricov.mapper.reference import reference_map
 from poricov.runtime.setup.prepare import scenario_mesh
@@ -108,7 +107,7 @@ def test_removing_agents_relinks_the_ring(run):
     s0 = initial_state(world, 4, seed=3, r_a=0.02)
     s1 = remove_agents(s0, (2, 3))
     assert s1.ids == (1, 4) and np.array_equal(s1.psi, s0.psi[[0, 3]])
-    nxt, rec = swarm_round(world, s1, Gains(0.2, 0.12, 1.0, 0.02))
+    nxt, rec = swarm_round(world, s1, ControlParams(0.2, 0.12, 1.0, 0.02))
     assert rec.m.sum() == pytest.approx(world.total_mass)
     with pytest.raises(ValueError, match="survive"):
         remove_agents(s0, (1, 2, 3, 4))

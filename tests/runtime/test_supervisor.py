@@ -14,7 +14,7 @@ import pytest
 
 from poricov.runtime.bench.echo_core import TinyCodec
 from poricov.runtime.swarm.supervisor import Supervisor
-from tests.runtime.test_zenoh_helpers import REPO, procs, swarm_processes, time_limit, wait_for  # noqa: F401
+from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit, wait_for
 
 COUNTER = "poricov.runtime.bench.echo_core:counter_machine"
 

@@ -24,9 +24,7 @@ def small():
 
 
 def _one(args):
-    cache, index, workers, builders = args
-    import poricov.runtime  # noqa: F401  (thread pins before numpy)
-
+    cache, index, workers, builders = args  # BLAS: one thread, from the parent's environment (tests/conftest.py)
     sc = load_scenario(None, SMALL)
     world, info = world_cache(sc, scenario_map(sc, "patches"), cache, COARSE, share=(index, workers), builders=builders)
     return info["how"], info["rows"], np.asarray(world.cost.table.table).copy()

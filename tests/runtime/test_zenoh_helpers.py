@@ -1,7 +1,8 @@
 """Helpers for the runtime's process tests (no tests here): bounded time, real processes, cleanup.
 
-Every test that uses `procs` gets each process it started killed (by process group) and reaped
-at teardown, pass or fail; `time_limit` bounds a whole test with SIGALRM.
+Every test that uses the `procs` fixture (tests/runtime/conftest.py: a Procs) gets each process
+it started killed (by process group) and reaped at teardown, pass or fail; `time_limit` bounds a
+whole test with SIGALRM.
 """
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from tests.paths import REPO
+
 LOOPBACK = str(REPO / "deploy" / "zenoh" / "loopback.json5")
 
 
@@ -70,15 +72,6 @@ class Procs:
                 except ProcessLookupError:
                     pass
             p.wait(timeout=10)
-
-
-@pytest.fixture
-def procs():
-    ps = Procs()
-    try:
-        yield ps
-    finally:
-        ps.cleanup()
 
 
 def events(path: Path) -> list[dict]:

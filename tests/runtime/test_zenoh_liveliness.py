@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.runtime.test_zenoh_helpers import events, find_log, procs, time_limit, wait_for  # noqa: F401
+from tests.runtime.test_zenoh_helpers import events, find_log, time_limit, wait_for
 
 ECHO = "poricov.runtime.bench.echo_core:echo_machine"
 
@@ -48,7 +48,7 @@ def test_a_late_joiner_sees_the_peers_already_there(tmp_path, procs):
 
 
 def test_every_pair_of_a_loopback_swarm_is_dialled_from_one_side_only():
-    """Both sides dialling one another is what lost a resumed agent's token (issue 6: Zenoh kept
+    """Both sides dialling one another is what lost a resumed agent's token (Zenoh kept
     one side's transport and closed the other's); a newcomer, last in the order, dials all."""
     from poricov.runtime.node.session import loopback_config_dict, loopback_endpoint, loopback_ports
 

@@ -6,17 +6,16 @@ import json
 import os
 import signal
 import time
+from dataclasses import dataclass
 
 import pytest
 
-from poricov.runtime.node.core_api import CancelTimer, Publish, SetTimer, Subscribe, events
-from poricov.runtime.node.driver import Driver
+from poricov.agent.events import (CancelTimer, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Stop,
+                                  Subscribe, TimerFired)
 from poricov.runtime.bench.echo_core import Ping, TinyCodec
+from poricov.runtime.node.driver import Driver
 from poricov.runtime.node.transport import FaultSettings, Transport
-from tests.runtime.test_zenoh_helpers import (find_log, procs, time_limit, wait_for)  # noqa: F401
-
-EV = events()  # the core's event classes (poricov.agent.events) once they exist, else the stand-ins
-MessageReceived, PeerJoined, PeerLeft, TimerFired = EV.MessageReceived, EV.PeerJoined, EV.PeerLeft, EV.TimerFired
+from tests.runtime.test_zenoh_helpers import find_log, time_limit, wait_for
 ECHO = "poricov.runtime.bench.echo_core:echo_machine"
 PING = "poricov.runtime.bench.echo_core:ping_machine"
 
@@ -120,7 +119,7 @@ class TimerMachine:
 def test_driver_timers_fire_in_deadline_order_and_cancel_and_rearm():
     clock = Clock()
     m = TimerMachine()
-    d = Driver(m, FakeLink(), events=events(), clock=clock)
+    d = Driver(m, FakeLink(), clock=clock)
     d.post(MessageReceived("k", None))
     d.queue.put(None)  # one loop turn handles the message: emulate with _dispatch
     d._dispatch(d.queue.get())
@@ -137,7 +136,7 @@ def test_driver_sends_deferred_publishes_after_the_following_ones_but_never_past
     goes after the round's data (peers first), but before any SetTimer/Log/Stop or any other
     publication that follows, and nothing is dropped."""
     link = FakeLink()
-    tr = Transport(link, TinyCodec, events(), None, swarm="s", agent_id=1)
+    tr = Transport(link, TinyCodec, None, swarm="s", agent_id=1)
     d = Driver(TimerMachine(), tr, defer=lambda a: a.key.startswith("metrics"),
                overtake=lambda a: a.key in ("partition", "position"))
     d.execute([Publish("metrics/1", Ping(1, 0)), Publish("partition", Ping(1, 1)), Publish("position", Ping(1, 2)),
@@ -164,7 +163,7 @@ def test_driver_runs_on_its_thread_and_publishes():
             return []
 
     link = FakeLink()
-    tr = Transport(link, TinyCodec, events(), None, swarm="s", agent_id=1)
+    tr = Transport(link, TinyCodec, None, swarm="s", agent_id=1)
     d = Driver(Echo(), tr)
     tr.sink = d.post
     d.execute([Subscribe("in")])
@@ -176,12 +175,44 @@ def test_driver_runs_on_its_thread_and_publishes():
     assert TinyCodec.decode(link.sent[0][1]).seq == 5
 
 
+def test_driver_carries_out_actions_by_their_class_not_their_name():
+    """The core's Publish goes out and its Stop ends the driver; a record that is only named
+    Publish is an unknown action; a class given in action_handlers goes to its handler."""
+    @dataclass(frozen=True)
+    class LookAlike:
+        key: str
+        message: object
+
+    LookAlike.__name__ = "Publish"
+
+    class Beep:
+        pass
+
+    class Sent:
+        def __init__(self):
+            self.out = []
+
+        def publish(self, key, message):
+            self.out.append((key, message))
+
+    class Core:
+        def handle(self, event, now):
+            return [Publish("k", 1), LookAlike("k", 2), Beep(), Stop("converged"), Publish("k", 3)]
+
+    beeps, sent = [], Sent()
+    d = Driver(Core(), sent, action_handlers={Beep: beeps.append})
+    d._dispatch(MessageReceived("in", None))
+    assert sent.out == [("k", 1)]  # … and nothing after the Stop
+    assert len(beeps) == 1 and d.statistics().unknown_actions == {"Publish": 1}
+    assert d._stopping.is_set()
+
+
 def test_a_crash_in_the_core_stops_the_driver_and_is_reraised():
     class Boom:
         def handle(self, event, now):
             raise ZeroDivisionError("core bug")
 
-    d = Driver(Boom(), FakeLink(), events=events()).start()
+    d = Driver(Boom(), FakeLink()).start()
     d.post(PeerJoined(3))
     with pytest.raises(ZeroDivisionError):
         d.join(timeout=5)
@@ -191,7 +222,7 @@ def test_a_crash_in_the_core_stops_the_driver_and_is_reraised():
 def test_fault_layer_loss_duplicate_delay_and_partition():
     got = []
     link = FakeLink()
-    tr = Transport(link, TinyCodec, events(), got.append, swarm="s", agent_id=1)
+    tr = Transport(link, TinyCodec, got.append, swarm="s", agent_id=1)
     tr.subscribe("k")
     tr.watch_peers()
     deliver = link.subs["k"]
@@ -225,7 +256,7 @@ def test_fault_layer_loss_duplicate_delay_and_partition():
 def test_decode_errors_are_counted_per_reason():
     got = []
     link = FakeLink()
-    tr = Transport(link, TinyCodec, events(), got.append, swarm="s", agent_id=1)
+    tr = Transport(link, TinyCodec, got.append, swarm="s", agent_id=1)
     tr.subscribe("k")
     for payload in (b"\xc1", b"\x93\x01\x02\x03", msgpack_packb([3, 1, 1, b""])):
         link.subs["k"]("k", payload)
@@ -256,8 +287,8 @@ def test_driver_round_records_tell_computing_from_waiting():
                 _time.sleep(0.02)
             return [Publish("partition", Ping(1, seq))]
 
-    tr = Transport(FakeLink(), TinyCodec, events(), None, swarm="s", agent_id=1)
-    d = Driver(Rounds(), tr, events=events(), round_of=lambda actions: actions[0].message.seq)
+    tr = Transport(FakeLink(), TinyCodec, None, swarm="s", agent_id=1)
+    d = Driver(Rounds(), tr, round_of=lambda actions: actions[0].message.seq)
     for seq in (0, 1):
         d._dispatch(MessageReceived("in", Ping(2, seq)))
     (r0, h0, x0, _t0, c0, xc0), (r1, h1, _x1, _t1, c1, _xc1) = d.statistics().rounds

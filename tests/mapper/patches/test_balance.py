@@ -162,31 +162,3 @@ def test_face_moves_keep_every_cell_topology(surface):
         verts = np.unique(F[faces])
         chi, nloops, ok = patch_topology(np.searchsorted(verts, F[faces]))
         assert ok and (chi, nloops) == ((0, 2) if p.kind == TYPE_ANNULUS else (1, 1))
-
-
-def test_decomposed_untangle_removes_flips_patch_by_patch(surface):
-    from poricov.mapper.patches.messages import Ledger
-    from poricov.mapper.patches.untangle import decomposed_untangle
-    from poricov.mapper.reference import reference_map
-    from poricov.mapper.untangle import signed_area
-
-    ref = reference_map(surface, correct_angles=False)
-    dec = decompose(surface, 9)
-    assert np.array_equal(decomposed_untangle(surface, dec, ref.W)[0], ref.W)  # nothing to do
-    cnt = np.zeros(surface.n_vertices, int)
-    for p in dec.patches:
-        cnt[p.vertices] += 1
-    inner = np.setdiff1d(np.arange(surface.n_vertices), surface.boundary_vertices)
-    rng = np.random.default_rng(0)
-    pick = np.concatenate([inner[cnt[inner] > 1][:15], rng.choice(inner[cnt[inner] == 1], 15, replace=False)])
-    W = ref.W.copy()
-    W[pick] += rng.normal(size=(pick.size, 2)) * 0.03  # folds faces inside patches and across interfaces
-    assert np.sum(signed_area(W, surface.faces) <= 0) > 5
-    ledger = Ledger()
-    W2, left = decomposed_untangle(surface, dec, W, ledger)
-    assert left == 0 and np.all(signed_area(W2, surface.faces) > 0)
-    assert np.array_equal(W2[surface.boundary_vertices], W[surface.boundary_vertices])
-    assert ledger.rounds > 0
-    # deterministic: counted or not, the same positions to the last bit
-    W3, _ = decomposed_untangle(surface, dec, W, None)
-    assert np.array_equal(W2, W3)

@@ -27,7 +27,6 @@ def surface():
 
 
 def _check_admissible(mesh, dec):
-    F = mesh.faces
     seen = np.zeros(mesh.n_faces, int)
     for p in dec.patches:
         seen[p.faces] += 1
@@ -228,7 +227,7 @@ def test_local_map_solves_at_most_one_mth_of_the_reference(name, M):
 
 
 def test_conformal_map_by_halves_equals_the_whole_solve():
-    from poricov.mapper.patches.local_maps import _halves, conformal_map, record_solve
+    from poricov.mapper.patches.local_maps import _halves, conformal_map
 
     known = known_planar(vertices=800)
     V, F = known.vertices, known.faces

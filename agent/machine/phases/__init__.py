@@ -1,0 +1,1 @@
+"""The agent machine's phases, one module each (gen_statem's shape: a phase owns its data)."""

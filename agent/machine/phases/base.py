@@ -1,0 +1,345 @@
+"""What every phase does alike: take a message apart and route it, note peers coming and going,
+obey commands — with hooks (no-ops here) where a phase does something of its own.
+
+A handler (a method named in the transition table) returns the next phase — a new phase object,
+built but not yet entered — or None to stay; its actions go out through the machine (`m.emit` …).
+Hooks return the same. Network input is never fatal: a message that is foreign, mis-keyed, from a
+non-member or stale is dropped and counted in `m.counters` (reported in Metrics).
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from poricov.agent.events import CommandReceived, Event, MessageReceived, PeerJoined, PeerLeft, Publish, Tick, TimerFired
+from poricov.agent.map_phase import MAP_MESSAGE_TYPES
+from poricov.protocol.messages import (
+    CentreConsensus, Command, EpisodeChoice, EpisodeCost, Hello, PartitionState, Position, RingMembership,
+)
+
+if TYPE_CHECKING:
+    from poricov.agent.machine.shell import AgentMachine
+
+
+class Phase:
+    """One phase of the agent and the data it owns (built on entry, dropped on leaving).
+
+    NAME           : the phase name (AgentMachine.state).
+    TIMERS         : the timers it sets; each has a row in the table and dies with the phase.
+    DELEGATE_TIMERS: a prefix for timers armed by a delegate (the MapPhase object), handled by
+                     the phase's (phase, TimerFired, None) row.
+    HELLO_WHERE    : our Hello's last capability in this phase (None: assembling).
+    IN_ROUNDS      : our round is m.t (else 0) for the round windows and our Hello.
+    FLOOR          : lockstep: values of rounds we have computed are stale.
+    FORGIVES       : a peer that left and came back before any round was played is no failure.
+    """
+
+    NAME = ""
+    TIMERS: tuple[str, ...] = ()
+    DELEGATE_TIMERS: str | None = None
+    HELLO_WHERE: str | None = None
+    IN_ROUNDS = False
+    FLOOR = False
+    FORGIVES = False
+
+    def __init__(self, m: AgentMachine):
+        self.m = m
+
+    def enter(self) -> Phase | None:
+        """Entering: the phase's first actions (timers, publications); may move on at once."""
+        return None
+
+    def round_now(self) -> int:
+        return self.m.t if self.IN_ROUNDS else 0
+
+    # -- table handlers ----------------------------------------------------------------------
+    def ignore(self, event: Event):
+        self.m.count("ignored_" + type(event).__name__)
+
+    def on_tick(self, event: Tick):
+        pass  # the machine runs on its own timers; ticks are accepted for drivers that send them
+
+    def on_command(self, event: CommandReceived) -> Phase | None:
+        return self.command(event.command)
+
+    def on_peer_joined(self, event: PeerJoined) -> Phase | None:
+        if self.note_joined(event.agent_id):
+            self.m.hello()  # let the newcomer learn us even if it missed earlier Hellos
+        return None
+
+    def on_peer_left(self, event: PeerLeft) -> Phase | None:
+        self.note_left(event.agent_id)
+        return self.advance()
+
+    def stall_timer(self, event: TimerFired):
+        m = self.m
+        m.log("warning", "still waiting", waiting_for=self.waiting_for())
+        m.set_timer(event.name, m.config.stall_warning)
+
+    def on_message(self, event: MessageReceived) -> Phase | None:
+        m, msg = self.m, event.message
+        pk = m.key_of(event.key)
+        if pk is None:
+            return None
+        tag = getattr(type(msg), "TYPE", None)
+        if tag is None or pk.message_type != tag:
+            m.count("wrong_type")
+            return None
+        if msg.env.swarm != m.swarm:
+            m.count("foreign_swarm")
+            return None
+        if pk.agent is not None and pk.kind != "cmd" and pk.agent != msg.env.sender:
+            m.count("sender_mismatch")
+            return None
+        if tag == "command":
+            return self.command(msg) if pk.all_agents or pk.agent == m.me else None
+        sender = msg.env.sender
+        if sender == m.me:
+            return None  # our own publication echoed back
+        if tag in MAP_MESSAGE_TYPES:
+            return self.map_message(event.key, msg)
+        if tag == "metrics":
+            return None
+        if not m.members.is_peer(sender, m.n_agents):
+            m.count("unknown_sender")
+            return None
+        return getattr(self, "msg_" + tag)(msg, sender)
+
+    # -- hooks: what a phase does of its own (defaults: nothing) -----------------------------
+    def advance(self) -> Phase | None:
+        """Something the phase waits for may have come in: go as far as it can."""
+        return None
+
+    def waiting_for(self) -> list[int]:
+        return []
+
+    def map_message(self, key: str, msg) -> Phase | None:
+        """Done mapping: still answer a peer's map re-sends (only the MapStep's publications)."""
+        for a in self.m.map_phase.on_message(key, msg).actions:
+            if isinstance(a, Publish):
+                self.m.emit(a)
+        return None
+
+    def hello_heard(self, sender: int, where: str, msg: Hello) -> Phase | None:
+        return None
+
+    def resolved(self, j: int):
+        """No view of j is to be waited for: it said it is not covering, or it left."""
+
+    def join_requested(self, x: int):
+        """x asked to be admitted (its values from now on are new)."""
+
+    def ring_view(self, msg: RingMembership, sender: int) -> Phase | None:
+        """A RingMembership that is no departure notice: an admission or a view."""
+        return None
+
+    def admission_lapsed(self):
+        """An admitted joiner left before taking its place."""
+
+    def centre_value(self, msg: CentreConsensus, sender: int) -> Phase | None:
+        return None  # after the centre phase: nobody waits for it
+
+    def episode_cost_in(self, k: int) -> Phase | None:
+        return None
+
+    def episode_choice_in(self) -> Phase | None:
+        return None
+
+    def accepts(self, msg, sender: int) -> bool:
+        m = self.m
+        return m.inbox.accepts(msg.round, sender, m.members, self.round_now(), self.FLOOR and m.config.lockstep,
+                               m.count)
+
+    def values_in(self) -> Phase | None:
+        """Round values came in."""
+        return None
+
+    def final_near(self) -> bool:
+        """Lockstep: our own round is near the end (a finished peer is at most one round ahead)."""
+        return False
+
+    def final_notice(self, msg, sender: int) -> Phase | None:
+        """A round-`iterations` PartitionState/Position: the sender's final state — it is done,
+        if it is a member and near the end (poricov.agent.machine.inbox)."""
+        m = self.m
+        near = self.final_near() if m.config.lockstep else None
+        if m.inbox.final_counts(sender, m.members, near, m.scenario.iterations, m.count) \
+                and sender not in m.members.done_peers:
+            m.members.done_peers.add(sender)
+            return self.peer_done()
+        return None
+
+    def peer_done(self) -> Phase | None:
+        return None
+
+    def departure_round(self, j: int) -> int:
+        """The first round without j, whose token just vanished (before cover: 0)."""
+        return 0
+
+    def crash_due(self, at_round: int) -> bool:
+        return False
+
+    def before_stop(self):
+        """A stop command: what to say before stopping."""
+
+    def start_command(self) -> Phase | None:
+        return None
+
+    # -- shared pieces -----------------------------------------------------------------------
+    def note_joined(self, j: int) -> bool:
+        """Peer j's token appeared (False: it is our own)."""
+        m = self.m
+        if j == m.me:
+            return False
+        members = m.members
+        members.live.add(j)
+        if j in members.dead_at:
+            m.count("peer_returned")
+            m.log("info", "peer re-appeared after leaving", peer=j)
+            if self.FORGIVES and members.dead_at[j] == 0:
+                del members.dead_at[j]  # back before any round was played without it: a flap, not a failure
+        return True
+
+    def note_left(self, j: int):
+        """Peer j's token vanished: it leaves the ring (from departure_round) and any admission."""
+        m, members = self.m, self.m.members
+        members.live.discard(j)
+        members.join_requests.discard(j)
+        self.resolved(j)
+        members.join_fresh.discard(j)
+        if j in members.join_at:
+            self.cancel_admission(j)  # admitted but gone before it took its place
+        if j != m.me and j in members.ids and j not in members.dead_at:
+            members.dead_at[j] = self.departure_round(j)
+            m.log("warning", "peer left", peer=j, from_round=members.dead_at[j])
+
+    def cancel_admission(self, j: int):
+        m = self.m
+        del m.members.join_at[j]
+        m.members.sent_admissions.pop(j, None)
+        m.log("warning", "admitted peer left before taking its place", peer=j)
+        self.admission_lapsed()
+
+    def command(self, cmd) -> Phase | None:
+        m = self.m
+        if not isinstance(cmd, Command):
+            m.count("bad_command")
+            return None
+        if cmd.action == "start":
+            return self.start_command()
+        if cmd.action == "stop":
+            from poricov.agent.machine.phases.converged import Stopped
+
+            m.log("info", "stop command")
+            self.before_stop()
+            return Stopped(m, say_stop=True)
+        if cmd.action != "fault":
+            return None
+        at = cmd.params.get("at_round")
+        if cmd.kind == "kill" and isinstance(at, int) and not isinstance(at, bool) and at >= 0:
+            m.park_at = at
+            m.log("info", "kill fault armed", at_round=m.park_at)
+            return None
+        if cmd.kind == "crash" and (at is None or (isinstance(at, int) and not isinstance(at, bool) and at >= 0)):
+            if at is None or self.crash_due(at):
+                m.crash()
+            else:
+                m.crash_at = at
+                m.log("info", "crash fault armed", at_round=at)
+            return None
+        m.count("unsupported_fault")
+        m.log("warning", "unsupported fault command", kind=cmd.kind, params=dict(cmd.params))
+        return None
+
+    # -- messages ----------------------------------------------------------------------------
+    def msg_hello(self, msg: Hello, sender: int) -> Phase | None:
+        m = self.m
+        if sender not in m.members.known:
+            m.members.known.add(sender)
+            m.hello()  # the newcomer may have missed our earlier Hellos
+        where = msg.capabilities[-1] if msg.capabilities else ""
+        if where != "cover":
+            self.resolved(sender)
+        if where == "join":
+            # its later values are new (FIFO link: old ones came before)
+            m.inbox.forget(sender, m.members.first_new_round(sender))
+            m.members.join_fresh.add(sender)
+            self.join_requested(sender)
+        return self.hello_heard(sender, where, msg)
+
+    def msg_ring(self, msg: RingMembership, sender: int) -> Phase | None:
+        if sender in msg.removed:
+            return self.departure_notice(msg, sender)
+        return self.ring_view(msg, sender)
+
+    def departure_notice(self, msg: RingMembership, sender: int) -> Phase | None:
+        """The sender leaves from round msg.round on."""
+        m, members = self.m, self.m.members
+        if (sender not in members.ids and sender not in members.join_at) \
+                or not m.inbox.window_ok(msg.round, self.round_now(), m.count):
+            return None
+        if sender in members.join_at:  # admitted, not placed: a dead_at of its own is from before
+            if sender not in members.ids and set(msg.ids).isdisjoint(members.alive(m.t)):
+                # the goodbye to the ring it left to join ours (a healed partition), overtaken
+                # by our admission of it: senders are not ordered with each other
+                m.count("old_ring_departure")
+                return None
+            self.cancel_admission(sender)
+            if sender not in members.ids:
+                return self.advance()
+        if sender not in members.dead_at or members.dead_at[sender] > msg.round:
+            members.dead_at[sender] = msg.round
+            m.log("info", "departure notice", peer=sender, at_round=msg.round)
+            return self.advance()
+        return None
+
+    def msg_centre(self, msg: CentreConsensus, sender: int) -> Phase | None:
+        if sender in self.m.members.dead_at:
+            self.m.count("not_member")
+            return None
+        return self.centre_value(msg, sender)
+
+    def msg_episode_cost(self, msg: EpisodeCost, sender: int) -> Phase | None:
+        m = self.m
+        if msg.K != m.scenario.gains.K_star:
+            m.count("episode_K_mismatch")
+            return None
+        costs = m.episodes.costs
+        if msg.k in costs and costs[msg.k] != msg.cost:
+            m.count("episode_conflict")
+            m.log("error", "two costs for one episode", k=msg.k, ours=costs[msg.k], theirs=msg.cost)
+            return None
+        costs[msg.k] = msg.cost
+        return self.episode_cost_in(msg.k)
+
+    def msg_episode_choice(self, msg: EpisodeChoice, sender: int) -> Phase | None:
+        m = self.m
+        if msg.K != m.scenario.gains.K_star:
+            m.count("episode_K_mismatch")
+            return None
+        m.episodes.choices[sender] = msg.k_star
+        return self.episode_choice_in()
+
+    def msg_partition(self, msg: PartitionState, sender: int) -> Phase | None:
+        m = self.m
+        m.episodes.cover_heard.add(sender)
+        if msg.round >= m.scenario.iterations:
+            return self.final_state(msg, sender)
+        if self.accepts(msg, sender):
+            m.inbox.put_partition(msg.round, sender, msg.psi, msg.p_xi)
+            return self.values_in()
+        return None
+
+    def msg_position(self, msg: Position, sender: int) -> Phase | None:
+        m = self.m
+        if msg.round >= m.scenario.iterations:
+            return self.final_state(msg, sender)
+        if self.accepts(msg, sender):
+            m.inbox.put_position(msg.round, sender, msg.p_xi)
+            return self.values_in()
+        return None
+
+    def final_state(self, msg, sender: int) -> Phase | None:
+        if msg.round > self.m.scenario.iterations:
+            self.m.count("future_round")
+            return None
+        return self.final_notice(msg, sender)

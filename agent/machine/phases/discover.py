@@ -1,0 +1,65 @@
+"""discover — Hello from every scenario agent 1..N (answering each new Hello, re-announcing on a
+timer); with config.wait_for_start also a Command "start". A "cover" Hello (a restart with an old
+id, or config.join for a new id) means the swarm is running: map, then join it; a "converged" one
+means it has finished: nothing to join."""
+from __future__ import annotations
+
+from poricov.agent.events import PeerLeft, TimerFired
+from poricov.agent.machine.phases.base import Phase
+from poricov.protocol.messages import CentreConsensus, Hello
+
+
+class Discover(Phase):
+    """go: the start command is in (or not needed); joining: map, then join the running swarm."""
+
+    NAME = "discover"
+    TIMERS = ("discover.hello",)
+    FORGIVES = True
+
+    def __init__(self, m):
+        super().__init__(m)
+        self.go = not m.config.wait_for_start
+        self.joining = m.config.join
+        self.swarm_running = False  # a "cover" Hello was heard
+
+    def hello_timer(self, event: TimerFired):
+        self.m.hello()
+        self.m.set_timer("discover.hello", self.m.config.hello_period)
+
+    def on_peer_left(self, event: PeerLeft):
+        # before the swarm is assembled a vanished peer may still come back: forget its Hello
+        self.m.members.known.discard(event.agent_id)
+
+    def start_command(self):
+        self.go = True
+        return self.advance()
+
+    def map_message(self, key: str, msg):
+        return None  # not mapping yet
+
+    def centre_value(self, msg: CentreConsensus, sender: int):
+        self.m.centre_mail.put(msg, sender)
+
+    def hello_heard(self, sender: int, where: str, msg: Hello):
+        m = self.m
+        if where == "converged":
+            from poricov.agent.machine.phases.converged import Converged
+
+            m.log("info", "the swarm has finished; nothing to join", peer=sender)
+            return Converged(m, rounds_done=False)
+        if where == "cover" and not self.swarm_running:
+            self.joining = self.swarm_running = True
+            m.log("info", "the swarm is already covering: joining it", peer=sender, round=msg.round)
+        return self.advance()
+
+    def advance(self):
+        m = self.m
+        missing = [i for i in range(1, m.n_agents + 1) if i != m.me and i not in m.members.known]
+        if self.joining:
+            if not self.swarm_running:
+                return None  # a joiner waits for a Hello from the covering swarm
+        elif missing or not self.go:
+            return None
+        from poricov.agent.machine.phases.map import Map
+
+        return Map(m, joining=self.joining)

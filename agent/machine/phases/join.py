@@ -1,0 +1,158 @@
+"""join (Appendix F, forwards; poricov.agent.machine.ring) — a restarted or new agent, or one the
+swarm went on without, asks to be admitted (Hello "join", again every hello_period), adopts the
+swarm's round R from its coordinator's admission and enters the ring: from the members' round-R
+values (async: their latest) it takes its position (its own p̂ when clear of the members,
+poricov.agent.membership.keeps_position, else poricov.agent.membership.entry_position), its bar
+half-way across the sector it stands in, and its place in the ring by phase; every member places it
+the same way from the same ψ^R."""
+from __future__ import annotations
+
+import numpy as np
+
+from poricov.agent.events import PeerLeft, TimerFired
+from poricov.agent.machine.inbox import RoundInbox
+from poricov.agent.machine.phases.base import Phase
+from poricov.agent.machine.ring import NEVER
+from poricov.agent.membership import entry_phase, entry_position, insert_by_phase, keeps_position
+from poricov.protocol.messages import RingMembership
+
+
+class Join(Phase):
+    """why: the reason we join (logged); target: the ring we leave ours for (None: any that
+    admits us); admission: (R, base ring, epoch) once admitted, until we take our place."""
+
+    NAME = "join"
+    TIMERS = ("join.request", "join.stall")
+    HELLO_WHERE = "join"
+    IN_ROUNDS = True
+    FLOOR = True
+
+    def __init__(self, m, why: str, target: frozenset[int] | None = None):
+        super().__init__(m)
+        self.why = why
+        self.target = target
+        self.admission: tuple[int, tuple[int, ...], int] | None = None
+
+    def enter(self):
+        m = self.m
+        m.members = m.members.for_joining()
+        m.inbox = RoundInbox(m.inbox.window)
+        m.log("info", "asking to join the swarm", reason=self.why)
+        m.hello()
+        m.set_timer("join.request", m.config.hello_period)
+        m.set_timer("join.stall", m.config.stall_warning)
+
+    # -- table handlers ----------------------------------------------------------------------
+    def request_timer(self, event: TimerFired):
+        m = self.m
+        if self.admission is None:
+            m.hello()
+        m.set_timer("join.request", m.config.hello_period)
+
+    def stall_timer(self, event: TimerFired):
+        m, adm = self.m, self.admission
+        m.log("warning", "still not admitted", admission=None if adm is None else dict(round=adm[0], ring=list(adm[1])),
+              waiting_for=self.waiting_for())
+        m.set_timer("join.stall", m.config.stall_warning)
+
+    def on_peer_left(self, event: PeerLeft):
+        m, j = self.m, event.agent_id
+        self.note_left(j)
+        if self.admission is not None:
+            R, base, _ = self.admission
+            if j in base and j not in m.members.dead_at:
+                m.members.dead_at[j] = R  # it will not send the values we wait for
+            return self.place()
+        return None
+
+    # -- hooks -------------------------------------------------------------------------------
+    def ring_view(self, msg: RingMembership, sender: int):
+        ids = tuple(msg.ids)
+        base = set(ids[:-1])
+        if (ids[-1] == self.m.me and not msg.removed and self.admission is None and base
+                and sender == min(base) and (self.target is None or base & self.target)):
+            return self.adopt(msg, sender)
+        return None
+
+    def accepts(self, msg, sender: int) -> bool:
+        if self.admission is None:
+            return self.m.inbox.keeps_any(msg.round)
+        return super().accepts(msg, sender)
+
+    def final_notice(self, msg, sender: int):
+        if self.admission is not None:
+            return super().final_notice(msg, sender)
+        if sender in self.m.members.live:  # the swarm is finishing: no admission will come
+            self.m.members.done_peers.add(sender)
+            from poricov.agent.machine.phases.converged import Converged
+
+            self.m.log("info", "the swarm is finishing: nothing left to join")
+            return Converged(self.m, rounds_done=False)
+        return None
+
+    def values_in(self):
+        return self.place()
+
+    def advance(self):
+        return self.place()
+
+    def waiting_for(self) -> list[int]:
+        if self.admission is None:
+            return []
+        m, R = self.m, self.admission[0]
+        return [j for j in m.members.ids if m.members.dead_at.get(j, NEVER) > R and not m.inbox.holds(j, R)]
+
+    # -- admission and placement -------------------------------------------------------------
+    def adopt(self, msg: RingMembership, sender: int):
+        m = self.m
+        R, base = msg.round, tuple(msg.ids[:-1])
+        self.admission = (R, base, msg.env.epoch)
+        m.t = R
+        m.members.ids = base
+        m.members.dead_at = {}  # (not from liveliness: a member's token can reach us after its notice)
+        m.inbox.drop_before(R)
+        m.cancel_timer("join.request")
+        m.log("info", "admitted", round=R, ring=list(base), by=sender)
+        return self.place()
+
+    def place(self):
+        """Once the members' values of our first round are in: take our position, our bar and our
+        place in the ring (module docstring) — and cover from the swarm's round on."""
+        if self.admission is None:
+            return None
+        m, members = self.m, self.m.members
+        R, _, epoch = self.admission
+        alive = tuple(j for j in members.ids if members.dead_at.get(j, NEVER) > R)
+        if not alive:
+            return Join(m, "the ring we were admitted to has gone")
+        if m.config.lockstep:
+            psi_box, p_box = m.inbox.psi.get(R, {}), m.inbox.p.get(R, {})
+            if any(j not in psi_box or j not in p_box for j in alive):
+                return None
+            psi = {j: psi_box[j] for j in alive}
+            pos = [p_box[j] for j in alive]
+        else:
+            if not all(m.inbox.has_latest(j) for j in alive):
+                return None
+            psi = {j: m.inbox.latest[j][1] for j in alive}
+            pos = [m.inbox.latest[j][2] for j in alive]
+        sc = m.scenario
+        if not m.has_position or not keeps_position(m.p_own, np.array(pos), sc.metric.r_a):
+            if m.has_position:
+                m.count("entry_moved")
+                m.log("info", "own position too near a member: taking an entry position",
+                      x=float(m.p_own[0]), y=float(m.p_own[1]))
+            m.p_own = entry_position(m.world.domain, np.array(pos), sc.initial.seed, m.me, sc.metric.r_a)
+            m.has_position = True
+        base_psi = np.array([psi[j] for j in alive])
+        psi[m.me] = entry_phase(m.world.workload.sector_of, base_psi, m.p_own)
+        members.ids = insert_by_phase(alive, psi, m.me)
+        m.psi_own, m.m_last = psi[m.me], None
+        members.member_since = R
+        members.epoch = epoch + 1
+        members.dead_at = {}
+        m.log("info", "took its place in the ring", ring=list(members.ids), psi=m.psi_own, round=R,
+              x=float(m.p_own[0]), y=float(m.p_own[1]))
+        from poricov.agent.machine.phases.cover import Cover
+
+        return Cover(m, placed_at=R)

@@ -1,0 +1,134 @@
+"""plan — Algorithm 2: episodes k = 1..K* are shared out over the ring (episode k to the alive
+agent at ring position (k−1) mod n); each is evaluated WHOLE on the agent's own copy of the swarm
+(poricov.agent.planning.run_episode — identical inputs, identical J^k) and published as
+EpisodeCost(k, J^k). Each agent takes k* = argmin J^k (lowest k on ties, as np.argmin), publishes
+EpisodeChoice, and enters cover once every alive agent's choice is in (disagreement is logged and
+counted). Planning messages are re-sent every hello_period until every member is seen covering
+(a lost EpisodeCost/EpisodeChoice would otherwise stall planning forever)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from poricov.agent.events import PeerLeft, TimerFired
+from poricov.agent.machine.phases.base import Phase
+from poricov.agent.planning import run_episode
+from poricov.protocol.messages import EpisodeChoice, EpisodeCost
+
+
+@dataclass
+class EpisodeLedger:
+    """Alg. 2's costs and choices as heard, whatever the phase (peers plan ahead of us and
+    re-send after). costs: k → J^k; mine: the ones we computed (re-sent); choices: peer → its
+    k*; choice: ours; cover_heard: peers seen covering (they need no more re-sends)."""
+
+    costs: dict[int, float] = field(default_factory=dict)
+    mine: dict[int, float] = field(default_factory=dict)
+    choices: dict[int, int] = field(default_factory=dict)
+    choice: int | None = None
+    cover_heard: set[int] = field(default_factory=set)
+
+
+def resend_plan(m):
+    """Our episode costs and our choice again (a peer may have lost them)."""
+    K = m.scenario.gains.K_star
+    led = m.episodes
+    for k, J in sorted(led.mine.items()):
+        m.publish("episode_cost", EpisodeCost(m.env(), k=k, K=K, cost=float(J)))
+    if led.choice is not None:
+        m.publish("episode_choice", EpisodeChoice(m.env(), k_star=led.choice, K=K, cost=float(led.costs[led.choice])))
+
+
+def plan_unconfirmed(m) -> bool:
+    """Some alive member has not been seen covering yet (it may still miss our plan messages)."""
+    return any(j not in m.episodes.cover_heard for j in m.members.alive(0) if j != m.me)
+
+
+class Plan(Phase):
+    """pending: our episodes still to evaluate (one per plan.episode timer: a round of other
+    events between two episodes)."""
+
+    NAME = "plan"
+    TIMERS = ("plan.episode", "plan.stall", "plan.resend")
+
+    def __init__(self, m):
+        super().__init__(m)
+        self.pending: list[int] = []
+
+    def enter(self):
+        m = self.m
+        self.assign()
+        m.set_timer("plan.stall", m.config.stall_warning)
+        m.set_timer("plan.resend", m.config.hello_period)
+        return self.advance()
+
+    def assign(self):
+        """Our share of the episodes over the alive ring (again after a member left)."""
+        m = self.m
+        alive = [i for i in m.members.ids if i not in m.members.dead_at]
+        idx, n = alive.index(m.me), len(alive)
+        K = m.scenario.gains.K_star
+        mine = [k for k in range(1, K + 1) if (k - 1) % n == idx and k not in m.episodes.costs]
+        for k in mine:
+            if k not in self.pending:
+                self.pending.append(k)
+        if self.pending and not m.armed("plan.episode"):
+            m.set_timer("plan.episode", 0.0)
+
+    def episode_timer(self, event: TimerFired):
+        m = self.m
+        if self.pending:
+            k = self.pending.pop(0)
+            K = m.scenario.gains.K_star
+            _, J = run_episode(m.world, m.state0, k, K, m.steps, m.gains, m.balanced)
+            m.episodes.costs[k] = J
+            m.episodes.mine[k] = J
+            m.publish("episode_cost", EpisodeCost(m.env(), k=k, K=K, cost=float(J)))
+            if self.pending:
+                m.set_timer("plan.episode", 0.0)
+        return self.advance()
+
+    def resend_timer(self, event: TimerFired):
+        resend_plan(self.m)
+        self.m.set_timer("plan.resend", self.m.config.hello_period)
+
+    def on_peer_left(self, event: PeerLeft):
+        m = self.m
+        self.note_left(event.agent_id)
+        if m.me in m.members.ids and event.agent_id in m.members.ids:
+            self.assign()  # the leaver's episodes are shared out again
+        return self.advance()
+
+    def episode_cost_in(self, k: int):
+        if k in self.pending:
+            self.pending.remove(k)
+        return self.advance()
+
+    def episode_choice_in(self):
+        return self.advance()
+
+    def advance(self):
+        m, led = self.m, self.m.episodes
+        K = m.scenario.gains.K_star
+        if led.choice is None and len(led.costs) == K:
+            costs = np.array([led.costs[k] for k in range(1, K + 1)])
+            led.choice = int(np.argmin(costs)) + 1
+            m.publish("episode_choice", EpisodeChoice(m.env(), k_star=led.choice, K=K,
+                                                      cost=float(costs[led.choice - 1])))
+        if led.choice is None:
+            return None
+        others = [j for j in m.members.alive(0) if j != m.me]
+        if any(j not in led.choices for j in others):
+            return None
+        differ = {j: led.choices[j] for j in others if led.choices[j] != led.choice}
+        if differ:
+            m.count("choice_disagreement")
+            m.log("error", "agents chose different episodes", ours=led.choice, theirs=differ)
+        m.k_star = led.choice
+        from poricov.agent.machine.phases.cover import Cover
+
+        return Cover(m)
+
+    def waiting_for(self) -> list[int]:
+        return [j for j in self.m.members.alive(0) if j not in self.m.episodes.choices and j != self.m.me]

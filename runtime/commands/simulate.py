@@ -1,0 +1,46 @@
+"""`poricov simulate`: the whole swarm in one process (poricov.runtime.sim.simulate), the reference
+run; optionally the Euclidean-Voronoi baseline and the paper's figures."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from poricov.runtime.commands.common import add_scenario_arguments, print_phases, progress, scenario_from_args
+
+
+def cmd_simulate(args) -> int:
+    from poricov.runtime.setup.prepare import prepare
+    from poricov.runtime.sim.simulate import simulate
+
+    scenario = scenario_from_args(args)
+    show = None if args.json else progress
+    cmap, world = prepare(scenario, progress=show, map_source=getattr(args, "map_source", None) or "reference")
+    report, trace = simulate(scenario, cmap, world, progress=show)
+    if args.baseline == "voronoi":
+        from poricov.runtime.sim.baseline import voronoi_report
+
+        report["baseline"] = voronoi_report(scenario, cmap, world, trace)
+    if args.plots:
+        from poricov.runtime.sim.figures import write_figures
+
+        paths = write_figures(Path(args.plots), scenario, cmap, world, report, trace)
+        report["figures"] = [str(p) for p in paths]
+    if args.json:
+        out = dict(report)
+        if "baseline" in out:  # per-face arrays are for the figures, not the printed report
+            out["baseline"] = {k: v for k, v in out["baseline"].items() if k not in ("labels", "generators", "centroids")}
+        print(json.dumps(out))
+    else:
+        print_phases(report)
+    return 0
+
+
+def register(sub) -> None:
+    sim = sub.add_parser("simulate", help="the whole swarm in one process (the reference run)")
+    add_scenario_arguments(sim)
+    sim.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    sim.add_argument("--plots", metavar="DIR", help="write the paper's figures as PNG files")
+    sim.add_argument("--map-source", choices=["reference", "patches"], default="reference",
+                     help="τ: the reference map, or the patch pipeline's (what `poricov run` agents compute)")
+    sim.add_argument("--baseline", choices=["voronoi"], help="also run the Euclidean-Voronoi Lloyd baseline (Fig. 9)")
+    sim.set_defaults(func=cmd_simulate)
