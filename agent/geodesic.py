@@ -104,7 +104,7 @@ def _segment_chunk(metric: LengthMetric, a: np.ndarray, b: np.ndarray) -> tuple[
     t_min = t_at[arg[idx], idx]
     rows = s_min[:, idx] if metric.outer_term else s_min[:k, idx]   # σ-carrying boundaries
     # distance to the nearest σ-carrying boundary at the least-clearance point and at both ends
-    s_a = _sigma_clearance_along(metric, a, d, t_min)
+    s_a = metric.sigma_clearance(a + t_min[:, None] * d)
     xg, wg = np.polynomial.legendre.leggauss(_GAUSS_ORDER)
     v = 0.5 * (xg + 1.0)
     wv = 0.5 * wg
@@ -112,7 +112,7 @@ def _segment_chunk(metric: LengthMetric, a: np.ndarray, b: np.ndarray) -> tuple[
     for end in (0.0, 1.0):
         span = np.abs(end - t_min)  # in units of the whole segment
         direction = np.sign(end - t_min)
-        s_b = _sigma_clearance_along(metric, a, d, np.full(len(idx), end))
+        s_b = metric.sigma_clearance(a + end * d)
         # s grows roughly linearly from s_a (least clearance) to s_b; with t = span·expm1(λv)/expm1(λ),
         # λ = ln(s_b / s_a), the dominant (μ s)⁻¹ part of σ becomes constant in v.
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -128,12 +128,14 @@ def _segment_chunk(metric: LengthMetric, a: np.ndarray, b: np.ndarray) -> tuple[
         cs.append((span * seg)[:, None] * wv[None] * du)
     t = np.hstack(ts)          # (m, 2g) parameters of the Gauss points of both pieces
     coef = np.hstack(cs)
-    out[idx] = coef.sum(axis=1) + np.einsum("mg,mg->m", coef, _sigma_on_segments(metric, a, d, t, rows))
+    with np.errstate(invalid="ignore"):
+        length = coef.sum(axis=1) + np.einsum("mg,mg->m", coef, _sigma_on_segments(metric, a, d, t, rows))
+    out[idx] = np.where(np.isnan(length), np.inf, length)   # 0·∞ on a piece of zero span at ∂Ξ
     return out, visible
 
 
-# A boundary whose least clearance along a segment exceeds ln(1 + 1/_SIGMA_DROP)/μ contributes
-# σ_k < _SIGMA_DROP everywhere on it and is left out of the segment's integrand.
+# A boundary whose least clearance along every segment of a chunk exceeds ln(1 + 1/_SIGMA_DROP)/μ
+# contributes σ_k < _SIGMA_DROP to each and is left out of the chunk's integrand.
 _SIGMA_DROP = 1e-10
 
 
@@ -149,22 +151,35 @@ def _sigma_on_segments(metric: LengthMetric, a: np.ndarray, d: np.ndarray, t: np
     circles = list(zip(dom.centers.tolist(), dom.radii.tolist()))
     if metric.outer_term:
         circles.append(None)
+    s, tmp = np.empty(t.shape), np.empty(t.shape)
     for j, circle in enumerate(circles):
-        sel = np.flatnonzero(s_min[j] < s_cut)
-        if sel.size == 0:
+        if not np.any(s_min[j] < s_cut):
             continue
-        xs, ys = x[sel], y[sel]
         if circle is None:
-            s = 1.0 - np.sqrt(xs * xs + ys * ys)
+            np.multiply(x, x, out=s)
+            np.multiply(y, y, out=tmp)
+            s += tmp
+            np.sqrt(s, out=s)
+            np.subtract(1.0, s, out=s)
         else:
             (cx, cy), r = circle
-            s = np.sqrt((xs - cx) ** 2 + (ys - cy) ** 2) - r
-        out[sel] += 1.0 / np.expm1(mu * s)
+            np.subtract(x, cx, out=s)
+            s *= s
+            np.subtract(y, cy, out=tmp)
+            tmp *= tmp
+            s += tmp
+            np.sqrt(s, out=s)
+            s -= r
+        # σ = 1/(e^{μs} − 1) = e^{−μs}/(1 − e^{−μs}); +inf where a segment that grazes ∂Ξ
+        # reaches it in rounding (s ≤ 0), which makes that segment's length +inf
+        np.maximum(s, 0.0, out=s)
+        s *= -mu
+        np.exp(s, out=s)
+        np.subtract(1.0, s, out=tmp)
+        with np.errstate(divide="ignore"):
+            s /= tmp
+        out += s
     return out
-
-
-def _sigma_clearance_along(metric: LengthMetric, a: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
-    return metric.sigma_clearance(a + t[:, None] * d)
 
 
 class GeodesicGrid:
@@ -552,10 +567,10 @@ class DistanceTable:
             raise ValueError(f"point {p} is too far from Ξ for the distance table.")
         wx, dx = _catmull_rom(ux - i0)
         wy, dy = _catmull_rom(uy - j0)
-        coef = np.empty((3, 16))
-        coef[0] = np.outer(wx, wy).ravel()
-        coef[1] = np.outer(dx, wy).ravel() / self.lattice_step
-        coef[2] = np.outer(wx, dy).ravel() / self.lattice_step
+        h = self.lattice_step
+        coef = np.array([[a * b for a in wx for b in wy],
+                         [a * b / h for a in dx for b in wy],
+                         [a * b / h for a in wx for b in dy]])
         return rows, coef
 
     def _check_point(self, p: np.ndarray) -> np.ndarray:
@@ -568,10 +583,14 @@ class DistanceTable:
         """(r (3, M), Φ(p), ∇Φ(p) (2,)) with d̂ = Φ + r[0] and ∇_p d̂ = ∇Φ + r[1:] on the columns."""
         p = self._check_point(p)
         rows, coef = self._stencil(p)
+        t = self.table
         if columns is None:
-            block = np.take(self.table, rows, axis=0)
+            block = np.take(t, rows, axis=0)
+        elif columns.shape[0] > 1 and (np.diff(columns) == 1).all():
+            # one run of consecutive columns (the quadrature is ordered by angle, so most sectors are)
+            block = t[rows, int(columns[0]):int(columns[-1]) + 1]
         else:
-            block = np.take(self.table.ravel(), rows[:, None] * self.table.shape[1] + columns[None])
+            block = np.take(t.ravel(), rows[:, None] * t.shape[1] + columns[None])
         r = coef @ block.astype(np.float64)
         phi, gx, gy, _ = self.metric.barrier_and_gradient_at(p)
         return r, phi, np.array([gx, gy])
@@ -590,11 +609,11 @@ class DistanceTable:
         return self.interpolate(p)
 
 
-def _catmull_rom(t: float) -> tuple[np.ndarray, np.ndarray]:
+def _catmull_rom(t: float) -> tuple[list[float], list[float]]:
     """Catmull-Rom weights of the nodes −1, 0, 1, 2 at t ∈ [0, 1) and their t-derivatives."""
     t2, t3 = t * t, t * t * t
-    w = np.array([0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2), 0.5 * (-3 * t3 + 4 * t2 + t), 0.5 * (t3 - t2)])
-    dw = np.array([0.5 * (-3 * t2 + 4 * t - 1), 0.5 * (9 * t2 - 10 * t), 0.5 * (-9 * t2 + 8 * t + 1), 0.5 * (3 * t2 - 2 * t)])
+    w = [0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2), 0.5 * (-3 * t3 + 4 * t2 + t), 0.5 * (t3 - t2)]
+    dw = [0.5 * (-3 * t2 + 4 * t - 1), 0.5 * (9 * t2 - 10 * t), 0.5 * (-9 * t2 + 8 * t + 1), 0.5 * (3 * t2 - 2 * t)]
     return w, dw
 
 

@@ -78,6 +78,10 @@ class LengthMetric:
         self.domain = domain
         self.mu = mu
         self.outer_term = bool(outer_term)
+        # (cx, cy, r) of the holes as Python floats, and the σ terms (cx, cy, r, sign), for the
+        # single-point paths below (called several times per agent and round)
+        self._holes = [(cx, cy, r) for (cx, cy), r in zip(domain.centers.tolist(), domain.radii.tolist())]
+        self._terms = [(cx, cy, r, 1.0) for cx, cy, r in self._holes] + ([(0.0, 0.0, 1.0, -1.0)] if self.outer_term else [])
 
     def __repr__(self) -> str:
         return f"LengthMetric(n_holes={self.domain.n_holes}, mu={self.mu}, outer_term={self.outer_term})"
@@ -173,8 +177,10 @@ class LengthMetric:
         """clearance() of one point, without array overhead."""
         x, y = float(p[0]), float(p[1])
         c = 1.0 - math.hypot(x, y)
-        for (cx, cy), r in zip(self.domain.centers.tolist(), self.domain.radii.tolist()):
-            c = min(c, math.hypot(x - cx, y - cy) - r)
+        for cx, cy, r in self._holes:
+            d = math.hypot(x - cx, y - cy) - r
+            if d < c:
+                c = d
         return c
 
     def barrier_and_gradient_at(self, p: np.ndarray) -> tuple[float, float, float, float]:
@@ -186,10 +192,7 @@ class LengthMetric:
             return 0.0, 0.0, 0.0, 0.0
         mu = self.mu
         phi = gx = gy = sig = 0.0
-        terms = [(cx, cy, r, 1.0) for (cx, cy), r in zip(self.domain.centers.tolist(), self.domain.radii.tolist())]
-        if self.outer_term:
-            terms.append((0.0, 0.0, 1.0, -1.0))
-        for cx, cy, r, sign in terms:
+        for cx, cy, r, sign in self._terms:
             dx, dy = x - cx, y - cy
             n = math.hypot(dx, dy)
             s = sign * (n - r)

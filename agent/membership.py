@@ -3,7 +3,8 @@
 Appendix F removes a failed agent's bar and lets the survivors re-balance to m̄ = M/N_A without
 re-mapping τ. The same argument runs the other way: a bar inserted into the ring between two
 neighbours splits one sector, and the partition dynamics (eq. 5) re-balance the N_A + 1 sectors
-to M/(N_A + 1) — again without touching τ or η̂. The machine (poricov.agent.machine) uses these rules:
+to M/(N_A + 1) — again without touching τ or η̂. The machine (poricov.agent.machine.ring and its
+join phase) uses these rules:
 
   * view precedence — two rings that meet (a healed partition, a paused agent that ran on alone)
     merge into the one with precedence: more members first, then the lower smallest id. The

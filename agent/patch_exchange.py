@@ -1,4 +1,4 @@
-"""The patch pipeline's script (poricov.mapper.patches.roles.map_surface) run between the agents:
+"""The patch pipeline's script (poricov.mapper.patches.algorithm3.map_surface) run between the agents:
 ordinary sequential code run as a coroutine — a worker thread that runs only while the map phase
 waits for it and hands every exchange back as a request (one thread runs at a time, nothing reads a
 clock) — and the Exchange through which the script's all-gathers become those requests."""
@@ -61,7 +61,7 @@ class ScriptCoroutine:
 
 
 class NetExchange:
-    """poricov.mapper.patches.roles.Exchange over the swarm: every call suspends the script."""
+    """poricov.mapper.patches.algorithm3.Exchange over the swarm: every call suspends the script."""
 
     virtual = None
 

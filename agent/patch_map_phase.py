@@ -1,8 +1,8 @@
 """The distributed map phase: the swarm computes τ between them by the patch pipeline (Alg. 3).
 
-Every agent decomposes S the same way (poricov.mapper.patches.roles.decomposition, as run_pipeline,
+Every agent decomposes S the same way (poricov.mapper.patches.algorithm3.decomposition, as run_pipeline,
 with N = the scenario's agents: same input, same decomposition) and runs the same script,
-poricov.mapper.patches.roles.map_surface, with an Exchange that is the network: the per-patch work of a
+poricov.mapper.patches.algorithm3.map_surface, with an Exchange that is the network: the per-patch work of a
 patch (disk/annulus map, private factorisation and Schur complement, reduced right-hand sides,
 back-substitution, per-patch sums) is done only by the agent the decomposition assigns the
 patch to, and each of the script's exchanges is one all-gather of MapData messages on
@@ -166,7 +166,7 @@ class PatchMapPhase:
         return [keys.swarm_prefix(swarm) + "/patch/*/assignment"]
 
     def begin(self, swarm: str, agent_id: int, scenario: Scenario) -> MapStep:
-        from poricov.mapper.patches.roles import decomposition
+        from poricov.mapper.patches.algorithm3 import decomposition
 
         self.swarm, self.me, self.scenario = swarm, agent_id, scenario
         self.mesh = self._mesh_loader(scenario)
@@ -319,7 +319,7 @@ class PatchMapPhase:
         return [p for p, a in sorted(owner.items()) if a == self.me]
 
     def _start(self, out: list) -> MapStep:
-        from poricov.mapper.patches.roles import map_surface
+        from poricov.mapper.patches.algorithm3 import map_surface
 
         self.stats.attempt = attempt_of(self._dead)
         owner = reassign(self.dec.patch_agent, self._served, self._dead)

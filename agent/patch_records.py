@@ -10,7 +10,7 @@ import numpy as np
 
 def _record_types() -> list[type]:
     from poricov.mapper.patches import messages as m
-    from poricov.mapper.patches.roles import Block
+    from poricov.mapper.patches.algorithm3 import Block
 
     return [m.InterfaceValues, m.NormalEquations, m.SimilarityEstimate, m.SchurContribution, m.InterfaceSolution,
             m.PartialSums, Block, FinalMap]

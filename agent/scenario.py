@@ -1,4 +1,4 @@
-"""The scenario: what surface, density, swarm, gains and fault schedule a run uses, as frozen
+"""The scenario: what surface, density, swarm, gains, fault schedule and robot bodies a run uses, as frozen
 records parsed and validated from a plain dict (the TOML file is read in runtime/setup/scenario_file.py).
 
 Every error names the dotted key, the bad value and what is allowed. Defaults are the paper's
@@ -110,6 +110,53 @@ class Fault:
 
 PAPER_FAULTS = (Fault(at_iteration=200, kind="kill", agents=(4, 5, 6)),)
 
+BODY_MODELS = ("ideal", "integrator", "unicycle")
+DISTURBANCE_KINDS = ("push", "block", "slow")
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """The robot model every agent's body follows (poricov.agent.bodies), in Ξ-scale units.
+
+    model       : "ideal" (the body is where the plan puts it), "integrator" (dp/dt = v, v lags the
+                  command with time constant `lag`, |v| ≤ v_max) or "unicycle" (differential drive:
+                  heading, |v| ≤ v_max, |ω| ≤ omega_max, a tracking controller turns u into (v, ω)).
+    v_max       : speed limit (Ξ units per time unit of dt); integrator and unicycle.
+    omega_max   : turn-rate limit (rad per time unit); unicycle.
+    lag         : first-order lag time constant of the velocity (time units; 0: none); integrator.
+    noise_sigma : standard deviation of the position measurement noise per coordinate (Ξ units).
+    seed        : seed of the noise stream (default: the scenario's seed).
+    """
+
+    model: str = "ideal"
+    v_max: float = 0.2
+    omega_max: float = 1.0
+    lag: float = 0.5
+    noise_sigma: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """At the start of round `at_iteration`, something happens to agent `agent`'s body (1-based id).
+
+    kind     : "push" (displaced by `offset` (dx, dy) in Ξ, once), "block" (cannot move for
+               `duration` rounds) or "slow" (moves at `factor` of its speed for `duration` rounds).
+    offset   : push only. duration: block and slow. factor: slow only, 0 < factor < 1.
+    """
+
+    at_iteration: int
+    agent: int
+    kind: str
+    offset: tuple[float, float] | None = None
+    duration: int | None = None
+    factor: float | None = None
+
+    @property
+    def end(self) -> int:
+        """First round no longer affected (at_iteration + 1 for a push)."""
+        return self.at_iteration + (1 if self.duration is None else self.duration)
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -127,6 +174,8 @@ class Scenario:
     metric: MetricSpec = field(default_factory=MetricSpec)
     convergence: Convergence = field(default_factory=Convergence)
     faults: tuple[Fault, ...] = PAPER_FAULTS
+    body: BodySpec = field(default_factory=BodySpec)
+    disturbances: tuple[Disturbance, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as a plain dict (TOML/JSON-ready, no None): scenario_from_dict inverts it."""
@@ -167,6 +216,20 @@ class Scenario:
                 "faults": [
                     {"at_iteration": f.at_iteration, "kind": f.kind, "agents": list(f.agents)} for f in self.faults
                 ],
+                "body": {
+                    "model": self.body.model,
+                    "v_max": self.body.v_max,
+                    "omega_max": self.body.omega_max,
+                    "lag": self.body.lag,
+                    "noise_sigma": self.body.noise_sigma,
+                    "seed": self.body.seed,
+                },
+                "disturbances": [
+                    {"at_iteration": d.at_iteration, "agent": d.agent, "kind": d.kind,
+                     "offset": None if d.offset is None else list(d.offset), "duration": d.duration,
+                     "factor": d.factor}
+                    for d in self.disturbances
+                ],
             }
         )
 
@@ -187,7 +250,7 @@ def _drop_none(d: Any) -> Any:
 
 _KEYS: dict[str, tuple[str, ...]] = {
     "": ("name", "seed", "agents", "iterations", "dt", "surface", "density", "initial", "gains", "metric",
-         "convergence", "faults"),
+         "convergence", "faults", "body", "disturbances"),
     "surface": ("mesh", "outer_loop", "generator"),
     "surface.generator": ("holes", "vertices", "seed"),
     "density": ("on", "expr", "per_vertex"),
@@ -196,6 +259,8 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "metric": ("mu", "r_a", "outer_term"),
     "convergence": ("imbalance", "u"),
     "faults[]": ("at_iteration", "kind", "agents"),
+    "body": ("model", "v_max", "omega_max", "lag", "noise_sigma", "seed"),
+    "disturbances[]": ("at_iteration", "agent", "kind", "offset", "duration", "factor"),
 }
 
 
@@ -442,6 +507,72 @@ def _faults(value: Any, agents: int, iterations: int) -> tuple[Fault, ...]:
     return tuple(sorted(out, key=lambda f: f.at_iteration))
 
 
+def _body(tbl: Mapping[str, Any], seed: int) -> BodySpec:
+    p, d = "body", BodySpec()
+    return BodySpec(
+        model=_string(tbl, p, "model", d.model, BODY_MODELS),
+        v_max=_number(tbl, p, "v_max", d.v_max, gt=0),
+        omega_max=_number(tbl, p, "omega_max", d.omega_max, gt=0),
+        lag=_number(tbl, p, "lag", d.lag, ge=0),
+        noise_sigma=_number(tbl, p, "noise_sigma", d.noise_sigma, ge=0, lt=0.1),
+        seed=_number(tbl, p, "seed", seed, integer=True, ge=0),
+    )
+
+
+# What each disturbance kind needs (required) and allows (besides at_iteration, agent, kind).
+_DISTURBANCE_KEYS = {"push": ("offset",), "block": ("duration",), "slow": ("duration", "factor")}
+
+
+def _disturbances(value: Any, agents: int, iterations: int) -> tuple[Disturbance, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise ScenarioError(
+            f"disturbances = {_fmt(value)} has the wrong type: must be a list of tables (TOML [[disturbances]])."
+        )
+    out: list[Disturbance] = []
+    for i, raw in enumerate(value):
+        p = f"disturbances[{i}]"
+        tbl = _table(raw, p, schema="disturbances[]")
+        for req in ("at_iteration", "agent", "kind"):
+            if req not in tbl:
+                raise ScenarioError(f"{p}.{req} is missing: each disturbance needs at_iteration, agent and kind.")
+        at = _number(tbl, p, "at_iteration", None, integer=True, ge=0)
+        if at >= iterations:
+            raise ScenarioError(f"{p}.at_iteration = {at} is out of range: must be < iterations = {iterations}.")
+        agent = _number(tbl, p, "agent", None, integer=True, ge=1)
+        if agent > agents:
+            raise ScenarioError(f"{p}.agent = {agent} is out of range: must be in 1..agents = 1..{agents}.")
+        kind = _string(tbl, p, "kind", None, DISTURBANCE_KINDS)
+        needs = _DISTURBANCE_KEYS[kind]
+        for k in ("offset", "duration", "factor"):
+            if k in needs and k not in tbl:
+                raise ScenarioError(f"{p}.{k} is missing: a {_fmt(kind)} disturbance needs {' and '.join(needs)}.")
+            if k not in needs and k in tbl:
+                raise ScenarioError(
+                    f"{p}.{k} = {_fmt(tbl[k])} is not allowed with kind = {_fmt(kind)} (it takes {' and '.join(needs)})."
+                )
+        offset = None
+        if kind == "push":
+            q = tbl["offset"]
+            if (not isinstance(q, (list, tuple)) or len(q) != 2
+                    or any(isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) for c in q)):
+                raise ScenarioError(f"{p}.offset = {_fmt(q)} has the wrong type: must be [dx, dy], two finite numbers.")
+            if math.hypot(q[0], q[1]) > 2.0:
+                raise ScenarioError(f"{p}.offset = {_fmt(q)} is out of range: must have length <= 2 (the diameter of Ξ).")
+            offset = (float(q[0]), float(q[1]))
+        duration = _number(tbl, p, "duration", None, integer=True, ge=1) if "duration" in needs else None
+        factor = _number(tbl, p, "factor", None, gt=0, lt=1) if "factor" in needs else None
+        d = Disturbance(at_iteration=at, agent=agent, kind=kind, offset=offset, duration=duration, factor=factor)
+        for j, other in enumerate(out):
+            if (other.agent == agent and kind != "push" and other.kind != "push"
+                    and other.at_iteration < d.end and d.at_iteration < other.end):
+                raise ScenarioError(
+                    f"{p} is not allowed: it overlaps disturbances[{j}] on agent {agent} (rounds "
+                    f"{other.at_iteration}..{other.end - 1}); one block or slow at a time per agent."
+                )
+        out.append(d)
+    return tuple(sorted(out, key=lambda d: (d.at_iteration, d.agent)))
+
+
 # --------------------------------------------------------------------------------------------
 # Public API
 
@@ -470,6 +601,8 @@ def scenario_from_dict(d: Mapping[str, Any]) -> Scenario:
         metric=_metric(_subtable(top, "", "metric")),
         convergence=_convergence(_subtable(top, "", "convergence")),
         faults=_faults(top.get("faults", [{"at_iteration": 200, "kind": "kill", "agents": [4, 5, 6]}]), agents, iterations),
+        body=_body(_subtable(top, "", "body"), seed),
+        disturbances=_disturbances(top.get("disturbances", []), agents, iterations),
     )
 
 

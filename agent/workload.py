@@ -300,7 +300,7 @@ class WorkloadField:
     def state(self) -> dict[str, np.ndarray]:
         """The field's tables as arrays (everything but the geometry, which from_state rebuilds
         from domain, N, β, c): what the mass integrals computed, bit for bit."""
-        return {k: np.asarray(v) for k, v in vars(self).items() if k not in ("geometry", "_tables_flat")}
+        return {k: np.asarray(v) for k, v in vars(self).items() if k not in ("geometry", "_tables_flat", "_prep")}
 
     @classmethod
     def from_state(cls, domain: CircleDomain, n_agents: int, beta: float, state: dict,
@@ -394,5 +394,57 @@ class WorkloadField:
         return m
 
     def sector_of(self, points: np.ndarray, psi: np.ndarray) -> np.ndarray:
-        """(q,) sector index 0…N−1 of each point (−1 outside Ξ), the membership rule."""
-        return self.geometry.sector_of(points, psi)
+        """(q,) sector index 0…N−1 of each point (−1 outside Ξ), the membership rule.
+
+        The same arithmetic as PartitionGeometry.sector_of; what depends on the points alone
+        (their angle about c, which of them lie in Ξ and in each hole's outermost buffer ring)
+        is computed once for the last array of points and reused while the same values come
+        again (the cost quadrature, every round)."""
+        g = self.geometry
+        prep = self._prepared_points(points)
+        pt = unwrap_ring(psi)
+        n = pt.size
+        th = pt[0] + np.mod(prep.theta - pt[0], TWO_PI)
+        nominal = np.searchsorted(pt, th, side="right")  # 1 … N
+        back = np.zeros(prep.theta.shape[0], dtype=np.int64)
+        rank, detour, _ = g.detour_plan(pt)
+        for kk in np.nonzero(detour.any(axis=1))[0]:
+            near, d2n, reln = prep.ring(kk)
+            for j in np.nonzero(detour[kk])[0]:
+                rad = g.rank_radii[kk, rank[kk, j]]
+                ux, uy = np.cos(pt[j]), np.sin(pt[j])
+                back[near] += (d2n < rad * rad) & (ux * reln[:, 1] - uy * reln[:, 0] > 0.0)
+        s = np.mod(nominal - 1 - back, n)
+        s[prep.outside] = -1
+        return s
+
+    def _prepared_points(self, points: np.ndarray) -> "_PreparedPoints":
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        prep = getattr(self, "_prep", None)
+        if prep is None or not np.array_equal(prep.points, p):
+            prep = self._prep = _PreparedPoints(self.geometry, p)
+        return prep
+
+
+class _PreparedPoints:
+    """The point-only parts of the membership rule (PartitionGeometry.sector_of) for fixed points."""
+
+    def __init__(self, geometry: PartitionGeometry, p: np.ndarray) -> None:
+        self.points = p.copy()
+        self._g = geometry
+        self._rel = p - geometry.c
+        self.theta = np.arctan2(self._rel[:, 1], self._rel[:, 0])
+        self.outside = ~geometry.domain.contains(p)
+        self._rings: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def ring(self, kk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(indices, squared distances to ô_k, positions about c) of the points strictly between
+        detour hole kk's circle and its outermost buffer circle."""
+        out = self._rings.get(kk)
+        if out is None:
+            g, p = self._g, self.points
+            o = g.centers[kk]
+            d2 = np.einsum("ij,ij->i", p - o, p - o)
+            near = np.nonzero((d2 < g.rank_radii[kk, -1] ** 2) & (d2 > g.radii[kk] ** 2))[0]
+            out = self._rings[kk] = (near, d2[near], self._rel[near])
+        return out

@@ -76,7 +76,11 @@ def xi_density(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | 
 
 
 def cost_quadrature(domain: CircleDomain, rho_hat, step: float = COST_QUADRATURE_STEP) -> tuple[np.ndarray, np.ndarray]:
-    """(points (Q,2), weights (Q,)) = lattice cell centres inside Ξ, weight ρ̂ · step²."""
+    """(points (Q,2), weights (Q,)) = lattice cell centres inside Ξ, weight ρ̂ · step².
+
+    The points are ordered by angle about the origin: a sector (nearly a wedge about the
+    virtual centre) is then a few runs of consecutive columns of the distance table, whose
+    per-round gathers read memory in order."""
     g = np.arange(-1 + step / 2, 1, step)
     X, Y = np.meshgrid(g, g, indexing="ij")
     P = np.column_stack([X.ravel(), Y.ravel()])
@@ -84,6 +88,7 @@ def cost_quadrature(domain: CircleDomain, rho_hat, step: float = COST_QUADRATURE
     P = P[domain.contains(P) & (np.linalg.norm(P, axis=1) < 1 - step / 4)]
     if domain.n_holes:
         P = P[domain.hole_clearance(P) > step / 4]
+    P = P[np.argsort(np.arctan2(P[:, 1], P[:, 0]), kind="stable")]
     return P, rho_hat(P) * step * step
 
 

@@ -17,7 +17,7 @@
 #   agent-I.pem agent-I.key agent-I.json5   CN agent-I.SWARM.poricov for I = 1..N: the ACL lets
 #                                 agent I read the whole swarm but write only its own keys
 #                                 (agent/I/**, metrics/I, its token alive/I) and the shared ones
-#                                 (ring, patch/**, welding/**, rectification)
+#                                 (ring, patch/**)
 #   supervisor.pem supervisor.key supervisor.json5   CN supervisor.SWARM.poricov: every key
 # Environment: PORICOV_ROUTER_LISTEN (default tls/127.0.0.1:7447) and PORICOV_ROUTER_CONNECT
 # (router endpoints, comma-separated, the routers of other hosts; default none);
@@ -120,8 +120,7 @@ if [ "$AGENTS" -gt 0 ]; then
         permission: "allow",
         flows: ["ingress"],
         messages: ["put", "delete"],
-        key_exprs: ["poricov/$SWARM/ring", "poricov/$SWARM/patch/**", "poricov/$SWARM/welding/**",
-                    "poricov/$SWARM/rectification"],
+        key_exprs: ["poricov/$SWARM/ring", "poricov/$SWARM/patch/**"],
       },
 JSON
 )

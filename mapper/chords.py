@@ -1,29 +1,31 @@
-"""Split the loop chords of a mesh: interior edges whose two ends lie on the same boundary loop.
+"""Split the hole chords of a mesh: interior edges whose two ends lie on the same hole loop.
 
 Ours (DESIGN.md §3). When every loop is pinned to a circle, such an edge becomes a chord of its
-circle: inside the hole's disk for a hole loop, so its faces cannot all keep their orientation
-in any map onto Ξ; an "ear" (a face with two edges on one loop) has all three corners on the
-circle and collapses into a sliver on the outer circle or folds into a hole. Splitting the chord
-at its midpoint (a point of S: the input's vertices never move) puts a free interior vertex on
-it. The new vertex is interior and its four edges each have it as an end, so a split makes no
-new chord: the refinement ends after exactly as many splits as there were chords.
+hole's circle, inside the hole's disk, so no map onto Ξ keeps all its faces' orientation; an
+"ear" on a hole (a face with two edges on the loop) has all three corners on the circle and
+folds into the hole. Splitting the chord at its midpoint (a point of S: the input's vertices
+never move) puts a free interior vertex on it. The new vertex is interior and each of its four
+edges has it as an end, so a split makes no new chord: the refinement ends after exactly as
+many splits as there were chords. Chords of the outer loop are left alone: inside the unit disk
+they embed (an outer ear becomes a thin triangle on the circle, as a corner must).
 """
 from __future__ import annotations
 
 import numpy as np
 
 
-def split_loop_chords(V: np.ndarray, F: np.ndarray, loops) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(V', F', parents): every interior edge with both ends on one loop split at its midpoint.
+def split_hole_chords(V: np.ndarray, F: np.ndarray, loops) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(V', F', parents): every interior edge with both ends on one hole loop split at its midpoint.
 
-    V : (n, 3) float, F : (m, 3) int consistently oriented, loops : boundary loops (index arrays).
+    V : (n, 3) float, F : (m, 3) int consistently oriented, loops : boundary loops (index arrays),
+    loops[0] the outer one.
     V' = V with the p new vertices appended (rows n … n + p − 1), parents (p, 2) int64 the ends
     of the edge each one halves; F' keeps the faces of F that touch no chord in their order, then
     the split faces. With no chord, V' and F' are V and F (not copies).
     """
     n = V.shape[0]
     loop_of = np.full(n, -1, np.int64)
-    for j, lp in enumerate(loops):
+    for j, lp in enumerate(loops[1:]):
         loop_of[np.asarray(lp)] = j
     a, b = F.ravel(), F[:, [1, 2, 0]].ravel()  # half-edge 3f + i runs F[f, i] → F[f, i+1]
     same = (loop_of[a] >= 0) & (loop_of[a] == loop_of[b])

@@ -62,7 +62,7 @@ class MultipleComponentsError(MeshError):
 
 
 class NoHoleError(MeshError):
-    """The surface has no boundary or a single boundary loop: nothing to map to a circle domain."""
+    """The surface has no boundary loop (it is closed): there is no outer boundary to map to the unit circle."""
 
 
 class GenusError(MeshError):

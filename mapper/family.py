@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
+from .quality import signed_areas
+
 # Dense samples per closed curve: the "exact" boundary that segment splits sample from.
 CURVE_SAMPLES = 4096
 # The two deliberately tight clearances of the issue: hole–hole and hole–outer edge.
@@ -520,9 +522,7 @@ def family_surface(seed: int) -> tuple[np.ndarray, np.ndarray, SurfaceSpec]:
     remap = np.full(P.shape[0], -1)
     remap[used] = np.arange(used.size)
     P, F = P[used], remap[F]
-    a = P[F]
-    cross = (a[:, 1, 0] - a[:, 0, 0]) * (a[:, 2, 1] - a[:, 0, 1]) - (a[:, 1, 1] - a[:, 0, 1]) * (a[:, 2, 0] - a[:, 0, 0])
-    F = np.where((cross < 0)[:, None], F[:, [0, 2, 1]], F)
+    F = np.where((signed_areas(P, F) < 0)[:, None], F[:, [0, 2, 1]], F)
     z = height(P[:, 0], P[:, 1], seed) if spec.lifted else np.zeros(P.shape[0])
     return np.column_stack([P, z]).astype(np.float64), F.astype(np.int64), spec
 

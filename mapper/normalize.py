@@ -26,6 +26,7 @@ class Normalisation:
 
 
 def disk_automorphism(z: np.ndarray, varsigma: complex, phi: float = 0.0) -> np.ndarray:
+    """z ↦ e^{iφ} (z − ς) / (1 − ς̄ z) for complex z (the welding's Θ of eq. lwe is the same map)."""
     return np.exp(1j * phi) * (z - varsigma) / (1 - np.conj(varsigma) * z)
 
 

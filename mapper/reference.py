@@ -24,8 +24,12 @@ from .quality import flipped_faces, map_quality
 from .angle_correction import correct_map
 from .refine import refine_conformal
 from .untangle import untangled_map
+from .errors import EmbeddingError
 
 Progress = Callable[[str, float], None]
+
+# Untangling bands tried in the area-balanced gauge before it is given up for the initial one.
+BALANCED_RINGS = (3, 8)
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,14 @@ class ConformalMap:
         )
 
 
+def moved_by(cmap: CircleMap, s: complex) -> CircleMap:
+    """cmap moved by the disk automorphism z ↦ (z − s) / (1 − s̄ z) (circles mapped exactly)."""
+    z = disk_automorphism(cmap.W[:, 0] + 1j * cmap.W[:, 1], s)
+    circles = [circle_image(c, r, s) for c, r in zip(cmap.domain.centers, cmap.domain.radii)]
+    domain = CircleDomain(np.array([c for c, _ in circles]).reshape(-1, 2), np.array([r for _, r in circles]))
+    return CircleMap(np.column_stack([z.real, z.imag]), domain, cmap.energy, cmap.iterations)
+
+
 def reference_map(
     mesh: SurfaceMesh,
     refine_iterations: int = 0,
@@ -80,19 +92,23 @@ def reference_map(
     """
     t0 = time.perf_counter()
     prob = boundary_problem(mesh, progress=progress)
-    cmap = circle_domain_map(mesh, progress=progress, problem=prob)
-    s = 0j
+    first = circle_domain_map(mesh, progress=progress, problem=prob)
+    s, cmap = 0j, None
     if balance_area:
         # Area balancing (eq. tfm) moves the map by a disk automorphism; the boundary solve then
         # continues in that gauge (a few Newton steps), since E_C is only nearly invariant.
-        s = area_balancing_parameter(cmap.W, mesh.vertices, mesh.faces)
-        z = disk_automorphism(cmap.W[:, 0] + 1j * cmap.W[:, 1], s)
-        circles = [circle_image(c, r, s) for c, r in zip(cmap.domain.centers, cmap.domain.radii)]
-        domain = CircleDomain(np.array([c for c, _ in circles]).reshape(-1, 2), np.array([r for _, r in circles]))
-        start = CircleMap(np.column_stack([z.real, z.imag]), domain, 0.0, 0)
-        cmap = circle_domain_map(mesh, start=start, progress=progress, problem=prob)
+        s = area_balancing_parameter(first.W, mesh.vertices, mesh.faces)
+        cmap = circle_domain_map(mesh, start=moved_by(first, s), progress=progress, problem=prob)
+        try:
+            cmap = untangled_map(mesh, cmap, rings=BALANCED_RINGS)
+        except EmbeddingError:
+            # A gauge that crowds a loop into a sliver of its circle (seen on a 3-D annulus: one
+            # hole shrunk to radius 0.05 with all its vertices within 19°) is given up for the
+            # initial one: eq. tfm is a normalisation, the map must stay bijective.
+            s, cmap = 0j, None
     del prob
-    cmap = untangled_map(mesh, cmap)
+    if cmap is None:
+        cmap = untangled_map(mesh, first)
     if correct_angles is None:
         correct_angles = mesh.n_vertices < LARGE_MESH_VERTICES
     if correct_angles:

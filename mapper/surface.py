@@ -13,6 +13,8 @@ import numpy as np
 from scipy.optimize import linprog, minimize
 from scipy.spatial import Delaunay, cKDTree
 
+from .quality import signed_areas
+
 # A curve is a periodic map t ∈ [0, 1) ↦ (len(t), 2) points, counter-clockwise.
 Curve = Callable[[np.ndarray], np.ndarray]
 
@@ -401,7 +403,7 @@ def _triangulate(ps: _PointSet, sdist, h: float) -> tuple[np.ndarray, np.ndarray
     tri = np.vstack([tri_band, tri_deep]).astype(np.int64)
     tree = cKDTree(points)
     faces = _domain_faces(points, tri, n_bnd, ps.segs, sdist)
-    covered = np.sum(np.abs(_signed_areas(points, faces)))
+    covered = np.sum(np.abs(signed_areas(points, faces)))
     area = sum(abs(_polygon_area(ps.bnd[lp])) * (1 if k == 0 else -1) for k, lp in enumerate(ps.loops))
     if abs(covered - area) > 1e-9 * area or not _all_empty(points, tri, tree):
         tri = Delaunay(points).simplices.astype(np.int64)  # rare fallback
@@ -409,15 +411,9 @@ def _triangulate(ps: _PointSet, sdist, h: float) -> tuple[np.ndarray, np.ndarray
     return points, faces
 
 
-def _signed_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    p = points[faces]
-    a, b = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    return 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-
-
 def _orient_ccw(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     faces = faces.copy()
-    flip = _signed_areas(points, faces) < 0
+    flip = signed_areas(points, faces) < 0
     faces[flip] = faces[flip][:, [0, 2, 1]]
     return faces
 

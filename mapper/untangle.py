@@ -14,11 +14,15 @@ infinite on folds. Their ε rule (below, `_next_eps`) makes every stage decrease
 minimal det J stays ≤ 0, and the limit of the stages is foldover-free whenever a foldover-free
 map with the same constraints exists (their §3). The unknowns are the interior positions and,
 for boundary vertices, one angle on their circle (the circles themselves stay fixed), so the
-boundary never leaves its circles. Each stage minimises F_ε from the last iterate by
-projected Newton (each face's 4×4 Hessian in J clamped to positive semi-definite, Armijo
-backtracking), robust to the map's scale ranging over orders of magnitude; the work is done on a band of faces around the folds, widened (RINGS) when a band is
-not enough, and stops after MAX_STAGES stages per band — so untangle always returns, with the
-number of faces still folded (0 on success).
+boundary never leaves its circles. Each stage minimises F_ε from the last iterate by projected
+Newton (each face's 4×4 Hessian in J clamped to positive semi-definite, Armijo backtracking; the
+paper uses L-BFGS, which stalls here where the map's scale spans orders of magnitude). The work
+is done on a band of faces around the folds, widened (RINGS) when a band is not enough.
+
+Termination: every Newton iteration is one sparse solve and a backtracking search of at most
+40 halvings, at most NEWTON_ITER per stage, MAX_STAGES stages per band (fewer when STALL stages
+in a row do not raise the minimal det J) and len(RINGS) bands —
+so untangle always returns, with the number of faces still folded (0 on success).
 """
 from __future__ import annotations
 
@@ -36,9 +40,11 @@ from .refine import reference_gradients
 THETA = 1.0 / 128
 # Bands tried in turn: faces within this many vertex rings of a fold (None = the whole mesh).
 RINGS = (3, 8, 20, None)
-# ε stages per band, and Newton iterations per stage.
-MAX_STAGES = 40
-NEWTON_ITER = 30
+# ε stages per band, Newton iterations per stage, and stages without progress before a band is
+# given up (for a wider one).
+MAX_STAGES = 30
+NEWTON_ITER = 20
+STALL = 4
 
 
 def _vertex_adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
@@ -90,6 +96,21 @@ class _Band:
         self.x0 = np.concatenate([W[self.inner, 0], W[self.inner, 1], self.phi0])
         self.ni = ni
         self._index(n)
+        # consecutive loop vertices with one of them moving: their order must be kept
+        pairs, sign, cen = [], [], []
+        for j, lp in enumerate(mesh.loops):
+            lp = np.asarray(lp)
+            nxt = np.roll(lp, -1)
+            on = moving[lp] | moving[nxt]
+            pairs.append(np.column_stack([lp[on], nxt[on]]))
+            sign.append(np.full(int(on.sum()), 1.0 if j == 0 else -1.0))
+            cen.append(np.repeat(centers[j][None], int(on.sum()), axis=0))
+        self._pairs = np.vstack(pairs).astype(np.int64)
+        self._pair_sign = np.concatenate(sign)
+        c = np.vstack(cen)
+        ang = [np.arctan2(W[self._pairs[:, i], 1] - c[:, 1], W[self._pairs[:, i], 0] - c[:, 0]) for i in (0, 1)]
+        self._gap0 = np.mod(self._pair_sign * (ang[1] - ang[0]), 2 * np.pi)  # in (0, 2π) when in order
+        self._dphi = np.zeros(n)
 
     def positions(self, x: np.ndarray) -> np.ndarray:
         W = self.W
@@ -114,7 +135,14 @@ class _Band:
         return float(np.min(q[:, 0] * q[:, 3] - q[:, 1] * q[:, 2]))
 
     def energy(self, x: np.ndarray, eps: float) -> float:
-        q = self.jacobians(self.positions(x))
+        """F_ε at x, or +∞ if a boundary vertex would pass its neighbour on the loop."""
+        W = self.positions(x)
+        if self._pairs.size:
+            self._dphi[self.bnd] = x[2 * self.ni :] - self.phi0
+            d = self._dphi[self._pairs]
+            if np.any(self._gap0 + self._pair_sign * (d[:, 1] - d[:, 0]) <= 0):
+                return np.inf
+        q = self.jacobians(W)
         D = q[:, 0] * q[:, 3] - q[:, 1] * q[:, 2]
         T = np.einsum("ij,ij->i", q, q)
         chi = _chi(D, eps)
@@ -247,19 +275,25 @@ def _untangle_band(band: _Band) -> np.ndarray:
     D_min = band.min_det(x)
     eps = float(np.sqrt(1e-12 + 0.04 * min(D_min, 0.0) ** 2))
     E_prev = band.energy(x, eps)
+    best, stalled = D_min, 0
     for _ in range(MAX_STAGES):
         x, E = _minimise(band, x, eps)
         D_min = band.min_det(x)
         if D_min > 0:
+            break
+        # a band whose worst face has not improved for STALL stages needs more room (a wider band)
+        stalled = 0 if D_min > best + 1e-3 * abs(best) else stalled + 1
+        best = max(best, D_min)
+        if stalled >= STALL:
             break
         eps = _next_eps(eps, E_prev, E, D_min)
         E_prev = band.energy(x, eps)
     return x
 
 
-def untangle(mesh: SurfaceMesh, W: np.ndarray, domain: CircleDomain) -> tuple[np.ndarray, int]:
+def untangle(mesh: SurfaceMesh, W: np.ndarray, domain: CircleDomain, rings=RINGS) -> tuple[np.ndarray, int]:
     """Return (W', folded faces left). Boundary vertices stay on the circles of `domain`
-    (outer = unit circle); only vertices of faces near a fold move."""
+    (outer = unit circle); only vertices of faces near a fold move. rings : the bands tried."""
     F = mesh.faces
     W = np.array(W, dtype=np.float64)
     folded = signed_areas(W, F) <= 0
@@ -267,14 +301,14 @@ def untangle(mesh: SurfaceMesh, W: np.ndarray, domain: CircleDomain) -> tuple[np
         return W, 0
     G = reference_gradients(mesh.vertices, F)
     A = _vertex_adjacency(F, mesh.n_vertices)
-    for rings in RINGS:
+    for r in rings:
         scale = local_scale(mesh, W)
-        if rings is None:
+        if r is None:
             free = np.arange(mesh.n_vertices)
         else:
             near = np.zeros(mesh.n_vertices, bool)
             near[F[folded].ravel()] = True
-            for _ in range(rings):
+            for _ in range(r):
                 near |= (A @ near.astype(np.float64)) > 0
             free = np.flatnonzero(near)
         band = _Band(mesh, W, domain, free, G, scale)
@@ -311,7 +345,7 @@ def circles_apart(domain: CircleDomain) -> bool:
     return bool(np.all(d[np.triu_indices(len(r), 1)] > 0))
 
 
-def untangled_map(mesh: SurfaceMesh, cmap):
+def untangled_map(mesh: SurfaceMesh, cmap, rings=RINGS):
     """The CircleMap cmap untangled, checked to be a bijection onto the circle domain (its
     polygonal image): every face positively oriented, every loop once around its circle in
     order, the circles disjoint — then the covering multiplicity of a point is the winding
@@ -320,7 +354,7 @@ def untangled_map(mesh: SurfaceMesh, cmap):
     from .conformal import CircleMap
     from .errors import EmbeddingError, examples_text, plural
 
-    W, left = untangle(mesh, cmap.W, cmap.domain)
+    W, left = untangle(mesh, cmap.W, cmap.domain, rings)
     if left == 0 and loops_in_order(mesh, W, cmap.domain) and circles_apart(cmap.domain):
         return CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
     bad = np.flatnonzero(signed_areas(W, mesh.faces) <= 0)

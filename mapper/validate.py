@@ -1,7 +1,7 @@
 """The one gate into the mapper: check a triangle mesh, repair what is safe, build a SurfaceMesh.
 
 Safe repairs are dropping unused vertices, flipping faces to a consistent orientation and
-splitting loop chords (edges no circle-domain map can embed); everything else raises a `poricov.mapper.errors.MeshError` subclass that says what to fix.
+splitting hole chords (edges no circle-domain map can embed); everything else raises a `poricov.mapper.errors.MeshError` subclass that says what to fix.
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from .errors import (
     plural,
     verb,
 )
-from .chords import split_loop_chords
+from .chords import split_hole_chords
 from .mesh import SurfaceMesh
 
 
@@ -69,8 +69,8 @@ def validate_mesh_report(
     Face order is kept; a flipped face (a, b, c) becomes (a, c, b). Indices quoted in error
     messages are those of the caller's V and F.
 
-    Then every loop chord (an interior edge with both ends on one boundary loop, e.g. the inner
-    edge of an ear) is split at its midpoint (poricov.mapper.chords): no map with the loops on
+    Then every hole chord (an interior edge with both ends on one hole loop, e.g. the inner edge
+    of an ear) is split at its midpoint (poricov.mapper.chords): no map with the loops on
     circles can embed it. The mesh's vertices are the kept input vertices, then the midpoints.
 
     Returns (mesh, report) with report = {"inserted_vertices", "dropped_vertices",
@@ -131,7 +131,7 @@ def validate_mesh_report(
     _check_holes_and_genus(len(loops), chi)
     loops = _order_loops(V, loops, outer_loop)
 
-    V2, F2, parents = split_loop_chords(V, F, loops)
+    V2, F2, parents = split_hole_chords(V, F, loops)
     mesh = SurfaceMesh(vertices=V2, faces=F2, loops=tuple(loops), parents=parents)
     report = {
         "inserted_vertices": int(parents.shape[0]),

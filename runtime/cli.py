@@ -10,20 +10,22 @@ from __future__ import annotations
 import argparse
 import sys
 
+from poricov.runtime.bench import bodies as bench_bodies
 from poricov.runtime.bench import coverage as bench_coverage
 from poricov.runtime.bench import hosts as bench_hosts
 from poricov.runtime.bench import map as bench_map
 from poricov.runtime.bench import patches as bench_patches
 from poricov.runtime.bench import runtime as bench_runtime
 from poricov.runtime.bench import secure as bench_secure
-from poricov.runtime.commands import chaos, mesh, run, simulate
+from poricov.runtime.bench import view as bench_view
+from poricov.runtime.commands import chaos, mesh, nemesis, replay, run, simulate
 from poricov.runtime.commands.common import dispatch
 from poricov.runtime.swarm import router
 
-COMMAND_MODULES = (mesh, bench_map, bench_patches, chaos, simulate, bench_coverage, run, router, bench_runtime,
-                   bench_secure, bench_hosts)
-"""surface and map, bench-map, bench-patches, chaos, simulate, bench-coverage, run and agent,
-router, bench-runtime, bench-secure, bench-hosts."""
+COMMAND_MODULES = (mesh, bench_map, bench_patches, chaos, nemesis, simulate, bench_coverage, run, replay, router, bench_runtime,
+                   bench_secure, bench_hosts, bench_view, bench_bodies)
+"""surface and map, bench-map, bench-patches, chaos, nemesis, simulate, bench-coverage, run and agent,
+replay, router, bench-runtime, bench-secure, bench-hosts, bench-view, bench-bodies."""
 
 
 def build_parser() -> argparse.ArgumentParser:

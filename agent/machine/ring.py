@@ -19,15 +19,18 @@ Membership, read forwards. A ring changes shape without re-mapping in both direc
     RingMembership(round R, ids = its ring + (joiner,)) with R = max(t + 2, T_ε/Δt) (every member
     hears it before it can enter round R: FIFO behind our round-(R−1) values). The joiner adopts
     round R and the swarm's state (poricov.agent.machine.phases.join). Its values count only after
-    its "join" Hello (older ones were sent before). A departure notice from an admitted joiner not
-    yet placed cancels its admission (the coordinator admits it again when it asks). The World's
-    tables hold N bars: a full ring refuses joiners (ring_full).
+    its "join" Hello (older ones were sent before). For merge_wait after taking its place it
+    ignores views of members that leave it out: async members' rounds say nothing about when they
+    heard of the admission, and one that had not yet placed it sends such a view (stale_view). A
+    departure notice from an admitted joiner not yet placed cancels its admission (the coordinator
+    admits it again when it asks). The World's tables hold N bars: a full ring refuses joiners
+    (ring_full).
   * views — a covering agent publishes its view when a peer re-appears and again every
     hello_period while a live peer is outside its ring (poricov.agent.machine.phases.cover).
 """
 from __future__ import annotations
 
-from poricov.agent.machine.phases.base import Phase
+from poricov.agent.machine.phases.base import Next, Phase, goto
 from poricov.agent.membership import insert_by_phase, view_key
 from poricov.protocol.messages import RingMembership
 
@@ -116,16 +119,14 @@ class RingKeeper(Phase):
         if alive != (m.me,):
             m.publish_ring(RingMembership(m.env(at_round), ids=alive, removed=(m.me,)))
 
-    def leave_for(self, ids: tuple[int, ...], sender: int, why: str) -> Phase:
+    def leave_for(self, ids: tuple[int, ...], sender: int, why: str) -> Next:
         """Our ring loses to (or was left by) the ring `ids`: say goodbye to ours, then join theirs."""
-        from poricov.agent.machine.phases.join import Join
-
         m = self.m
         m.log("warning", "leaving our ring to join another", reason=why, theirs=list(ids), by=sender,
               ours=list(m.members.alive(m.t)), round=m.t)
         m.count("merge_join")
         self.notice_departure(m.t + 1)
-        return Join(m, why, target=frozenset(ids))
+        return goto("join", why=why, target=frozenset(ids))
 
     # -- admissions --------------------------------------------------------------------------
     def join_requested(self, x: int):
@@ -222,7 +223,7 @@ class RingKeeper(Phase):
         if alive:
             m.publish_ring(RingMembership(m.env(m.t), ids=alive))
 
-    def ring_view(self, msg: RingMembership, sender: int) -> Phase | None:
+    def ring_view(self, msg: RingMembership, sender: int) -> Next | None:
         """An admission notice, or another agent's view of the ring: does ours still stand?"""
         m, members = self.m, self.m.members
         ids = tuple(msg.ids)

@@ -9,7 +9,8 @@ The shell holds what the agent knows whatever its phase (its ring, its round val
 and p̂, the map, the counters) and one phase object (poricov.agent.machine.phases) that owns the
 phase's own data. handle() looks the event up in the transition table (poricov.agent.machine.table:
 (phase, event type, timer name) → handler), calls the phase's handler and, when it returns the
-next phase, leaves the old one — its timers die with it — and enters the new one.
+next phase (its name and entry arguments), leaves the old one — its timers die with it — and
+builds and enters the new one.
 
 Phases: discover → map → centre → plan → cover → converged, with join (a restarted or new agent,
 or one the swarm went on without, poricov.agent.machine.ring) and stopped (Command "stop", or parked
@@ -31,11 +32,13 @@ from poricov.agent.events import (
 )
 from poricov.agent.machine.config import AgentConfig
 from poricov.agent.machine.inbox import RoundInbox
+from poricov.agent.machine.phases.base import Next
 from poricov.agent.machine.phases.centre import C_STAR, CentreMail
-from poricov.agent.machine.phases.discover import Discover
 from poricov.agent.machine.phases.plan import EpisodeLedger
 from poricov.agent.machine.ring import Membership
-from poricov.agent.machine.table import TIMED_PHASES, TRANSITIONS, IllegalEventError, Transition
+from poricov.agent.machine.table import (
+    INITIAL_PHASE, PHASE_CLASSES, TIMED_PHASES, TRANSITIONS, IllegalEventError, Transition,
+)
 from poricov.agent.map_phase import MapPhase, MapResult, ReferenceMapPhase
 from poricov.agent.scenario import Scenario
 from poricov.agent.swarm import ControlParams, SwarmState
@@ -87,7 +90,7 @@ class AgentMachine:
         self.crash_at: int | None = None
         self.history: list[dict] = []
         """Own per-round record (round, ψ, m (full vector), u, J_i, p̂ before the step)."""
-        self.phase = Discover(self)
+        self.phase = PHASE_CLASSES[INITIAL_PHASE](self)
         self.state = self.phase.NAME
 
     # -- public API ------------------------------------------------------------------------
@@ -161,16 +164,18 @@ class AgentMachine:
                             doc="Covering: within merge_wait of taking our place in the ring.")
 
     # -- changing phase --------------------------------------------------------------------
-    def _change(self, nxt, tr: Transition | None = None):
-        """Leave the current phase for `nxt` (and on, while entering one moves on at once)."""
+    def _change(self, nxt: Next | None, tr: Transition | None = None):
+        """Leave the current phase for `nxt` — its timers die with it, its data is dropped — and
+        enter the new one (and on, while entering one moves on at once)."""
         while nxt is not None:
-            if tr is not None and nxt.NAME not in tr.targets:
+            if tr is not None and nxt.phase not in tr.targets:
                 raise AssertionError(f"handler {tr.handler} took agent {self.me} from {self.state!r} to "
-                                     f"{nxt.NAME!r}, outside its declared targets {sorted(tr.targets)}.")
-            for name in sorted(self._timers):  # the phase's timers die with it
+                                     f"{nxt.phase!r}, outside its declared targets {sorted(tr.targets)}.")
+            for name in sorted(self._timers):
                 self.cancel_timer(name)
-            self.phase, self.state = nxt, nxt.NAME
-            nxt = nxt.enter()
+            self.phase = PHASE_CLASSES[nxt.phase](self, **nxt.args)
+            self.state = self.phase.NAME
+            nxt = self.phase.enter()
 
     # -- plumbing for the phases -----------------------------------------------------------
     def emit(self, action: Action):

@@ -63,10 +63,10 @@ def vertex_weights(n: int, boundary: np.ndarray) -> np.ndarray:
 
 def largest_solve_weights(n: int, boundary: np.ndarray, free_boundary: bool, angle_correction: bool) -> np.ndarray:
     """Unknowns a vertex brings to the largest per-patch solve of the pipeline, which the cells
-    even out (poricov.mapper.patches.roles.decomposition):
+    even out (poricov.mapper.patches.algorithm3.decomposition):
 
     free_boundary    : steps 2–5 run free-boundary conformal maps of the pieces and Schwarz
-                       sweeps on E_C (pipeline.SMALL): 2 per vertex, boundary included. That
+                       sweeps on E_C (welding_options.SMALL): 2 per vertex, boundary included. That
                        solve dominates the angle correction's (2 inside, 1 on the boundary) and
                        the Laplacian's (1 inside) on every patch, so evening it out bounds all.
     angle_correction : else the angle correction's Gauss–Newton solve (vertex_weights);
@@ -75,7 +75,7 @@ def largest_solve_weights(n: int, boundary: np.ndarray, free_boundary: bool, ang
     Balanced on the angle correction's count instead, a patch with many boundary vertices gets
     more vertices, and its free-boundary solves (boundary counted twice) reached 1.010–1.023 ×
     1/M of the reference's largest solve without their interface on peaks_7 and lion_5; with
-    these weights 0.974–0.995 (alex_3 at M = 3 aside: see poricov.mapper.patches.roles.paper_map)."""
+    these weights 0.974–0.995 (alex_3 at M = 3 aside: see poricov.mapper.patches.algorithm3.paper_map)."""
     if free_boundary:
         return np.full(n, 2.0)
     w = vertex_weights(n, boundary)

@@ -17,7 +17,7 @@ a conformal, bijective one, by running the reference method's own problems domai
    builds its own share H_p; each linear solve is the interface Schur complement of Σ_p H_p.
 The result equals poricov.mapper.reference.reference_map to rounding and Newton/LM tolerances.
 This module holds the boundary-problem pieces; steps 2 and 4 run over an Exchange in
-poricov.mapper.patches.roles (area_balancing, the decomposed angle correction).
+poricov.mapper.patches.algorithm3 (area_balancing, the decomposed angle correction).
 """
 from __future__ import annotations
 

@@ -141,7 +141,7 @@ def annulus_map(V: np.ndarray, F: np.ndarray, inner: np.ndarray, outer: np.ndarr
             solve then goes part by part through the interface Schur complement
             (poricov.mapper.patches.schur), each part factorising only its private unknowns — the same
             map to rounding, no solve larger than one part's private block (ours: the bound of
-            roles.paper_map; annulus_solve_sizes gives the whole solves' sizes to decide it).
+            algorithm3.paper_map; annulus_solve_sizes gives the whole solves' sizes to decide it).
     """
     n = V.shape[0]
     inner, outer = np.asarray(inner), np.asarray(outer)
@@ -209,7 +209,7 @@ def annulus_solve_sizes(n: int, inner: np.ndarray, outer: np.ndarray, shared: np
              not (it is surface boundary), so this solve has |inner| − 1 more private unknowns
              than the reference's Laplacian counts for the patch's vertices.
 
-    Why the angle solve is split (roles.paper_map): at 200k (pipeline.LARGE, no angle
+    Why the angle solve is split (algorithm3.paper_map): at 200k (welding_options.LARGE, no angle
     correction) the reference's largest solve is its Laplacian, n − b unknowns (b boundary
     vertices), and the cells are balanced on it, 1 per non-boundary vertex, so an annulus patch
     holds about (n − b)/M of them: its angle solve has those plus its hole loop minus one, and

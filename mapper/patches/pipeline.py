@@ -17,45 +17,12 @@ import numpy as np
 from poricov.mapper.conformal import LARGE_MESH_VERTICES
 from poricov.mapper.mesh import SurfaceMesh
 
+from .algorithm3 import LocalExchange, decomposition, map_surface
 from .messages import Ledger
 
 Progress = Callable[[str, float], None]
 
-# What steps 2–5 weld and rectify. "paper" choices as the paper writes them; the others ours,
-# measured on peaks_7, alex_3, lion_5 and the default surface, where the paper's choices leave
-# 8–21° mean distortion and, at M = 6–12, hole circles that overlap (the correction then cannot
-# start from them); ours give 4–10° and valid circles on all of those but lion_5 at M = 6.
-# Below LARGE_MESH_VERTICES (module constant SMALL) / from it on (LARGE):
-#   free_disk   "conformal": a disk patch of no hole is welded with its free-boundary conformal
-#               map (local_maps.conformal_map); "disk": with its disk map h (D, arc length).
-#   hole_piece  "conformal": an annulus patch is welded with its free-boundary conformal map (its
-#               round annulus map and modulus still computed and reported); "annulus": with the
-#               round annulus map (paper).
-#   ring        "split": the L disks of a non-star-shaped hole weld as separate pieces with their
-#               conformal maps (the ring's annulus map ϑ_k → f_k still computed, patch by patch,
-#               for its modulus); "ring": as one piece with f_k (paper).
-#   rectify     "area": each hole's circle the one of equal area at the loop's area centroid, the
-#               outer loop scaled to area π about its centroid (a non-convex hole's least-squares
-#               circle overlaps its neighbours); "fit": least-squares circles (eq. tbm as written).
-#   schwarz     sweeps of multiplicative Schwarz on E_C after the welding (local_maps.
-#               SchwarzSmoother; each patch solves for its own vertices, its one-ring held), which
-#               smooth the seams the similarities leave.
-# At 200k vertices the reference's largest solve is the Laplacian (one unknown per vertex), so a
-# conformal map (two per vertex) would be twice 1/M of it: there the paper's maps are kept (the
-# correction starts from them there).
-SMALL = dict(free_disk="conformal", hole_piece="conformal", ring="split", rectify="area", schwarz=20)
-LARGE = dict(free_disk="disk", hole_piece="annulus", ring="ring", rectify="area", schwarz=0)
-
-
-def _area_centroid(p: np.ndarray) -> tuple[float, complex]:
-    """Signed area and area centroid of the closed polygon p (complex vertices)."""
-    q = np.roll(p, -1)
-    cr = (p.conj() * q).imag
-    a = 0.5 * cr.sum()
-    return float(a), complex(((p + q) * cr).sum() / (6 * a))
-
-
-# Steps 2–6 themselves live in poricov.mapper.patches.roles (paper_map, map_surface): one script whose
+# Steps 2–6 themselves live in poricov.mapper.patches.algorithm3 (paper_map, map_surface): one script whose
 # per-patch work is done by the patch's owner and whose exchanges go through an Exchange — the
 # agents run it between them (poricov.agent.patch_map_phase), run_pipeline below plays every patch.
 
@@ -81,14 +48,12 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     """
     from poricov.mapper.reference import ConformalMap
 
-    from .roles import LocalExchange, decomposition, map_surface
-
     t0 = time.perf_counter()
     say = progress or (lambda stage, frac: None)
     ledger = Ledger()
     if correct_angles is None:
         correct_angles = mesh.n_vertices < LARGE_MESH_VERTICES
-    # the cells even out the unknowns of the largest per-patch solve (roles.decomposition)
+    # the cells even out the unknowns of the largest per-patch solve (algorithm3.decomposition)
     dec = decomposition(mesh, n_patches, n_agents, correct_angles)
     say("decomposition", 1.0)
     W, dom, norm, cmap, report, system = map_surface(mesh, dec, LocalExchange(ledger), start, correct_angles, say)
@@ -106,7 +71,7 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
         laplacian_interface_unknowns=system.interface_unknowns,
         lm_largest_patch_unknowns=stats["lm_largest_patch_unknowns"],
         lm_interface_unknowns=stats["lm_interface_unknowns"],
-        # reference_largest_solve_unknowns: set by map_surface (roles.reference_largest_solve)
+        # reference_largest_solve_unknowns: set by map_surface (algorithm3.reference_largest_solve)
         angle_correction=bool(correct_angles),
         newton_iterations=int(cmap.iterations),
     )

@@ -17,16 +17,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
+from poricov.mapper.normalize import disk_automorphism
+
 from .messages import Ledger, NormalEquations, PartialSums, SimilarityEstimate, sorted_by_sender
 
 
-def disk_automorphism(z: np.ndarray, phi: float, a: complex) -> np.ndarray:
-    """Θ(z) = e^{iφ} (z − a) / (1 − ā z)."""
-    return np.exp(1j * phi) * (z - a) / (1 - np.conj(a) * z)
-
-
 def compose_automorphisms(first: tuple[float, complex], second: tuple[float, complex]) -> tuple[float, complex]:
-    """(φ, a) of first ∘ second (both (φ, a)), by composing the 2×2 matrices of the Möbius maps."""
+    """(φ, a) of first ∘ second, each (φ, a) the automorphism Θ(z) = e^{iφ} (z − a) / (1 − ā z)
+    (poricov.mapper.normalize.disk_automorphism(z, a, φ)), by composing their 2×2 matrices."""
     def mat(t):
         phi, a = t
         e = np.exp(1j * phi / 2)
@@ -58,7 +56,7 @@ def fit_disk_automorphism(target: np.ndarray, source: np.ndarray, weights: np.nd
 
     def res(p):
         a = squash(p)
-        d = sw * (target - disk_automorphism(source, p[0], a))
+        d = sw * (target - disk_automorphism(source, a, p[0]))
         return np.concatenate([d.real, d.imag])
 
     sol = least_squares(res, x0=[phi0, 0.0, 0.0], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)

@@ -1,6 +1,9 @@
-"""`poricov bench-map`: time, peak memory and quality of the reference mapper.
+"""`poricov bench-map`: time, peak memory, success and quality of the mapper.
 
-Each case runs `poricov map --json` in a fresh process so its peak RSS is its own (os.wait4).
+Each case runs `poricov map --json` in a fresh process so its peak RSS is its own (os.wait4); a
+failed case (non-zero exit, a traceback or not) is a row, not an abort. --family K adds the first
+K sheets of poricov.mapper.family, with a summary per group (success rate, share of meshes
+within 1.25× the free-boundary floor, slowest time up to 10k vertices).
 Side by side: the free-boundary least-squares conformal map of the same mesh (holes left
 unround — the floor any conformal map of the triangulation can reach), and PACM's published
 figures as measured once (GNU Octave 7.3, 2 cores; not re-run here).
@@ -32,6 +35,25 @@ def _run(args: list[str]) -> tuple[dict, float]:
     return json.loads(out), usage.ru_maxrss / 1024.0  # MiB
 
 
+def _try(args: list[str]) -> tuple[dict | None, float, str]:
+    """Like _run, but a failure is a result: (report or None, MiB, '' | 'exit N: last stderr line'
+    with ' (traceback)' when Python printed one)."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    with tempfile.TemporaryFile() as errf:
+        p = subprocess.Popen([sys.executable, "-m", "poricov.runtime.cli", *args], stdout=subprocess.PIPE, stderr=errf, env=env)
+        out = p.stdout.read()
+        _, status, usage = os.wait4(p.pid, 0)
+        errf.seek(0)
+        err = errf.read().decode(errors="replace")
+    code = os.waitstatus_to_exitcode(status)
+    rss = usage.ru_maxrss / 1024.0
+    if code != 0:
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        tb = " (traceback)" if any(ln.startswith("Traceback") for ln in lines) else ""
+        return None, rss, f"exit {code}{tb}: {lines[-1][:90] if lines else ''}"
+    return json.loads(out), rss, ""
+
+
 def free_boundary_floor(path: Path) -> float:
     """Mean angle distortion of the reduced free-boundary LSCM map (two outer vertices pinned)."""
     import numpy as np
@@ -49,7 +71,14 @@ def free_boundary_floor(path: Path) -> float:
     return float(angle_distortion_deg(mesh.vertices, mesh.faces, W).mean())
 
 
-def main(sizes: list[int], meshes_dir: Path | None, as_json: bool) -> int:
+def _floor(path: Path) -> float:
+    # in its own process too: a fork inherits the parent's peak RSS
+    out = subprocess.run([sys.executable, "-m", "poricov.runtime.bench.map", "--floor", str(path)],
+                         capture_output=True, text=True, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    return float(out.stdout) if out.returncode == 0 else float("nan")
+
+
+def main(sizes: list[int], meshes_dir: Path | None, as_json: bool, family: int = 0, pipeline: str = "reference") -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         cases = []
@@ -59,43 +88,79 @@ def main(sizes: list[int], meshes_dir: Path | None, as_json: bool) -> int:
                 [sys.executable, "-m", "poricov.runtime.cli", "surface", "--holes", "5", "--vertices", str(n), "--out", str(path)],
                 check=True, stdout=subprocess.DEVNULL,
             )
-            cases.append((f"generated {n // 1000}k (5 holes)", path))
+            cases.append((f"generated {n // 1000}k (5 holes)", path, "generated"))
+        if family:
+            from poricov.mapper.family import family_surface
+            from poricov.mapper.mesh_io import write_mesh
+
+            for seed in range(family):
+                V, F, spec = family_surface(seed)
+                path = Path(tmp) / f"{spec.name}.ply"
+                write_mesh(path, V, F)
+                cases.append((spec.name, path, "family"))
         if meshes_dir and meshes_dir.is_dir():
-            for name in ("peaks_7.ply", "alex_3.ply", "lion_5.ply"):
+            for name in ("peaks_7.ply", "alex_3.ply", "lion_5.ply", "amoeba2.ply"):
                 if (meshes_dir / name).exists():
-                    cases.append((name, meshes_dir / name))
-        for label, path in cases:
+                    cases.append((name, meshes_dir / name, "shared"))
+        for label, path, group in cases:
             print(f"mapping {label} …", file=sys.stderr, flush=True)
-            q, rss = _run(["map", str(path), "--json"])
-            floor = float("nan")
-            if q["vertices"] <= 50_000:  # in its own process too: a fork inherits the parent's peak RSS
-                floor = float(subprocess.run([sys.executable, "-m", "poricov.runtime.bench.map", "--floor", str(path)],
-                                             check=True, capture_output=True, text=True).stdout)
-            row = dict(mesh=label, peak_rss_mib=round(rss, 1), free_boundary_mean_deg=floor, **q)
+            q, rss, failure = _try(["map", str(path), "--json", "--pipeline", pipeline])
+            row = dict(mesh=label, group=group, peak_rss_mib=round(rss, 1), failure=failure)
+            if q is not None:
+                row.update(q)
+                row["free_boundary_mean_deg"] = _floor(path) if q["vertices"] <= 50_000 else float("nan")
+                err = max(q["outer_circle_error"], q["hole_circle_error_max"])
+                row["success"] = q["flipped_faces"] == 0 and err <= 1e-9
+            else:
+                row["success"] = False
             if path.name in PACM:
                 row["pacm"] = dict(zip(("seconds", "mean_deg", "std_deg", "mu_max", "flips"), PACM[path.name]))
             rows.append(row)
     if as_json:
         print(json.dumps(rows))
         return 0
-    hdr = f"{'mesh':<26}{'verts':>8}{'sec':>8}{'MiB':>8}{'mean°':>8}{'std°':>8}{'max°':>8}{'|μ|max':>8}{'flips':>6}{'circle err':>11}{'LSCM°':>7}{'PACM sec':>9}{'PACM mean°':>11}{'ratio':>7}"
+    _table(rows)
+    return 0
+
+
+def _table(rows: list[dict]) -> None:
+    hdr = (f"{'mesh':<26}{'ok':>4}{'verts':>8}{'holes':>6}{'sec':>7}{'MiB':>6}{'mean°':>7}{'std°':>7}{'max°':>7}{'|μ|max':>7}"
+           f"{'flips':>6}{'circle err':>11}{'LSCM°':>7}{'÷LSCM':>7}{'PACM sec':>9}{'PACM mean°':>11}")
     print(hdr)
     for r in rows:
+        if "vertices" not in r:
+            print(f"{r['mesh']:<26}{'no':>4}  {r['failure']}")
+            continue
         p = r.get("pacm")
         err = max(r["outer_circle_error"], r["hole_circle_error_max"])
+        floor = r["free_boundary_mean_deg"]
+        ratio = r["angle_distortion_mean_deg"] / floor if floor > 0 else float("nan")
         print(
-            f"{r['mesh']:<26}{r['vertices']:>8}{r['seconds']:>8.2f}{r['peak_rss_mib']:>8.0f}{r['angle_distortion_mean_deg']:>8.3f}"
-            f"{r['angle_distortion_std_deg']:>8.3f}{r['angle_distortion_max_deg']:>8.1f}{r['mu_max']:>8.3f}{r['flipped_faces']:>6}{err:>11.1e}"
-            f"{r['free_boundary_mean_deg']:>7.2f}"
-            + (f"{p['seconds']:>9.2f}{p['mean_deg']:>11.2f}{r['angle_distortion_mean_deg'] / p['mean_deg']:>7.2f}" if p else "")
+            f"{r['mesh']:<26}{'yes' if r['success'] else 'no':>4}{r['vertices']:>8}{r['holes']:>6}{r['seconds']:>7.2f}"
+            f"{r['peak_rss_mib']:>6.0f}{r['angle_distortion_mean_deg']:>7.2f}{r['angle_distortion_std_deg']:>7.2f}"
+            f"{r['angle_distortion_max_deg']:>7.1f}{r['mu_max']:>7.3f}{r['flipped_faces']:>6}{err:>11.1e}{floor:>7.2f}{ratio:>7.2f}"
+            + (f"{p['seconds']:>9.2f}{p['mean_deg']:>11.2f}" if p else "")
         )
-    print("ratio = our mean angle distortion / PACM's; LSCM = free-boundary floor of the same mesh (holes not round)")
-    return 0
+    for group in ("family", "shared", "generated"):
+        rs = [r for r in rows if r["group"] == group]
+        if not rs:
+            continue
+        ok = [r for r in rs if r["success"]]
+        within = [r for r in ok if r.get("free_boundary_mean_deg", 0) > 0
+                  and r["angle_distortion_mean_deg"] <= 1.25 * r["free_boundary_mean_deg"]]
+        small = [r for r in ok if r["vertices"] <= 10_000]
+        slowest = max((r["seconds"] for r in small), default=float("nan"))
+        print(f"{group}: success {len(ok)}/{len(rs)} ({100 * len(ok) / len(rs):.0f} %), mean distortion within 1.25× LSCM "
+              f"{len(within)}/{len(rs)} ({100 * len(within) / len(rs):.0f} %), slowest ≤10k vertices {slowest:.2f} s, "
+              f"tracebacks {sum('traceback' in r['failure'] for r in rs)}")
+    print("ok = 0 flipped faces and circles to 1e-9; LSCM = free-boundary floor of the same mesh (holes not round); "
+          "÷LSCM = our mean / that floor")
 
 
 def _command(args: argparse.Namespace) -> int:
     sizes = [int(x) for x in args.sizes.split(",") if x]
-    return main(sizes, Path(args.meshes) if args.meshes else None, args.json)
+    return main(sizes, Path(args.meshes) if args.meshes else None, args.json, family=args.family,
+                pipeline=args.pipeline)
 
 
 def register(sub) -> None:
@@ -104,6 +169,9 @@ def register(sub) -> None:
     b.add_argument("--sizes", default="2000,20000,200000", help="generated surface sizes, comma separated")
     b.add_argument("--meshes", default=str(Path(__file__).resolve().parents[3] / "shared" / "meshes"))
     b.add_argument("--json", action="store_true")
+    b.add_argument("--family", type=int, default=0, metavar="K",
+                   help="also map the first K sheets of the generated hard family (poricov.mapper.family)")
+    b.add_argument("--pipeline", choices=["reference", "patches"], default="reference", help="which mapper `poricov map` runs")
     b.set_defaults(func=_command)
 
 

@@ -51,6 +51,7 @@ from typing import Iterator, Sequence
 import msgpack
 import numpy as np
 
+from poricov.runtime.node.session import TAG_PREFIX
 from poricov.runtime.swarm.supervisor import Supervisor
 from poricov.runtime.node.transport import FAULTS_ENV, FaultSettings, fault_control_key, round_of, sender_of
 from poricov.runtime.node.transport import _check_settings as _check_fault_settings
@@ -60,7 +61,7 @@ FUTURE_ROUND = 10 ** 8
 (poricov.agent.machine: lockstep t … t+2, async ± round_window) whenever it arrives, so always counted
 (future_round) — and above the supervisor's guard (10**7), so it cannot time the faults."""
 
-CHAOS_KINDS = ("sigkill", "pause", "net", "partition", "garbage", "crash", "restart", "join")
+CHAOS_KINDS = ("sigkill", "pause", "net", "partition", "garbage", "crash", "restart", "join", "supervisor")
 
 # machine counters (poricov.agent.machine AgentMachine.counters) that only garbage can raise
 GARBAGE_MACHINE_COUNTERS = ("foreign_swarm", "sender_mismatch", "future_round", "unknown_sender", "bad_key",
@@ -76,6 +77,14 @@ class ChaosFault:
     groups: partition groups (every agent of a group hears only its group).
     duration_s: undo after this long (pause → SIGCONT, net → pass-through, partition → heal).
     settings: FaultSettings for net. count: garbage payloads per key (every key of the swarm).
+    until_round (garbage): the flood stops when the swarm's highest round reaches it, sent or not
+    — so it is over before the run is, whatever the machine's speed (the accounting is on what
+    each agent received, poricov.runtime.chaos.suite). at_s: a wall-time trigger instead of the
+    round one — seconds after the supervisor saw the first cover round (the nemesis' schedule).
+    garbage with rate: paced, for duration_s seconds (or count per key), and with live also the
+    adversary's mutations of the swarm's own traffic (poricov.runtime.chaos.adversary).
+    supervisor: the supervisor's own Zenoh session is closed for duration_s, then opened again
+    (the agents lose it and must re-dial it; they do not need it to go on).
     """
 
     kind: str
@@ -87,6 +96,10 @@ class ChaosFault:
     count: int = 1
     seed: int = 0
     from_start: bool = False
+    until_round: int | None = None  # garbage: stop sending once the swarm reaches this round
+    at_s: float | None = None  # fire this many seconds after the swarm started covering (not at_iteration)
+    rate: float | None = None  # garbage: payloads per second, paced (None: as fast as the links take them)
+    live: bool = False  # garbage: mix in the adversary's mutations of captured live traffic
     # filled in when it fires
     fired_round: int | None = None
     fired_wall: float | None = None
@@ -106,29 +119,44 @@ class ChaosFault:
             raise ValueError(f"chaos fault {self.kind!r} needs agents")
         if self.from_start and self.kind != "net":
             raise ValueError("from_start is for net faults only")
+        if self.kind in ("supervisor",) and not self.duration_s:
+            raise ValueError("a supervisor fault needs duration_s")
 
 
 class ChaosSupervisor(Supervisor):
     """A Supervisor that also fires a chaos schedule (module docstring)."""
 
-    def __init__(self, *args, chaos: Sequence[ChaosFault] = (), **kw):
+    def __init__(self, *args, chaos: Sequence[ChaosFault] = (), adversary=None, **kw):
         super().__init__(*args, **kw)
-        self.chaos = sorted(chaos, key=lambda f: f.at_iteration)
+        self.chaos = sorted(chaos, key=lambda f: (f.at_s if f.at_s is not None else -1.0, f.at_iteration))
         self._undo: list[tuple[float, ChaosFault]] = []  # (monotonic due, fault)
         self._garbage_threads: list[threading.Thread] = []
         self.ignored_rounds = 0
         self._pending: list[ChaosFault] = []  # restarts waiting for their victim to exit
+        self._layers: dict[int, dict[int, FaultSettings]] = {}  # agent → id(fault) → its inbound settings
+        self.cover_t0: float | None = None  # monotonic: the first cover round seen (at_s triggers)
+        self.adversary = adversary  # poricov.runtime.chaos.adversary.Adversary for garbage with live
         for f in self.chaos:
             if f.from_start:
                 f.fired_round, f.fired_wall = -1, time.time()
+                for a in f.agents or self.ids:
+                    self._layers.setdefault(a, {})[id(f)] = f.settings or FaultSettings()
 
     def spawn(self, agent_id: int, options=None, env=None):
-        """Agents under a from-start net fault carry its FaultSettings in their environment."""
+        """An agent under net faults (from the start, or active when it is (re)started) carries
+        their FaultSettings in its environment, so they hold from its first Hello on."""
         env = dict(env or {})
-        for f in self.chaos:
-            if f.from_start and (not f.agents or agent_id in f.agents):
-                env[FAULTS_ENV] = (f.settings or FaultSettings()).to_json().decode()
+        layers = self._layers.get(agent_id)
+        if layers:
+            env[FAULTS_ENV] = combine_settings(layers.values()).to_json().decode()
         return super().spawn(agent_id, options=options, env=env)
+
+    def _open_link(self) -> None:
+        super()._open_link()
+        if self.adversary is not None and self.link is not None:
+            from poricov.protocol.keys import swarm_wildcard
+
+            self.link.subscribe(swarm_wildcard(self.swarm), self.adversary.capture)
 
     # -- guard ---------------------------------------------------------------------------
     def _handle(self, item) -> None:
@@ -157,13 +185,20 @@ class ChaosSupervisor(Supervisor):
         for f in list(self._pending):
             self._restart(f)
         r = self.max_round()
+        if self.cover_t0 is None and any("psi" in (v or {}) for v in self.last_metrics.values()):
+            self.cover_t0 = now
+            self.rec.event("covering", round=r)
         for f in self.chaos:
-            if f.fired_wall is None and r >= f.at_iteration:
+            if f.fired_wall is not None:
+                continue
+            due = (self.cover_t0 is not None and now - self.cover_t0 >= f.at_s) if f.at_s is not None \
+                else r >= f.at_iteration
+            if due:
                 f.fired_round, f.fired_wall = r, time.time()
                 self._fire(f)
                 self.rec.event("chaos", fault=f.kind, agents=f.agents, groups=f.groups, round=r,
-                               duration_s=f.duration_s)
-                if f.duration_s is not None:
+                               duration_s=f.duration_s, at_s=f.at_s)
+                if f.duration_s is not None and not (f.kind == "garbage" and f.rate):
                     self._undo.append((now + f.duration_s, f))
 
     def _fire(self, f: ChaosFault) -> None:
@@ -175,15 +210,18 @@ class ChaosSupervisor(Supervisor):
                 self.signal(a, "pause")
         elif f.kind == "net":
             for a in f.agents or self.ids:
-                self.set_net(a, f.settings or FaultSettings())
+                self._net_layer(a, f, f.settings or FaultSettings())
         elif f.kind == "partition":
             for g in f.groups:
                 for a in g:
-                    self.set_net(a, FaultSettings(group=frozenset(g)))
+                    self._net_layer(a, f, FaultSettings(group=frozenset(g)))
         elif f.kind == "garbage":
-            t = threading.Thread(target=self._garbage, args=(f,), name="chaos-garbage", daemon=True)
+            target = self._paced_garbage if f.rate else self._garbage
+            t = threading.Thread(target=target, args=(f,), name="chaos-garbage", daemon=True)
             t.start()
             self._garbage_threads.append(t)
+        elif f.kind == "supervisor":
+            self._close_link()
         elif f.kind == "crash":
             for a in f.agents:
                 self.command(a, "crash")
@@ -224,12 +262,27 @@ class ChaosSupervisor(Supervisor):
                 self.signal(a, "resume")
         elif f.kind == "net":
             for a in f.agents or self.ids:
-                self.set_net(a, FaultSettings())
+                self._net_layer(a, f, None)
         elif f.kind == "partition":
             for g in f.groups:
                 for a in g:
-                    self.set_net(a, FaultSettings())
+                    self._net_layer(a, f, None)
+        elif f.kind == "supervisor":
+            self._open_link()
+            self.alive.clear()  # liveliness changes while we were away: the history refills it
+            self.rec.event("link_reopened")
         self.rec.event("chaos_undone", fault=f.kind, agents=f.agents, groups=f.groups)
+
+    def _net_layer(self, agent_id: int, f: ChaosFault, settings: FaultSettings | None) -> None:
+        """Add (settings) or remove (None) fault f's inbound settings of one agent and send it
+        what all its active faults make together (combine_settings): overlapping faults on one
+        agent compose, and undoing one leaves the others in force."""
+        layers = self._layers.setdefault(agent_id, {})
+        if settings is None:
+            layers.pop(id(f), None)
+        else:
+            layers[id(f)] = settings
+        self.set_net(agent_id, combine_settings(layers.values()))
 
     def set_net(self, agent_id: int, settings: FaultSettings) -> None:
         """Set one agent's inbound fault layer (poricov.runtime.node.transport) over Zenoh."""
@@ -242,7 +295,9 @@ class ChaosSupervisor(Supervisor):
         """Send the garbage corpus, lossless: one Publisher per key with congestion control BLOCK
         (a full transmit queue waits instead of dropping: the default DROP loses thousands of a
         flood) at priority DATA_LOW (its own queue: the supervisor's commands and fault settings,
-        DATA, never wait behind the flood). GARBAGE_THREADS threads, each its share of the keys."""
+        DATA, never wait behind the flood). GARBAGE_THREADS threads, each its share of the keys.
+        Each payload carries its expected counter as a tag (poricov.runtime.node.session.TAG_PREFIX),
+        so every agent's link counts what it received of them; until_round ends the flood early."""
         import zenoh
 
         if self.link is None:
@@ -263,12 +318,14 @@ class ChaosSupervisor(Supervisor):
         counts: list[dict] = [{} for _ in shares]
         f.garbage_started = time.monotonic()
 
+        until = f.until_round
+
         def send(share: list, sent_by_key: dict) -> None:
-            for key, payload, reason in share:
-                if self._stopped:
+            for n, (key, payload, reason) in enumerate(share):
+                if self._stopped or (until is not None and n % 64 == 0 and self.max_round() >= until):
                     return
                 try:
-                    pubs[key].put(payload)
+                    pubs[key].put(payload, attachment=TAG_PREFIX + reason.encode())
                 except Exception:  # noqa: BLE001 — session closing under us
                     return
                 sent_by_key[(key, reason)] = sent_by_key.get((key, reason), 0) + 1
@@ -291,25 +348,84 @@ class ChaosSupervisor(Supervisor):
             except Exception:  # noqa: BLE001
                 pass
 
+    def _paced_garbage(self, f: ChaosFault) -> None:
+        """Garbage at f.rate payloads a second for f.duration_s seconds (or until count per key
+        went out): the corpus (garbage_corpus, cycled) and, with f.live, the adversary's
+        mutations of the swarm's own traffic, one for one. Each tagged with its expected counter
+        or mutation (TAG_PREFIX). Plain puts (congestion control DROP): a paced flood that the
+        links cannot take is thinned, not queued."""
+        from itertools import cycle
+
+        rng = random.Random(f.seed)
+        corpus = cycle(list(garbage_corpus(self.swarm, self.ids, random.Random(f.seed), 1)))
+        live = self.adversary.mutations(rng, self.ids) if (f.live and self.adversary is not None) else None
+        f.garbage_started = t0 = time.monotonic()
+        end = t0 + (f.duration_s or 1e9)
+        limit = None if f.duration_s else f.count * len(garbage_keys(self.swarm, self.ids))
+        n = 0
+        while not self._stopped and time.monotonic() < end and (limit is None or n < limit):
+            due = t0 + n / f.rate
+            wait = due - time.monotonic()
+            if wait > 0:
+                time.sleep(min(wait, 0.05))
+                continue
+            key, payload, reason = next(corpus)
+            if live is not None and n % 2:
+                k2, p2, r2 = next(live)
+                if k2:
+                    key, payload, reason = k2, p2, r2
+            link = self.link
+            if link is None:  # our session is down (a supervisor fault): nothing to send with
+                n += 1
+                continue
+            try:
+                link.session.put(key, payload, attachment=TAG_PREFIX + reason.encode())
+            except Exception:  # noqa: BLE001 — session closing under us
+                break
+            f.sent[reason] = f.sent.get(reason, 0) + 1
+            f.sent_by_key[(key, reason)] = f.sent_by_key.get((key, reason), 0) + 1
+            n += 1
+        f.garbage_s = time.monotonic() - t0
+        f.garbage_done_round = self.max_round()
+        f.undone_wall = time.time()
+        self.rec.event("chaos_undone", fault=f.kind, agents=f.agents, groups=f.groups, sent=sum(f.sent.values()))
+
     def garbage_done(self, timeout: float = 60.0) -> bool:
         for t in self._garbage_threads:
             t.join(timeout)
         return not any(t.is_alive() for t in self._garbage_threads)
 
     def chaos_report(self) -> list[dict]:
-        return [dict(kind=f.kind, at_iteration=f.at_iteration, agents=list(f.agents), groups=[list(g) for g in f.groups],
-                     duration_s=f.duration_s, fired_round=f.fired_round, fired_wall=f.fired_wall,
-                     undone_wall=f.undone_wall, sent=dict(f.sent)) for f in self.chaos]
+        return [dict(kind=f.kind, at_iteration=f.at_iteration, at_s=f.at_s, agents=list(f.agents),
+                     groups=[list(g) for g in f.groups], duration_s=f.duration_s, fired_round=f.fired_round,
+                     fired_wall=f.fired_wall, undone_wall=f.undone_wall, sent=dict(f.sent)) for f in self.chaos]
+
+
+def combine_settings(layers) -> FaultSettings:
+    """The inbound settings of several faults on one agent at once: losses compound
+    (1 − Π(1 − p)), delays add, jitter / duplication / reordering take the largest, and a
+    partition hears only the intersection of its groups."""
+    loss_keep, delay, jitter, dup, reorder, reorder_s, group, seed = 1.0, 0.0, 0.0, 0.0, 0.0, 0.05, None, 0
+    for s in layers:
+        loss_keep *= 1.0 - s.loss
+        delay += s.delay_s
+        jitter, dup, reorder = max(jitter, s.jitter_s), max(dup, s.duplicate), max(reorder, s.reorder)
+        reorder_s = max(reorder_s, s.reorder_s) if s.reorder else reorder_s
+        if s.group is not None:
+            group = s.group if group is None else group & s.group
+        seed = seed or s.seed
+    return FaultSettings(loss=min(1.0, max(0.0, 1.0 - loss_keep)), delay_s=min(delay, 60.0), jitter_s=jitter,
+                         duplicate=dup, reorder=reorder, reorder_s=reorder_s, group=group, seed=seed)
 
 
 # -- chaos TOML ------------------------------------------------------------------------------
-_FAULT_FIELDS = {"kind", "at_iteration", "agents", "duration_s", "groups", "count", "seed", "from_start"}
+_FAULT_FIELDS = {"kind", "at_iteration", "agents", "duration_s", "groups", "count", "seed", "from_start", "until_round"}
 _NET_FIELDS = {f for f in FaultSettings.__dataclass_fields__ if f != "group"}
 
 
 def load_chaos(path) -> list[ChaosFault]:
     """A chaos schedule from TOML: one [[fault]] table per fault, the ChaosFault fields
-    (kind, at_iteration, agents, duration_s, groups, count, seed, from_start) and, for net, the
+    (kind, at_iteration, agents, duration_s, groups, count, seed, from_start, until_round) and, for net, the
     FaultSettings fields (loss, delay_s, jitter_s, duplicate, reorder, reorder_s). E.g.
 
         [[fault]]
@@ -502,4 +618,4 @@ def garbage_corpus(swarm: str, ids: Sequence[int], rng: random.Random, count: in
             yield key, payload, reason
 
 
-__all__ = ["CHAOS_KINDS", "ChaosFault", "ChaosSupervisor", "garbage_corpus", "FaultSettings"]
+__all__ = ["CHAOS_KINDS", "ChaosFault", "ChaosSupervisor", "combine_settings", "garbage_corpus", "FaultSettings"]

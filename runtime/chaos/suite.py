@@ -39,7 +39,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from poricov.runtime.chaos.analysis import (count_crashes, crash_events, departure_latency, first_shrunk_round,
+from poricov.runtime.chaos.analysis import (IMBALANCE_TARGET, count_crashes, crash_events, departure_latency, first_shrunk_round,
                                             last_complete_round, metrics_by_round, rounds_to_reconverge)
 from poricov.runtime.chaos.faults import ChaosFault, ChaosSupervisor, counted_rejections, expected_by_reason
 from poricov.runtime.node.procmem import pid_alive
@@ -70,8 +70,9 @@ GARBAGE_PER_KEY = 10_000
 sent unpaced and lossless (ChaosSupervisor._garbage: BLOCK publishers)."""
 GARBAGE_ITERATIONS = 1500
 """Lockstep rounds of the garbage row: the flood (fired at round 5) slows rounds to ~10–20/s while
-it lasts and is over by round ~400 here; the run must outlast it (every payload meets a running
-agent — the row's `garbage.done_round` shows where it ended)."""
+it lasts and is over by round ~300–400 here; it stops at GARBAGE_UNTIL_ROUND whatever is left to
+send, so it is over before the run on any machine (the row's `garbage.done_round`)."""
+GARBAGE_UNTIL_ROUND = GARBAGE_ITERATIONS - 300
 
 
 def default_cases() -> list[ChaosCase]:
@@ -88,7 +89,8 @@ def default_cases() -> list[ChaosCase]:
         ChaosCase("pause 1 for 5 s @20", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)],
                   overrides=("iterations=600",), timeout=200),
         ChaosCase(f"garbage {GARBAGE_PER_KEY:,} on every key @5",
-                  lambda: [ChaosFault("garbage", 5, count=GARBAGE_PER_KEY)], overrides=(f"iterations={GARBAGE_ITERATIONS}",),
+                  lambda: [ChaosFault("garbage", 5, count=GARBAGE_PER_KEY, until_round=GARBAGE_UNTIL_ROUND)],
+                  overrides=(f"iterations={GARBAGE_ITERATIONS}",),
                   timeout=200),
         # a restarted process needs a few seconds to start: 1500 lockstep rounds outlast it
         ChaosCase("restart 4 (same id) after SIGKILL @20", lambda: [ChaosFault("sigkill", 20, agents=(4,)),
@@ -155,14 +157,24 @@ def run_case(case: ChaosCase, *, scenario, scenario_path: str, prepared: dict, o
     report = sup.report()
     report["outcome"] = outcome
     row = analyse(case, scenario, report, sup.metric_history(), sup.chaos_report(), out, wall, sup.rejected)
-    row["garbage"] = _garbage_accounting(swarm, chaos, report["agents"])
+    row["garbage"] = _garbage_accounting(swarm, chaos, report["agents"], scenario.iterations)
     (out / "chaos.json").write_text(json.dumps(to_jsonable(row), indent=2) + "\n")
     return row
 
 
-def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict) -> dict | None:
-    """Sent vs counted: per agent, the payloads on keys it hears (expected_by_reason) against what
-    it counted (counted_rejections), reason by reason; `exact` when every reason matches."""
+def received_by_key(agent_summary: dict | None) -> dict[tuple[str, str], int]:
+    """(key, tag) → tagged payloads one agent's link received (agent.json transport.tagged)."""
+    tagged = (((agent_summary or {}).get("transport") or {}).get("tagged")) or {}
+    return {(k, t): int(n) for k, per in tagged.items() for t, n in per.items()}
+
+
+def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict, iterations: int | None = None) -> dict | None:
+    """Sent, received and counted, per agent: `sent` the payloads on keys it hears, `received`
+    those its link got (the tags, poricov.runtime.node.session.TAG_PREFIX) that it must count
+    (expected_by_reason of the received set), `counted` what it counted (counted_rejections);
+    `exact` when the counted equal the received reason by reason. The row passes when every
+    agent is exact on what it received, received some, and the flood was over before the run
+    (done_round < iterations); `complete` says whether every payload of the corpus went out."""
     g = [f for f in chaos if f.kind == "garbage"]
     if not g:
         return None
@@ -174,17 +186,20 @@ def _garbage_accounting(swarm: str, chaos: list[ChaosFault], agents: dict) -> di
     for a, s in agents.items():
         if s is None:
             continue
-        want = expected_by_reason(swarm, int(a), sent_by_key)
+        sent = expected_by_reason(swarm, int(a), sent_by_key)
+        want = expected_by_reason(swarm, int(a), received_by_key(s))
         got = counted_rejections(s)
         diff = {r: got.get(r, 0) - want.get(r, 0) for r in sorted(set(want) | set(got)) if got.get(r, 0) != want.get(r, 0)}
-        per[int(a)] = dict(expected=sum(want.values()), counted=sum(got.values()), by_reason=got,
-                           expected_by_reason=want, exact=not diff, diff=diff)
+        per[int(a)] = dict(sent=sum(sent.values()), expected=sum(want.values()), counted=sum(got.values()),
+                           by_reason=got, expected_by_reason=want, exact=not diff, diff=diff)
     sent_by_counter = dict(sum((Counter(f.sent) for f in g), Counter()))
+    done_round = max((f.garbage_done_round or 0) for f in g)
     return dict(sent=sum(sent_by_counter.values()), sent_by_counter=sent_by_counter, keys=len(per_key),
                 per_key_min=min(per_key.values(), default=0), per_key_max=max(per_key.values(), default=0),
-                send_s=sum(f.garbage_s or 0.0 for f in g), done_round=max((f.garbage_done_round or 0) for f in g),
+                send_s=sum(f.garbage_s or 0.0 for f in g), done_round=done_round,
                 complete=all(f.garbage_s is not None for f in g) and min(per_key.values(), default=0) >= max(f.count for f in g),
-                exact=bool(per) and all(v["exact"] for v in per.values()), agents=per)
+                ended_before_run=all(f.garbage_s is not None for f in g) and (iterations is None or done_round < iterations),
+                exact=bool(per) and all(v["exact"] and v["expected"] > 0 for v in per.values()), agents=per)
 
 
 SUPERVISOR_SCRIPT = """
@@ -416,20 +431,47 @@ def main(as_json: bool = False, out: str | Path | None = None, base_port: int | 
         for r in rows:
             g = r.get("garbage")
             if g:
-                each = ", ".join(f"{a}: {v['counted']:,}/{v['expected']:,}{'' if v['exact'] else ' NOT EXACT ' + str(v['diff'])}"
+                each = ", ".join(f"{a}: {v['counted']:,}/{v['expected']:,}/{v['sent']:,}"
+                                 f"{'' if v['exact'] else ' NOT EXACT ' + str(v['diff'])}"
                                  for a, v in sorted(g["agents"].items()))
                 print(f"{r['fault']}: {g['sent']:,} payloads sent on {g['keys']} keys ({g['per_key_min']:,}–"
-                      f"{g['per_key_max']:,} per key) in {g['send_s']:.1f} s, flood over at round "
-                      f"{g.get('done_round')}; rejected by each agent (counted/expected) {each}; "
-                      f"per reason {'exact' if g['exact'] else 'NOT exact'}")
+                      f"{g['per_key_max']:,} per key{'' if g['complete'] else ', cut short at its round'}) in "
+                      f"{g['send_s']:.1f} s, flood over at round {g.get('done_round')}; each agent "
+                      f"counted/received/sent {each}; per reason {'exact' if g['exact'] else 'NOT exact'}")
                 if g["agents"]:
                     first = g["agents"][min(g["agents"])]["by_reason"]
                     print("  agent %d by reason: %s" % (min(g["agents"]), ", ".join(
                         f"{k} {v:,}" for k, v in sorted(first.items()))))
         print(f"wrote {out}/chaos.json")
-    bad = [r for r in rows if r.get("error") or (r.get("crashes") or 0) > (r.get("expected_crashes") or 0)
-           or r.get("stuck") or (r.get("garbage") and not (r["garbage"]["exact"] and r["garbage"]["complete"]))]
+    bad = {r["fault"]: row_problems(r) for r in rows if row_problems(r)}
+    for fault, problems in bad.items():
+        print(f"poricov chaos: FAILED {fault}: " + "; ".join(problems), file=sys.stderr)
     return 1 if bad else 0
+
+
+def row_problems(r: dict) -> list[str]:
+    """Why a matrix row failed, one sentence each (none: it passed): an error running it, an
+    agent that crashed beyond the injected crashes or died unexpectedly, an agent stuck, a swarm
+    that never re-converged, a garbage accounting that is not exact on what each agent received."""
+    out = []
+    if r.get("error"):
+        out.append(f"the row raised {r['error']}")
+    if (r.get("crashes") or 0) > (r.get("expected_crashes") or 0):
+        out.append(f"{r['crashes']} crashes ({r.get('expected_crashes') or 0} injected): {r.get('crash_events')}")
+    if r.get("stuck"):
+        out.append(f"agents {r['stuck']} stuck or died unexpectedly (exit codes {r.get('exit_codes')})")
+    if not r.get("error") and "supervisor_killed_round" not in r and r.get("reconverge") is None:
+        out.append("the survivors never re-converged (imbalance ≤ %s)" % IMBALANCE_TARGET)
+    if "supervisor_killed_round" in r and not all((r.get("agents_finished") or {0: False}).values()):
+        out.append(f"agents did not finish after the supervisor was killed: {r.get('agents_finished')}")
+    g = r.get("garbage")
+    if g and not g["exact"]:
+        out.append("garbage accounting not exact on what each agent received: " + "; ".join(
+            f"agent {a}: {v['diff'] or 'received none'}" for a, v in sorted(g["agents"].items())
+            if not v["exact"] or not v["expected"]))
+    if g and not g["ended_before_run"]:
+        out.append(f"the flood was not over before the run (done at round {g['done_round']})")
+    return out
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from poricov.runtime.commands.common import progress
+from poricov.runtime.progress import Progress
 
 
 def cmd_surface(args) -> int:
@@ -22,14 +22,17 @@ def cmd_map(args) -> int:
 
     mesh = load_mesh(args.mesh, outer_loop=args.outer_loop)
     extra = {}
+    show = None if args.json else Progress()
     if args.pipeline == "patches":
         from poricov.mapper.patches import run_pipeline
 
-        cmap, extra = run_pipeline(mesh, args.patches, progress=None if args.json else progress)
+        cmap, extra = run_pipeline(mesh, args.patches, progress=show)
     else:
         cmap = reference_map(
-            mesh, refine_iterations=args.refine, balance_area=args.balance_area, progress=None if args.json else progress
+            mesh, refine_iterations=args.refine, balance_area=args.balance_area, progress=show
         )
+    if show is not None:
+        show.done()
     if args.out:
         save_map(args.out, cmap)
     if args.plot:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
-from poricov.runtime.commands.common import add_scenario_arguments, print_phases, progress, scenario_from_args
+from poricov.runtime.commands.common import add_scenario_arguments, print_phases, scenario_from_args
+from poricov.runtime.view.hooks import RunWatch, add_view_arguments
 
 
 def cmd_run(args) -> int:
@@ -20,12 +22,16 @@ def cmd_run(args) -> int:
     The report is poricov.runtime.sim.simulate's JSON rebuilt from the agents' Metrics (poricov.runtime.swarm.report)
     plus processes, messages, bytes. args.resolution (default|coarse; the default is the accurate
     one) and args.base_port (loopback ports; None: the first free block from 20000).
+
+    Exit 1 (the reasons in report["verdict"] and one line on stderr) when an agent process died
+    of anything but a scheduled kill, no phase converged, or the swarm did not finish by itself
+    (poricov.runtime.swarm.report.run_verdict).
     """
     import time
 
     from poricov.runtime.node.recorder import to_jsonable
     from poricov.runtime.setup.prepare import prepare_run, resolution_from_option
-    from poricov.runtime.swarm.report import report_builder
+    from poricov.runtime.swarm.report import report_builder, run_verdict
     from poricov.runtime.swarm.supervisor import run_swarm
 
     t0 = time.monotonic()
@@ -36,7 +42,8 @@ def cmd_run(args) -> int:
     scenario_path = out / "scenario.json"
     scenario_path.write_text(json.dumps(scenario.to_dict(), indent=2))
     resolution = resolution_from_option(args.resolution)
-    show = None if args.json else progress
+    watch = RunWatch(args, out, scenario)  # progress, --view, run.mcap (poricov.runtime.view.hooks)
+    show = watch.progress
     source = args.map_source or "patches"
     if source == "reference":
         cmap, world, prepared = prepare_run(scenario, out, resolution=resolution, progress=show)
@@ -56,10 +63,13 @@ def cmd_run(args) -> int:
     options = {"lockstep": "1" if args.lockstep else "0", **prepared}
     report = run_swarm(swarm=args.swarm, out=out, n_agents=scenario.agents, scenario_path=str(scenario_path),
                        zenoh_config=args.zenoh_config, faults=scenario.faults, timeout=args.timeout, options=options,
-                       base_port=args.base_port, report_builder=builder)
+                       base_port=args.base_port, report_builder=builder, listeners=watch.listeners)
+    watch.swarm_done()
     report.setdefault("map", {"map_source": source})
     report["prepare_s"] = t_prepared - t0
     report["total_wall_s"] = time.monotonic() - t0
+    killed = [a for f in scenario.faults if f.kind == "kill" for a in f.agents]
+    report["verdict"] = verdict = run_verdict(report, out, killed=killed)
     (out / "report.json").write_text(json.dumps(to_jsonable(report), indent=2) + "\n")
     if args.json:
         print(json.dumps(to_jsonable(report)))
@@ -77,7 +87,10 @@ def cmd_run(args) -> int:
                   f"{mp['bytes'] / 1e6:.1f} MB, τ in {mp['map_s']:.1f} s, World in {mp['world_s']:.1f} s "
                   f"(built by agent {mp['world_built_by']})")
         print(f"wrote {out}/report.json, {out}/events.jsonl")
-    return 0 if report.get("outcome") == "exited" else 1
+    watch.finish()
+    if not verdict["ok"]:
+        print("poricov run: FAILED: " + "; ".join(verdict["problems"]), file=sys.stderr)
+    return 0 if verdict["ok"] else 1
 
 
 def cmd_agent(args) -> int:
@@ -102,6 +115,7 @@ def register(sub) -> None:
                    help="patches: the agents compute τ between them (default); reference: prepared once here")
     r.add_argument("--base-port", type=int, default=None, help="first loopback port (default: the first free block from 20000)")
     r.add_argument("--json", action="store_true")
+    add_view_arguments(r)
     r.add_argument("--out", default="runs/default")
     r.set_defaults(func=cmd_run)
 

@@ -3,19 +3,24 @@ run; optionally the Euclidean-Voronoi baseline and the paper's figures."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
-from poricov.runtime.commands.common import add_scenario_arguments, print_phases, progress, scenario_from_args
+from poricov.runtime.commands.common import add_scenario_arguments, print_phases, scenario_from_args
+from poricov.runtime.view.hooks import SimulateWatch, add_view_arguments
 
 
 def cmd_simulate(args) -> int:
+    """The reference run; exit 1 (one line on stderr) when no phase of it converged."""
     from poricov.runtime.setup.prepare import prepare
     from poricov.runtime.sim.simulate import simulate
 
     scenario = scenario_from_args(args)
-    show = None if args.json else progress
+    watch = SimulateWatch(args, scenario)  # progress, --view, --out (poricov.runtime.view.hooks)
+    show = None if args.json else watch.stage
     cmap, world = prepare(scenario, progress=show, map_source=getattr(args, "map_source", None) or "reference")
-    report, trace = simulate(scenario, cmap, world, progress=show)
+    watch.started(cmap, scenario, world)
+    report, trace = simulate(scenario, cmap, world, progress=show, on_round=watch.on_round)
     if args.baseline == "voronoi":
         from poricov.runtime.sim.baseline import voronoi_report
 
@@ -32,6 +37,11 @@ def cmd_simulate(args) -> int:
         print(json.dumps(out))
     else:
         print_phases(report)
+    watch.finish(scenario, cmap, world, report, trace)
+    if not any(ph.get("iterations") is not None for ph in report.get("phases", [])):
+        print("poricov simulate: FAILED: no phase converged (no phase reached the convergence thresholds "
+              f"imbalance ≤ {scenario.convergence.imbalance}, |u| ≤ {scenario.convergence.u})", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -43,4 +53,5 @@ def register(sub) -> None:
     sim.add_argument("--map-source", choices=["reference", "patches"], default="reference",
                      help="τ: the reference map, or the patch pipeline's (what `poricov run` agents compute)")
     sim.add_argument("--baseline", choices=["voronoi"], help="also run the Euclidean-Voronoi Lloyd baseline (Fig. 9)")
+    add_view_arguments(sim, simulate=True)
     sim.set_defaults(func=cmd_simulate)

@@ -127,14 +127,25 @@ def _defined(d):
     return d
 
 
+TAG_PREFIX = b"poricov.chaos:"
+"""Attachment prefix of the samples a fault injector sends (the chaos garbage, the nemesis'
+adversary): <prefix><expected counter>. A receiving link counts them per key and tag — what it
+*received* of them — and nothing else looks at the attachment: a tagged sample is handled like
+any other, so the counters it lands in can be checked against what arrived."""
+MAX_TAGGED = 4096
+"""Distinct (key, tag) pairs a link counts; more are counted under the tag "overflow"."""
+
+
 @dataclass(frozen=True)
 class LinkStatistics:
-    """Counters of one ZenohLink (bytes are payload bytes, not wire bytes)."""
+    """Counters of one ZenohLink (bytes are payload bytes, not wire bytes). tagged: key → tag →
+    samples received with a TAG_PREFIX attachment (the prefix stripped)."""
 
     published: int
     published_bytes: int
     received: int
     received_bytes: int
+    tagged: dict | None = None
 
 
 class ZenohLink:
@@ -169,6 +180,8 @@ class ZenohLink:
         self._lock = threading.Lock()
         self._published = self._published_bytes = 0
         self._received = self._received_bytes = 0
+        self._tagged: dict[str, dict[str, int]] = {}
+        self._n_tagged = 0
         self._closed = False
 
     # -- data ------------------------------------------------------------------------------
@@ -198,15 +211,33 @@ class ZenohLink:
         def listener(sample) -> None:
             keep()  # a Zenoh thread's Python state survives the callback (poricov.runtime.node.thread_state)
             data = sample.payload.to_bytes()
+            key = str(sample.key_expr)
+            att = sample.attachment
             with self._lock:
                 self._received += 1
                 self._received_bytes += len(data)
-            on_bytes(str(sample.key_expr), data)
+                if att is not None:
+                    self._count_tag(key, att.to_bytes())
+            on_bytes(key, data)
 
         z = self._zenoh
         handler = z.handlers.Callback(listener, indirect=False) if self.direct_callbacks else listener
         origin = z.Locality.ANY if self.local_echo else z.Locality.REMOTE
         self._subs[key_expr] = self.session.declare_subscriber(key_expr, handler, allowed_origin=origin)
+
+    def _count_tag(self, key: str, att: bytes) -> None:  # under self._lock
+        if not att.startswith(TAG_PREFIX):
+            return
+        tag = att[len(TAG_PREFIX):len(TAG_PREFIX) + 64].decode("utf-8", "replace")
+        per = self._tagged.get(key)
+        if per is None or tag not in per:
+            if self._n_tagged >= MAX_TAGGED:
+                key, tag = "*", "overflow"
+                per = self._tagged.setdefault(key, {})
+            else:
+                self._n_tagged += 1
+                per = self._tagged.setdefault(key, {})
+        per[tag] = per.get(tag, 0) + 1
 
     def unsubscribe(self, key_expr: str) -> None:
         sub = self._subs.pop(key_expr, None)
@@ -244,7 +275,8 @@ class ZenohLink:
 
     def statistics(self) -> LinkStatistics:
         with self._lock:
-            return LinkStatistics(self._published, self._published_bytes, self._received, self._received_bytes)
+            return LinkStatistics(self._published, self._published_bytes, self._received, self._received_bytes,
+                                  {k: dict(v) for k, v in self._tagged.items()})
 
     def close(self) -> None:
         """Withdraw the token first (peers see a clean PeerLeft at once), then close."""

@@ -151,6 +151,7 @@ class TransportStatistics:
     received_bytes: int
     rejected: dict[str, int] = field(default_factory=dict)  # DecodeError.reason → count
     dropped_by_faults: int = 0
+    tagged: dict = field(default_factory=dict)  # key → fault injector's tag → received (session.TAG_PREFIX)
 
 
 class Transport:
@@ -291,7 +292,7 @@ class Transport:
         s = self.link.statistics()
         with self._lock:
             return TransportStatistics(s.published, s.published_bytes, s.received, s.received_bytes,
-                                       dict(self._rejected), self._dropped)
+                                       dict(self._rejected), self._dropped, dict(s.tagged or {}))
 
     def close(self) -> None:
         self._delay.stop()

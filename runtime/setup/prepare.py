@@ -65,7 +65,7 @@ def scenario_map(scenario: Scenario, map_source: str = "reference", progress=Non
     if map_source == "reference":
         return reference_map(mesh, progress=progress)
     if map_source == "patches":
-        from poricov.mapper.patches.roles import patch_map
+        from poricov.mapper.patches.algorithm3 import patch_map
 
         return patch_map(mesh, n_agents=scenario.agents)[0]
     raise ValueError(f"map source {map_source!r}: use one of {', '.join(MAP_SOURCES)}.")
@@ -490,8 +490,9 @@ def world_cache(scenario: Scenario, cmap: ConformalMap, cache: str | Path, resol
             tmp.mkdir(exist_ok=True)
             save_map(tmp / MAP_FILE, cmap)
             save_world(tmp / WORLD_FILE, scenario, world, resolution)
-            os.rename(tmp, final)
             how = "built" if built is None else "shared+saved"
+            if not _publish_dir(tmp, final):
+                how = "loaded" if built is None else "shared"  # another holder published it first
         finally:
             try:
                 lock.unlink()
@@ -503,6 +504,24 @@ def world_cache(scenario: Scenario, cmap: ConformalMap, cache: str | Path, resol
     else:
         world = load_world(final / WORLD_FILE, scenario, cmap, mmap=True)
     return world, dict(digest=digest, how=how, path=str(final), seconds=time.monotonic() - t0, rows=rows)
+
+
+def _publish_dir(tmp: Path, final: Path) -> bool:
+    """Rename the complete directory `tmp` to `final` (atomic: a reader sees all of it or none).
+    Two holders can both build — a lock freed as its dead holder's can be a live successor's
+    by the time it is unlinked — and the World is bit-identical whoever builds it, so when
+    `final` is already there ours is dropped: False. Raises only if `final` is there and
+    incomplete."""
+    import shutil
+
+    try:
+        os.rename(tmp, final)
+        return True
+    except OSError:
+        if not (final / WORLD_FILE).exists() or not (final / MAP_FILE).exists():
+            raise
+        shutil.rmtree(tmp, ignore_errors=True)
+        return False
 
 
 def _builder_slot(parts: Path, n_slots: int, done: Path, poll: float, deadline: float) -> int | None:

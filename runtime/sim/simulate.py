@@ -35,8 +35,10 @@ def gains_of(scenario: Scenario) -> ControlParams:
 
 
 def run_rounds(world: World, state: SwarmState, g: ControlParams, start: int, stop: int, anchor: tuple[int, int] | None,
-               faults: dict[int, tuple[int, ...]], trace: Trace, progress=None) -> SwarmState:
-    """Rounds start … stop−1; anchor = (ring index, last anchored round + 1) or None."""
+               faults: dict[int, tuple[int, ...]], trace: Trace, progress=None, on_round=None) -> SwarmState:
+    """Rounds start … stop−1; anchor = (ring index, last anchored round + 1) or None.
+    on_round(t, ids, p, record) after each round, p the positions the round started from
+    (watchers: progress, the live view)."""
     for t in range(start, stop):
         if t in faults:
             state = remove_agents(state, faults[t])
@@ -47,6 +49,8 @@ def run_rounds(world: World, state: SwarmState, g: ControlParams, start: int, st
         state, rec = swarm_round(world, state, g, anchor=a)
         trace.seconds.append(time.perf_counter() - t0)
         trace.records.append(rec)
+        if on_round is not None:
+            on_round(t, trace.ids[-1], trace.positions[-1], rec)
         if progress and t % 20 == 0:
             progress("rounds", (t + 1) / stop)
     return state
@@ -167,8 +171,10 @@ def planned_start(scenario: Scenario, world: World):
     return state, a, steps, plan
 
 
-def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None) -> tuple[dict, Trace]:
-    """Run the scenario; returns (report dict as printed by --json, the full trace)."""
+def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None,
+             on_round=None) -> tuple[dict, Trace]:
+    """Run the scenario; returns (report dict as printed by --json, the full trace). on_round: see
+    run_rounds (not called for the fault-free continuation)."""
     g = gains_of(scenario)
     t0 = time.perf_counter()
     state, a, steps, plan = planned_start(scenario, world)
@@ -178,8 +184,8 @@ def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None
     faults = fault_schedule(scenario)
     trace = Trace()
     first_fault = min(faults) if faults else scenario.iterations
-    mid = run_rounds(world, state, g, 0, first_fault, (a, steps), {}, trace, progress)
-    final = run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), faults, trace, progress)
+    mid = run_rounds(world, state, g, 0, first_fault, (a, steps), {}, trace, progress, on_round)
+    final = run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), faults, trace, progress, on_round)
     nominal = None
     if faults:
         nominal = Trace(trace.records[:first_fault], trace.positions[:first_fault], trace.ids[:first_fault], trace.seconds[:first_fault])

@@ -180,17 +180,21 @@ def report_builder(scenario: Scenario, cmap: ConformalMap, world: World) -> Call
     return build
 
 
-def agreed_map(out: str | Path, ids) -> tuple[str | None, dict]:
+def agreed_map(out: str | Path, ids, since: float | None = None) -> tuple[str | None, dict]:
     """The world-<digest> directory the agents of a run agreed on (from their map_ready events
     in <out>/agents/<id>/events.jsonl) and the map phase's figures: per agent the mapping rounds,
-    messages, bytes, map seconds; None if they disagree or none reported."""
+    messages, bytes, map seconds; None if they disagree or none reported.
+
+    since: only events stamped at or after this wall time (time.time()) count — an agent's log is
+    appended to, so an earlier run in the same directory left map_ready events naming a world
+    directory `poricov run` has removed since (its cache is this run's own)."""
     per = {}
     for i in ids:
         path = Path(out) / "agents" / str(i) / "events.jsonl"
         if not path.exists():
             continue
         for e in read_events(path):
-            if e.get("kind") == "map_ready":
+            if e.get("kind") == "map_ready" and (since is None or float(e.get("t", 0.0)) >= since):
                 per[i] = e
     paths = {e.get("world_dir") for e in per.values()}
     digests = {e.get("digest") for e in per.values()}
@@ -214,15 +218,79 @@ def patches_report_builder(scenario: Scenario, out: str | Path, resolution: Reso
     (report_builder on them); adds report["map"]: map_source, digest, mapping
     rounds, map-phase messages/bytes (summed over agents), map and World seconds."""
     def build(sup, runtime: dict) -> dict:
-        wdir, info = agreed_map(out, range(1, scenario.agents + 1))
+        wdir, info = agreed_map(out, range(1, scenario.agents + 1), since=getattr(sup, "t0_wall", None))
         info = dict(map_source="patches", **info)
         if wdir is None:
             return {**runtime, "map": info, "report_error": "the agents did not report one agreed map "
                                                             f"(digests {info['digests']})."}
-        cmap = load_map(Path(wdir) / MAP_FILE)
-        world = load_world(Path(wdir) / WORLD_FILE, scenario, cmap)
+        missing = [f for f in (MAP_FILE, WORLD_FILE) if not (Path(wdir) / f).is_file()]
+        if missing:
+            return {**runtime, "map": info, "report_error": f"the agreed map's directory {wdir} lacks {missing}."}
+        try:
+            cmap = load_map(Path(wdir) / MAP_FILE)
+            world = load_world(Path(wdir) / WORLD_FILE, scenario, cmap)
+        except (OSError, ValueError) as exc:  # a cache changed under us: say so, do not die after the run
+            return {**runtime, "map": info, "report_error": f"the agreed map in {wdir} does not load: {exc!r}"}
         report = report_builder(scenario, cmap, world)(sup, runtime)
         report["map"] = info
         return report
 
     return build
+
+
+# -- the verdict of a run: did every agent live, did a phase converge ----------------------------
+def death_reason(out: str | Path, agent_id: int, pid: int | None, exit_code: int | None) -> str:
+    """Why agent `agent_id` (process `pid`) ended with `exit_code`: the error of the "crash" event
+    its incarnation logged (<out>/agents/<id>/events.jsonl, after its "starting" event of that
+    pid), else the last line of its stderr.log, else the signal or the code itself."""
+    import signal as _signal
+
+    path = Path(out) / "agents" / str(agent_id) / "events.jsonl"
+    mine = False
+    for e in (read_events(path) if path.exists() else []):
+        if e.get("kind") == "starting":
+            mine = pid is None or e.get("pid") == pid
+        elif mine and e.get("kind") == "crash" and e.get("error"):
+            return str(e["error"])
+    err = Path(out) / "agents" / str(agent_id) / "stderr.log"
+    if err.exists():
+        lines = [ln.strip() for ln in err.read_text(errors="replace").splitlines() if ln.strip()]
+        if lines:
+            return lines[-1][:300]
+    if exit_code is not None and exit_code < 0:
+        try:
+            return f"killed by {_signal.Signals(-exit_code).name}"
+        except ValueError:
+            return f"killed by signal {-exit_code}"
+    return f"exit code {exit_code}"
+
+
+def run_verdict(report: dict, out: str | Path, killed: Iterable[int] = (), timed_out_ok: bool = False) -> dict:
+    """Did the run go as scheduled? Every agent process must exit 0, except the victims of the
+    scheduled kills (`killed`: a SIGKILL of theirs is the schedule's), and some phase of the
+    report must have converged (phases[*].iterations not None; a report without phases —
+    report_error — converged nothing). Returns {"ok", "deaths": [{agent, pid, exit_code,
+    reason}], "converged_phases": [names], "problems": [one sentence each]}."""
+    import signal as _signal
+
+    killed = {int(a) for a in killed}
+    deaths = []
+    for p in report.get("processes", []):
+        a, code = int(p["agent"]), p.get("exit_code")
+        if code == 0 or (a in killed and code == -_signal.SIGKILL):
+            continue
+        if code is None:
+            reason = "still running when the supervisor stopped"
+        else:
+            reason = death_reason(out, a, p.get("pid"), code)
+        deaths.append(dict(agent=a, pid=p.get("pid"), exit_code=code, reason=reason))
+    phases = report.get("phases") or []
+    converged = [ph["name"] for ph in phases if ph.get("iterations") is not None]
+    problems = [f"agent {d['agent']} died unexpectedly (exit code {d['exit_code']}: {d['reason']})" for d in deaths]
+    if not converged:
+        why = report.get("report_error") or "no phase reached the convergence thresholds"
+        problems.append(f"no phase converged ({why})")
+    outcome = report.get("outcome")
+    if outcome not in (None, "exited") and not (timed_out_ok and outcome == "timeout"):
+        problems.append(f"the swarm did not finish by itself (outcome {outcome})")
+    return dict(ok=not problems, deaths=deaths, converged_phases=converged, problems=problems)

@@ -63,6 +63,20 @@ class FaultRecord:
     detected_s: dict[int, float] = field(default_factory=dict)  # victim → supervisor saw PeerLeft after
 
 
+def _rss_parts(pid: int) -> dict[str, int]:
+    """RssAnon / RssFile of a process in kB (its private heap, and the file pages it maps — the
+    memory-mapped distance table, paged in as the agent moves): {} when gone."""
+    out = {}
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith(("RssAnon:", "RssFile:")):
+                    out["anon_kb" if line.startswith("RssAnon") else "file_kb"] = int(line.split()[1])
+    except OSError:
+        pass
+    return out
+
+
 def free_base_port(n: int, start: int = 20000, stop: int = 60000) -> int:
     """A base port b with b … b+n free on 127.0.0.1 now (racy by nature; good enough on one host)."""
     for base in range(start, stop, n + 1):
@@ -147,6 +161,12 @@ class Supervisor:
         self.pss_every = 5.0  # … and of its PSS (smaps_rollup: a walk of every mapping, ~4 ms an agent)
         self._memory_t = 0.0
         self._pss_t = -1e9
+        # listener(kind, **fields), kind peer | metric | fault | tick: watchers of the run (the
+        # progress line, the live view; poricov.runtime.progress, poricov.runtime.view.live). Output
+        # only: one that raises is dropped, the swarm goes on.
+        self.listeners: list[Callable[..., None]] = []
+        self.memory_log_every: float | None = None  # seconds between "rss" events (None: peaks only)
+        self._memory_log_t = -1e9
 
     # -- start -------------------------------------------------------------------------------
     @property
@@ -199,8 +219,9 @@ class Supervisor:
         self.rec.event("spawned", agent=agent_id, pid=popen.pid, config=config)
         return proc
 
-    def start(self) -> "Supervisor":
-        """Open our session (subscribers, liveliness watch), then launch every agent."""
+    def _open_link(self) -> None:
+        """Our Zenoh session: the round keys' subscribers and the liveliness watch (whose history
+        reports the tokens already there)."""
         if self.zenoh_config is None:
             o = loopback_config_dict(0, loopback_ports(self.base_port, self.ids), order=self._dial_order)
             conf = load_config(LOOPBACK_CONFIG, listen=o["listen"], connect=o["connect"], multicast=False)
@@ -210,6 +231,17 @@ class Supervisor:
         for key in self.round_keys:
             self.link.subscribe(key, lambda k, data: self.data.append(("data", time.monotonic(), k, data)))
         self.link.watch_peers(self.swarm, lambda i, alive: self.events.put(("peer", time.monotonic(), i, alive)))
+
+    def _close_link(self) -> None:
+        """Close our session (the agents lose their links to us; they do not need us to go on)."""
+        link, self.link = self.link, None
+        if link is not None:
+            link.close()
+            self.rec.event("link_closed")
+
+    def start(self) -> "Supervisor":
+        """Open our session (subscribers, liveliness watch), then launch every agent."""
+        self._open_link()
         from poricov.runtime.node.telemetry import clear_rows
 
         stale = clear_rows(self.out, self.ids)  # this run's rows only (poricov.runtime.node.telemetry)
@@ -244,6 +276,7 @@ class Supervisor:
             (self.alive.add if alive else self.alive.discard)(agent_id)
             self.liveliness.append(dict(t=t - self.t0, agent=agent_id, alive=alive))
             self.rec.event("peer", agent=agent_id, alive=alive)
+            self._tell("peer", agent=agent_id, alive=alive)
             if not alive:
                 for f in self.faults:
                     if f.fired_t is not None and agent_id in f.agents and agent_id not in f.detected_s:
@@ -272,6 +305,7 @@ class Supervisor:
                                  values=to_jsonable(values)))
         if isinstance(msg, Metrics):
             self.rec.metric("agent", values, agent=sender, round=rnd)
+            self._tell("metric", agent=sender, round=rnd, values=values)
 
     def _sample_memory(self) -> None:
         now = time.monotonic()
@@ -281,6 +315,9 @@ class Supervisor:
         pss = now - self._pss_t >= self.pss_every
         if pss:
             self._pss_t = now
+        log = self.memory_log_every is not None and now - self._memory_log_t >= self.memory_log_every
+        if log:
+            self._memory_log_t = now
         for p in self.procs.values():
             if p.exit_code is None:
                 m = proc_memory(p.pid, pss=pss)
@@ -289,6 +326,16 @@ class Supervisor:
                         p.memory[k] = v
                 if m and "hwm_kb" in m:
                     p.memory["hwm_kb"] = max(m["hwm_kb"], p.memory.get("hwm_kb", 0))
+                if log and m and "rss_kb" in m:
+                    self.rec.event("rss", agent=p.agent_id, pid=p.pid, rss_kb=m["rss_kb"], **_rss_parts(p.pid))
+
+    def _tell(self, kind: str, **fields) -> None:
+        for listener in list(self.listeners):
+            try:
+                listener(kind, **fields)
+            except Exception as exc:  # a watcher's bug must not stop the swarm
+                self.listeners.remove(listener)
+                self.rec.event("listener_dropped", listener=repr(listener), error=repr(exc))
 
     def max_round(self) -> int:
         return max(self.rounds.values(), default=-1)
@@ -324,6 +371,7 @@ class Supervisor:
                 for a in f.agents:
                     self.signal(a, f.kind)
                 self.rec.event("fault", fault=f.kind, agents=f.agents, at_iteration=f.at_iteration, round=r)
+                self._tell("fault", fault=f.kind, agents=f.agents, round=r)
 
     def signal(self, agent_id: int, kind: str) -> None:
         """Send the fault `kind` (kill | pause | resume | term) to one agent's process group."""
@@ -350,6 +398,7 @@ class Supervisor:
             self._drain_data()
             self._fire_due_faults()
             self._sample_memory()
+            self._tell("tick")
             if self._stop_requested:
                 return "stopped"
             if until is not None and until(self):
@@ -491,16 +540,19 @@ class Supervisor:
 def run_swarm(*, swarm: str, out: str | Path, n_agents: int, scenario_path: str | None = None,
               zenoh_config: str | None = None, base_port: int | None = None, faults: Sequence[Any] = (),
               timeout: float | None = None, machine: str = DEFAULT_MACHINE, options: dict | None = None,
-              codec=None, report_builder: Callable[[Supervisor, dict], dict] | None = None) -> dict:
+              codec=None, report_builder: Callable[[Supervisor, dict], dict] | None = None,
+              listeners: Sequence[Callable[..., None]] = ()) -> dict:
     """`poricov run`'s engine: start the swarm, watch it to the end (or Ctrl-C/SIGTERM/timeout),
     stop it cleanly, write <out>/report.json and return the report.
 
     report_builder(supervisor, runtime_report) → the full report (the simulate-shaped JSON built
-    from the agents' Metrics); without it the runtime report alone is written.
+    from the agents' Metrics); without it the runtime report alone is written. listeners: see
+    Supervisor.listeners.
     """
     sup = Supervisor(swarm=swarm, out=out, n_agents=n_agents, scenario_path=scenario_path,
                      zenoh_config=zenoh_config, base_port=base_port, faults=faults, machine=machine,
                      options=options, codec=codec)
+    sup.listeners.extend(listeners)
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     for s in previous:
         signal.signal(s, sup.request_stop)

@@ -302,3 +302,16 @@ def test_table_interpolant_is_c1(small_table, fx, fy):
         fd = (table.distances(base + e) - table.distances(base - e)) / (2 * eps)
         np.testing.assert_allclose(g[:, k], fd, atol=1e-5)
 
+
+
+def test_table_reads_any_selection_of_columns_as_the_full_read(small_table):
+    """A run of consecutive columns (read as a slice), scattered, repeated or unordered columns
+    all give the entries of the full read (to the rounding of the matrix product)."""
+    p = np.array([0.47, -0.33])
+    d_all, g_all = small_table.interpolate(p)
+    n = small_table.n_quad
+    for cols in (np.arange(10, 60), np.arange(n), np.array([4]), np.arange(0, n, 3), np.array([3, 3, 5]),
+                 np.array([7, 2, 5]), np.array([5, 6, 6, 7]), np.array([], dtype=np.int64)):
+        d, g = small_table.interpolate(p, cols)
+        np.testing.assert_allclose(d, d_all[cols], rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(g, g_all[cols], rtol=1e-13, atol=1e-12)

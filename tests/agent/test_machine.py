@@ -14,8 +14,7 @@ from poricov.agent.machine import (
     PHASE_CLASSES, PHASES, TRANSITIONS, AgentConfig, AgentMachine, IllegalEventError, Transition,
     TransitionTableError, machine_from_scenario, validate_table,
 )
-from poricov.agent.machine.phases.base import Phase
-from poricov.agent.machine.phases.converged import Converged
+from poricov.agent.machine.phases.base import Phase, goto
 from poricov.agent.machine.phases.cover import Cover
 from poricov.agent.machine.phases.discover import Discover
 from poricov.agent.machine.phases.map import Map
@@ -108,7 +107,7 @@ def test_declared_targets_are_enforced(monkeypatch):
     m = machine()
     m.start(0.0)
     monkeypatch.setitem(TRANSITIONS, ("discover", Tick, None), Transition("to_converged", frozenset({"discover"})))
-    monkeypatch.setattr(Discover, "to_converged", lambda self, ev: Converged(self.m, rounds_done=False), raising=False)
+    monkeypatch.setattr(Discover, "to_converged", lambda self, ev: goto("converged", rounds_done=False), raising=False)
     with pytest.raises(AssertionError, match="from 'discover' to 'converged', outside its declared targets"):
         m.handle(Tick(1.0), 1.0)
     assert m.state == "discover" and isinstance(m.phase, Discover)  # refused before it was entered

@@ -19,7 +19,7 @@ from poricov.agent.scenario import scenario_from_dict
 from poricov.agent.world import COARSE, build_world
 from poricov.mapper.patches import run_pipeline
 from poricov.mapper.patches.messages import InterfaceValues, NormalEquations, PartialSums, SchurContribution
-from poricov.mapper.patches.roles import Block
+from poricov.mapper.patches.algorithm3 import Block
 from poricov.runtime.setup.prepare import scenario_mesh
 
 SWARM = "pmap"
@@ -275,11 +275,11 @@ SHARED_MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
 @pytest.mark.parametrize("name", ["default", "peaks_7.ply"])
 def test_the_agents_script_in_one_process_is_run_pipeline(default, name):
-    """poricov.mapper.patches.roles.map_surface with LocalExchange (one process plays every patch) gives
+    """poricov.mapper.patches.algorithm3.map_surface with LocalExchange (one process plays every patch) gives
     run_pipeline's τ and ledger bit for bit: the agents run the same steps. If this fails after a
-    change to mapper/patches/pipeline.py, port the change into mapper/patches/roles.py."""
+    change to mapper/patches/pipeline.py, port the change into mapper/patches/algorithm3.py."""
     from poricov.mapper.patches.messages import Ledger
-    from poricov.mapper.patches.roles import LocalExchange, decomposition, map_surface
+    from poricov.mapper.patches.algorithm3 import LocalExchange, decomposition, map_surface
     from poricov.mapper.validate import load_mesh
 
     if name == "default":

@@ -129,7 +129,7 @@ def test_every_error_names_key_value_and_allowed(d, key, value, allowed):
     assert isinstance(err.value, ValueError)
 
 
-@pytest.mark.parametrize("section", [s for s in _KEYS if s not in ("", "faults[]")])
+@pytest.mark.parametrize("section", [s for s in _KEYS if s and not s.endswith("[]")])
 def test_unknown_keys_at_every_level_name_the_dotted_key_and_the_allowed_ones(section):
     d: dict = {}
     node = d
@@ -243,7 +243,8 @@ def test_readme_documents_every_key():
     text = (REPO / "deploy" / "scenarios" / "README.md").read_text()
     for section, keys in _KEYS.items():
         for k in keys:
-            full = "faults[i]." + k if section == "faults[]" else (f"{section}.{k}" if section else k)
+            full = (section[:-2] + "[i]." + k if section.endswith("[]")
+                    else (f"{section}.{k}" if section else k))
             if full in _KEYS:  # a table: its keys are listed
                 continue
             assert f"`{full}`" in text, full

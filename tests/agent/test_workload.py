@@ -344,3 +344,24 @@ def test_geometry_is_validated_at_construction():
         WorkloadField(CircleDomain([[0.3, 0.3], [0.3, -0.3]], [0.2, 0.2]), uniform(1.0), 6, 0.1)
     with pytest.raises(ValueError, match="buffer ring of hole 0"):
         WorkloadField(FOUR_HOLES, uniform(1.0), 6, 0.02, c=(0.45, 0.2 - 0.121))
+
+
+def test_sector_of_reuses_the_points_but_follows_their_values(field4):
+    """Repeated calls on one array of points (the cost quadrature, every round) give the rule's
+    labels bit for bit for every ψ, with detours at every hole; new points, or the same array
+    changed in place, are labelled afresh; the field's saved state carries no points."""
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-1, 1, (4000, 2))
+    phi = np.arctan2(FOUR_HOLES.centers[:, 1], FOUR_HOLES.centers[:, 0])
+    for _ in range(12):
+        psi = np.sort(np.mod(np.concatenate([phi + rng.normal(0, 0.05, 4), rng.uniform(0, TWO_PI, 2)]), TWO_PI))
+        np.testing.assert_array_equal(field4.sector_of(pts, psi), sector_of(pts, psi, FOUR_HOLES, 0.02))
+    psi = np.sort(np.mod(phi[[0, 1, 2, 3, 0, 2]] + [0.0, 0.0, 0.0, 0.0, 0.3, 0.3], TWO_PI))
+    first = field4.sector_of(pts, psi)
+    pts[:2000] = rng.uniform(-1, 1, (2000, 2))
+    np.testing.assert_array_equal(field4.sector_of(pts, psi), sector_of(pts, psi, FOUR_HOLES, 0.02))
+    assert np.any(field4.sector_of(pts, psi) != first)
+    other = rng.uniform(-1, 1, (300, 2))
+    np.testing.assert_array_equal(field4.sector_of(other, psi), sector_of(other, psi, FOUR_HOLES, 0.02))
+    restored = WorkloadField.from_state(FOUR_HOLES, 6, 0.02, field4.state())
+    np.testing.assert_array_equal(restored.sector_of(pts, psi), field4.sector_of(pts, psi))

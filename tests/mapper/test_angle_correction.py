@@ -62,7 +62,7 @@ def planar_annulus(rings=6, per_ring=40, inner=0.35):
 def bumpy():
     mesh = bumpy_square_with_hole()
     cmap = circle_domain_map(mesh)
-    W, left = untangle(mesh, cmap.W)
+    W, left = untangle(mesh, cmap.W, cmap.domain)
     assert left == 0
     start = CircleMap(W, cmap.domain, cmap.energy, cmap.iterations)
     return mesh, start, correct_map(mesh, start)

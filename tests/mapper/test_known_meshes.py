@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from poricov.mapper.circles import CircleDomain, fit_circle, inversive_distances
-from poricov.mapper.known_meshes import (DEFAULT_CENTERS, DEFAULT_RADII, KnownAnswer, circle_domain_mesh,
+from tests.mapper.known_meshes import (DEFAULT_CENTERS, DEFAULT_RADII, KnownAnswer, circle_domain_mesh,
                                  known_mobius, known_planar, known_sphere, mobius_circle,
                                  mobius_pushforward, stereographic_lift)
 from tests.meshtools import boundary_loops

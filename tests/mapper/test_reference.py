@@ -11,7 +11,7 @@ import pytest
 
 from poricov.mapper.circles import inversive_distances
 from poricov.mapper.inverse import InverseMap
-from poricov.mapper.known_meshes import known_mobius, known_planar, known_sphere
+from tests.mapper.known_meshes import known_mobius, known_planar, known_sphere
 from poricov.mapper.reference import load_map, reference_map, save_map
 from poricov.mapper.validate import validate_mesh
 

@@ -89,7 +89,7 @@ def test_annulus_loops_by_hand():
     assert mesh.holes[0].tolist() == [5, 9, 10, 6]
     assert signed_area(V[mesh.outer]) == pytest.approx(9.0)
     assert signed_area(V[mesh.holes[0]]) == pytest.approx(-1.0)
-    assert report == {"dropped_vertices": 0, "flipped_faces": 0, "n_vertices": 16, "n_edges": 32,
+    assert report == {"inserted_vertices": 0, "dropped_vertices": 0, "flipped_faces": 0, "n_vertices": 16, "n_edges": 32,
                       "n_faces": 16, "n_holes": 1, "euler_characteristic": 0}
     assert np.array_equal(mesh.faces, F) and np.array_equal(mesh.vertices, V)
     assert mesh.vertices.dtype == np.float64 and mesh.faces.dtype == np.int64
@@ -408,11 +408,10 @@ def test_two_components():
     assert info.value.count == 2
 
 
-def test_disk_has_no_hole():
+def test_disk_is_a_circle_domain_with_no_hole():
     V, F = grid(3, 3)
-    with pytest.raises(NoHoleError, match=r"1 boundary loop, so it is a disk with 0 holes") as info:
-        validate_mesh(V, F)
-    assert info.value.count == 0
+    mesh = validate_mesh(V, F)
+    assert mesh.n_holes == 0 and len(mesh.outer) == 12  # grid(3, 3): 4 × 4 vertices, 12 on the rim
 
 
 def octahedron():
@@ -422,7 +421,7 @@ def octahedron():
 
 
 def test_closed_surface_has_no_hole():
-    with pytest.raises(NoHoleError, match=r"closed \(it has 0 boundary loops\), so it has 0 holes;"):
+    with pytest.raises(NoHoleError, match=r"closed \(it has 0 boundary loops\); the mapper needs an outer boundary"):
         validate_mesh(*octahedron())
 
 
@@ -446,9 +445,9 @@ def test_torus_with_holes_has_genus_one():
     assert info.value.count == 1
 
 
-def test_torus_with_one_hole_is_reported_as_no_hole_with_genus():
+def test_torus_with_one_boundary_loop_is_reported_with_its_genus():
     V, F = torus(removed={(0, 0)})
-    with pytest.raises(NoHoleError, match=r"genus 1"):
+    with pytest.raises(GenusError, match=r"genus 1 \(1 handle\).*a disk with 0 holes"):
         validate_mesh(V, F)
 
 

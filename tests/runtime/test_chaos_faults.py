@@ -79,7 +79,7 @@ def test_garbage_on_every_key_is_counted_per_reason_and_the_run_converges(small,
     g = row["garbage"]
     assert g["complete"] and g["per_key_min"] == g["per_key_max"] == 20 and g["keys"] >= 40, g
     for a, acc in g["agents"].items():
-        assert acc["counted"] == acc["expected"], (a, acc)  # every one counted, none fatal
+        assert acc["counted"] == acc["expected"] == acc["sent"], (a, acc)  # every one received and counted, none fatal
         assert acc["exact"], (a, acc["diff"])  # … each under its expected reason
         reasons = {k.split(".", 1)[1] for k in acc["by_reason"]}
         assert {"malformed", "version", "type", "schema", "nonfinite", "range", "oversize", "fault_settings",

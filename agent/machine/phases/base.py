@@ -1,14 +1,15 @@
 """What every phase does alike: take a message apart and route it, note peers coming and going,
 obey commands — with hooks (no-ops here) where a phase does something of its own.
 
-A handler (a method named in the transition table) returns the next phase — a new phase object,
-built but not yet entered — or None to stay; its actions go out through the machine (`m.emit` …).
-Hooks return the same. Network input is never fatal: a message that is foreign, mis-keyed, from a
-non-member or stale is dropped and counted in `m.counters` (reported in Metrics).
+A handler (a method named in the transition table) — and every hook it calls — returns the next
+phase, goto(name, …): its name and its constructor's arguments (the machine builds and enters it),
+or None to stay; its actions are data it hands to the machine (`m.emit` …). Network input is
+never fatal: a message that is foreign, mis-keyed, from a non-member or stale is dropped and
+counted in `m.counters` (reported in Metrics).
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
 
 from poricov.agent.events import CommandReceived, Event, MessageReceived, PeerJoined, PeerLeft, Publish, Tick, TimerFired
 from poricov.agent.map_phase import MAP_MESSAGE_TYPES
@@ -16,12 +17,23 @@ from poricov.protocol.messages import (
     CentreConsensus, Command, EpisodeChoice, EpisodeCost, Hello, PartitionState, Position, RingMembership,
 )
 
-if TYPE_CHECKING:
-    from poricov.agent.machine.shell import AgentMachine
+
+@dataclass(frozen=True)
+class Next:
+    """Where a handler takes the machine: the next phase's name and what its constructor takes
+    besides the machine (gen_statem's next state and its data)."""
+
+    phase: str
+    args: dict = field(default_factory=dict)
+
+
+def goto(phase: str, **args) -> Next:
+    return Next(phase, args)
 
 
 class Phase:
-    """One phase of the agent and the data it owns (built on entry, dropped on leaving).
+    """One phase of the agent and the data it owns (built on entry, dropped on leaving); m is the
+    AgentMachine (what the agent knows whatever its phase, and the plumbing).
 
     NAME           : the phase name (AgentMachine.state).
     TIMERS         : the timers it sets; each has a row in the table and dies with the phase.
@@ -41,10 +53,10 @@ class Phase:
     FLOOR = False
     FORGIVES = False
 
-    def __init__(self, m: AgentMachine):
+    def __init__(self, m):
         self.m = m
 
-    def enter(self) -> Phase | None:
+    def enter(self) -> Next | None:
         """Entering: the phase's first actions (timers, publications); may move on at once."""
         return None
 
@@ -58,15 +70,15 @@ class Phase:
     def on_tick(self, event: Tick):
         pass  # the machine runs on its own timers; ticks are accepted for drivers that send them
 
-    def on_command(self, event: CommandReceived) -> Phase | None:
+    def on_command(self, event: CommandReceived) -> Next | None:
         return self.command(event.command)
 
-    def on_peer_joined(self, event: PeerJoined) -> Phase | None:
+    def on_peer_joined(self, event: PeerJoined) -> Next | None:
         if self.note_joined(event.agent_id):
             self.m.hello()  # let the newcomer learn us even if it missed earlier Hellos
         return None
 
-    def on_peer_left(self, event: PeerLeft) -> Phase | None:
+    def on_peer_left(self, event: PeerLeft) -> Next | None:
         self.note_left(event.agent_id)
         return self.advance()
 
@@ -75,7 +87,7 @@ class Phase:
         m.log("warning", "still waiting", waiting_for=self.waiting_for())
         m.set_timer(event.name, m.config.stall_warning)
 
-    def on_message(self, event: MessageReceived) -> Phase | None:
+    def on_message(self, event: MessageReceived) -> Next | None:
         m, msg = self.m, event.message
         pk = m.key_of(event.key)
         if pk is None:
@@ -105,21 +117,21 @@ class Phase:
         return getattr(self, "msg_" + tag)(msg, sender)
 
     # -- hooks: what a phase does of its own (defaults: nothing) -----------------------------
-    def advance(self) -> Phase | None:
+    def advance(self) -> Next | None:
         """Something the phase waits for may have come in: go as far as it can."""
         return None
 
     def waiting_for(self) -> list[int]:
         return []
 
-    def map_message(self, key: str, msg) -> Phase | None:
+    def map_message(self, key: str, msg) -> Next | None:
         """Done mapping: still answer a peer's map re-sends (only the MapStep's publications)."""
         for a in self.m.map_phase.on_message(key, msg).actions:
             if isinstance(a, Publish):
                 self.m.emit(a)
         return None
 
-    def hello_heard(self, sender: int, where: str, msg: Hello) -> Phase | None:
+    def hello_heard(self, sender: int, where: str, msg: Hello) -> Next | None:
         return None
 
     def resolved(self, j: int):
@@ -128,20 +140,20 @@ class Phase:
     def join_requested(self, x: int):
         """x asked to be admitted (its values from now on are new)."""
 
-    def ring_view(self, msg: RingMembership, sender: int) -> Phase | None:
+    def ring_view(self, msg: RingMembership, sender: int) -> Next | None:
         """A RingMembership that is no departure notice: an admission or a view."""
         return None
 
     def admission_lapsed(self):
         """An admitted joiner left before taking its place."""
 
-    def centre_value(self, msg: CentreConsensus, sender: int) -> Phase | None:
+    def centre_value(self, msg: CentreConsensus, sender: int) -> Next | None:
         return None  # after the centre phase: nobody waits for it
 
-    def episode_cost_in(self, k: int) -> Phase | None:
+    def episode_cost_in(self, k: int) -> Next | None:
         return None
 
-    def episode_choice_in(self) -> Phase | None:
+    def episode_choice_in(self) -> Next | None:
         return None
 
     def accepts(self, msg, sender: int) -> bool:
@@ -149,7 +161,7 @@ class Phase:
         return m.inbox.accepts(msg.round, sender, m.members, self.round_now(), self.FLOOR and m.config.lockstep,
                                m.count)
 
-    def values_in(self) -> Phase | None:
+    def values_in(self) -> Next | None:
         """Round values came in."""
         return None
 
@@ -157,7 +169,7 @@ class Phase:
         """Lockstep: our own round is near the end (a finished peer is at most one round ahead)."""
         return False
 
-    def final_notice(self, msg, sender: int) -> Phase | None:
+    def final_notice(self, msg, sender: int) -> Next | None:
         """A round-`iterations` PartitionState/Position: the sender's final state — it is done,
         if it is a member and near the end (poricov.agent.machine.inbox)."""
         m = self.m
@@ -168,7 +180,7 @@ class Phase:
             return self.peer_done()
         return None
 
-    def peer_done(self) -> Phase | None:
+    def peer_done(self) -> Next | None:
         return None
 
     def departure_round(self, j: int) -> int:
@@ -181,7 +193,7 @@ class Phase:
     def before_stop(self):
         """A stop command: what to say before stopping."""
 
-    def start_command(self) -> Phase | None:
+    def start_command(self) -> Next | None:
         return None
 
     # -- shared pieces -----------------------------------------------------------------------
@@ -219,7 +231,7 @@ class Phase:
         m.log("warning", "admitted peer left before taking its place", peer=j)
         self.admission_lapsed()
 
-    def command(self, cmd) -> Phase | None:
+    def command(self, cmd) -> Next | None:
         m = self.m
         if not isinstance(cmd, Command):
             m.count("bad_command")
@@ -227,11 +239,9 @@ class Phase:
         if cmd.action == "start":
             return self.start_command()
         if cmd.action == "stop":
-            from poricov.agent.machine.phases.converged import Stopped
-
             m.log("info", "stop command")
             self.before_stop()
-            return Stopped(m, say_stop=True)
+            return goto("stopped", say_stop=True)
         if cmd.action != "fault":
             return None
         at = cmd.params.get("at_round")
@@ -251,7 +261,7 @@ class Phase:
         return None
 
     # -- messages ----------------------------------------------------------------------------
-    def msg_hello(self, msg: Hello, sender: int) -> Phase | None:
+    def msg_hello(self, msg: Hello, sender: int) -> Next | None:
         m = self.m
         if sender not in m.members.known:
             m.members.known.add(sender)
@@ -266,12 +276,12 @@ class Phase:
             self.join_requested(sender)
         return self.hello_heard(sender, where, msg)
 
-    def msg_ring(self, msg: RingMembership, sender: int) -> Phase | None:
+    def msg_ring(self, msg: RingMembership, sender: int) -> Next | None:
         if sender in msg.removed:
             return self.departure_notice(msg, sender)
         return self.ring_view(msg, sender)
 
-    def departure_notice(self, msg: RingMembership, sender: int) -> Phase | None:
+    def departure_notice(self, msg: RingMembership, sender: int) -> Next | None:
         """The sender leaves from round msg.round on."""
         m, members = self.m, self.m.members
         if (sender not in members.ids and sender not in members.join_at) \
@@ -292,13 +302,13 @@ class Phase:
             return self.advance()
         return None
 
-    def msg_centre(self, msg: CentreConsensus, sender: int) -> Phase | None:
+    def msg_centre(self, msg: CentreConsensus, sender: int) -> Next | None:
         if sender in self.m.members.dead_at:
             self.m.count("not_member")
             return None
         return self.centre_value(msg, sender)
 
-    def msg_episode_cost(self, msg: EpisodeCost, sender: int) -> Phase | None:
+    def msg_episode_cost(self, msg: EpisodeCost, sender: int) -> Next | None:
         m = self.m
         if msg.K != m.scenario.gains.K_star:
             m.count("episode_K_mismatch")
@@ -311,7 +321,7 @@ class Phase:
         costs[msg.k] = msg.cost
         return self.episode_cost_in(msg.k)
 
-    def msg_episode_choice(self, msg: EpisodeChoice, sender: int) -> Phase | None:
+    def msg_episode_choice(self, msg: EpisodeChoice, sender: int) -> Next | None:
         m = self.m
         if msg.K != m.scenario.gains.K_star:
             m.count("episode_K_mismatch")
@@ -319,7 +329,7 @@ class Phase:
         m.episodes.choices[sender] = msg.k_star
         return self.episode_choice_in()
 
-    def msg_partition(self, msg: PartitionState, sender: int) -> Phase | None:
+    def msg_partition(self, msg: PartitionState, sender: int) -> Next | None:
         m = self.m
         m.episodes.cover_heard.add(sender)
         if msg.round >= m.scenario.iterations:
@@ -329,7 +339,7 @@ class Phase:
             return self.values_in()
         return None
 
-    def msg_position(self, msg: Position, sender: int) -> Phase | None:
+    def msg_position(self, msg: Position, sender: int) -> Next | None:
         m = self.m
         if msg.round >= m.scenario.iterations:
             return self.final_state(msg, sender)
@@ -338,7 +348,7 @@ class Phase:
             return self.values_in()
         return None
 
-    def final_state(self, msg, sender: int) -> Phase | None:
+    def final_state(self, msg, sender: int) -> Next | None:
         if msg.round > self.m.scenario.iterations:
             self.m.count("future_round")
             return None

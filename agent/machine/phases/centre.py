@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from poricov.agent.consensus import consensus_step
-from poricov.agent.machine.phases.base import Phase
+from poricov.agent.machine.phases.base import Phase, goto
 from poricov.protocol.messages import CentreConsensus
 
 C_STAR = np.zeros(2)
@@ -109,13 +109,11 @@ class Centre(Phase):
         return None
 
     def finish(self):
-        from poricov.agent.machine.phases.plan import Plan
-
         m = self.m
         residual = float(np.linalg.norm(m.centre_value - C_STAR))
         m.metrics(0, centre_rounds=m.centre_round, centre_residual=residual, centre_leader=int(self.is_leader()))
         m.log("info", "virtual centre agreed", rounds=m.centre_round, residual=residual)
-        return Plan(m)
+        return goto("plan")
 
     def waiting_for(self) -> list[int]:
         return [j for j in self.neighbours() if self.mail.value_of(j, self.m.centre_round) is None]

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from poricov.agent.events import PeerJoined, TimerFired
+from poricov.agent.machine.phases.base import goto
 from poricov.agent.machine.phases.plan import plan_unconfirmed, resend_plan
 from poricov.agent.machine.ring import NEVER, RingKeeper
 from poricov.agent.partition import unwrap_ring
@@ -84,8 +85,6 @@ class Cover(RingKeeper):
     # -- rounds ------------------------------------------------------------------------------
     def enter_round(self):
         """Start round m.t: re-link, maybe finish or park, publish ψ_i^t and p̂_i^t, try to compute."""
-        from poricov.agent.machine.phases.converged import Converged, Stopped
-
         m, cfg = self.m, self.m.config
         while True:
             if m.t >= m.scenario.iterations:  # (peers that finish and exit now are no failure)
@@ -93,13 +92,13 @@ class Cover(RingKeeper):
                 m.metrics(m.t, converged=1, rounds=m.t, agents=len(m.members.ids), psi_final=m.psi_own,
                           x_final=float(m.p_own[0]), y_final=float(m.p_own[1]))
                 m.log("info", "iterations done", rounds=m.t)
-                return Converged(m, rounds_done=True)
+                return goto("converged", rounds_done=True)
             self.relink()
             if m.park_at is not None and m.t >= m.park_at:
                 self.notice_departure(m.t)
                 m.metrics(m.t, parked_round=m.t)
                 m.log("warning", "parked by kill fault", round=m.t)
-                return Stopped(m, say_stop=False)
+                return goto("stopped", say_stop=False)
             if m.crash_at is not None and m.t >= m.crash_at:
                 m.crash_at = None
                 m.crash()

@@ -5,7 +5,7 @@ means it has finished: nothing to join."""
 from __future__ import annotations
 
 from poricov.agent.events import PeerLeft, TimerFired
-from poricov.agent.machine.phases.base import Phase
+from poricov.agent.machine.phases.base import Phase, goto
 from poricov.protocol.messages import CentreConsensus, Hello
 
 
@@ -43,10 +43,8 @@ class Discover(Phase):
     def hello_heard(self, sender: int, where: str, msg: Hello):
         m = self.m
         if where == "converged":
-            from poricov.agent.machine.phases.converged import Converged
-
             m.log("info", "the swarm has finished; nothing to join", peer=sender)
-            return Converged(m, rounds_done=False)
+            return goto("converged", rounds_done=False)
         if where == "cover" and not self.swarm_running:
             self.joining = self.swarm_running = True
             m.log("info", "the swarm is already covering: joining it", peer=sender, round=msg.round)
@@ -60,6 +58,4 @@ class Discover(Phase):
                 return None  # a joiner waits for a Hello from the covering swarm
         elif missing or not self.go:
             return None
-        from poricov.agent.machine.phases.map import Map
-
-        return Map(m, joining=self.joining)
+        return goto("map", joining=self.joining)

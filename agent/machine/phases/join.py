@@ -11,7 +11,7 @@ import numpy as np
 
 from poricov.agent.events import PeerLeft, TimerFired
 from poricov.agent.machine.inbox import RoundInbox
-from poricov.agent.machine.phases.base import Phase
+from poricov.agent.machine.phases.base import Phase, goto
 from poricov.agent.machine.ring import NEVER
 from poricov.agent.membership import entry_phase, entry_position, insert_by_phase, keeps_position
 from poricov.protocol.messages import RingMembership
@@ -84,10 +84,8 @@ class Join(Phase):
             return super().final_notice(msg, sender)
         if sender in self.m.members.live:  # the swarm is finishing: no admission will come
             self.m.members.done_peers.add(sender)
-            from poricov.agent.machine.phases.converged import Converged
-
             self.m.log("info", "the swarm is finishing: nothing left to join")
-            return Converged(self.m, rounds_done=False)
+            return goto("converged", rounds_done=False)
         return None
 
     def values_in(self):
@@ -124,7 +122,7 @@ class Join(Phase):
         R, _, epoch = self.admission
         alive = tuple(j for j in members.ids if members.dead_at.get(j, NEVER) > R)
         if not alive:
-            return Join(m, "the ring we were admitted to has gone")
+            return goto("join", why="the ring we were admitted to has gone")
         if m.config.lockstep:
             psi_box, p_box = m.inbox.psi.get(R, {}), m.inbox.p.get(R, {})
             if any(j not in psi_box or j not in p_box for j in alive):
@@ -153,6 +151,4 @@ class Join(Phase):
         members.dead_at = {}
         m.log("info", "took its place in the ring", ring=list(members.ids), psi=m.psi_own, round=R,
               x=float(m.p_own[0]), y=float(m.p_own[1]))
-        from poricov.agent.machine.phases.cover import Cover
-
-        return Cover(m, placed_at=R)
+        return goto("cover", placed_at=R)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from poricov.agent.events import PeerJoined, PeerLeft, SetTimer, TimerFired
-from poricov.agent.machine.phases.base import Phase
+from poricov.agent.machine.phases.base import Phase, goto
 from poricov.agent.map_phase import MapStep
 from poricov.agent.swarm import initial_state
 from poricov.protocol.messages import CentreConsensus
@@ -70,9 +70,5 @@ class Map(Phase):
         m.state0 = initial_state(m.world, sc.agents, sc.initial.seed, sc.metric.r_a, points, sc.initial.phases)
         m.members.ids = m.state0.ids
         if self.joining:
-            from poricov.agent.machine.phases.join import Join
-
-            return Join(m, "the swarm is running")
-        from poricov.agent.machine.phases.centre import Centre
-
-        return Centre(m)
+            return goto("join", why="the swarm is running")
+        return goto("centre")

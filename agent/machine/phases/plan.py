@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from poricov.agent.events import PeerLeft, TimerFired
-from poricov.agent.machine.phases.base import Phase
+from poricov.agent.machine.phases.base import Phase, goto
 from poricov.agent.planning import run_episode
 from poricov.protocol.messages import EpisodeChoice, EpisodeCost
 
@@ -126,9 +126,7 @@ class Plan(Phase):
             m.count("choice_disagreement")
             m.log("error", "agents chose different episodes", ours=led.choice, theirs=differ)
         m.k_star = led.choice
-        from poricov.agent.machine.phases.cover import Cover
-
-        return Cover(m)
+        return goto("cover")
 
     def waiting_for(self) -> list[int]:
         return [j for j in self.m.members.alive(0) if j not in self.m.episodes.choices and j != self.m.me]

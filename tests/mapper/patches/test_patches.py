@@ -6,14 +6,15 @@ import pytest
 import scipy.sparse.linalg as spla
 
 from poricov.mapper.circles import inversive_distances
-from poricov.mapper.known_meshes import known_planar
+from tests.mapper.known_meshes import known_planar
 from poricov.mapper.laplacian import cotangent_laplacian
 from poricov.mapper.patches.decomposition import TYPE_ANNULUS, TYPE_DISK, decompose, patch_topology
 from poricov.mapper.patches.local_maps import annulus_map
 from poricov.mapper.patches.messages import Ledger
 from poricov.mapper.patches.pipeline import run_pipeline
 from poricov.mapper.patches.schur import DecomposedSystem, decomposed_dirichlet, laplacian_pieces
-from poricov.mapper.patches.welding import (compose_automorphisms, disk_automorphism, distributed_similarities,
+from poricov.mapper.normalize import disk_automorphism
+from poricov.mapper.patches.welding import (compose_automorphisms, distributed_similarities,
                                     fit_disk_automorphism, normal_equations, solve_similarities)
 from poricov.mapper.surface import generate_surface
 from poricov.mapper.validate import load_mesh, validate_mesh
@@ -87,7 +88,7 @@ def test_disk_automorphism_recovered():
     t = np.linspace(0.2, 2.5, 60)
     source = np.concatenate([np.exp(1j * t), 0.8 * np.exp(1j * t[::3])])
     phi, a = -0.9, 0.35 + 0.25j
-    target = disk_automorphism(source, phi, a)
+    target = disk_automorphism(source, a, phi)
     phi_f, a_f, res = fit_disk_automorphism(target, source, np.linspace(0.5, 1.5, source.size))
     assert abs(np.exp(1j * phi_f) - np.exp(1j * phi)) < 1e-9 and abs(a_f - a) < 1e-9 and res < 1e-20
 
@@ -96,7 +97,7 @@ def test_compose_automorphisms():
     z = np.array([0.1, -0.3 + 0.2j, 0.5j])
     f, g = (0.4, 0.2 - 0.1j), (-1.3, 0.3 + 0.3j)
     c = compose_automorphisms(f, g)
-    assert np.allclose(disk_automorphism(disk_automorphism(z, *g), *f), disk_automorphism(z, *c), atol=1e-14)
+    assert np.allclose(disk_automorphism(disk_automorphism(z, g[1], g[0]), f[1], f[0]), disk_automorphism(z, c[1], c[0]), atol=1e-14)
 
 
 def _similarity_problem(rng, T, edges, q=7):
@@ -123,7 +124,7 @@ def test_similarities_recovered_and_distributed_solve_matches():
 
 
 def test_annulus_modulus_of_round_annulus():
-    from poricov.mapper.known_meshes import circle_domain_mesh
+    from tests.mapper.known_meshes import circle_domain_mesh
     from poricov.mapper.patches.decomposition import boundary_loops
 
     V, F = circle_domain_mesh(np.array([[0.0, 0.0]]), np.array([0.4]), 2500, 0)
@@ -244,7 +245,7 @@ def test_annulus_map_by_halves_equals_the_whole_solve():
     """A hole's annulus patch above the bound (at 200k: its angle solve counts the hole loop)
     is solved in two halves through their Schur complement: the same map to rounding, each
     half's private block about half the whole solve."""
-    from poricov.mapper.known_meshes import circle_domain_mesh
+    from tests.mapper.known_meshes import circle_domain_mesh
     from poricov.mapper.patches.decomposition import boundary_loops
     from poricov.mapper.patches.local_maps import _halves, annulus_solve_sizes
 

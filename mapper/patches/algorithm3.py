@@ -1,6 +1,7 @@
-"""Algorithm 3 patch by patch as ONE script that a single process (pipeline.run_pipeline, through
-LocalExchange) and a swarm of agents (poricov.agent.patch_map_phase) both run — the steps live here: every step split into per-patch work, done only by the
-patch's owner, and exchanges, done through an `Exchange`.
+"""Algorithm 3's script: the patch pipeline as ONE script that a single process
+(pipeline.run_pipeline, through LocalExchange) and a swarm of agents (poricov.agent.patch_map_phase)
+both run — every step split into per-patch work, done only by the patch's owner, and exchanges,
+done through an `Exchange`.
 
 Who does what (the same code path either way):
   owner of a patch  : its local disk map, its private-block factorisation and Schur complement
@@ -44,10 +45,12 @@ from poricov.mapper.laplacian import face_areas
 from poricov.mapper.mesh import SurfaceMesh
 from poricov.mapper.normalize import Normalisation, circle_image, disk_automorphism, normalise_rotation
 from poricov.mapper.quality import flipped_faces, map_quality
+from poricov.mapper.errors import EmbeddingError
+from poricov.mapper.reference import BALANCED_RINGS, moved_by
 from poricov.mapper.untangle import untangled_map
 from . import correction
-from . import pipeline as _pipeline
 from .decomposition import TYPE_ANNULUS, Decomposition
+from .welding_options import LARGE, SMALL, area_centroid as _area_centroid
 from .local_maps import (SchwarzSmoother, _halves, annulus_map, annulus_solve_sizes, conformal_map, conformal_solve_size,
                          disk_map, record_solve)
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
@@ -205,6 +208,9 @@ def decomposition(mesh: SurfaceMesh, n_patches: int | None, n_agents: int | None
     from .balance import largest_solve_weights
     from .decomposition import decompose
 
+    if mesh.n_holes == 0:
+        raise ValueError("The patch pipeline decomposes S around its holes, and this surface has none (a "
+                         "disk); map it with the reference mapper (poricov map MESH --pipeline reference).")
     if correct is None:
         correct = mesh.n_vertices < LARGE_MESH_VERTICES
     opt = _options(mesh)
@@ -215,8 +221,8 @@ def decomposition(mesh: SurfaceMesh, n_patches: int | None, n_agents: int | None
 
 # -- the paper's steps 1–5 ------------------------------------------------------------------
 def _options(mesh: SurfaceMesh) -> dict:
-    """pipeline.SMALL / pipeline.LARGE: what steps 2–5 weld and rectify (run_pipeline's choice)."""
-    return _pipeline.SMALL if mesh.n_vertices < LARGE_MESH_VERTICES else _pipeline.LARGE
+    """SMALL / LARGE: what steps 2–5 weld and rectify (run_pipeline's choice)."""
+    return SMALL if mesh.n_vertices < LARGE_MESH_VERTICES else LARGE
 
 
 def interface_weights(V: np.ndarray, edges: np.ndarray, vertices: np.ndarray) -> np.ndarray:
@@ -315,7 +321,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
 
     bound : the most unknowns a local solve may have besides its interface ones (map_surface:
             1/M of the reference's largest solve). A piece whose free-boundary conformal map
-            (pipeline.SMALL) would have more is solved in two halves through their Schur
+            (SMALL) would have more is solved in two halves through their Schur
             complement (local_maps.conformal_map parts: the same map to rounding), and a patch
             whose Schwarz solve would have more is swept in two halves
             (local_maps.SchwarzSmoother); those pieces (by lead patch) and patches are
@@ -363,7 +369,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
                 lwe.append(res / max(w.sum(), 1e-300))
     report["lwe_mean_residual"] = float(np.mean(lwe)) if lwe else 0.0
     # step 2/3 (§3.C): annulus maps of every hole's piece (a ring's patch by patch), by piece
-    # owners; what is welded and how it is rectified: pipeline.SMALL / pipeline.LARGE
+    # owners; what is welded and how it is rectified: SMALL / LARGE
     opt = _options(mesh)
     sizes: dict = {}
     # a local solve's interface unknowns: those at vertices its patch shares with another patch
@@ -498,7 +504,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     report["local_bound_fallbacks"] = dict(pieces=sorted(set(fallbacks["pieces"])), schwarz=list(fallbacks["schwarz"]))
     # step 5: rectification. Outer circle (ours: the paper leaves it implicit) → unit circle.
     if opt["rectify"] == "area":
-        a0, c0 = _pipeline._area_centroid(z[mesh.outer])
+        a0, c0 = _area_centroid(z[mesh.outer])
         r0 = np.sqrt(abs(a0) / np.pi)
     else:
         c0, r0 = fit_circle(np.column_stack([z[mesh.outer].real, z[mesh.outer].imag]))
@@ -508,7 +514,7 @@ def paper_map(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, system: Decom
     for j, loop in enumerate(mesh.holes):
         gj = z[loop]
         if opt["rectify"] == "area":
-            a, c = _pipeline._area_centroid(gj)
+            a, c = _area_centroid(gj)
             r = np.sqrt(abs(a) / np.pi)
         else:
             c, r = fit_circle(np.column_stack([gj.real, gj.imag]))
@@ -626,18 +632,20 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
         if np.isfinite(E_paper):
             theta, report["correction_start"] = theta_paper, "paper"
     theta, E, iters = correction.boundary_solve(prob, theta)
-    cmap = circle_map_from_theta(prob, theta, E, iters)
-    s = area_balancing(cmap.W, mesh, dec, ex)
-    zz = disk_automorphism(cmap.W[:, 0] + 1j * cmap.W[:, 1], s)
-    circ = [circle_image(c, r, s) for c, r in zip(cmap.domain.centers, cmap.domain.radii)]
-    dom = CircleDomain(np.array([c for c, _ in circ]).reshape(-1, 2), np.array([r for _, r in circ]))
-    theta = _theta_from_map(prob, np.column_stack([zz.real, zz.imag]), dom)
-    theta, E, iters2 = correction.boundary_solve(prob, theta)
+    first = circle_map_from_theta(prob, theta, E, iters)
+    s = area_balancing(first.W, mesh, dec, ex)
+    moved = moved_by(first, s)
+    theta, E, iters2 = correction.boundary_solve(prob, _theta_from_map(prob, moved.W, moved.domain))
     cmap = circle_map_from_theta(prob, theta, E, iters + iters2)
     say("boundary problem", 1.0)
     # untangling (poricov.mapper.untangle, the reference's own) on the full map every participant
-    # holds: local to the bands around folds, a deterministic function of identical inputs
-    cmap = untangled_map(mesh, cmap)
+    # holds: local to the bands around folds, a deterministic function of identical inputs; the
+    # balanced gauge is given up for the initial one as poricov.mapper.reference does
+    try:
+        cmap = untangled_map(mesh, cmap, rings=BALANCED_RINGS)
+    except EmbeddingError:
+        s = 0j
+        cmap = untangled_map(mesh, first)
     stats: dict = dict(lm_largest_patch_unknowns=0, lm_interface_unknowns=0)
     if correct:
         cmap = correct_angles(mesh, dec, cmap, ex, stats)
