@@ -414,3 +414,16 @@ def remove_bodies(bs: BodySwarm, failed: tuple[int, ...]) -> BodySwarm:
     """poricov.agent.swarm.remove_agents, with the failed agents' bodies dropped too."""
     keep = tuple(b for aid, b in zip(bs.swarm.ids, bs.bodies) if aid not in failed)
     return BodySwarm(remove_agents(bs.swarm, failed), keep)
+
+
+def bodies_summary(spec: BodySpec, disturbances: Sequence[Disturbance], records: Sequence[BodyRecord]) -> dict:
+    """The report's `bodies` entry of a run: model, the largest tracking error over its rounds,
+    the disturbances as the scenario gave them, the rounds with separation steps."""
+    return dict(
+        model=spec.model, v_max=spec.v_max, omega_max=spec.omega_max, lag=spec.lag, noise_sigma=spec.noise_sigma,
+        max_tracking_error=max((float(r.tracking_error.max()) for r in records if len(r.tracking_error)), default=0.0),
+        disturbances=[dict(at_iteration=d.at_iteration, agent=d.agent, kind=d.kind, end=d.end,
+                           **({"offset": list(d.offset)} if d.offset is not None else {}),
+                           **({"factor": d.factor} if d.factor is not None else {})) for d in disturbances],
+        separation_rounds=sum(1 for r in records if r.separated),
+    )

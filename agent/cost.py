@@ -42,14 +42,22 @@ class CostModel:
             raise ValueError(f"member indices must lie in [0, {self.table.n_quad}).")
         return m
 
+    def columns(self, member: np.ndarray) -> np.ndarray | slice:
+        """members() as a slice when they are one run of consecutive columns (most sectors: the
+        quadrature is ordered by angle), which the table then reads as contiguous memory."""
+        idx = self.members(member)
+        if idx.size and np.asarray(member).dtype == bool and int(idx[-1]) - int(idx[0]) == idx.size - 1:
+            return slice(int(idx[0]), int(idx[-1]) + 1)     # sorted and distinct, so consecutive
+        return idx
+
     def sector_mass(self, member: np.ndarray) -> float:
         """m_i = Σ_{q ∈ Ê_i} w_q (eq. mi) for the sector."""
         return float(self.weights[self.members(member)].sum())
 
     def agent_cost(self, p: np.ndarray, member: np.ndarray) -> float:
         """Ĵ_i(p) = Σ_{q ∈ member} w_q d̂(p, q)²."""
-        idx = self.members(member)
-        if idx.size == 0:
+        idx = self.columns(member)
+        if isinstance(idx, np.ndarray) and idx.size == 0:
             return 0.0
         r, phi, _ = self.table.interpolate_raw(p, idx)
         d = r[0] + phi
@@ -57,8 +65,8 @@ class CostModel:
 
     def agent_cost_gradient(self, p: np.ndarray, member: np.ndarray) -> tuple[float, np.ndarray]:
         """(Ĵ_i(p), ∇_p Ĵ_i(p) (2,)), ∇Ĵ_i = Σ 2 w_q d̂ ∇_p d̂ (the exact gradient of the interpolant)."""
-        idx = self.members(member)
-        if idx.size == 0:
+        idx = self.columns(member)
+        if isinstance(idx, np.ndarray) and idx.size == 0:
             self.table._check_point(p)
             return 0.0, np.zeros(2)
         r, phi, gphi = self.table.interpolate_raw(p, idx)

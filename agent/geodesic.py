@@ -579,23 +579,23 @@ class DistanceTable:
             raise ValueError(f"agent position {p} is not in the interior of Ξ.")
         return p
 
-    def interpolate_raw(self, p: np.ndarray, columns: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
-        """(r (3, M), Φ(p), ∇Φ(p) (2,)) with d̂ = Φ + r[0] and ∇_p d̂ = ∇Φ + r[1:] on the columns."""
+    def interpolate_raw(self, p: np.ndarray, columns: np.ndarray | slice | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+        """(r (3, M), Φ(p), ∇Φ(p) (2,)) with d̂ = Φ + r[0] and ∇_p d̂ = ∇Φ + r[1:] on the columns
+        (an index array, a slice, or None for all)."""
         p = self._check_point(p)
         rows, coef = self._stencil(p)
         t = self.table
         if columns is None:
             block = np.take(t, rows, axis=0)
-        elif columns.shape[0] > 1 and (np.diff(columns) == 1).all():
-            # one run of consecutive columns (the quadrature is ordered by angle, so most sectors are)
-            block = t[rows, int(columns[0]):int(columns[-1]) + 1]
+        elif isinstance(columns, slice):
+            block = t[rows, columns]
         else:
             block = np.take(t.ravel(), rows[:, None] * t.shape[1] + columns[None])
         r = coef @ block.astype(np.float64)
         phi, gx, gy, _ = self.metric.barrier_and_gradient_at(p)
         return r, phi, np.array([gx, gy])
 
-    def interpolate(self, p: np.ndarray, columns: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def interpolate(self, p: np.ndarray, columns: np.ndarray | slice | None = None) -> tuple[np.ndarray, np.ndarray]:
         """d̂(p, q) (M,) and ∇_p d̂(p, q) (M, 2) for the quadrature columns given (all by default)."""
         r, phi, gphi = self.interpolate_raw(p, columns)
         return r[0] + phi, r[1:].T + gphi[None]

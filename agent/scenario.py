@@ -225,9 +225,9 @@ class Scenario:
                     "seed": self.body.seed,
                 },
                 "disturbances": [
-                    {"at_iteration": d.at_iteration, "agent": d.agent, "kind": d.kind,
-                     "offset": None if d.offset is None else list(d.offset), "duration": d.duration,
-                     "factor": d.factor}
+                    _drop_none({"at_iteration": d.at_iteration, "agent": d.agent, "kind": d.kind,
+                                "offset": None if d.offset is None else list(d.offset), "duration": d.duration,
+                                "factor": d.factor})
                     for d in self.disturbances
                 ],
             }

@@ -127,7 +127,8 @@ def reference_map(
 
 
 def save_map(path: str | Path, cmap: ConformalMap) -> Path:
-    """Write the map as .npz: vertices, faces, xi, centers, radii, loops (+ offsets),
+    """Write the map as .npz: vertices, faces, xi, centers, radii, loops (+ offsets), parents
+    (of the vertices validation inserted; xi[:n − len(parents)] is τ at the input's vertices),
     face_jacobian (m,3,2) dX/dξ, conformal_factor (m,), varsigma, phi."""
     path = Path(path)
     m = cmap.mesh
@@ -140,6 +141,7 @@ def save_map(path: str | Path, cmap: ConformalMap) -> Path:
         radii=cmap.domain.radii,
         loops=np.concatenate(m.loops),
         loop_offsets=np.cumsum([0] + [len(l) for l in m.loops]),
+        parents=m.parents,
         face_jacobian=face_jacobians(m.vertices, m.faces, cmap.W),
         conformal_factor=face_conformal_factor(m.vertices, m.faces, cmap.W),
         varsigma=np.array([cmap.normalisation.varsigma.real, cmap.normalisation.varsigma.imag]),
@@ -154,7 +156,8 @@ def load_map(path: str | Path) -> ConformalMap:
     d = np.load(Path(path))
     off = d["loop_offsets"]
     loops = tuple(d["loops"][off[i] : off[i + 1]] for i in range(len(off) - 1))
-    mesh = SurfaceMesh(d["vertices"], d["faces"], loops)
+    parents = d["parents"] if "parents" in d.files else np.zeros((0, 2), np.int64)
+    mesh = SurfaceMesh(d["vertices"], d["faces"], loops, parents)
     vs = d["varsigma"]
     return ConformalMap(
         mesh, d["xi"], CircleDomain(d["centers"], d["radii"]), Normalisation(complex(vs[0], vs[1]), float(d["phi"])), float(d["seconds"])

@@ -82,8 +82,10 @@ def _settled(ok: list[bool]) -> int | None:
 def recovery(row: dict, reference: dict, end: int) -> tuple[int | None, int | None]:
     """(by J, by position): rounds after `end` from which row's J stays within RECOVERY_TOL of
     reference's, and every agent within RECOVERY_DIST of its place in reference, up to the next
-    fault (or the run's end)."""
+    fault (or the run's end); None when that never holds or there is no round to judge."""
     stop = min([f for f in row["faults"] if f > end] + [len(row["costs"])])
+    if end >= stop:  # the run (or the next fault) comes before the disturbance ends: nothing to measure
+        return None, None
     by_j = _settled([row["costs"][t] <= (1 + RECOVERY_TOL) * reference["costs"][t] for t in range(end, stop)])
     by_p = _settled([float(np.max(np.hypot(*(row["actual"][t] - reference["actual"][t]).T))) <= RECOVERY_DIST
                      for t in range(end, stop)])

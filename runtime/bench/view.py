@@ -1,7 +1,9 @@
 """`poricov bench-view`: what the live view costs the swarm — `poricov run` of a scenario (the
 default one unless given) with `--view` and without, side by side in the same invocation,
 alternating (A B B A …) so a drift in the machine's load falls on both; prints each run's swarm
-wall time (start to stop, report.json wall_s) and cover-phase time, and the ratios view / none.
+wall time (start to stop, report.json wall_s), cover-phase time, CPU time (the run process and its
+agents) and the supervisor's own CPU time (where the view runs: the least noisy measure of what it
+takes from the swarm), and the ratios view / none.
 
 With --viewer (the default) a stand-in viewer connects to the live view and subscribes to every
 channel, as Foxglove does, so the server really encodes and sends every scene; it counts what it
@@ -162,6 +164,28 @@ def _send(sock: socket.socket, opcode: int, payload: bytes) -> None:
     sock.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload)))
 
 
+class OwnCpu(threading.Thread):
+    """Samples a process's own CPU time (utime + stime of /proc/<pid>/stat, its children not
+    counted) every `every` seconds until it is gone: the supervisor's share, where the view runs."""
+
+    def __init__(self, pid: int, every: float = 0.2):
+        super().__init__(daemon=True, name="own-cpu")
+        self.pid, self.every, self.seconds = pid, every, 0.0
+        self.tick = os.sysconf("SC_CLK_TCK")
+
+    def run(self) -> None:
+        while True:
+            try:
+                with open(f"/proc/{self.pid}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except OSError:
+                return
+            if fields[0] == "Z":  # exited, not yet reaped: its last sample stands
+                return
+            self.seconds = (int(fields[11]) + int(fields[12])) / self.tick
+            time.sleep(self.every)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -180,18 +204,29 @@ def one_run(out: Path, view: bool, extra: list[str], viewer: bool) -> dict:
         if viewer:
             client = Viewer("127.0.0.1", port)
             client.start()
+    out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    wall = time.monotonic() - t0
+    with open(out.parent / f"{out.name}.stdout", "w+") as so, open(out.parent / f"{out.name}.stderr", "w+") as se:
+        p = subprocess.Popen(cmd, stdout=so, stderr=se)
+        own = OwnCpu(p.pid)
+        own.start()
+        _, status, usage = os.wait4(p.pid, 0)  # CPU of the run process and of the agents it reaped
+        own.join(1.0)
+        wall = time.monotonic() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        so.seek(0)
+        se.seek(0)
+        stdout, stderr = so.read(), se.read()
     if client is not None:
         client.stop()
         client.join(5.0)
-    if p.returncode != 0 or not p.stdout.strip():
-        raise RuntimeError(f"poricov run {'--view ' if view else ''}failed ({p.returncode}): {p.stderr[-1500:]}")
-    report = json.loads(p.stdout.strip().splitlines()[-1])
+    if p.returncode != 0 or not stdout.strip():
+        raise RuntimeError(f"poricov run {'--view ' if view else ''}failed ({p.returncode}): {stderr[-1500:]}")
+    report = json.loads(stdout.strip().splitlines()[-1])
     h = load_history(out, with_world=False)
     row = dict(view=view, process_s=wall, swarm_s=float(report["wall_s"]), cover_s=h.round_t[-1] - h.round_t[0],
-               rounds=h.rounds, outcome=report.get("outcome"))
+               cpu_s=usage.ru_utime + usage.ru_stime, supervisor_cpu_s=own.seconds, rounds=h.rounds,
+               outcome=report.get("outcome"))
     if client is not None:
         row.update(viewer_connected=client.connected.is_set(), viewer_messages=sum(client.messages.values()),
                    viewer_scenes=client.messages.get("/S/swarm", 0), viewer_mb=client.bytes / 1e6)
@@ -208,19 +243,22 @@ def main(pairs: int, out: Path, extra: list[str], viewer: bool, as_json: bool) -
                 got = (f", viewer got {row['viewer_scenes']} scenes / {row['viewer_messages']} messages "
                        f"({row['viewer_mb']:.1f} MB)") if "viewer_messages" in row else ""
                 print(f"  {'--view' if view else 'none  '}: swarm {row['swarm_s']:.1f} s, cover {row['cover_s']:.2f} s "
-                      f"({row['rounds']} rounds), process {row['process_s']:.1f} s{got}", file=sys.stderr, flush=True)
+                      f"({row['rounds']} rounds), process {row['process_s']:.1f} s, CPU {row['cpu_s']:.1f} s "
+                      f"(supervisor {row['supervisor_cpu_s']:.2f} s){got}",
+                      file=sys.stderr, flush=True)
 
     def mean(view: bool, key: str) -> float:
         v = [r[key] for r in rows if r["view"] is view]
         return sum(v) / len(v)
 
     summary = {key: dict(none=mean(False, key), view=mean(True, key), ratio=mean(True, key) / mean(False, key))
-               for key in ("swarm_s", "cover_s", "process_s")}
+               for key in ("swarm_s", "cover_s", "process_s", "cpu_s", "supervisor_cpu_s")}
     if as_json:
         print(json.dumps(dict(runs=rows, summary=summary)))
         return 0
     print(f"{'':<16}{'none':>10}{'--view':>10}{'ratio':>9}")
-    for key, label in (("swarm_s", "swarm wall s"), ("cover_s", "cover phase s"), ("process_s", "process s")):
+    for key, label in (("swarm_s", "swarm wall s"), ("cover_s", "cover phase s"), ("process_s", "process s"),
+                       ("cpu_s", "CPU s (all)"), ("supervisor_cpu_s", "supervisor CPU s")):
         s = summary[key]
         print(f"{label:<16}{s['none']:>10.2f}{s['view']:>10.2f}{s['ratio']:>9.3f}")
     print(f"{pairs} pair(s), alternating; viewer {'connected to every channel' if viewer else 'none'}")

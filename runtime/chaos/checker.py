@@ -5,7 +5,8 @@ events, the supervisor's events — each reported with the first swarm round tha
                           exit 1 of a crash fault, exit 0 at the nemesis' stop
     rings_merge           no two live, connected agents stay in different rings longer than two
                           link leases (6 s) after the last fault that separated them healed (a
-                          partition between them, a pause of either, the start of either process)
+                          partition between them, a pause of either, the start of either process,
+                          the adversary's forged ring views)
     quiet_convergence     within 100 rounds of each quiet period's start (once every process the
                           burst started is up) the live agents form one ring, imbalance ≤ 1.005,
                           |u| ≤ 1e-3 (the scenario's convergence thresholds)
@@ -155,6 +156,8 @@ def _last_heal(h: History, a: int, b: int, when: float) -> float:
         if f.kind == "partition" and any((a in g) != (b in g) for g in f.groups):
             heals.append(end)
         elif f.kind == "pause" and (a in f.agents or b in f.agents):
+            heals.append(end)
+        elif f.kind == "garbage":  # the adversary's forged ring views start the protocol's recovery
             heals.append(end)
     for x in (a, b):
         inc = _incarnation_at(h, x, when)

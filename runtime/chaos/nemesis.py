@@ -28,9 +28,11 @@ from pathlib import Path
 
 NEMESIS_KINDS = ("kill", "crash", "pause", "restart", "join", "partition", "loss", "delay", "garbage", "supervisor")
 LOCKSTEP_DEFAULT = tuple(k for k in NEMESIS_KINDS if k != "loss")
-NEMESIS_OVERRIDES = ["surface.generator.vertices=1000", "gains.K_star=2", "gains.T_eps=5", "faults=[]",
-                     "iterations=100000000"]
+NEMESIS_OVERRIDES = ["surface.generator.vertices=1000", "gains.K_star=2", "gains.T_eps=5", "faults=[]"]
 """The chaos suite's small scenario (1000-vertex surface, K* = 2, T_ε = 5), run until stopped."""
+ROUNDS_PER_S_MAX = 400
+"""iterations = duration × this + 10,000: more rounds than the swarm plays in the run (so it runs
+until stopped), few enough that an agent racing through them alone ends, and is reported."""
 
 FIRST_QUIET_S = 25.0
 BURST_S = (12.0, 25.0)
@@ -98,6 +100,7 @@ def make_schedule(seed: int, agents: int, duration_s: float, kinds=None, lockste
     rng = random.Random(seed)
     floor = max(2, agents // 2) if floor is None else floor
     live, dead, next_id = set(range(1, agents + 1)), [], agents + 1
+    coming: list[tuple[float, int]] = []  # (time, id) of restarts and joins not yet due
     faults: list[NemesisFault] = []
     bursts, quiet = [], []
     t = min(FIRST_QUIET_S, duration_s / 3)
@@ -115,17 +118,22 @@ def make_schedule(seed: int, agents: int, duration_s: float, kinds=None, lockste
         for off in plan:
             at = start + off
             room = start + length - at
+            for x in [x for x in coming if x[0] <= at]:  # (re)started processes up by now
+                coming.remove(x)
+                live.add(x[1])
             live_now = sorted(live)
             free = [a for a in live_now if paused.get(a, -1.0) < at]
+            places = agents - len(live) - len(coming)  # free places of the World's N bars
             options = []
             for k in kinds:
                 if k in ("kill", "crash") and len(live) > floor and free:
                     options.append(k)
                 elif k == "pause" and free and room >= 2.0:
                     options.append(k)
-                elif k == "restart" and dead and not (partition and partition[0] - SETTLE_S <= at <= partition[1]):
+                elif k == "restart" and dead and places > 0 \
+                        and not (partition and partition[0] - SETTLE_S <= at <= partition[1]):
                     options.append(k)
-                elif k == "join" and len(live) < agents and not (partition and partition[0] - SETTLE_S <= at <= partition[1]):
+                elif k == "join" and places > 0 and not (partition and partition[0] - SETTLE_S <= at <= partition[1]):
                     options.append(k)
                 elif k == "partition" and partition is None and len(live_now) >= 2 and room >= 4.0 \
                         and not any(at - SETTLE_S <= x for x in spawns):
@@ -145,11 +153,13 @@ def make_schedule(seed: int, agents: int, duration_s: float, kinds=None, lockste
                 f.agents = [a]
                 live.discard(a)
                 dead.append(a)
-                if k == "kill" and "restart" in kinds and rng.random() < 0.5 and room > 6.0:
+                back = round(at + rng.uniform(1.0, 4.0), 3)
+                if k == "kill" and "restart" in kinds and rng.random() < 0.5 and room > 6.0 \
+                        and not (partition and partition[0] - SETTLE_S <= back <= partition[1]):
                     faults.append(f)
-                    f = NemesisFault("restart", round(at + rng.uniform(1.0, 4.0), 3), b, agents=[a])
+                    f = NemesisFault("restart", back, b, agents=[a])
                     spawns.append(f.at_s)
-                    live.add(a)
+                    coming.append((back, a))
                     dead.remove(a)
                     end = max(end, f.at_s + SETTLE_S)
                 needs_link |= k == "crash"
@@ -237,14 +247,15 @@ def chaos_faults(schedule: Schedule):
 
 
 # -- running one ----------------------------------------------------------------------------------
-def prepare_nemesis(out: Path, agents: int):
-    """The scenario (NEMESIS_OVERRIDES with N agents), its COARSE map and World prepared once into
+def prepare_nemesis(out: Path, agents: int, duration_s: float):
+    """The scenario (NEMESIS_OVERRIDES with N agents and ROUNDS_PER_S_MAX), its COARSE map and World prepared once into
     <out>/prepared (every agent, restarted ones too, loads them). Before any Zenoh session."""
     from poricov.agent.world import COARSE
     from poricov.runtime.setup.prepare import prepare_run
     from poricov.runtime.setup.scenario_file import load_scenario
 
-    scenario = load_scenario(None, [*NEMESIS_OVERRIDES, f"agents={agents}"])
+    iterations = int(duration_s * ROUNDS_PER_S_MAX) + 10_000
+    scenario = load_scenario(None, [*NEMESIS_OVERRIDES, f"agents={agents}", f"iterations={iterations}"])
     _, _, options = prepare_run(scenario, out / "prepared", resolution=COARSE, workers=2)
     path = out / "scenario.json"
     path.write_text(json.dumps(scenario.to_dict(), indent=2))
@@ -267,7 +278,7 @@ def run_nemesis(schedule: Schedule, out: str | Path, *, base_port: int | None = 
     (out / SCHEDULE_FILE).write_text(schedule.to_json() + "\n")  # first: any run can be replayed
     say = progress or (lambda _text: None)
     say(f"preparing the scenario ({schedule.agents} agents)")
-    scenario, scenario_path, prepared = prepare_nemesis(out, schedule.agents)
+    scenario, scenario_path, prepared = prepare_nemesis(out, schedule.agents, schedule.duration_s)
     swarm = swarm or f"nemesis{os.getpid()}"
     options = dict(prepared, lockstep="1" if schedule.lockstep else "0", round_period="0.05")
     sup = ChaosSupervisor(swarm=swarm, out=out, n_agents=schedule.agents, scenario_path=scenario_path,

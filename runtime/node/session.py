@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
@@ -154,6 +155,13 @@ class ZenohLink:
     Callbacks given to `subscribe` and `watch_peers` run on Zenoh threads: they may put (the
     z_pong pattern; poricov.runtime.node.driver's inline dispatch does) but never declare, undeclare or
     close anything, and they hold that Zenoh thread while they run.
+
+    reopen() closes the session and opens it again with every subscriber, liveliness watch and
+    token re-declared — a re-dial of every link. watch_for_stops() does it when the process was
+    stopped long enough for its peers' leases on it to run out (SIGSTOP/SIGCONT): a peer that
+    closed its side then may never hear from us again, while our side of the link looks alive
+    (measured: 1 resumed agent in 6 stayed unheard by the lowest id — the admitting coordinator —
+    for the rest of the run); a fresh session re-dials every endpoint and re-declares our token.
     """
 
     MAX_PUBLISHERS = 1024  # keys beyond this many are put without a cached publisher
@@ -172,31 +180,48 @@ class ZenohLink:
         # each such thread keeps its Python thread state (poricov.runtime.node.thread_state: no per-message
         # create/delete, whose munmap interrupted the other core)
         self.direct_callbacks = self.DIRECT_CALLBACKS if direct_callbacks is None else bool(direct_callbacks)
+        self._config = config
         self.session = zenoh.open(config)
         self._subs: dict[str, object] = {}
+        self._sub_specs: dict[str, Callable[[str, bytes], None]] = {}
         self._publishers: dict[str, object] = {}
         self._liveliness_subs: list[object] = []
+        self._watch_specs: list[tuple[str, Callable[[int, bool], None], int | None]] = []
         self._token = None
+        self._token_key: str | None = None
         self._lock = threading.Lock()
+        self._reopen_lock = threading.Lock()
         self._published = self._published_bytes = 0
         self._received = self._received_bytes = 0
         self._tagged: dict[str, dict[str, int]] = {}
         self._n_tagged = 0
         self._closed = False
+        self.reopened = 0  # sessions opened again (reopen)
+        self.put_failures = 0  # puts that met a session being closed (dropped)
+        self._stop_watch: threading.Thread | None = None
 
     # -- data ------------------------------------------------------------------------------
     def put(self, key: str, payload: bytes) -> None:
         # A declared Publisher keeps its routes; session.put(str) re-resolves the key on every
         # call, which costs more than the rest of a driver round (measured: ~10 µs of ~17).
-        pub = self._publishers.get(key)
-        if pub is None:
-            if len(self._publishers) >= self.MAX_PUBLISHERS:
-                self.session.put(key, payload)
-                pub = False
-            else:
-                pub = self._publishers[key] = self.session.declare_publisher(key)
-        if pub is not False:
-            pub.put(payload)
+        pubs = self._publishers
+        pub = pubs.get(key)
+        try:
+            if pub is None:
+                if len(pubs) >= self.MAX_PUBLISHERS:
+                    self.session.put(key, payload)
+                    pub = False
+                else:
+                    pub = pubs[key] = self.session.declare_publisher(key)
+            if pub is not False:
+                pub.put(payload)
+        except Exception:  # noqa: BLE001 — the session is being re-opened or closed under us: dropped
+            with self._lock:
+                self.put_failures += 1
+            pubs.pop(key, None)
+            if self._closed or self._reopen_lock.locked() or self._publishers is not pubs:
+                return
+            raise
         with self._lock:
             self._published += 1
             self._published_bytes += len(payload)
@@ -205,7 +230,10 @@ class ZenohLink:
         """Deliver every sample on key_expr as on_bytes(key, payload). Idempotent per key_expr."""
         if key_expr in self._subs:
             return
+        self._sub_specs[key_expr] = on_bytes
+        self._subs[key_expr] = self._declare_subscriber(key_expr, on_bytes)
 
+    def _declare_subscriber(self, key_expr: str, on_bytes: Callable[[str, bytes], None]):
         keep = THREAD_STATES.keep if self.direct_callbacks else (lambda: None)
 
         def listener(sample) -> None:
@@ -223,7 +251,7 @@ class ZenohLink:
         z = self._zenoh
         handler = z.handlers.Callback(listener, indirect=False) if self.direct_callbacks else listener
         origin = z.Locality.ANY if self.local_echo else z.Locality.REMOTE
-        self._subs[key_expr] = self.session.declare_subscriber(key_expr, handler, allowed_origin=origin)
+        return self.session.declare_subscriber(key_expr, handler, allowed_origin=origin)
 
     def _count_tag(self, key: str, att: bytes) -> None:  # under self._lock
         if not att.startswith(TAG_PREFIX):
@@ -240,6 +268,7 @@ class ZenohLink:
         per[tag] = per.get(tag, 0) + 1
 
     def unsubscribe(self, key_expr: str) -> None:
+        self._sub_specs.pop(key_expr, None)
         sub = self._subs.pop(key_expr, None)
         if sub is not None:
             sub.undeclare()
@@ -248,6 +277,10 @@ class ZenohLink:
     def watch_peers(self, swarm: str, on_change: Callable[[int, bool], None], exclude: int | None = None) -> None:
         """on_change(agent_id, alive) for every token under poricov/<swarm>/alive/*, present
         ones included (history=True)."""
+        self._watch_specs.append((swarm, on_change, exclude))
+        self._liveliness_subs.append(self._declare_watch(swarm, on_change, exclude))
+
+    def _declare_watch(self, swarm: str, on_change: Callable[[int, bool], None], exclude: int | None):
         kind_put = self._zenoh.SampleKind.PUT
 
         def listener(sample) -> None:
@@ -256,12 +289,12 @@ class ZenohLink:
                 return
             on_change(agent_id, sample.kind == kind_put)
 
-        self._liveliness_subs.append(
-            self.session.liveliness().declare_subscriber(alive_wildcard(swarm), listener, history=True))
+        return self.session.liveliness().declare_subscriber(alive_wildcard(swarm), listener, history=True)
 
     def declare_alive(self, swarm: str, agent_id: int) -> None:
         """Declare our token — after every subscriber, so peers that see us can reach us."""
-        self._token = self.session.liveliness().declare_token(alive_key(swarm, agent_id))
+        self._token_key = alive_key(swarm, agent_id)
+        self._token = self.session.liveliness().declare_token(self._token_key)
 
     def alive_peers(self, swarm: str, timeout: float = 1.0) -> set[int]:
         """Ids whose token exists now (a liveliness query; blocking, never call in a callback)."""
@@ -273,29 +306,97 @@ class ZenohLink:
                     ids.add(i)
         return ids
 
+    # -- re-dialling ------------------------------------------------------------------------
+    def lease_s(self, default: float = 10.0) -> float:
+        """The link lease of our config (transport/link/tx/lease), in seconds."""
+        try:
+            return float(json.loads(self._config.get_json("transport/link/tx/lease"))) / 1000.0
+        except Exception:  # noqa: BLE001 — unset or unreadable: Zenoh's default
+            return default
+
+    def reopen(self, attempts: int = 50) -> None:
+        """Close the session and open it again from the same config (the same listen port: it
+        is free once closed), re-declaring every subscriber, liveliness watch and our token, in
+        that order (DESIGN §4). Never call it from a Zenoh callback."""
+        with self._reopen_lock:
+            if self._closed:
+                return
+            old = self.session
+            self._undeclare_all()
+            try:
+                old.close()
+            except Exception:  # noqa: BLE001 — it is going anyway
+                pass
+            for i in range(attempts):
+                try:
+                    self.session = self._zenoh.open(self._config)
+                    break
+                except Exception:  # noqa: BLE001 — the port not free yet: try again
+                    if i == attempts - 1:
+                        raise
+                    time.sleep(0.05 * (i + 1))
+            self._publishers = {}
+            self._subs = {k: self._declare_subscriber(k, cb) for k, cb in self._sub_specs.items()}
+            self._liveliness_subs = [self._declare_watch(*spec) for spec in self._watch_specs]
+            if self._token_key is not None:
+                self._token = self.session.liveliness().declare_token(self._token_key)
+            self.reopened += 1
+
+    def watch_for_stops(self, on_reopen: Callable[[], None] | None = None, gap_s: float | None = None,
+                        period_s: float = 0.1) -> None:
+        """A thread that re-opens the session (reopen, then on_reopen()) when it finds it did not
+        run for gap_s seconds (default 3/4 of the lease: our peers may have let us go) — the
+        process was stopped (SIGSTOP … SIGCONT)."""
+        if self._stop_watch is not None:
+            return
+        gap = 0.75 * self.lease_s() if gap_s is None else float(gap_s)
+
+        def run() -> None:
+            last = time.monotonic()
+            while not self._closed:
+                time.sleep(period_s)
+                now = time.monotonic()
+                if now - last > gap and not self._closed:
+                    try:
+                        self.reopen()
+                    except Exception:  # noqa: BLE001 — closing under us
+                        return
+                    if on_reopen is not None:
+                        on_reopen()
+                    now = time.monotonic()
+                last = now
+
+        self._stop_watch = threading.Thread(target=run, name="poricov-stop-watch", daemon=True)
+        self._stop_watch.start()
+
     def statistics(self) -> LinkStatistics:
         with self._lock:
             return LinkStatistics(self._published, self._published_bytes, self._received, self._received_bytes,
                                   {k: dict(v) for k, v in self._tagged.items()})
 
-    def close(self) -> None:
-        """Withdraw the token first (peers see a clean PeerLeft at once), then close."""
-        if self._closed:
-            return
-        self._closed = True
+    def _undeclare_all(self) -> None:
+        """Withdraw the token first (peers see a clean PeerLeft at once), then the rest."""
         if self._token is not None:
             try:
                 self._token.undeclare()
             except Exception:
                 pass
+            self._token = None
         for sub in list(self._subs.values()) + self._liveliness_subs + list(self._publishers.values()):
             try:
                 sub.undeclare()
             except Exception:
                 pass
-        self._subs.clear()
-        self._publishers.clear()
-        self.session.close()
+        self._subs, self._liveliness_subs, self._publishers = {}, [], {}
+
+    def close(self) -> None:
+        """Withdraw the token first (peers see a clean PeerLeft at once), then close."""
+        with self._reopen_lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._undeclare_all()
+            self.session.close()
 
     def __enter__(self) -> "ZenohLink":
         return self

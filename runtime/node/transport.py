@@ -152,6 +152,7 @@ class TransportStatistics:
     rejected: dict[str, int] = field(default_factory=dict)  # DecodeError.reason → count
     dropped_by_faults: int = 0
     tagged: dict = field(default_factory=dict)  # key → fault injector's tag → received (session.TAG_PREFIX)
+    reopened: int = 0  # sessions re-opened after the process was stopped (ZenohLink.watch_for_stops)
 
 
 class Transport:
@@ -241,7 +242,26 @@ class Transport:
 
     # -- peers ------------------------------------------------------------------------------
     def watch_peers(self) -> None:
+        """Peers from liveliness — and, for an agent, a re-dial of every link when the process was
+        stopped past its lease (ZenohLink.watch_for_stops): on SIGCONT a peer that let us go may
+        never hear from us again on the old session."""
         self.link.watch_peers(self.swarm, self._on_peer, exclude=self.agent_id)
+        watch = getattr(self.link, "watch_for_stops", None)
+        if watch is not None and self.agent_id is not None:
+            watch(on_reopen=self._after_reopen)
+
+    def _after_reopen(self) -> None:
+        """After a re-dial (the stop watch's thread): the new session's liveliness history says who
+        is there; a peer we held that is not back within a lease has gone while we were stopped."""
+        time.sleep(self.link.lease_s())
+        try:
+            present = self.link.alive_peers(self.swarm, timeout=1.0)
+        except Exception:  # noqa: BLE001 — closing under us
+            return
+        with self._lock:
+            gone = sorted(self._alive - present - {self.agent_id})
+        for i in gone:
+            self._on_peer(i, False)
 
     def _on_peer(self, agent_id: int, alive: bool) -> None:  # Zenoh thread
         with self._lock:
@@ -292,7 +312,8 @@ class Transport:
         s = self.link.statistics()
         with self._lock:
             return TransportStatistics(s.published, s.published_bytes, s.received, s.received_bytes,
-                                       dict(self._rejected), self._dropped, dict(s.tagged or {}))
+                                       dict(self._rejected), self._dropped, dict(s.tagged or {}),
+                                       int(getattr(self.link, "reopened", 0)))
 
     def close(self) -> None:
         self._delay.stop()

@@ -1,3 +1,4 @@
-"""Looking at runs: the scene of a round on S and Ξ (scene), a run directory read back (history),
-the Foxglove channels of a live view and an MCAP recording (foxglove_log, live, recording), and
-the matplotlib animation of a run (replay). Output only: nothing here feeds the swarm."""
+"""Looking at runs (docs/viewing.md): the scene of a round on S and Ξ (scene, centroids), a run
+directory read back (history), the Foxglove channels (foxglove_log) of the live view (live) and
+of run.mcap (recording, read back by mcap_read), the matplotlib animation (replay), and the
+commands' hooks (hooks). Output only: nothing here feeds the swarm."""

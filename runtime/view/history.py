@@ -22,7 +22,7 @@ from poricov.agent.swarm import SwarmState, sector_labels
 from poricov.agent.world import World
 from poricov.mapper.reference import ConformalMap, load_map, save_map
 from poricov.runtime.node.recorder import Recorder, to_jsonable
-from poricov.runtime.node.telemetry import ROWS_FILE, RowLog, is_round_row_values
+from poricov.runtime.node.telemetry import ROWS_FILE, RowLog, agent_rows_in, is_round_row_values
 from poricov.runtime.setup.prepare import MAP_FILE, WORLD_FILE, load_world
 from poricov.runtime.setup.scenario_file import load_scenario
 from poricov.runtime.sim.simulate import Trace
@@ -136,6 +136,17 @@ def load_run_world(scenario: Scenario, cmap: ConformalMap, world_path: Path | No
         return None
 
 
+def run_rows(run_dir: Path) -> list[dict]:
+    """The run's Metrics rows: the agents' row logs with what the supervisor heard
+    (poricov.runtime.swarm.report.metric_rows_from_run); the row logs alone when the supervisor's
+    events.jsonl is not there (it ran elsewhere, or its directory was lost)."""
+    if (run_dir / "events.jsonl").is_file():
+        return metric_rows_from_run(run_dir)
+    rows = [dict(agent=r["agent"], round=r["round"], values=r["values"], t=r["t"])
+            for per in agent_rows_in(run_dir, agent_ids(run_dir)).values() for r in per]
+    return sorted(rows, key=lambda r: r["t"])
+
+
 def load_history(run_dir: str | Path, with_world: bool = True) -> RunHistory:
     """The run in run_dir (module docstring). Raises NotARunError when it cannot be viewed."""
     run_dir = Path(run_dir)
@@ -145,7 +156,7 @@ def load_history(run_dir: str | Path, with_world: bool = True) -> RunHistory:
         raise NotARunError(f"{run_dir} holds no map (map.npz, or a world-cache the agents agreed on).")
     cmap = load_map(map_path)
     world = load_run_world(scenario, cmap, world_path) if with_world else None
-    rows = metric_rows_from_run(run_dir)
+    rows = run_rows(run_dir)
     trace, final, extra = trace_from_metrics(rows)
     if not trace.records:
         raise NotARunError(f"{run_dir}: no complete cover round in the agents' rows.")

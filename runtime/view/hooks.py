@@ -29,7 +29,10 @@ def _start_view(args, show):
     from poricov.runtime.view.live import LiveView, parse_address
 
     host, port = parse_address(args.view_at)
-    view = LiveView(host, port)
+    try:
+        view = LiveView(host, port)
+    except RuntimeError as exc:  # the port is taken: one line, exit 2 (commands.common.dispatch)
+        raise ValueError(f"--view: cannot serve on {host}:{port} ({exc}); choose another with --view-at.") from None
     if show is not None:
         show.note(f"live view on {view.url} — open it in Foxglove or Lichtblick (docs/viewing.md)")
     return view

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import foxglove
@@ -36,9 +37,9 @@ def round_times_ns(history: RunHistory) -> list[int]:
 
 def write_recording(run_dir: str | Path, path: str | Path | None = None, history: RunHistory | None = None,
                     targets: bool = True, progress=None) -> dict:
-    """Write <run_dir>/run.mcap (or `path`); returns what it wrote: path, rounds, messages per
-    kind, seconds. targets: the sectors' centroids (needs the run's World; skipped without it).
-    progress(stage, frac) as the other long jobs."""
+    """Write <run_dir>/run.mcap (or `path`), atomically; returns path, rounds, scenes (per frame),
+    targets, centroid_searches, seconds. targets: the sectors' centroids (needs the run's World;
+    skipped without it). progress(stage, frac) as the other long jobs."""
     t0 = time.monotonic()
     run_dir = Path(run_dir)
     h = history if history is not None else load_history(run_dir)
@@ -55,20 +56,20 @@ def write_recording(run_dir: str | Path, path: str | Path | None = None, history
         writer.write_metadata("poricov", {"scenario": h.scenario.name, "rounds": str(h.rounds),
                                           "agents": str(h.scenario.agents), "run_dir": str(run_dir.resolve())})
         ch.log_static(builder.surfaces(), times[0] - 1)
-        changes = {t: [] for t, _, _ in h.changes()}
+        changes = defaultdict(list)
         for t, kind, ids in h.changes():
             changes[t].append((kind, ids))
         for snap in h.snapshots(tracker):
             t = snap.round
             ch.log_scene(builder.scene(snap), times[t])
             scenes += 1
-            for kind, ids in changes.get(t, []):
+            for kind, ids in changes.get(t, ()):
                 who = ", ".join(map(str, ids))
                 ch.log_text(f"round {t}: agent{'s' if len(ids) > 1 else ''} {who} {kind}", times[t],
                             LogLevel.Warning if kind == "failed" else LogLevel.Info)
             if t < h.rounds:
                 rec = h.trace.records[t]
-                gone = [a for kind, ids in changes.get(t, []) if kind == "failed" for a in ids]
+                gone = [a for kind, ids in changes.get(t, ()) if kind == "failed" for a in ids]
                 ch.log_numbers(t, snap.ids, rec.m, rec.u, rec.psi, snap.p, rec.cost,
                                lambda a, t=t: h.agent_cost.get((t, a)), float(sum(rec.m)) / len(snap.ids),
                                times[t], gone)

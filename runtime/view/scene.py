@@ -193,42 +193,49 @@ class SceneBuilder:
         """(q, 3) τ⁻¹ of (q, 2) points of Ξ; NaN rows where τ⁻¹ misses."""
         return self.inverse.to_surface(np.asarray(points, float).reshape(-1, 2))
 
-    def lifted_to_s(self, points: np.ndarray) -> np.ndarray:
-        """τ⁻¹ of (q, 2) points, each lifted off its face along the face normal (lines on S)."""
+    def on_s(self, points: np.ndarray, lift: np.ndarray | None = None) -> np.ndarray:
+        """(q, 3) τ⁻¹ of (q, 2) points of Ξ (NaN rows where τ⁻¹ misses) in one look-up; the points
+        where `lift` (q,) bool is true are lifted off their face along its normal (lines on S)."""
         faces, bary = self.inverse.locate(np.asarray(points, float).reshape(-1, 2))
         out = np.full((faces.shape[0], 3), np.nan)
         ok = faces >= 0
         out[ok] = np.einsum("qk,qkd->qd", bary[ok], self.V[self.F[faces[ok]]])
-        out[ok] += LIFT * self.size_s * self.normals[faces[ok]]
+        if lift is not None:
+            up = ok & lift
+            out[up] += LIFT * self.size_s * self.normals[faces[up]]
         return out
 
     def scene(self, snap: Snapshot) -> RoundScene:
         """Both frames of one round (module docstring)."""
         ids = tuple(int(i) for i in snap.ids)
+        n = len(ids)
         p = np.asarray(snap.p, float).reshape(-1, 2)
-        if len(ids) != p.shape[0]:
-            raise ValueError(f"a snapshot needs one position per agent: {len(ids)} ids, {p.shape[0]} positions.")
-        c = None if snap.centroids is None else np.asarray(snap.centroids, float).reshape(-1, 2)
-        ps, cs = self.to_s(p), None if c is None else self.to_s(c)
-        z = np.zeros((len(ids), 1))
-        pxi = np.hstack([p, z])
-        cxi = None if c is None else np.hstack([c, z])
+        if n != p.shape[0]:
+            raise ValueError(f"a snapshot needs one position per agent: {n} ids, {p.shape[0]} positions.")
+        c = np.full((0, 2), np.nan) if snap.centroids is None else np.asarray(snap.centroids, float).reshape(-1, 2)
+        fid = sorted(snap.failed)
+        fp = np.array([snap.failed[a] for a in fid], float).reshape(-1, 2)
+        bars = self.geometry(n).polylines(np.asarray(snap.psi, float).reshape(-1)) if n else []
+        gap = np.full((1, 2), np.nan)  # the bars are split again at the gaps
+        joined = np.vstack([x for b in bars for x in (resample(b, BAR_STEP), gap)]) if bars else np.zeros((0, 2))
+        # one τ⁻¹ look-up for agents, targets, failed agents and bars
+        marks_end = n + len(c) + len(fp)
+        lift = np.arange(marks_end + len(joined)) >= marks_end
+        on_s = self.on_s(np.vstack([p, c, fp, joined]), lift)
+        ps, cs, fs = on_s[:n], on_s[n:n + len(c)], on_s[n + len(c):marks_end]
+        z = np.zeros((n, 1))
+        pxi, cxi = np.hstack([p, z]), (np.hstack([c, z]) if len(c) else None)
+        cs = cs if len(c) else None
 
         def marks(P, C):
             return tuple(Mark(a, P[k], None if C is None or not np.all(np.isfinite(C[k])) else C[k])
                          for k, a in enumerate(ids))
 
-        fid = sorted(snap.failed)
-        fp = np.array([snap.failed[a] for a in fid], float).reshape(-1, 2)
-        fs = self.to_s(fp)
         failed_s = tuple(Mark(a, fs[k]) for k, a in enumerate(fid) if np.all(np.isfinite(fs[k])))
         failed_xi = tuple(Mark(a, np.append(fp[k], 0.0)) for k, a in enumerate(fid))
-        bars = self.geometry(len(ids)).polylines(np.asarray(snap.psi, float).reshape(-1)) if len(ids) else []
-        lift = LIFT * self.size_xi
-        bars_xi = tuple(np.column_stack([b, np.full(len(b), lift)]) for b in bars)
-        gap = np.full((1, 2), np.nan)  # one τ⁻¹ look-up for every bar, split again at the gaps
-        joined = np.vstack([x for b in bars for x in (resample(b, BAR_STEP), gap)]) if bars else np.zeros((0, 2))
-        bars_s = tuple(finite_runs(self.lifted_to_s(joined)))
+        lift_xi = LIFT * self.size_xi
+        bars_xi = tuple(np.column_stack([b, np.full(len(b), lift_xi)]) for b in bars)
+        bars_s = tuple(finite_runs(on_s[marks_end:]))
         return RoundScene(snap.round, ids, FrameScene("S", marks(ps, cs), failed_s, bars_s),
                           FrameScene("Xi", marks(pxi, cxi), failed_xi, bars_xi))
 

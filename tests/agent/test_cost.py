@@ -148,3 +148,25 @@ def test_centroid_of_a_ring_around_a_hole_stays_out_of_the_hole(model):
     c, Jc = centroid(model, member, start=c0 + np.array([0.0, r0 + 0.07]))
     assert met.clearance(c[None])[0] > 0.02
     assert np.linalg.norm(model.agent_cost_gradient(c, member)[1]) <= 1e-7 * (1 + Jc)
+
+
+def test_a_run_of_consecutive_columns_costs_what_its_indices_cost(model):
+    """A sector whose quadrature points are consecutive columns is read as a slice of the table;
+    cost and gradient equal those of the same sector given by its indices, and of the brute sum."""
+    n = model.table.n_quad
+    p = _probe_points(model.table.metric, 3, seed=4)[0]
+    run = np.zeros(n, dtype=bool)
+    run[100:400] = True
+    assert model.columns(run) == slice(100, 400)
+    scattered = run.copy()
+    scattered[250] = False
+    assert isinstance(model.columns(scattered), np.ndarray) and model.columns(scattered).size == 299
+    idx = np.arange(100, 400)
+    assert isinstance(model.columns(idx), np.ndarray)
+    J, g = model.agent_cost_gradient(p, run)
+    J_idx, g_idx = model.agent_cost_gradient(p, idx)
+    assert J == pytest.approx(J_idx, rel=1e-13) and model.agent_cost(p, run) == pytest.approx(J, rel=1e-13)
+    np.testing.assert_allclose(g, g_idx, rtol=1e-12, atol=1e-14)
+    d = model.table.distances(p)[100:400]
+    assert J == pytest.approx(float(np.sum(model.weights[100:400] * d * d)), rel=1e-12)
+    assert model.agent_cost(p, np.zeros(n, dtype=bool)) == 0.0

@@ -305,7 +305,7 @@ def test_table_interpolant_is_c1(small_table, fx, fy):
 
 
 def test_table_reads_any_selection_of_columns_as_the_full_read(small_table):
-    """A run of consecutive columns (read as a slice), scattered, repeated or unordered columns
+    """A slice of columns, a run of consecutive ones, scattered, repeated or unordered columns
     all give the entries of the full read (to the rounding of the matrix product)."""
     p = np.array([0.47, -0.33])
     d_all, g_all = small_table.interpolate(p)
@@ -315,3 +315,6 @@ def test_table_reads_any_selection_of_columns_as_the_full_read(small_table):
         d, g = small_table.interpolate(p, cols)
         np.testing.assert_allclose(d, d_all[cols], rtol=1e-13, atol=1e-13)
         np.testing.assert_allclose(g, g_all[cols], rtol=1e-13, atol=1e-12)
+    d, g = small_table.interpolate(p, slice(10, 60))
+    np.testing.assert_allclose(d, d_all[10:60], rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(g, g_all[10:60], rtol=1e-13, atol=1e-12)

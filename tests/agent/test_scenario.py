@@ -313,3 +313,74 @@ def test_per_vertex_loader(tmp_path):
         load_per_vertex_density(tmp_path / "str.npy", 5)
     with pytest.raises(ScenarioError, match="does not exist"):
         load_per_vertex_density(tmp_path / "nope.npy", 5)
+
+
+# --------------------------------------------------------------------------------------------
+# Bodies and disturbances
+
+
+def test_body_defaults_are_the_ideal_body_and_no_disturbances():
+    from poricov.agent.scenario import BodySpec
+
+    s = DEFAULT_SCENARIO
+    assert s.body == BodySpec() and s.body.model == "ideal" and s.body.noise_sigma == 0.0
+    assert s.disturbances == ()
+    assert scenario_from_dict({"seed": 9}).body.seed == 9  # the noise seed follows the master seed
+    assert scenario_from_dict({"seed": 9, "body": {"seed": 2}}).body.seed == 2
+
+
+def test_body_and_disturbances_parse_and_round_trip():
+    from poricov.agent.scenario import Disturbance
+
+    d = {"body": {"model": "unicycle", "v_max": 0.2, "omega_max": 1.0, "noise_sigma": 0.005},
+         "disturbances": [{"at_iteration": 150, "agent": 3, "kind": "block", "duration": 50},
+                          {"at_iteration": 100, "agent": 2, "kind": "push", "offset": [0.2, 0]},
+                          {"at_iteration": 10, "agent": 1, "kind": "slow", "duration": 5, "factor": 0.5}]}
+    s = scenario_from_dict(d)
+    assert s.body.model == "unicycle" and s.body.noise_sigma == 0.005
+    assert s.disturbances == (Disturbance(10, 1, "slow", duration=5, factor=0.5),
+                              Disturbance(100, 2, "push", offset=(0.2, 0.0)),
+                              Disturbance(150, 3, "block", duration=50))
+    assert [x.end for x in s.disturbances] == [15, 101, 200]
+    assert scenario_from_dict(s.to_dict()) == s
+    o = apply_overrides(DEFAULT_SCENARIO.to_dict(), ["body.model=unicycle", "body.noise_sigma=0.005"])
+    assert scenario_from_dict(o).body.model == "unicycle"
+
+
+@pytest.mark.parametrize("d, needle", [
+    ({"body": {"model": "tank"}}, 'body.model = "tank" is not allowed: must be one of "ideal", "integrator", "unicycle"'),
+    ({"body": {"v_max": 0}}, "body.v_max = 0 is out of range: must be > 0"),
+    ({"body": {"lag": -1.0}}, "body.lag = -1.0 is out of range: must be >= 0"),
+    ({"body": {"noise_sigma": 0.5}}, "body.noise_sigma = 0.5 is out of range"),
+    ({"body": {"wheels": 2}}, "unknown key 'body.wheels'"),
+    ({"disturbances": {"kind": "push"}}, "disturbances = {kind = \"push\"} has the wrong type: must be a list of tables"),
+    ({"disturbances": [{"agent": 1, "kind": "push", "offset": [0.1, 0]}]}, "disturbances[0].at_iteration is missing"),
+    ({"disturbances": [{"at_iteration": 1, "agent": 7, "kind": "block", "duration": 3}]},
+     "disturbances[0].agent = 7 is out of range: must be in 1..agents = 1..6"),
+    ({"disturbances": [{"at_iteration": 400, "agent": 1, "kind": "block", "duration": 3}]},
+     "disturbances[0].at_iteration = 400 is out of range: must be < iterations = 400"),
+    ({"disturbances": [{"at_iteration": 1, "agent": 1, "kind": "shove"}]}, 'disturbances[0].kind = "shove" is not allowed'),
+    ({"disturbances": [{"at_iteration": 1, "agent": 1, "kind": "push"}]},
+     'disturbances[0].offset is missing: a "push" disturbance needs offset'),
+    ({"disturbances": [{"at_iteration": 1, "agent": 1, "kind": "block", "duration": 3, "factor": 0.5}]},
+     'disturbances[0].factor = 0.5 is not allowed with kind = "block"'),
+    ({"disturbances": [{"at_iteration": 1, "agent": 1, "kind": "slow", "duration": 3, "factor": 1.5}]},
+     "disturbances[0].factor = 1.5 is out of range: must be > 0 and < 1"),
+    ({"disturbances": [{"at_iteration": 1, "agent": 1, "kind": "push", "offset": [0.1]}]},
+     "disturbances[0].offset = [0.1] has the wrong type: must be [dx, dy]"),
+    ({"disturbances": [{"at_iteration": 1, "agent": 1, "kind": "block", "duration": 0}]},
+     "disturbances[0].duration = 0 is out of range: must be >= 1"),
+    ({"disturbances": [{"at_iteration": 10, "agent": 2, "kind": "block", "duration": 20},
+                       {"at_iteration": 25, "agent": 2, "kind": "slow", "duration": 5, "factor": 0.5}]},
+     "disturbances[1] is not allowed: it overlaps disturbances[0] on agent 2 (rounds 10..29)"),
+])
+def test_body_and_disturbance_errors_name_the_key(d, needle):
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(d)
+    assert needle in str(err.value), str(err.value)
+
+
+def test_a_push_may_fall_inside_a_block_of_the_same_agent():
+    d = {"disturbances": [{"at_iteration": 10, "agent": 2, "kind": "block", "duration": 20},
+                          {"at_iteration": 15, "agent": 2, "kind": "push", "offset": [0.1, 0.1]}]}
+    assert len(scenario_from_dict(d).disturbances) == 2

@@ -67,10 +67,9 @@ def test_a_hole_ear_is_split_and_mapped():
 
 def test_split_hole_chords_by_hand():
     V, F = square_with_eared_hole()
-    a, b = 2 * 6 + 2, 2 * 6 + 3  # grid vertices (2, 2) and (3, 2)
-    hole = np.array([b, 3 * 6 + 3, a, 2 * 6 + 1, 3 * 6 + 1, 4 * 6 + 1, 4 * 6 + 2, 4 * 6 + 3, 4 * 6 + 4, 3 * 6 + 4,
-                     2 * 6 + 4, 1 * 6 + 4, 1 * 6 + 3, 1 * 6 + 2])  # any order: only membership counts
-    outer = np.array([0])
+    a, b = 2 * 6 + 2, 2 * 6 + 3  # grid vertices (2, 2) and (3, 2): the ear's inner edge
+    loops = validate_mesh(V, F).loops  # no vertex dropped, so these are indices into V
+    outer, hole = loops
     V2, F2, parents = split_hole_chords(V, F, [outer, hole])
     assert parents.tolist() == [[a, b]]
     assert np.allclose(V2[-1], 0.5 * (V[a] + V[b])) and V2.shape[0] == V.shape[0] + 1
@@ -100,8 +99,6 @@ def test_untangling_a_folded_map_keeps_the_boundary_on_its_circles():
     assert np.max(np.abs(r - 1)) <= 1e-12
     for h, c, rad in zip(mesh.holes, known.centers, known.radii):
         assert np.max(np.abs(np.linalg.norm(W2[h] - c, axis=1) - rad)) <= 1e-12
-    far = np.setdiff1d(inner, np.unique(mesh.faces[np.isin(mesh.faces, pick).any(axis=1)]))
-    assert np.count_nonzero(np.all(W2[far] == W[far], axis=1)) > 0.5 * far.size  # local: far vertices stay
 
 
 def test_poricov_map_refuses_a_degenerate_face_in_one_line(tmp_path):

@@ -168,11 +168,11 @@ def test_a_quiet_period_that_does_not_converge_is_reported_from_its_first_round(
     h = _history()
     c = h.rows[2]
     late = c["t"] >= T0 + 12.0
-    c["imbalance"] = np.where(late & (c["t"] < T0 + 14.0), 1.2, c["imbalance"])  # 200 rounds unbalanced
+    c["u"] = np.where(late & (c["t"] < T0 + 14.0), 0.01, c["u"])  # 200 rounds still moving (|u| > 1e-3)
     got = check(h)
     assert _broken(got) == {"quiet_convergence"}, _broken(got)
     assert abs(got["quiet_convergence"]["first_broken_round"] - _round_at(T0 + 12.0)) <= 1
-    c["imbalance"] = np.where(late & (c["t"] < T0 + 12.5), 1.2, np.where(late, 1.0, c["imbalance"]))  # 50 rounds
+    c["u"] = np.where(late & (c["t"] < T0 + 12.5), 0.01, np.where(late, 1e-4, c["u"]))  # 50 rounds
     assert check(h)["quiet_convergence"]["held"]
 
 
@@ -245,3 +245,35 @@ def test_row_columns_read_back_what_the_row_log_wrote(tmp_path):
     c = checker.read_row_columns(tmp_path / "rows.msgpack")
     assert c["round"].tolist() == [0, 1, 2, 3, 4] and c["psi"][3] == pytest.approx(0.3)
     assert json.dumps(c["agents"].tolist()) == "[2.0, 2.0, 2.0, 2.0, 2.0]"
+
+
+# -- one short nemesis on real processes -----------------------------------------------------------
+KNOWN_AGENT_DEFECTS = {"memory_flat": "test_agent_defects.py::test_a_covering_machine_keeps_no_state_per_round"}
+"""Invariants an agent defect breaks, each with its strict-xfail reproducer: when the agent is
+fixed the reproducer passes (and fails as XPASS), and the entry goes."""
+SHORT_KINDS = "kill,crash,pause,restart,join,delay,garbage,supervisor"
+"""Every kind but partition (a lockstep agent isolated past merge_wait races through its rounds
+alone: an agent defect, tests/runtime/test_agent_defects.py) and loss (lockstep has no
+retransmission)."""
+
+
+def test_a_short_nemesis_run_holds_every_invariant(tmp_path):
+    from poricov.runtime.chaos.nemesis import SCHEDULE_FILE, run_nemesis
+    from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
+
+    schedule = make_schedule(5, 4, 60, kinds=parse_kinds(SHORT_KINDS, True), lockstep=True)
+    assert len(schedule.faults) >= 2
+    with time_limit(300):
+        result = run_nemesis(schedule, tmp_path, base_port=19760, swarm="nemshort")
+    assert swarm_processes("nemshort") == []
+    assert Schedule.from_json((tmp_path / SCHEDULE_FILE).read_text()).to_json() == schedule.to_json()
+    assert set(result) >= {"seed", "agents", "duration_s", "schedule", "invariants", "crashes", "exit_codes"}
+    assert result["seed"] == 5 and result["agents"] == 4 and result["duration_s"] == 60
+    assert [f["kind"] for f in result["schedule"]] == [f.kind for f in schedule.faults]
+    for name, v in result["invariants"].items():
+        assert set(v) == {"held", "first_broken_round", "detail"}
+        assert v["held"] or name in KNOWN_AGENT_DEFECTS, (name, v["detail"])
+        assert v["held"] == (v["first_broken_round"] is None)
+    assert result["crashes"] == sum(1 for f in schedule.faults if f.kind == "crash")
+    assert result["rounds"] > 500
+    assert json.loads((tmp_path / "nemesis.json").read_text())["invariants"] == json.loads(json.dumps(result["invariants"]))

@@ -1,5 +1,6 @@
-"""run.mcap of a real `poricov run` (lockstep agent processes over Zenoh): it opens with the mcap
-reader and holds, for every cover round, one scene update per frame with one entity per live
+"""run.mcap of a real `poricov run --view` (lockstep agent processes over Zenoh, a viewer
+connected to the live view): the swarm computes what the in-process simulator does to 1e-9; the
+recording opens with the mcap reader and holds, for every cover round, one scene update per frame with one entity per live
 agent and the bars, whose positions are the run's own to 1e-9 (report.json for the end, the
 agents' rows for every round); and a run directory without the supervisor's files (killed)
 still replays from the agents' row logs.
@@ -13,6 +14,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 
@@ -20,28 +22,45 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from poricov.agent.world import COARSE
 from poricov.mapper.inverse import InverseMap
 from poricov.mapper.reference import load_map
+from poricov.runtime.bench.view import Viewer
 from poricov.runtime.cli import main as cli
+from poricov.runtime.setup.prepare import prepare
+from poricov.runtime.setup.scenario_file import load_scenario
+from poricov.runtime.sim.simulate import simulate
 from poricov.runtime.swarm.report import metric_rows_from_run, trace_from_metrics
 from poricov.runtime.view.history import load_history
 from poricov.runtime.view.mcap_read import read_messages
 from tests.paths import REPO
-from tests.runtime.test_lockstep_equality import OVERRIDES
+from tests.runtime.test_lockstep_equality import OVERRIDES, _assert_equal_to_simulate
 from tests.runtime.test_zenoh_helpers import swarm_processes
 
 TOL = 1e-9
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
+def live_run(tmp_path_factory):
+    """`poricov run --view` of the small scenario with a viewer subscribed to every channel:
+    (run directory, the viewer)."""
     out = tmp_path_factory.mktemp("view") / "run"
     swarm = "viewrec"
+    port = _free_port()
     cmd = [sys.executable, "-m", "poricov.runtime.cli", "run", "--swarm", swarm, "--out", str(out), "--timeout", "200",
-           "--base-port", "19720", "--map-source", "reference", "--resolution", "coarse"]
+           "--base-port", "19720", "--map-source", "reference", "--resolution", "coarse",
+           "--view", "--view-at", f"127.0.0.1:{port}"]
     for o in OVERRIDES:
         cmd += ["--set", o]
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    viewer = Viewer("127.0.0.1", port, connect_timeout=120.0)
+    viewer.start()
     p = subprocess.Popen(cmd, cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          start_new_session=True)
     try:
@@ -50,10 +69,28 @@ def run_dir(tmp_path_factory):
         os.killpg(p.pid, signal.SIGKILL)
         p.communicate()
         pytest.fail("poricov run did not finish in 280 s")
+    finally:
+        viewer.stop()
+        viewer.join(5.0)
     assert p.returncode == 0, stderr.decode()[-2000:]
     assert b"run.mcap" in stdout
     assert swarm_processes(swarm) == []
-    return out
+    return out, viewer
+
+
+@pytest.fixture(scope="module")
+def run_dir(live_run):
+    return live_run[0]
+
+
+def test_the_live_view_served_the_run_and_changed_nothing_it_computed(live_run):
+    """The swarm watched live equals the in-process simulator to 1e-9 at every round."""
+    out, viewer = live_run
+    assert viewer.connected.is_set()
+    assert viewer.messages.get("/S/surface", 0) >= 1 and viewer.messages.get("/Xi/swarm", 0) >= 1
+    scenario = load_scenario(None, OVERRIDES)
+    report, trace = simulate(scenario, *prepare(scenario, resolution=COARSE))
+    _assert_equal_to_simulate(report, trace, json.loads((out / "report.json").read_text()), metric_rows_from_run(out))
 
 
 def _scenes(path, topic):
