@@ -125,7 +125,7 @@ def main(sizes: list[int], meshes_dir: Path | None, as_json: bool, family: int =
 
 def _table(rows: list[dict]) -> None:
     hdr = (f"{'mesh':<26}{'ok':>4}{'verts':>8}{'holes':>6}{'sec':>7}{'MiB':>6}{'mean°':>7}{'std°':>7}{'max°':>7}{'|μ|max':>7}"
-           f"{'flips':>6}{'circle err':>11}{'LSCM°':>7}{'÷LSCM':>7}{'PACM sec':>9}{'PACM mean°':>11}")
+           f"{'flips':>6}{'circle err':>11}{'LSCM°':>8}{'÷LSCM':>9}{'PACM sec':>9}{'PACM mean°':>11}")
     print(hdr)
     for r in rows:
         if "vertices" not in r:
@@ -138,7 +138,7 @@ def _table(rows: list[dict]) -> None:
         print(
             f"{r['mesh']:<26}{'yes' if r['success'] else 'no':>4}{r['vertices']:>8}{r['holes']:>6}{r['seconds']:>7.2f}"
             f"{r['peak_rss_mib']:>6.0f}{r['angle_distortion_mean_deg']:>7.2f}{r['angle_distortion_std_deg']:>7.2f}"
-            f"{r['angle_distortion_max_deg']:>7.1f}{r['mu_max']:>7.3f}{r['flipped_faces']:>6}{err:>11.1e}{floor:>7.2f}{ratio:>7.2f}"
+            f"{r['angle_distortion_max_deg']:>7.1f}{r['mu_max']:>7.3f}{r['flipped_faces']:>6}{err:>11.1e}{floor:>8.3f}{ratio:>9.3g}"
             + (f"{p['seconds']:>9.2f}{p['mean_deg']:>11.2f}" if p else "")
         )
     for group in ("family", "shared", "generated"):

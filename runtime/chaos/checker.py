@@ -460,10 +460,8 @@ def _read(path: Path) -> list[dict]:
 
 def load_history(run_dir: str | Path) -> History:
     """A History from a nemesis run directory (poricov.runtime.chaos.nemesis.run_nemesis)."""
-    from poricov.runtime.chaos.nemesis import SCHEDULE_FILE, Schedule
-
     run = Path(run_dir)
-    schedule = Schedule.from_json((run / SCHEDULE_FILE).read_text())
+    schedule = _schedule(run)
     meta = json.loads((run / "nemesis-run.json").read_text())
     cover = meta["cover_wall"] or 0.0
     sup = _read(run / "events.jsonl")
@@ -495,13 +493,13 @@ def load_history(run_dir: str | Path) -> History:
             elif kind == "log" and e.get("text") in NO_RING_TEXTS:
                 views[a].append((float(e["t"]), None))
             elif kind == "log" and e.get("text") == "covering":  # after planning: the ring of the whole swarm
-                views[a].append((float(e["t"]), tuple(range(1, schedule.agents + 1))))
+                views[a].append((float(e["t"]), tuple(range(1, schedule["agents"] + 1))))
     faults = []
-    for f, fired in zip(schedule.faults, meta["fired"]):
+    for f, fired in zip(schedule["faults"], meta["fired"]):
         if fired.get("fired_wall") is None:
             continue
-        faults.append(Span(f.kind, float(fired["fired_wall"]), fired.get("undone_wall"), tuple(f.agents),
-                           tuple(tuple(g) for g in f.groups)))
+        faults.append(Span(f["kind"], float(fired["fired_wall"]), fired.get("undone_wall"), tuple(f["agents"]),
+                           tuple(tuple(g) for g in f["groups"])))
     rows = {a: read_row_columns(run / "agents" / str(a) / "rows.msgpack") for a in sorted({i.agent for i in incs})}
     rss = [(float(e["t"]), int(e["agent"]), e.get("pid"), {k: e[k] for k in ("rss_kb", "anon_kb", "file_kb") if k in e})
            for e in sup if e.get("kind") == "rss"]
@@ -509,8 +507,8 @@ def load_history(run_dir: str | Path) -> History:
             if e.get("kind") == "metric" and e.get("name") == "agent" and "psi" in (e.get("value") or {})]
     scenario = json.loads((run / "scenario.json").read_text())
     h = History(rows=rows, views=views, incarnations=incs, faults=faults,
-                quiet=[(cover + a, cover + b) for a, b in schedule.quiet], stop=float(stop),
-                lockstep=schedule.lockstep, rss=rss, live_rows=live, r_a=float(scenario["metric"]["r_a"]),
+                quiet=[(cover + a, cover + b) for a, b in schedule["quiet"]], stop=float(stop),
+                lockstep=bool(schedule["lockstep"]), rss=rss, live_rows=live, r_a=float(scenario["metric"]["r_a"]),
                 imbalance=float(scenario["convergence"]["imbalance"]), u_max=float(scenario["convergence"]["u"]))
     _attach_world(h, run)
     return h
@@ -530,19 +528,21 @@ def _attach_world(h: History, run: Path) -> None:
     h.workload = world.workload.sector_workloads
 
 
+def _schedule(run: Path) -> dict:
+    """<run>/schedule.json as written by poricov.runtime.chaos.nemesis (Schedule.to_json)."""
+    return json.loads((run / "schedule.json").read_text())
+
+
 def check_run(run_dir: str | Path) -> dict:
     """The nemesis' JSON for a run directory: seed, agents, duration_s, schedule, invariants,
     crashes, exit_codes (and the rounds the swarm ran)."""
-    from poricov.runtime.chaos.nemesis import SCHEDULE_FILE, Schedule
-    from dataclasses import asdict
-
     run = Path(run_dir)
-    schedule = Schedule.from_json((run / SCHEDULE_FILE).read_text())
+    schedule = _schedule(run)
     h = load_history(run)
     invariants = check(h)
     crashes = sum(1 for inc in h.incarnations if inc.reason)
     rounds = max((int(c["round"].max()) for c in h.rows.values() if len(c["round"])), default=0)
-    return {"seed": schedule.seed, "agents": schedule.agents, "duration_s": schedule.duration_s,
-            "lockstep": schedule.lockstep, "schedule": [asdict(f) for f in schedule.faults], "invariants": invariants,
+    return {"seed": schedule["seed"], "agents": schedule["agents"], "duration_s": schedule["duration_s"],
+            "lockstep": schedule["lockstep"], "schedule": schedule["faults"], "invariants": invariants,
             "crashes": crashes, "exit_codes": [dict(agent=i.agent, pid=i.pid, exit_code=i.exit_code)
                                                for i in h.incarnations], "rounds": rounds}
