@@ -121,6 +121,9 @@ class PatchMapStats:
     adopted_final: bool = False
     followed: bool = False  # owned no patch in some attempt (waited for the owners' τ)
     assignments_checked: int = 0
+    assignments_rejected: int = 0  # a PatchAssignment that contradicts our decomposition
+    stage_mismatches: int = 0      # a record of an exchange whose stage is not ours
+    script_errors: int = 0         # exchanges whose records the script could not use: restarted
 
 
 class PatchMapPhase:
@@ -191,17 +194,31 @@ class PatchMapPhase:
                                                vertices=self.dec.patches[p].vertices, neighbours=nb)))
         return out
 
-    def _check_assignment(self, m: PatchAssignment) -> None:
-        p = m.patch
-        if p >= self.dec.n_patches or not np.array_equal(m.vertices, self.dec.patches[p].vertices):
-            raise RuntimeError(f"patch map: agent {m.env.sender} decomposed S differently (its patch {p} is not ours): "
-                               "every agent must map the same surface with the same code.")
-        self.stats.assignments_checked += 1
+    def _check_assignment(self, m: PatchAssignment) -> list:
+        """A peer's PatchAssignment against our decomposition. A contradiction (another surface,
+        other code, or a forgery) is counted and dropped: the records that matter are checked
+        again, exchange by exchange, by the slot owners and stages they must carry."""
+        p, sender = m.patch, m.env.sender
+        if p < self.dec.n_patches and np.array_equal(m.vertices, self.dec.patches[p].vertices):
+            self.stats.assignments_checked += 1
+            return []
+        self.stats.assignments_rejected += 1
+        if sender == self.me or sender in self._excluded or not 1 <= sender <= self.scenario.agents:
+            return []
+        # the sender maps another S (or a forger speaks for it): map without it, as if it had
+        # left — its patches are re-assigned once, and it follows our τ if it maps ours after all
+        self._excluded.add(sender)
+        self._suspects.discard(sender)
+        out = [Log("warning", "patch map: a PatchAssignment contradicts our decomposition; mapping without its sender",
+                   dict(agent=self.me, sender=sender, patch=int(p), left_out=sorted(self._dead)))]
+        self._restart(out)
+        return out
 
     def on_message(self, key: str, message) -> MapStep:
         if isinstance(message, PatchAssignment):
-            if self.result is None and getattr(self, "dec", None) is not None:
-                self._check_assignment(message)
+            if self.result is None and self._final is None and getattr(self, "dec", None) is not None:
+                out = self._check_assignment(message)
+                return self._advance(out) if out else MapStep()
             return MapStep()
         if not isinstance(message, MapData):
             return MapStep()
@@ -452,16 +469,39 @@ class PatchMapPhase:
                     del box[slot]
                     self.stats.dropped += 1
                     break
-                if their_stage != stage[:128]:
-                    raise RuntimeError(f"patch map diverged: exchange {seq} is {stage!r} here but {their_stage!r} at agent {sender}.")
+                if their_stage != stage[:128]:  # not this exchange's record: wait for the owner's
+                    del box[slot]
+                    self.stats.stage_mismatches += 1
+                    break
                 ready[slot] = recs
             else:
                 self._waiting = None
                 self._inbox.pop((a, seq), None)  # consumed (our own records stay in _sent)
-                self._handle(self._co.resume(ready), out)
+                try:
+                    reply = self._co.resume(ready)
+                except Exception as exc:  # noqa: BLE001 — records off the wire the script cannot use
+                    self._script_error(seq, exc, out)
+                    return MapStep(out, self.result)
+                self._handle(reply, out)
                 continue
             break
         return MapStep(out, self.result)
+
+    def _script_error(self, seq: int, exc: Exception, out: list) -> None:
+        """The script raised on an exchange's records: records that are well-formed but wrong
+        (a forged sender in plain mode, a peer with other data). The attempt starts again from
+        its first exchange; the owners' records are asked for again (our re-sent records prompt
+        their replies), so a forgery that won a slot once does not win it for good. This waits
+        for peers, it never spins: each retry needs new messages to get anywhere."""
+        self.stats.script_errors += 1
+        out.append(Log("warning", "patch map: an exchange's records were unusable; restarting the attempt",
+                       dict(agent=self.me, seq=seq, error=f"{type(exc).__name__}: {exc}"[:300],
+                            errors=self.stats.script_errors)))
+        self._co = None  # the script died with the exception
+        self._parts.clear()
+        self._inbox = {k: v for k, v in self._inbox.items() if k[0] != self.stats.attempt}
+        self._restart(out)
+        self._advance(out)
 
     def _finish(self, value, out: list):
         from poricov.mapper.reference import ConformalMap

@@ -419,13 +419,15 @@ def combine_settings(layers) -> FaultSettings:
 
 
 # -- chaos TOML ------------------------------------------------------------------------------
-_FAULT_FIELDS = {"kind", "at_iteration", "agents", "duration_s", "groups", "count", "seed", "from_start", "until_round"}
+_FAULT_FIELDS = {"kind", "at_iteration", "agents", "duration_s", "groups", "count", "seed", "from_start", "until_round",
+                 "at_s", "rate", "live"}
 _NET_FIELDS = {f for f in FaultSettings.__dataclass_fields__ if f != "group"}
 
 
 def load_chaos(path) -> list[ChaosFault]:
     """A chaos schedule from TOML: one [[fault]] table per fault, the ChaosFault fields
-    (kind, at_iteration, agents, duration_s, groups, count, seed, from_start, until_round) and, for net, the
+    (kind, at_iteration, agents, duration_s, groups, count, seed, from_start, until_round, at_s, rate,
+    live) and, for net, the
     FaultSettings fields (loss, delay_s, jitter_s, duplicate, reorder, reorder_s). E.g.
 
         [[fault]]

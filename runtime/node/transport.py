@@ -5,6 +5,8 @@ raised) → fault layer → sink(event). The fault layer is pass-through unless 
 FaultSettings: loss, delay with jitter, duplication, reordering, and a partition that
 also hides the peers outside this agent's group (PeerLeft on partition, PeerJoined on heal).
 Faults act on what *this* agent receives; a link-wide fault is the same settings on every agent.
+Commands (poricov/<swarm>/cmd/…, the supervisor's orders) pass the fault layer untouched: a crash
+ordered during a partition must happen.
 A fault active from the very start (discovery and planning included) comes in the environment:
 PORICOV_FAULTS=<FaultSettings JSON> (the supervisor sets it when it spawns the agent).
 """
@@ -211,8 +213,10 @@ class Transport:
             with self._lock:
                 self._rejected["foreign_swarm"] += 1
             return
-        ev = CommandReceived(message) if is_cmd else MessageReceived(key, message)
-        self._inbound(ev, sender_of(message))
+        if is_cmd:  # the supervisor's orders (a fault to inject among them) are not the network's to lose
+            self.sink(CommandReceived(message))
+            return
+        self._inbound(MessageReceived(key, message), sender_of(message))
 
     def _inbound(self, event: Any, sender: int | None) -> None:
         if self._passthrough:

@@ -51,7 +51,9 @@ def scenario_mesh(scenario: Scenario) -> SurfaceMesh:
 def _per_vertex(scenario: Scenario, cmap: ConformalMap):
     if scenario.density.per_vertex is None:
         return None
-    return load_per_vertex_density(scenario.density.per_vertex, cmap.mesh.n_vertices)
+    # one value per vertex of the user's mesh; vertices validation inserted get interpolated ones
+    mesh = cmap.mesh
+    return mesh.extend_vertex_values(load_per_vertex_density(scenario.density.per_vertex, mesh.n_input_vertices))
 
 
 MAP_SOURCES = ("patches", "reference")

@@ -24,6 +24,7 @@ def add_view_arguments(p: argparse.ArgumentParser, simulate: bool = False) -> No
 
 
 def _start_view(args, show):
+    """The in-process live view of `poricov simulate --view` (None without --view)."""
     if not getattr(args, "view", False):
         return None
     from poricov.runtime.view.live import LiveView, parse_address
@@ -33,24 +34,26 @@ def _start_view(args, show):
         view = LiveView(host, port)
     except RuntimeError as exc:  # the port is taken: one line, exit 2 (commands.common.dispatch)
         raise ValueError(f"--view: cannot serve on {host}:{port} ({exc}); choose another with --view-at.") from None
-    if show is not None:
-        show.note(f"live view on {view.url} — open it in Foxglove or Lichtblick (docs/viewing.md)")
+    _announce(view.url, show)
     return view
 
 
-def _end_view(view, args, show) -> None:
-    if view is None:
+def _announce(url: str, show) -> None:
+    if show is not None:
+        show.note(f"live view on {url} — open it in Foxglove or Lichtblick (docs/viewing.md)")
+
+
+def _hold(args, url: str, show) -> None:
+    """--view-hold: serve the last scene until Ctrl-C (or SIGTERM)."""
+    if not args.view_hold:
         return
-    if args.view_hold:
-        view.poll(force=True)
-        if show is not None:
-            show.note(f"run over; still serving {view.url} — Ctrl-C to quit")
-        try:
-            while True:
-                time.sleep(0.5)
-        except KeyboardInterrupt:
-            pass
-    view.close()
+    if show is not None:
+        show.note(f"run over; still serving {url} — Ctrl-C to quit")
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
 
 
 def _record(out: Path, args, show, world=None) -> None:
@@ -85,11 +88,16 @@ class RunWatch:
         if self.progress is not None:
             self.listeners.append(SwarmProgress(self.progress, out, scenario.agents, scenario.iterations,
                                                 scenario.gains.K_star))
-        self.view = _start_view(args, self.progress)
-        if self.view is not None:
-            from poricov.runtime.view.live import LiveRun
+        self.view = self.live = None
+        if args.view:
+            from poricov.runtime.view.live import parse_address
+            from poricov.runtime.view.live_run import LiveRun, ViewProcess
 
-            self.listeners.append(LiveRun(self.view, out, scenario))
+            host, port = parse_address(args.view_at)
+            self.view = ViewProcess(out, host, port)  # ValueError when it cannot serve there
+            self.live = LiveRun(self.view)
+            self.listeners.append(self.live)
+            _announce(self.view.url, self.progress)
 
     def swarm_done(self) -> None:
         """The swarm has stopped: end the progress line."""
@@ -99,7 +107,10 @@ class RunWatch:
     def finish(self) -> None:
         """After report.json: run.mcap, then the live view's end."""
         _record(self.out, self.args, self.progress)
-        _end_view(self.view, self.args, self.progress)
+        if self.view is not None:
+            self.live.flush(force=True)
+            _hold(self.args, self.view.url, self.progress)
+            self.view.close()
 
 
 class SimulateWatch:
@@ -141,4 +152,7 @@ class SimulateWatch:
             if not self.args.json:
                 print(f"wrote {out}/ (scenario.json, map.npz, agents/<id>/rows.msgpack, report.json)")
             _record(Path(out), self.args, self.progress, world)
-        _end_view(self.view, self.args, self.progress)
+        if self.view is not None:
+            self.view.poll(force=True)
+            _hold(self.args, self.view.url, self.progress)
+            self.view.close()

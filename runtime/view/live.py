@@ -1,19 +1,16 @@
 """The live view: a Foxglove WebSocket server (foxglove-sdk, default ws://127.0.0.1:8765) showing
 the swarm while it runs, on the channels of poricov.runtime.view.foxglove_log.
 
-LiveView holds the latest state of every agent and draws it at most every `period` seconds.
-`poricov simulate --view` feeds it every round (on_round); `poricov run --view` attaches a
-LiveRun to the supervisor (Supervisor.listeners), which hears each agent's live rows — a sample,
-at most one per agent every 20 ms (poricov.runtime.node.telemetry) — and liveliness: a failed
-agent turns grey and drops out of the ring, a joiner appears. The map is picked up from the run
-directory once it is there (poricov.runtime.view.history.find_map). Output only: what the view
-does never reaches the agents; its cost is the supervisor process's CPU (bench-view).
+LiveView holds the latest state of every agent and draws it at most every `period` seconds: a
+failed agent turns grey at its last position and drops out of the ring, a joiner appears with
+its first row. `poricov simulate --view` feeds it every round (on_round) in its own process;
+`poricov run --view` runs it in a process of its own at the lowest priority, fed by the
+supervisor (poricov.runtime.view.live_run). Output only: nothing it does reaches the agents.
 """
 from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 
 import foxglove
 import numpy as np
@@ -96,6 +93,14 @@ class LiveView:
             self.failed[a] = np.array([float(last["x"]), float(last["y"])])
             self.gone.append(a)
 
+    def apply(self, rows: dict[int, dict], failed: dict[int, tuple[float, float]], gone) -> None:
+        """Take over a whole state: the live agents' latest rows, the failed agents' last p̂ and
+        who failed since the last one (poricov.runtime.view.live_run's snapshots)."""
+        self.rows = {int(a): dict(r) for a, r in rows.items()}
+        self.alive = set(self.rows)
+        self.failed = {int(a): np.asarray(q, float) for a, q in failed.items()}
+        self.gone += [int(a) for a in gone]
+
     def on_round(self, t, ids, p, rec) -> None:
         """poricov.runtime.sim.simulate's on_round: round t's exact state."""
         for a in set(self.rows) - set(ids):
@@ -147,39 +152,3 @@ class LiveView:
 
     def close(self) -> None:
         self.server.stop()
-
-
-class LiveRun:
-    """A Supervisor listener feeding a LiveView from `poricov run`'s supervisor; the map (and the
-    World, for the targets) is loaded from the run directory as soon as the agents have it."""
-
-    def __init__(self, view: LiveView, out: str | Path, scenario, clock=time.monotonic):
-        self.view, self.out, self.scenario, self.clock = view, Path(out), scenario, clock
-        self._looked = -1e18
-
-    def __call__(self, kind: str, **f) -> None:
-        if kind == "metric":
-            v = f.get("values") or {}
-            if "psi" in v and "x" in v:
-                self.view.row(f["agent"], f["round"], v)
-        elif kind == "peer" and not f.get("alive"):
-            self.view.left(f["agent"])
-        elif kind == "tick":
-            if self.view.builder is None:
-                self._look_for_map()
-            self.view.poll()
-
-    def _look_for_map(self) -> None:
-        now = self.clock()
-        if now - self._looked < MAP_POLL:
-            return
-        self._looked = now
-        from poricov.mapper.reference import load_map
-        from poricov.runtime.view.history import find_map, load_run_world
-
-        map_path, world_path = find_map(self.out)
-        if map_path is None:
-            return
-        cmap = load_map(map_path)
-        world = load_run_world(self.scenario, cmap, world_path) if self.view.targets else None
-        self.view.set_map(cmap, self.scenario, world)

@@ -252,7 +252,7 @@ def test_left_out_keeps_someone_mapping():
     assert attempt_of({2, 5}) == attempt_of({5, 2}) != attempt_of({2}) > 0
 
 
-def test_an_agent_with_another_surface_is_refused_by_name(default, close_phases):
+def test_an_agent_with_another_surface_is_counted_never_raised(default, close_phases):
     from poricov.mapper.surface import generate_surface
     from poricov.mapper.validate import validate_mesh
 
@@ -265,9 +265,11 @@ def test_an_agent_with_another_surface_is_refused_by_name(default, close_phases)
     bus = InMemorySwarm(ms, seed=0)
     close_phases(bus)
     bus.start()
-    with pytest.raises(RuntimeError, match="decomposed S differently"):
-        bus.run(until=_mapped, max_time=600.0)
-    assert builder.maps == []
+    bus.run(until=_mapped, max_time=600.0)  # its contradictions are counted and dropped, never raised
+    honest = [i for i in ms if i != 3]
+    assert all(ms[i].map_phase.stats.assignments_rejected >= 1 for i in honest)
+    for cmap, _ in builder.maps:  # nobody took its records into a τ of ours
+        assert cmap.mesh is mesh or cmap.mesh is other
 
 
 SHARED_MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
