@@ -138,6 +138,8 @@ class SwarmProgress:
         self.alive: set[int] = set()
         self.ever: set[int] = set()
         self.rows: dict[int, dict] = {}  # agent → its latest cover row
+        self.finished: set[int] = set()  # agents that reported their final state
+        self.gone: list[int] = []  # tokens gone since the last tick
         self.round = -1
         self.phase = "starting"
         self.detail = ""
@@ -155,24 +157,38 @@ class SwarmProgress:
                 self.alive.add(a)
                 self.ever.add(a)
             elif a in self.alive:
-                self.alive.discard(a)
-                self.rows.pop(a, None)
-                at = f" at round {self.round}" if self.round >= 0 else ""
-                self.p.note(f"agent {a} failed{at}: its liveliness token is gone ({len(self.alive)} alive)")
+                self.gone.append(a)  # judged at the next tick: its last Metrics may still be queued
         elif kind == "metric":
             v = f.get("values") or {}
             if "psi" in v and "x" in v:
                 self.rows[int(f["agent"])] = v
                 self.round = max(self.round, int(f["round"]))
                 self._enter("cover")
+            elif "psi_final" in v:
+                self.finished.add(int(f["agent"]))
             elif "k_star" in v:
                 self._enter("cover")
             elif "centre_rounds" in v:
                 self._enter("plan")
+        elif kind == "tick":
+            self._judge_gone()
         elif kind == "fault":
+            planned = f" (scheduled for round {f['at_iteration']})" if "at_iteration" in f else ""
             self.p.note(f"fault: {f.get('fault')} of agent(s) {', '.join(map(str, f.get('agents', ())))}"
-                        f" at round {f.get('round')}")
+                        f" at round {f.get('round')}{planned}")
         self._show()
+
+    def _judge_gone(self) -> None:
+        """Agents whose token went: failed, unless they had reported their final state (an agent's
+        token goes as it exits after its last round)."""
+        for a in self.gone:
+            if a in self.finished or a not in self.alive:
+                continue
+            self.alive.discard(a)
+            self.rows.pop(a, None)
+            at = f" at round {self.round}" if self.round >= 0 else ""
+            self.p.note(f"agent {a} failed{at}: its liveliness token is gone ({len(self.alive)} alive)")
+        self.gone = []
 
     _ORDER = ("starting", "mapping τ", "World", "centre", "plan", "cover")
 

@@ -494,6 +494,11 @@ def load_history(run_dir: str | Path) -> History:
                 views[a].append((float(e["t"]), None))
             elif kind == "log" and e.get("text") == "covering":  # after planning: the ring of the whole swarm
                 views[a].append((float(e["t"]), tuple(range(1, schedule["agents"] + 1))))
+    from poricov.runtime.swarm.report import death_reason
+
+    for inc in incs:
+        if inc.reason is None and inc.exit_code not in (None, 0, -signal.SIGKILL):
+            inc.reason = death_reason(run, inc.agent, inc.pid, inc.exit_code)
     faults = []
     for f, fired in zip(schedule["faults"], meta["fired"]):
         if fired.get("fired_wall") is None:
@@ -540,7 +545,7 @@ def check_run(run_dir: str | Path) -> dict:
     schedule = _schedule(run)
     h = load_history(run)
     invariants = check(h)
-    crashes = sum(1 for inc in h.incarnations if inc.reason)
+    crashes = sum(1 for inc in h.incarnations if inc.exit_code == 1)  # an exception (injected ones too)
     rounds = max((int(c["round"].max()) for c in h.rows.values() if len(c["round"])), default=0)
     return {"seed": schedule["seed"], "agents": schedule["agents"], "duration_s": schedule["duration_s"],
             "lockstep": schedule["lockstep"], "schedule": schedule["faults"], "invariants": invariants,

@@ -136,6 +136,7 @@ class ChaosSupervisor(Supervisor):
         self._layers: dict[int, dict[int, FaultSettings]] = {}  # agent → id(fault) → its inbound settings
         self.cover_t0: float | None = None  # monotonic: the first cover round seen (at_s triggers)
         self.adversary = adversary  # poricov.runtime.chaos.adversary.Adversary for garbage with live
+        self.n_initial = max(self.ids)  # the scenario's N: ids beyond it exist only by a join
         for f in self.chaos:
             if f.from_start:
                 f.fired_round, f.fired_wall = -1, time.time()
@@ -237,7 +238,8 @@ class ChaosSupervisor(Supervisor):
         waiting = [a for a in f.agents if a in self.procs and self.procs[a].exit_code is None]
         for a in f.agents:
             if a not in waiting and str(a) not in f.sent:
-                self.spawn(a)
+                # an id beyond the scenario's N came by a join: it comes back the same way
+                self.spawn(a, options={"join": "1"} if a > self.n_initial else None)
                 f.sent[str(a)] = 1
                 self.rec.event("chaos_restart", agent=a)
         if waiting and f not in self._pending:

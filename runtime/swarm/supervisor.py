@@ -371,7 +371,7 @@ class Supervisor:
                 for a in f.agents:
                     self.signal(a, f.kind)
                 self.rec.event("fault", fault=f.kind, agents=f.agents, at_iteration=f.at_iteration, round=r)
-                self._tell("fault", fault=f.kind, agents=f.agents, round=r)
+                self._tell("fault", fault=f.kind, agents=f.agents, at_iteration=f.at_iteration, round=r)
 
     def signal(self, agent_id: int, kind: str) -> None:
         """Send the fault `kind` (kill | pause | resume | term) to one agent's process group."""

@@ -81,6 +81,8 @@ class LiveRun:
         self.rows: dict[int, dict] = {}
         self.failed: dict[int, tuple[float, float]] = {}
         self.gone: list[int] = []
+        self.finished: set[int] = set()  # reported their final state: their exit is no failure
+        self._tokens_gone: list[int] = []
         self._sent = -1e18
         self._changed = False
 
@@ -92,13 +94,20 @@ class LiveRun:
                 self.rows[a] = dict(v, round=int(f["round"]))
                 self.failed.pop(a, None)
                 self._changed = True
+            elif "psi_final" in v:
+                self.finished.add(int(f["agent"]))
         elif kind == "peer" and not f.get("alive"):
-            last = self.rows.pop(int(f["agent"]), None)
-            if last is not None:
-                self.failed[int(f["agent"])] = (float(last["x"]), float(last["y"]))
-                self.gone.append(int(f["agent"]))
-                self._changed = True
+            self._tokens_gone.append(int(f["agent"]))
         elif kind == "tick":
+            # judged after the loop drained the data: an agent's token goes as it exits after its
+            # final Metrics, which may still have been queued when the token went
+            for a in self._tokens_gone:
+                last = None if a in self.finished else self.rows.pop(a, None)
+                if last is not None:
+                    self.failed[a] = (float(last["x"]), float(last["y"]))
+                    self.gone.append(a)
+                    self._changed = True
+            self._tokens_gone = []
             self.flush()
 
     def flush(self, force: bool = False) -> None:

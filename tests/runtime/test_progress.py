@@ -89,8 +89,9 @@ def test_swarm_progress_follows_the_phases_of_a_run(tmp_path):
     for r in range(41):
         for a in (1, 2):
             sp("metric", agent=a, round=r, values={"psi": 0.1, "x": 0.0, "y": 0.0, "u": 0.01 * a, "imbalance": 1.02})
-    sp("fault", fault="kill", agents=(2,), round=40)
+    sp("fault", fault="kill", agents=(2,), at_iteration=40, round=40)
     sp("peer", agent=2, alive=False)
+    sp("tick")
     sp("metric", agent=1, round=41, values={"psi": 0.1, "x": 0.0, "y": 0.0, "u": 0.001, "imbalance": 1.0})
     p.done()
     text = out.getvalue()
@@ -99,3 +100,19 @@ def test_swarm_progress_follows_the_phases_of_a_run(tmp_path):
     assert "World: τ in 324 mapping rounds" in text
     assert "cover: round 0/100, imbalance 1.0200, max |u| 1.0e-02, 2 alive" in text  # agent 1's row came first
     assert "(1 alive)" in text
+
+
+def test_agents_that_finish_are_not_reported_as_failed(tmp_path):
+    out, clock = io.StringIO(), Clock()
+    p = Progress(out, live=False, clock=clock, heartbeat=None)
+    sp = SwarmProgress(p, tmp_path, n_agents=2, iterations=10, episodes=2, follow_every=0.0, clock=clock)
+    for a in (1, 2):
+        sp("peer", agent=a, alive=True)
+    for a in (1, 2):
+        sp("metric", agent=a, round=9, values={"psi": 0.1, "x": 0.0, "y": 0.0, "u": 0.0, "imbalance": 1.0})
+    sp("peer", agent=1, alive=False)  # its token went before its last Metrics were drained
+    sp("metric", agent=1, round=10, values={"converged": 1, "psi_final": 0.1, "x_final": 0.0, "y_final": 0.0})
+    sp("peer", agent=2, alive=False)  # never reported its end: a failure
+    sp("tick")
+    text = out.getvalue()
+    assert "agent 1 failed" not in text and "agent 2 failed at round 9" in text
