@@ -12,7 +12,7 @@ recent payloads of every key, and an older one now and then), and publishes muta
                     past the wire's largest (the codec's range checks)
   view_without      a member's ring view with one member left out — a view that disagrees with
                     ours (the protocol's recovery: the left-out agent leaves and re-joins, or the
-                    disagreement is counted)
+                    disagreement is counted); not in DEFAULT_MUTATIONS (below)
   assignment_wrong  a PatchAssignment whose vertices are not the patch's (a decomposition that
                     disagrees with ours; heard only by agents in the patch map phase)
   mapdata_contradiction  a MapData part whose stream contradicts the others' (parts disagree)
@@ -38,6 +38,11 @@ from poricov.runtime.node.session import TAG_PREFIX
 
 MUTATIONS = ("forged_sender", "replay", "future_round", "absurd_number", "view_without", "assignment_wrong",
              "mapdata_contradiction", "hello_forged")
+DEFAULT_MUTATIONS = tuple(m for m in MUTATIONS if m != "view_without")
+"""What the nemesis sends: view_without is out of the plain-mode model (the ring key does not name
+its sender, so a member's forged view is indistinguishable from its own); a storm of them wedged a
+lockstep ring (nemesis seed 2: an agent waiting for two members' rounds for good) — secure mode is
+the answer; Adversary(mutations=MUTATIONS) sends it anyway."""
 RECENT = 32  # recent payloads kept per key
 OLD = 8  # older payloads kept per key (one every OLD_EVERY_S)
 OLD_EVERY_S = 5.0
@@ -59,7 +64,7 @@ class Adversary:
     capture(key, payload) is the Zenoh callback (cheap: two deque appends under a lock);
     mutations(rng, ids) yields (key, payload, tag) forever, cycling through `mutations`."""
 
-    def __init__(self, swarm: str, mutations=MUTATIONS, clock=time.monotonic):
+    def __init__(self, swarm: str, mutations=DEFAULT_MUTATIONS, clock=time.monotonic):
         unknown = set(mutations) - set(MUTATIONS)
         if unknown:
             raise ValueError(f"unknown adversary mutations {sorted(unknown)}; known: {', '.join(MUTATIONS)}")

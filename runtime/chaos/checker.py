@@ -234,8 +234,11 @@ def _latest_rows(h: History, when: float) -> dict[int, int]:
 def quiet_convergence(h: History, tl: _Timeline) -> dict:
     worst = []
     for k, (qs, qe) in enumerate(h.quiet):
-        start = max([qs] + [inc.alive or inc.spawned for inc in h.incarnations if inc.spawned <= qs
-                            and (inc.exited is None or inc.exited > qs) and (inc.alive or inc.spawned) <= qe])
+        # the burst is over when its faults are undone (as they were, a poll later than planned)
+        # and every process it started is up
+        start = max([qs] + [f.end for f in h.faults if f.end is not None and f.start < qs < f.end + 1.0]
+                    + [inc.alive or inc.spawned for inc in h.incarnations if inc.spawned <= qs
+                       and (inc.exited is None or inc.exited > qs) and (inc.alive or inc.spawned) <= qe])
         r0 = tl.round_at(start)
         if r0 is None:
             continue

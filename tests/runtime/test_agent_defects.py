@@ -1,10 +1,11 @@
 """Defects of the agent core that the nemesis and the adversary found, each as the smallest
 reproducer that fails today. They are marked xfail(strict=True): fixing the agent makes them
 pass, and strict turns that pass into a failure here, so the mark is removed with the fix.
-(agent/ is another engineer's; the runtime cannot work around them.)"""
+(agent/ is another engineer's; the runtime cannot work around them. The map phase's raises on a
+contradicting PatchAssignment or a record of another stage, found the same way, are fixed:
+tests/agent/test_patch_map_adversary.py.)"""
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from poricov.agent.inmemory import InMemorySwarm
@@ -12,8 +13,6 @@ from poricov.agent.machine import AgentConfig, AgentMachine
 from poricov.agent.map_phase import MapResult
 from poricov.agent.scenario import scenario_from_dict
 from poricov.agent.world import COARSE
-from poricov.protocol import keys
-from poricov.protocol.messages import MapData, PatchAssignment, envelope
 
 SWARM = "defects"
 BASE = dict(agents=4, surface=dict(generator=dict(holes=2, vertices=1000, seed=0)), gains=dict(K_star=2, T_eps=5.0),
@@ -62,51 +61,3 @@ def test_a_covering_machine_keeps_no_state_per_round(world):
     at_500 = len(bus.machines[1].history)
     bus.run(until=lambda b: all(b.machines[i].t >= 1500 for i in (1, 2)))
     assert len(bus.machines[1].history) == at_500  # today: 1,000 more records
-
-
-@pytest.fixture(scope="module")
-def mapping():
-    from poricov.agent.patch_map_phase import PatchMapPhase
-    from poricov.runtime.setup.prepare import scenario_mesh
-
-    sc = scenario_from_dict(dict(BASE, agents=3, iterations=10))
-    mesh = scenario_mesh(sc)
-
-    def phase():
-        p = PatchMapPhase(lambda s: mesh, lambda *a: None)
-        p.begin(SWARM, 1, sc)
-        return p
-
-    return phase
-
-
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="agent defect: PatchMapPhase._check_assignment raises RuntimeError on a "
-                                       "PatchAssignment that disagrees with our decomposition; a forged one (plain "
-                                       "mode: anyone can send it) killed every agent of a `poricov run`")
-def test_a_patch_assignment_that_disagrees_is_counted_and_dropped(mapping):
-    phase = mapping()
-    try:
-        p = phase.dec.patches[0].vertices
-        wrong = PatchAssignment(envelope(SWARM, 2), patch=0, owner=2, vertices=np.roll(p, 1), neighbours=(1,))
-        phase.on_message(keys.patch_key(SWARM, 0, "patch_assignment"), wrong)  # today: RuntimeError
-        assert phase.stats.dropped >= 1
-    finally:
-        phase.close()
-
-
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="agent defect: PatchMapPhase._advance raises RuntimeError ('patch map "
-                                       "diverged') on a MapData whose stage disagrees with ours, from the slot's owner "
-                                       "— a forged part (plain mode) kills the receiving agent")
-def test_a_map_record_with_another_stage_is_counted_and_dropped(mapping):
-    phase = mapping()
-    try:
-        seq, stage, expect = phase._waiting
-        slot, owner = next((s, o) for s, o in sorted(expect.items()) if o != 1)
-        ours = next(iter(phase._sent.values()))[0]
-        forged = MapData(envelope(SWARM, owner, round=seq), attempt=phase.stats.attempt, seq=seq,
-                         stage="not " + stage[:100], slot=slot, reply=False, part=0, parts=1, header=ours.header,
-                         data=ours.data, excluded=())
-        phase.on_message(keys.agent_key(SWARM, owner, "map_data"), forged)  # today: RuntimeError
-        assert phase.stats.dropped >= 1
-    finally:
-        phase.close()

@@ -176,6 +176,18 @@ def test_a_quiet_period_that_does_not_converge_is_reported_from_its_first_round(
     assert check(h)["quiet_convergence"]["held"]
 
 
+def test_a_quiet_period_starts_when_its_burst_is_over_as_it_happened():
+    """A pause undone a poll later than planned: the quiet period counts from the resume, with
+    the resumed agent live (it is not left out of the ring the others must form with it)."""
+    h = _history()
+    h.faults = [Span("pause", T0 + 9.0, T0 + 12.3, agents=(3,))]  # planned to end at T0 + 12.0
+    got = check(h)["quiet_convergence"]
+    assert got["held"], got["detail"]
+    h.rows[3]["u"] = np.where(h.rows[3]["t"] >= T0 + 12.3, 0.01, h.rows[3]["u"])  # and it is checked
+    got = check(h)["quiet_convergence"]
+    assert not got["held"] and abs(got["first_broken_round"] - _round_at(T0 + 12.3)) <= 1
+
+
 def test_crossed_bars_are_reported_at_their_round():
     h = _history()
     r = 777
