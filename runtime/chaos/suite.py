@@ -68,11 +68,13 @@ GARBAGE_PER_KEY = 10_000
 """Random payloads the matrix's garbage row sends on EVERY key of the swarm: 48 keys for
 4 agents, 480,000 payloads, each key cycling through its variants (poricov.runtime.chaos.faults.garbage_corpus),
 sent unpaced and lossless (ChaosSupervisor._garbage: BLOCK publishers)."""
-GARBAGE_ITERATIONS = 1500
+GARBAGE_ITERATIONS = 2500
 """Lockstep rounds of the garbage row: the flood (fired at round 5) slows rounds to ~10–20/s while
-it lasts and is over by round ~300–400 here; it stops at GARBAGE_UNTIL_ROUND whatever is left to
-send, so it is over before the run on any machine (the row's `garbage.done_round`)."""
-GARBAGE_UNTIL_ROUND = GARBAGE_ITERATIONS - 300
+it lasts and is over by round ~300–1,200 here; it stops at GARBAGE_UNTIL_ROUND whatever is left to
+send, so it is over before the run on any machine (the row's `garbage.done_round`), and the 1,300
+rounds after it let every agent drain what it received (a loaded machine's agents still had
+payloads in hand 300 rounds after the flood stopped: received, not yet counted)."""
+GARBAGE_UNTIL_ROUND = 1200
 
 
 def default_cases() -> list[ChaosCase]:
@@ -85,9 +87,10 @@ def default_cases() -> list[ChaosCase]:
                   victims=(2, 3, 4)),
         ChaosCase("crash 1 of 4 @30 (exception)", lambda: [ChaosFault("crash", 30, agents=(4,))], victims=(4,),
                   expected_crashes=1),
-        # lockstep rounds run ~100/s here: 600 leave the run going well past the resume (5 s)
+        # lockstep rounds run ~100–120/s here: 3,000 leave the run going well past the resume (5 s);
+        # with 600 the three others were done 0.4 s after it
         ChaosCase("pause 1 for 5 s @20", lambda: [ChaosFault("pause", 20, agents=(4,), duration_s=5.0)],
-                  overrides=("iterations=600",), timeout=200),
+                  overrides=("iterations=3000",), timeout=200),
         ChaosCase(f"garbage {GARBAGE_PER_KEY:,} on every key @5",
                   lambda: [ChaosFault("garbage", 5, count=GARBAGE_PER_KEY, until_round=GARBAGE_UNTIL_ROUND)],
                   overrides=(f"iterations={GARBAGE_ITERATIONS}",),

@@ -19,3 +19,13 @@ def shared():
     sc = scenario_from_dict(dict(BASE, iterations=60))  # the World does not depend on iterations
     cmap, world = prepare(sc, resolution=COARSE)
     return MapResult(world, InverseMap(cmap.mesh, cmap.W).to_surface)
+
+
+@pytest.fixture
+def close_phases():
+    """Collects in-memory swarms whose patch map phases are closed at teardown (their script threads end)."""
+    buses = []
+    yield buses.append
+    for bus in buses:
+        for m in bus.machines.values():
+            m.map_phase.close()

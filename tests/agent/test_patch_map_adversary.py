@@ -57,15 +57,6 @@ def default():
     return sc, mesh, run_pipeline(mesh, n_agents=sc.agents, compare=False)[0]
 
 
-@pytest.fixture
-def close_phases():
-    buses = []
-    yield buses.append
-    for bus in buses:
-        for m in bus.machines.values():
-            m.map_phase.close()
-
-
 def test_a_patch_assignment_that_contradicts_ours_is_counted_and_dropped(default, close_phases):
     def forge(m):
         return dataclasses.replace(m, vertices=m.vertices[::-1].copy() + 1)

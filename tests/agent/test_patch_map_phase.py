@@ -56,15 +56,6 @@ def _swarm(sc, mesh, builder, bus_cls=InMemorySwarm, seed=0, latency=None, grace
     return bus_cls(ms, seed=seed, latency=latency)
 
 
-@pytest.fixture
-def close_phases():
-    buses = []
-    yield buses.append
-    for bus in buses:
-        for m in bus.machines.values():
-            m.map_phase.close()
-
-
 def _mapped(bus):
     return all(m.state not in ("discover", "map") for i, m in bus.machines.items() if i in bus.alive)
 

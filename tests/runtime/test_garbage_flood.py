@@ -37,10 +37,11 @@ def test_corpus_has_count_payloads_on_every_key():
 
 def test_garbage_flood_on_every_key_counted_exactly_and_the_run_converges(small, tmp_path):
     scenario, scenario_path, prepared = small
-    # 1000 lockstep rounds; the flood stops at round 700 whatever is left to send (a slow
-    # machine sends less), so it is over before the run and every payload meets a running agent
+    # 1500 lockstep rounds; the flood stops at round 700 whatever is left to send (a slow
+    # machine sends less), so it is over before the run, and the 800 rounds after it let every
+    # agent count what it still had in hand
     case = ChaosCase("flood", lambda: [ChaosFault("garbage", 5, count=PER_KEY, until_round=700)],
-                     overrides=("iterations=1000",), timeout=LIMIT - 20)
+                     overrides=("iterations=1500",), timeout=LIMIT - 20)
     with time_limit(LIMIT):
         row = run_case(case, scenario=scenario, scenario_path=scenario_path, prepared=prepared, out=tmp_path,
                        base_port=19540, swarm="h6flood")
@@ -49,7 +50,7 @@ def test_garbage_flood_on_every_key_counted_exactly_and_the_run_converges(small,
     g = row["garbage"]
     assert g["keys"] == N_KEYS and g["per_key_max"] <= PER_KEY, g
     assert g["sent"] <= N_KEYS * PER_KEY and g["sent"] > 10 * N_KEYS
-    assert g["ended_before_run"] and g["done_round"] < 1000  # the flood was over while the agents still ran
+    assert g["ended_before_run"] and g["done_round"] < 1500  # the flood was over while the agents still ran
     for a, acc in g["agents"].items():
         assert acc["exact"] and acc["counted"] == acc["expected"], (a, acc["diff"])  # exact on what it received
         assert acc["expected"] == acc["sent"], (a, acc)  # BLOCK publishers on loopback: it received all it was sent
