@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from .quality import signed_areas
+from .surface import circumcircles
 
 # Dense samples per closed curve: the "exact" boundary that segment splits sample from.
 CURVE_SAMPLES = 4096
@@ -358,7 +359,7 @@ def mesh_domain(outer: Curve, holes: list[Curve], h: float) -> tuple[np.ndarray,
             interior = _drop_encroaching(interior, *bnd.points(), h)
             continue
         T = tri[inside]
-        cc, rr = _circumcircles(P, T)
+        cc, rr = circumcircles(P, T)
         e = np.linalg.norm(P[T] - P[np.roll(T, -1, axis=1)], axis=2)
         shortest = e.min(axis=1)
         bad = (rr / shortest > RADIUS_EDGE) | (rr > SIZE * h)
@@ -493,14 +494,6 @@ def _classify(P, tri, seg, n_bnd, curves) -> np.ndarray | None:
     return inside_comp[comp]
 
 
-def _circumcircles(P, T):
-    a, b, c = P[T[:, 0]], P[T[:, 1]], P[T[:, 2]]
-    ba, ca = b - a, c - a
-    det = 2.0 * (ba[:, 0] * ca[:, 1] - ba[:, 1] * ca[:, 0])
-    bb, cc = np.einsum("ij,ij->i", ba, ba), np.einsum("ij,ij->i", ca, ca)
-    ux = (ca[:, 1] * bb - ba[:, 1] * cc) / det
-    uy = (ba[:, 0] * cc - ca[:, 0] * bb) / det
-    return a + np.column_stack([ux, uy]), np.hypot(ux, uy)
 
 
 def family_surface(seed: int) -> tuple[np.ndarray, np.ndarray, SurfaceSpec]:

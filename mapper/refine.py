@@ -25,6 +25,18 @@ from .laplacian import face_areas
 from .mesh import SurfaceMesh
 
 
+def corner_chain(G: np.ndarray, g4: np.ndarray, H4: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-face gradient (m, 4) and Hessian (m, 4, 4) in the Jacobian's entries q = (∂x/∂s,
+    ∂x/∂t, ∂y/∂s, ∂y/∂t) carried to the face's six corner coordinates (x0, x1, x2, y0, y1, y2):
+    q = Q x6 with Q = [[G0, 0], [G1, 0], [0, G0], [0, G1]], G (m, 3, 2) the reference gradients."""
+    Q = np.zeros((G.shape[0], 4, 6))
+    Q[:, 0, :3] = G[:, :, 0]
+    Q[:, 1, :3] = G[:, :, 1]
+    Q[:, 2, 3:] = G[:, :, 0]
+    Q[:, 3, 3:] = G[:, :, 1]
+    return np.einsum("fij,fi->fj", Q, g4), np.einsum("fij,fik,fkl->fjl", Q, H4, Q)
+
+
 def reference_gradients(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """(m,3,2) G with J = Σ_j w_j ⊗ G[j] for each face (isometric local frame of the S face).
 
@@ -100,15 +112,7 @@ class _Distortion:
         H4 = np.einsum("fij,fj,fkj->fik", vec, np.maximum(lam, 1e-8), vec)
         g4 *= self.a[:, None]
         H4 *= self.a[:, None, None]
-        # q = Q x6 with Q = [[G0, 0], [G1, 0], [0, G0], [0, G1]]
-        m = q.shape[0]
-        Q = np.zeros((m, 4, 6))
-        Q[:, 0, :3] = self.G[:, :, 0]
-        Q[:, 1, :3] = self.G[:, :, 1]
-        Q[:, 2, 3:] = self.G[:, :, 0]
-        Q[:, 3, 3:] = self.G[:, :, 1]
-        g6 = np.einsum("fij,fi->fj", Q, g4)
-        H6 = np.einsum("fij,fik,fkl->fjl", Q, H4, Q)
+        g6, H6 = corner_chain(self.G, g4, H4)
         g = np.zeros(2 * self.n)
         np.add.at(g, self.idx.ravel(), g6.ravel())
         rows = np.repeat(self.idx, 6, axis=1).ravel()

@@ -338,7 +338,8 @@ def _lattice_triangles(rc: np.ndarray, grid: tuple[int, int, int], index: np.nda
     return t[np.all(t >= 0, axis=1)]
 
 
-def _circumcircles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def circumcircles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (m, 2) and radii (m,) of the circumcircles of triangles `tri` of points `p`."""
     a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
     ba, ca = b - a, c - a
     det = 2.0 * (ba[:, 0] * ca[:, 1] - ba[:, 1] * ca[:, 0])
@@ -350,7 +351,7 @@ def _circumcircles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def _all_empty(p: np.ndarray, tri: np.ndarray, tree: cKDTree) -> bool:
     """Whether no point lies strictly inside any triangle's circumcircle (Delaunay triangles)."""
-    center, radius = _circumcircles(p, tri)
+    center, radius = circumcircles(p, tri)
     d, j = tree.query(center, k=4)
     inside = d < radius[:, None] * (1 - 1e-9)
     return not np.any(inside & ~np.any(j[:, :, None] == tri[:, None, :], axis=2))

@@ -34,7 +34,7 @@ from .circles import CircleDomain
 from .laplacian import face_areas
 from .mesh import SurfaceMesh
 from .quality import signed_areas
-from .refine import reference_gradients
+from .refine import corner_chain, reference_gradients
 
 # Weight of the area term (θ of the paper; their 2-D code uses 1/128).
 THETA = 1.0 / 128
@@ -175,15 +175,7 @@ class _Band:
         w = self.a / self.scale
         g4 = g4 * w[:, None]
         H4 = H4 * (w / self.scale)[:, None, None]
-        # q = Q u6 (u6 = x0, x1, x2, y0, y1, y2 of the face's corners) with Q from G
-        m = q.shape[0]
-        Q = np.zeros((m, 4, 6))
-        Q[:, 0, :3] = self.G[:, :, 0]
-        Q[:, 1, :3] = self.G[:, :, 1]
-        Q[:, 2, 3:] = self.G[:, :, 0]
-        Q[:, 3, 3:] = self.G[:, :, 1]
-        g6 = np.einsum("fij,fi->fj", Q, g4)
-        H6 = np.einsum("fij,fik,fkl->fjl", Q, H4, Q)
+        g6, H6 = corner_chain(self.G, g4, H4)
         # chain to x: each corner coordinate is an unknown (interior) or R(−sin φ, cos φ) dφ
         col, val = self._corner_columns(x)
         on = col >= 0
