@@ -54,7 +54,7 @@ from .welding_options import LARGE, SMALL, area_centroid as _area_centroid
 from .local_maps import (SchwarzSmoother, _halves, annulus_map, annulus_solve_sizes, conformal_map, conformal_solve_size,
                          disk_map, record_solve)
 from .messages import InterfaceSolution, InterfaceValues, Ledger, PartialSums, SchurContribution, sorted_by_sender
-from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces
+from .schur import DecomposedSystem, _PatchFactor, laplacian_pieces, solve_inputs
 from .welding import distributed_similarities, fit_disk_automorphism, normal_equations, solve_similarities
 
 
@@ -152,15 +152,7 @@ class OwnedSystem(DecomposedSystem):
     def solve(self, b: np.ndarray, fixed: np.ndarray | None = None, fixed_values: np.ndarray | None = None,
               order: list[int] | None = None) -> np.ndarray:
         """As DecomposedSystem.solve (x with (A x)_i = b_i off `fixed`, x_fixed = fixed_values)."""
-        b = np.asarray(b, dtype=float)
-        vec = b.ndim == 1
-        B = b[:, None] if vec else b
-        c = B.shape[1]
-        fixed = np.zeros(0, np.int64) if fixed is None else np.asarray(fixed, dtype=np.int64)
-        fpos = self.gamma_pos[fixed]
-        if np.any(fpos < 0):
-            raise ValueError("solve: fixed unknowns must be interface unknowns (pass them as `kept`).")
-        xf = np.zeros((fixed.size, c)) if fixed_values is None else np.asarray(fixed_values, float).reshape(fixed.size, c)
+        B, vec, c, fpos, xf = solve_inputs(b, fixed, fixed_values, self.gamma_pos)
         msgs, y = [], {}
         for p in (self.slots if order is None else order):
             f = self.factors[p]

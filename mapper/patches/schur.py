@@ -81,6 +81,21 @@ class _PatchFactor:
         return 0.5 * (S + S.T)
 
 
+def solve_inputs(b, fixed, fixed_values, gamma_pos: np.ndarray):
+    """A solve's right-hand side as (n, c) columns (and whether it was one vector), the fixed
+    unknowns' interface positions and their values (zero if not given)."""
+    b = np.asarray(b, dtype=float)
+    vec = b.ndim == 1
+    B = b[:, None] if vec else b
+    c = B.shape[1]
+    fixed = np.zeros(0, np.int64) if fixed is None else np.asarray(fixed, dtype=np.int64)
+    fpos = gamma_pos[fixed]
+    if np.any(fpos < 0):
+        raise ValueError("solve: fixed unknowns must be interface unknowns (pass them as `kept`).")
+    xf = np.zeros((fixed.size, c)) if fixed_values is None else np.asarray(fixed_values, float).reshape(fixed.size, c)
+    return B, vec, c, fpos, xf
+
+
 class DecomposedSystem:
     """A = Σ_p A_p (+ diag(interface_shift) on interface unknowns), solved patch by patch.
 
@@ -172,15 +187,7 @@ class DecomposedSystem:
         b : (n,) or (n, c) assembled right-hand side.  fixed : global ids ⊂ Γ (Dirichlet values).
         order : the order patches are processed in (results do not depend on it).
         """
-        b = np.asarray(b, dtype=float)
-        vec = b.ndim == 1
-        B = b[:, None] if vec else b
-        c = B.shape[1]
-        fixed = np.zeros(0, np.int64) if fixed is None else np.asarray(fixed, dtype=np.int64)
-        fpos = self.gamma_pos[fixed]
-        if np.any(fpos < 0):
-            raise ValueError("solve: fixed unknowns must be interface unknowns (pass them as `kept`).")
-        xf = np.zeros((fixed.size, c)) if fixed_values is None else np.asarray(fixed_values, float).reshape(fixed.size, c)
+        B, vec, c, fpos, xf = solve_inputs(b, fixed, fixed_values, self.gamma_pos)
         msgs, y = [], {}
         for p in (range(len(self.factors)) if order is None else order):
             f = self.factors[p]
