@@ -13,9 +13,6 @@ from __future__ import annotations
 
 import os
 
-# Before numpy is imported anywhere: N agents on a 2-core machine must not each spawn a BLAS pool.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
