@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+import qdldl
 
 from .circles import CircleDomain
 from .conformal import CircleMap
@@ -202,28 +202,27 @@ class _MappedAngles:
 
 
 class _SPDFactoriser:
-    """Factorises the damped Gauss–Newton matrices; the fill-reducing ordering of the first is
-    reused (the sparsity pattern never changes), which saves about a third of each factorisation."""
+    """Factorises the damped Gauss–Newton matrices with a sparse LDLᵀ (qdldl: AMD ordering, no
+    pivoting, exact for SPD). The sparsity pattern never changes between iterations, so after
+    the first factorisation only the numeric one is redone (qdldl's update keeps the ordering
+    and the elimination tree)."""
 
     def __init__(self):
-        self._perm = None
+        self._solver = None
+        self._pattern: tuple[np.ndarray, np.ndarray] | None = None
 
     def factor(self, A: sp.spmatrix):
         """A solve function x = A⁻¹ b for the SPD matrix A."""
-        opts = dict(SymmetricMode=True)
-        if self._perm is None:
-            lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=opts)
-            self._perm = np.argsort(lu.perm_c)
-            return lu.solve
-        p = self._perm
-        lu = spla.splu(A.tocsr()[p][:, p].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0, options=opts)
-
-        def solve(b):
-            x = np.empty_like(b)
-            x[p] = lu.solve(b[p])
-            return x
-
-        return solve
+        upper = sp.triu(A, format="csc")
+        upper.sort_indices()
+        pattern = (upper.indptr, upper.indices)
+        if self._solver is not None and all(np.array_equal(a, b) for a, b in zip(pattern, self._pattern)):
+            self._solver.update(upper, upper=True)
+        else:
+            self._solver = qdldl.Solver(upper, upper=True)
+            self._pattern = pattern
+        solver = self._solver
+        return lambda b: solver.solve(np.asarray(b, dtype=float))
 
 
 def conformal_energy(mesh: SurfaceMesh, W: np.ndarray) -> float:

@@ -183,9 +183,15 @@ class _BoundaryProblem:
         g[:nB] = gx * tx + gy * ty
         g[nB:] = Jc.T @ g_u
         Hm = np.empty((n_p, n_p))
-        Hm[:nB, :nB] = (
-            self.Hxx * np.outer(tx, tx) + self.Hxy * np.outer(tx, ty) + self.Hyx * np.outer(ty, tx) + self.Hyy * np.outer(ty, ty)
-        )
+        # Hxx tx txᵀ + Hxy tx tyᵀ + Hyx ty txᵀ + Hyy ty tyᵀ (elementwise), with one temporary
+        bb = Hm[:nB, :nB]
+        tmp = np.empty_like(bb)
+        for n, (Hab, a, b) in enumerate(((self.Hxx, tx, tx), (self.Hxy, tx, ty), (self.Hyx, ty, tx), (self.Hyy, ty, ty))):
+            dst = bb if n == 0 else tmp
+            np.multiply(Hab, b[None, :], out=dst)
+            dst *= a[:, None]
+            if n:
+                bb += tmp
         HJc = self.H @ Jc
         cross = tx[:, None] * HJc[:nB] + ty[:, None] * HJc[nB:]
         Hm[:nB, nB:] = cross
