@@ -20,7 +20,7 @@ class SurfaceMesh:
                whose edge a→b is a boundary edge, b follows a), so the surface is on the left
                of every loop: the outer loop maps counter-clockwise, holes clockwise.
     parents  : (p, 2) int64: the last p vertices were inserted by validation (the midpoints of
-               hole chords, poricov.mapper.chords), vertex n − p + i halving the edge
+               hole chords and bridges, poricov.mapper.chords), vertex n − p + i halving the edge
                parents[i]; the first n − p are the input's (unused ones dropped, order kept).
     """
 

@@ -1,7 +1,7 @@
 """The one gate into the mapper: check a triangle mesh, repair what is safe, build a SurfaceMesh.
 
 Safe repairs are dropping unused vertices, flipping faces to a consistent orientation and
-splitting hole chords (edges no circle-domain map can embed); everything else raises a `poricov.mapper.errors.MeshError` subclass that says what to fix.
+splitting hole chords and bridges (edges no circle-domain map or patch decomposition can take); everything else raises a `poricov.mapper.errors.MeshError` subclass that says what to fix.
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from .errors import (
     plural,
     verb,
 )
-from .chords import split_hole_chords
+from .chords import split_boundary_chords
 from .mesh import SurfaceMesh
 
 
@@ -70,8 +70,10 @@ def validate_mesh_report(
     messages are those of the caller's V and F.
 
     Then every hole chord (an interior edge with both ends on one hole loop, e.g. the inner edge
-    of an ear) is split at its midpoint (poricov.mapper.chords): no map with the loops on
-    circles can embed it. The mesh's vertices are the kept input vertices, then the midpoints.
+    of an ear) and every bridge (an interior edge from a hole loop to another loop) is split at
+    its midpoint (poricov.mapper.chords): no map with the loops on circles can embed a chord,
+    and no hole's patch can be an annulus across a bridge. The mesh's vertices are the kept
+    input vertices, then the midpoints.
 
     Returns (mesh, report) with report = {"inserted_vertices", "dropped_vertices",
     "flipped_faces", "n_vertices", "n_edges", "n_faces", "n_holes", "euler_characteristic"} (all
@@ -131,7 +133,7 @@ def validate_mesh_report(
     _check_holes_and_genus(len(loops), chi)
     loops = _order_loops(V, loops, outer_loop)
 
-    V2, F2, parents = split_hole_chords(V, F, loops)
+    V2, F2, parents = split_boundary_chords(V, F, loops)
     mesh = SurfaceMesh(vertices=V2, faces=F2, loops=tuple(loops), parents=parents)
     report = {
         "inserted_vertices": int(parents.shape[0]),

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from poricov.mapper.chords import split_hole_chords
+from poricov.mapper.chords import split_boundary_chords
 from poricov.mapper.circles import CircleDomain
 from poricov.mapper.family import TIGHT_GAP, family_surface, surface_spec
 from poricov.mapper.inverse import InverseMap
@@ -65,21 +65,92 @@ def test_a_hole_ear_is_split_and_mapped():
     assert np.nanmax(np.abs(back - V)) < 1e-6
 
 
-def test_split_hole_chords_by_hand():
+def test_split_boundary_chords_by_hand():
     V, F = square_with_eared_hole()
     a, b = 2 * 6 + 2, 2 * 6 + 3  # grid vertices (2, 2) and (3, 2): the ear's inner edge
     loops = validate_mesh(V, F).loops  # no vertex dropped, so these are indices into V
     outer, hole = loops
-    V2, F2, parents = split_hole_chords(V, F, [outer, hole])
-    assert parents.tolist() == [[a, b]]
-    assert np.allclose(V2[-1], 0.5 * (V[a] + V[b])) and V2.shape[0] == V.shape[0] + 1
-    assert F2.shape[0] == F.shape[0] + 2  # the two faces on the chord are halved
+    V2, F2, parents = split_boundary_chords(V, F, [outer, hole])
+    # the ear's chord, and the bridges of the one cell between the hole (x, y ≤ 0.8) and the
+    # outer edges x = 1 and y = 1: each joins a hole vertex to an outer one
+    assert [a, b] in parents.tolist()
+    bridges = [p for p in parents.tolist() if p != [a, b]]
+    assert bridges and all(np.isin(p, hole).sum() == 1 and np.isin(p, outer).sum() == 1 for p in bridges)
+    assert all(np.isclose(V[p, :2], 1.0).any() for p in bridges)
+    assert np.allclose(V2[V.shape[0]:], 0.5 * (V[parents[:, 0]] + V[parents[:, 1]]))
     area = lambda P, T: 0.5 * np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]])[:, 2]  # noqa: E731
     assert np.isclose(area(V2, F2).sum(), area(V, F).sum()) and np.all(area(V2, F2) > 0)
-    assert np.array_equal(F2[: F.shape[0] - 2], F[~np.isin(np.arange(F.shape[0]), np.flatnonzero(
-        np.isin(F, [a]).any(axis=1) & np.isin(F, [b]).any(axis=1)))])
-    same = split_hole_chords(V, F, [outer, hole[:1]])
+    split = np.zeros(F.shape[0], bool)
+    for u, w in parents:
+        split |= np.isin(F, [u]).any(axis=1) & np.isin(F, [w]).any(axis=1)
+    assert np.array_equal(F2[: np.count_nonzero(~split)], F[~split])  # untouched faces first, in order
+    same = split_boundary_chords(V, F, [outer[:0], hole[:1]])  # no loop with two ends of an edge
     assert same[0] is V and same[1] is F and same[2].shape == (0, 2)
+
+
+def two_holes_one_triangle_apart():
+    """A 7 × 4-cell grid of a 7 × 4 rectangle with two 2 × 2-cell holes cut out at columns 1–2
+    and 4–5: between them one column of cells, whose every edge crossing it joins the two holes'
+    loops (bridges)."""
+    nx, ny = 8, 5
+    x, y = np.meshgrid(np.arange(nx, dtype=float), np.arange(ny, dtype=float), indexing="xy")
+    V = np.column_stack([x.ravel(), y.ravel(), np.zeros(nx * ny)])
+    idx = lambda i, j: j * nx + i  # noqa: E731
+    F = []
+    for j in range(ny - 1):
+        for i in range(nx - 1):
+            if 1 <= j <= 2 and (1 <= i <= 2 or 4 <= i <= 5):
+                continue
+            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1)
+            F += [(a, b, c), (a, c, d)]
+    return V, np.array(F)
+
+
+def _bridges(mesh):
+    """Interior edges joining two different loops, one of them a hole."""
+    loop_of = np.full(mesh.n_vertices, -1)
+    for j, lp in enumerate(mesh.loops):
+        loop_of[lp] = j
+    F = mesh.faces
+    a, b = F.ravel(), F[:, [1, 2, 0]].ravel()
+    key = np.minimum(a, b) * mesh.n_vertices + np.maximum(a, b)
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    return int(np.count_nonzero((cnt[inv] == 2) & (loop_of[a] >= 0) & (loop_of[b] >= 0) & (loop_of[a] != loop_of[b])))
+
+
+def test_bridges_between_holes_are_split_by_hand():
+    V, F = two_holes_one_triangle_apart()
+    mesh = validate_mesh(V, F)
+    n0 = mesh.n_input_vertices
+    assert n0 == np.unique(F).size  # the holes' centre vertices are unused and dropped
+    loop_of = np.full(mesh.n_vertices, -1)
+    for j, lp in enumerate(mesh.loops):
+        loop_of[lp] = j
+    # the column between the holes has 3 horizontal edges and 2 diagonals joining the two loops;
+    # every split edge joined two different loops, at least one a hole
+    lo = loop_of[mesh.parents]
+    between = np.count_nonzero((lo[:, 0] > 0) & (lo[:, 1] > 0))
+    assert between == 5 and np.all((lo >= 0).all(axis=1) & (lo[:, 0] != lo[:, 1]) & (lo.max(axis=1) > 0))
+    assert _bridges(mesh) == 0
+    area = lambda P, T: 0.5 * np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]])[:, 2]  # noqa: E731
+    assert np.isclose(area(mesh.vertices, mesh.faces).sum(), area(V, F).sum())
+    assert np.all(area(mesh.vertices, mesh.faces) > 0)
+    _assert_bijective(mesh, reference_map(mesh))
+
+
+@pytest.mark.parametrize("seed", [7, 31])
+def test_touching_holes_map_patch_by_patch(seed):
+    """Holes 0.02 apart on a coarse sheet: bridges split, every hole's patch an annulus, and the
+    patch pipeline ends at the reference map."""
+    from poricov.mapper.patches.pipeline import run_pipeline
+
+    V, F, spec = family_surface(seed)
+    assert spec.touching
+    mesh = validate_mesh(V, F)
+    assert mesh.parents.shape[0] > 0 and _bridges(mesh) == 0
+    cmap, report = run_pipeline(mesh)
+    _assert_bijective(mesh, cmap)
+    assert report["distance_to_reference"] <= 1e-6
 
 
 def test_untangling_a_folded_map_keeps_the_boundary_on_its_circles():
