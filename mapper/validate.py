@@ -34,12 +34,12 @@ from .chords import split_boundary_chords
 from .mesh import SurfaceMesh
 
 
-def validate_mesh(V: np.ndarray, F: np.ndarray, outer_loop: int | None = None) -> SurfaceMesh:
+def validate_mesh(V: np.ndarray, F: np.ndarray, outer_loop: int | None = None, split_chords: bool = True) -> SurfaceMesh:
     """Check V : (n, 3) float and F : (m, 3) int and return them as a SurfaceMesh.
 
     See validate_mesh_report, which this calls and whose repair counts it discards.
     """
-    return validate_mesh_report(V, F, outer_loop)[0]
+    return validate_mesh_report(V, F, outer_loop, split_chords)[0]
 
 
 def load_mesh(path: str | os.PathLike, outer_loop: int | None = None) -> SurfaceMesh:
@@ -51,7 +51,7 @@ def load_mesh(path: str | os.PathLike, outer_loop: int | None = None) -> Surface
 
 
 def validate_mesh_report(
-    V: np.ndarray, F: np.ndarray, outer_loop: int | None = None
+    V: np.ndarray, F: np.ndarray, outer_loop: int | None = None, split_chords: bool = True
 ) -> tuple[SurfaceMesh, dict]:
     """Check, repair and wrap a mesh; also say what was repaired.
 
@@ -73,7 +73,8 @@ def validate_mesh_report(
     of an ear) and every bridge (an interior edge from a hole loop to another loop) is split at
     its midpoint (poricov.mapper.chords): no map with the loops on circles can embed a chord,
     and no hole's patch can be an annulus across a bridge. The mesh's vertices are the kept
-    input vertices, then the midpoints.
+    input vertices, then the midpoints. split_chords=False skips this step (the checked,
+    re-oriented input as it is: what the structural tests of validation look at).
 
     Returns (mesh, report) with report = {"inserted_vertices", "dropped_vertices",
     "flipped_faces", "n_vertices", "n_edges", "n_faces", "n_holes", "euler_characteristic"} (all
@@ -133,7 +134,7 @@ def validate_mesh_report(
     _check_holes_and_genus(len(loops), chi)
     loops = _order_loops(V, loops, outer_loop)
 
-    V2, F2, parents = split_boundary_chords(V, F, loops)
+    V2, F2, parents = split_boundary_chords(V, F, loops) if split_chords else (V, F, np.zeros((0, 2), np.int64))
     mesh = SurfaceMesh(vertices=V2, faces=F2, loops=tuple(loops), parents=parents)
     report = {
         "inserted_vertices": int(parents.shape[0]),

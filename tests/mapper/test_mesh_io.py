@@ -56,7 +56,7 @@ def test_round_trip_stl(tmp_path):
     assert np.allclose(V2[F2], V[F], rtol=0, atol=1e-6)
     assert not np.array_equal(V2[F2], V[F])  # float32: it is really the STL path
     mesh = validate_mesh(V2, F2)
-    assert mesh.n_holes == 1 and mesh.n_vertices == 16
+    assert mesh.n_holes == 1 and mesh.n_input_vertices == 16
 
 
 @pytest.mark.parametrize("ext", ["obj", "ply", "off", "stl"])

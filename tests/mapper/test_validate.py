@@ -81,7 +81,7 @@ def loop_edges(loop: np.ndarray) -> set[tuple[int, int]]:
 
 def test_annulus_loops_by_hand():
     V, F = annulus()
-    mesh, report = validate_mesh_report(V, F)
+    mesh, report = validate_mesh_report(V, F, split_chords=False)
     assert mesh.n_holes == 1
     # Outer boundary: the 12 vertices of the 4 × 4 lattice's rim, starting at vertex 0, CCW.
     assert mesh.outer.tolist() == [0, 1, 2, 3, 7, 11, 15, 14, 13, 12, 8, 4]
@@ -117,7 +117,7 @@ def test_loops_follow_face_half_edges_and_orientation():
 
 def test_euler_characteristic_identity():
     for V, F in (annulus(), two_holes(), grid(5, 5, removed={(1, 1), (3, 3), (1, 3)})):
-        mesh, report = validate_mesh_report(V, F)
+        mesh, report = validate_mesh_report(V, F, split_chords=False)
         E = len({tuple(sorted(e)) for e in directed_edges(mesh.faces)})
         assert report["n_edges"] == E
         assert mesh.n_vertices - E + mesh.n_faces == 1 - mesh.n_holes == report["euler_characteristic"]
@@ -161,7 +161,7 @@ def test_one_flipped_face_is_repaired_and_reported():
     V, F = annulus()
     G = F.copy()
     G[7] = G[7][[0, 2, 1]]
-    mesh, report = validate_mesh_report(V, G)
+    mesh, report = validate_mesh_report(V, G, split_chords=False)
     assert report["flipped_faces"] == 1
     assert np.array_equal(mesh.faces, F)
     assert signed_area(V[mesh.outer]) > 0
@@ -171,7 +171,7 @@ def test_orientation_follows_lowest_index_face():
     V, F = annulus()
     G = F.copy()
     G[0] = G[0][[0, 2, 1]]  # face 0 is the reference, so all the others flip
-    mesh, report = validate_mesh_report(V, G)
+    mesh, report = validate_mesh_report(V, G, split_chords=False)
     assert report["flipped_faces"] == len(F) - 1
     assert np.array_equal(mesh.faces[0], G[0])
     assert signed_area(V[mesh.outer]) < 0
@@ -189,10 +189,10 @@ def test_random_flips_and_relabelling_are_undone(data):
     W[perm] = V
     G = perm[F]
     G[list(flips)] = G[list(flips)][:, [2, 1, 0]]
-    mesh, report = validate_mesh_report(W, G)
+    mesh, report = validate_mesh_report(W, G, split_chords=False)
     assert report["flipped_faces"] == len(flips)
     assert directed_edges(mesh.faces) == directed_edges(perm[F])
-    reference = validate_mesh(V, F)
+    reference = validate_mesh(V, F, split_chords=False)
     assert [loop_edges(lp) for lp in mesh.loops] == [loop_edges(perm[lp]) for lp in reference.loops]
 
 
@@ -201,16 +201,16 @@ def test_unreferenced_vertices_are_dropped_keeping_order():
     # Insert unused vertices at the front, in the middle and at the end.
     W = np.vstack(([[9.0, 9.0, 9.0]], V[:8], [[7.0, 7.0, 7.0]], V[8:], [[5.0, 5.0, 5.0]]))
     G = np.where(F < 8, F + 1, F + 2)
-    mesh, report = validate_mesh_report(W, G)
+    mesh, report = validate_mesh_report(W, G, split_chords=False)
     assert report["dropped_vertices"] == 3
     assert np.array_equal(mesh.vertices, V)
     assert np.array_equal(mesh.faces, F)
-    assert mesh.outer.tolist() == validate_mesh(V, F).outer.tolist()
+    assert mesh.outer.tolist() == validate_mesh(V, F, split_chords=False).outer.tolist()
 
 
 def test_result_does_not_alias_inputs():
     V, F = annulus()
-    mesh = validate_mesh(V, F)
+    mesh = validate_mesh(V, F, split_chords=False)
     V[0] = 100.0
     F[0] = [1, 2, 3]
     assert mesh.vertices[0, 0] == 0.0
@@ -219,7 +219,7 @@ def test_result_does_not_alias_inputs():
 
 def test_accepts_lists_and_integral_float_faces():
     V, F = annulus()
-    mesh = validate_mesh(V.tolist(), F.astype(np.float64))
+    mesh = validate_mesh(V.tolist(), F.astype(np.float64), split_chords=False)
     assert np.array_equal(mesh.faces, F) and mesh.faces.dtype == np.int64
 
 
