@@ -19,9 +19,10 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from poricov.agent.control import feasible_clearance
-from poricov.agent.partition_dynamics import partition_step
 from poricov.agent.scenario import BodySpec, Disturbance
-from poricov.agent.swarm import ControlParams, RoundRecord, SwarmState, agent_motion, remove_agents, sector_labels
+from poricov.agent.swarm import (
+    ControlParams, RoundRecord, SwarmState, agent_motion, partition_update, remove_agents, sector_labels,
+)
 from poricov.agent.world import World
 from poricov.mapper.circles import CircleDomain
 
@@ -233,7 +234,7 @@ def body_model(spec: BodySpec, domain: CircleDomain) -> BodyModel:
 
 
 def is_exact(spec: BodySpec, disturbances: Sequence[Disturbance] = ()) -> bool:
-    """True when bodies change nothing: ideal, noiseless, undisturbed (today's open-loop swarm)."""
+    """True when bodies change nothing: ideal, noiseless, undisturbed (the open-loop swarm)."""
     return spec.model == "ideal" and spec.noise_sigma == 0.0 and not disturbances
 
 
@@ -325,13 +326,13 @@ def plan_from_measured(world: World, i: int, p: np.ndarray, labels: np.ndarray,
 
 
 def measured_agent_round(world: World, i: int, psi: np.ndarray, p: np.ndarray, g: ControlParams,
-                         anchor: int | None = None):
+                         anchor: int | None = None, psi_prev: np.ndarray | None = None):
     """poricov.agent.swarm.agent_round on measured positions: (m^t, target, u_i, Ĵ_i, ψ^{t+1},
     separated) — ring member i's share of coupled_round, bit for bit."""
     m = world.workload.sector_workloads(psi)
     labels = sector_labels(world, psi)
     target, u, J_i, sep = plan_from_measured(world, i, p, labels, g)
-    return m, target, u, J_i, partition_step(psi, m, g.k_psi, g.dt, anchor=anchor), sep
+    return m, target, u, J_i, partition_update(world, psi, psi_prev, m, g, anchor), sep
 
 
 # --------------------------------------------------------------------------------------------
@@ -377,7 +378,8 @@ def coupled_round(world: World, bs: BodySwarm, g: ControlParams, model: BodyMode
                   anchor: int | None = None) -> tuple[BodySwarm, RoundRecord, BodyRecord]:
     """One closed-loop round t: every agent measures its body (measure_body), all plan from the
     measured positions as poricov.agent.swarm.swarm_round does from its model positions, each body
-    executes the command towards its target (move_body), ψ moves by eq. 5.
+    executes the command towards its target (move_body), ψ moves as swarm_round moves it
+    (partition_update: eq. 5 unless g.update says otherwise).
 
     With an IdealBody, no noise and no disturbances this is swarm_round (to rounding: the body
     lands on p + dt·(target − p)/dt)."""
@@ -402,12 +404,12 @@ def coupled_round(world: World, bs: BodySwarm, g: ControlParams, model: BodyMode
     moved = tuple(move_body(model, b, aid, t, disturbances, command_of(p[k], targets[k], g.dt), g.dt)
                   for k, (aid, b) in enumerate(zip(s.ids, bodies)))
     actual = np.array([b.p for b in moved]).reshape(n, 2)
-    psi = partition_step(s.psi, m, g.k_psi, g.dt, anchor=anchor)
+    psi = partition_update(world, s.psi, s.psi_prev, m, g, anchor)
     rec = RoundRecord(m=m, u=u, psi=s.psi.copy(), cost=J)
     body_rec = BodyRecord(measured=p, targets=targets, actual=actual,
                           tracking_error=np.hypot(*(actual - targets).T),
                           cost=float(world.cost.total_cost(actual, labels)), separated=tuple(separated))
-    return BodySwarm(SwarmState(s.ids, psi, targets, t + 1), moved), rec, body_rec
+    return BodySwarm(SwarmState(s.ids, psi, targets, t + 1, psi_prev=s.psi), moved), rec, body_rec
 
 
 def remove_bodies(bs: BodySwarm, failed: tuple[int, ...]) -> BodySwarm:

@@ -37,14 +37,17 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from poricov.agent.length_metric import LengthMetric, _as_points
+from poricov.agent.segments import Runner, run_chunks, segment_metric_lengths, serial_runner
+
+__all__ = ["GRID_STEP_DEFAULT", "LATTICE_STEP_DEFAULT", "LINK_RADIUS_DEFAULT", "REFINE_LEVELS_DEFAULT",
+           "STENCIL_RADIUS_DEFAULT", "DistanceTable", "GeodesicGrid", "SourceRows", "round_hole_distance",
+           "segment_metric_lengths", "stencil_directions"]
 
 GRID_STEP_DEFAULT = 0.02
 STENCIL_RADIUS_DEFAULT = 4
 LINK_RADIUS_DEFAULT = 4.0  # in grid steps (sources: twice that)
 LATTICE_STEP_DEFAULT = 0.04
 REFINE_LEVELS_DEFAULT = 1
-_GAUSS_ORDER = 6
-_EDGE_CHUNK = 40_000
 _DIJKSTRA_CHUNK = 32
 
 
@@ -56,130 +59,6 @@ def stencil_directions(radius: int) -> np.ndarray:
            if (a > 0 or b > 0) and gcd(a, abs(b)) == 1]
     return np.array(out, dtype=int)
 
-
-def segment_metric_lengths(metric: LengthMetric, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Metric lengths ∫_a^b (1 + σ_0) ds of the straight segments a→b, and whether each stays in Ξ.
-
-    a, b : (n, 2) segment ends. Returns (length (n,), visible (n,) bool); invisible segments (that
-    touch a hole or leave the disk) get length +inf.
-    """
-    a = _as_points(a)
-    b = _as_points(b)
-    n = a.shape[0]
-    length = np.empty(n)
-    visible = np.empty(n, dtype=bool)
-    for lo in range(0, n, _EDGE_CHUNK):
-        sl = slice(lo, min(n, lo + _EDGE_CHUNK))
-        length[sl], visible[sl] = _segment_chunk(metric, a[sl], b[sl])
-    return length, visible
-
-
-def _segment_chunk(metric: LengthMetric, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    dom = metric.domain
-    n, k = a.shape[0], dom.n_holes
-    d = b - a
-    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-    l2 = np.where(seg > 0, seg * seg, 1.0)
-    # Least clearance along the segment, boundary by boundary: a hole's is at the segment point
-    # closest to its centre, the unit circle's at an end (its clearance is concave along a chord).
-    s_min = np.empty((k + 1, n))
-    t_at = np.empty((k + 1, n))
-    for j, ((cx, cy), r) in enumerate(zip(dom.centers.tolist(), dom.radii.tolist())):
-        t = np.clip(((cx - a[:, 0]) * d[:, 0] + (cy - a[:, 1]) * d[:, 1]) / l2, 0.0, 1.0)
-        px, py = a[:, 0] + t * d[:, 0] - cx, a[:, 1] + t * d[:, 1] - cy
-        s_min[j] = np.sqrt(px * px + py * py) - r
-        t_at[j] = t
-    s0 = 1.0 - np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1])
-    s1 = 1.0 - np.sqrt(b[:, 0] * b[:, 0] + b[:, 1] * b[:, 1])
-    s_min[k] = np.minimum(s0, s1)
-    t_at[k] = np.where(s0 <= s1, 0.0, 1.0)
-    arg = np.argmin(s_min, axis=0)
-    visible = s_min[arg, np.arange(n)] > 0
-    out = np.full(n, np.inf)
-    if np.isinf(metric.mu):
-        out[visible] = seg[visible]
-        return out, visible
-    idx = np.flatnonzero(visible)
-    a, d, seg = a[idx], d[idx], seg[idx]
-    t_min = t_at[arg[idx], idx]
-    rows = s_min[:, idx] if metric.outer_term else s_min[:k, idx]   # σ-carrying boundaries
-    # distance to the nearest σ-carrying boundary at the least-clearance point and at both ends
-    s_a = metric.sigma_clearance(a + t_min[:, None] * d)
-    xg, wg = np.polynomial.legendre.leggauss(_GAUSS_ORDER)
-    v = 0.5 * (xg + 1.0)
-    wv = 0.5 * wg
-    ts, cs = [], []
-    for end in (0.0, 1.0):
-        span = np.abs(end - t_min)  # in units of the whole segment
-        direction = np.sign(end - t_min)
-        s_b = metric.sigma_clearance(a + end * d)
-        # s grows roughly linearly from s_a (least clearance) to s_b; with t = span·expm1(λv)/expm1(λ),
-        # λ = ln(s_b / s_a), the dominant (μ s)⁻¹ part of σ becomes constant in v.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = np.log(np.where(np.isfinite(s_b) & np.isfinite(s_a), s_b, 1.0) /
-                         np.where(np.isfinite(s_a) & np.isfinite(s_b), s_a, 1.0))
-        lam = np.clip(np.nan_to_num(lam, nan=0.0), 0.0, 40.0)
-        small = lam < 1e-6
-        lam_safe = np.where(small, 1.0, lam)
-        em = np.expm1(lam_safe)
-        u = np.where(small[:, None], v[None], np.expm1(lam_safe[:, None] * v[None]) / em[:, None])
-        du = np.where(small[:, None], 1.0, lam_safe[:, None] * np.exp(lam_safe[:, None] * v[None]) / em[:, None])
-        ts.append(t_min[:, None] + direction[:, None] * span[:, None] * u)
-        cs.append((span * seg)[:, None] * wv[None] * du)
-    t = np.hstack(ts)          # (m, 2g) parameters of the Gauss points of both pieces
-    coef = np.hstack(cs)
-    with np.errstate(invalid="ignore"):
-        length = coef.sum(axis=1) + np.einsum("mg,mg->m", coef, _sigma_on_segments(metric, a, d, t, rows))
-    out[idx] = np.where(np.isnan(length), np.inf, length)   # 0·∞ on a piece of zero span at ∂Ξ
-    return out, visible
-
-
-# A boundary whose least clearance along every segment of a chunk exceeds ln(1 + 1/_SIGMA_DROP)/μ
-# contributes σ_k < _SIGMA_DROP to each and is left out of the chunk's integrand.
-_SIGMA_DROP = 1e-10
-
-
-def _sigma_on_segments(metric: LengthMetric, a: np.ndarray, d: np.ndarray, t: np.ndarray,
-                       s_min: np.ndarray) -> np.ndarray:
-    """(m, g) σ_0 at the points a + t·d of m segments (t (m, g)); s_min (k', m): each σ-carrying
-    boundary's least clearance along each segment (holes first, the unit circle last)."""
-    dom, mu = metric.domain, metric.mu
-    s_cut = math.log1p(1.0 / _SIGMA_DROP) / mu
-    out = np.zeros(t.shape)
-    x = a[:, 0, None] + t * d[:, 0, None]
-    y = a[:, 1, None] + t * d[:, 1, None]
-    circles = list(zip(dom.centers.tolist(), dom.radii.tolist()))
-    if metric.outer_term:
-        circles.append(None)
-    s, tmp = np.empty(t.shape), np.empty(t.shape)
-    for j, circle in enumerate(circles):
-        if not np.any(s_min[j] < s_cut):
-            continue
-        if circle is None:
-            np.multiply(x, x, out=s)
-            np.multiply(y, y, out=tmp)
-            s += tmp
-            np.sqrt(s, out=s)
-            np.subtract(1.0, s, out=s)
-        else:
-            (cx, cy), r = circle
-            np.subtract(x, cx, out=s)
-            s *= s
-            np.subtract(y, cy, out=tmp)
-            tmp *= tmp
-            s += tmp
-            np.sqrt(s, out=s)
-            s -= r
-        # σ = 1/(e^{μs} − 1) = e^{−μs}/(1 − e^{−μs}); +inf where a segment that grazes ∂Ξ
-        # reaches it in rounding (s ≤ 0), which makes that segment's length +inf
-        np.maximum(s, 0.0, out=s)
-        s *= -mu
-        np.exp(s, out=s)
-        np.subtract(1.0, s, out=tmp)
-        with np.errstate(divide="ignore"):
-            s /= tmp
-        out += s
-    return out
 
 
 class GeodesicGrid:
@@ -204,7 +83,7 @@ class GeodesicGrid:
     def __init__(self, metric: LengthMetric, step: float = GRID_STEP_DEFAULT,
                  stencil_radius: int = STENCIL_RADIUS_DEFAULT, link_radius: float = LINK_RADIUS_DEFAULT,
                  refine_levels: int = REFINE_LEVELS_DEFAULT, layer_width: float | None = None,
-                 read_bilinear: bool = True) -> None:
+                 read_bilinear: bool = True, runner: Runner | None = None) -> None:
         if not (0 < step <= 0.25):
             raise ValueError(f"GeodesicGrid step must lie in (0, 0.25], got {step}.")
         if not link_radius >= 1.5:
@@ -212,6 +91,7 @@ class GeodesicGrid:
         if not (0 <= refine_levels <= 4):
             raise ValueError(f"GeodesicGrid refine_levels must lie in 0..4, got {refine_levels}.")
         self.metric = metric
+        self.runner = runner or serial_runner
         self.step = float(step)
         self.stencil_radius = int(stencil_radius)
         self.link_radius = float(link_radius)
@@ -249,7 +129,7 @@ class GeodesicGrid:
         self._index = index
         # the finest level present at each lattice point: lets reads use the finest cell available
         self._level_index = []
-        rows, cols, wts = [], [], []
+        pairs = []                                # (src, dst) node indices of each offset's edges
         for lev, ij in enumerate(level_nodes):
             k = 2 ** (L - lev)
             member = np.zeros((n_side, n_side), dtype=bool)
@@ -270,12 +150,12 @@ class GeodesicGrid:
                 ok[ok] &= index[i2[ok], j2[ok]] >= 0
                 if not canonical:
                     ok[ok] &= ~member[i2[ok], j2[ok]]
-                src = src_idx[ok]
-                dst = index[i2[ok], j2[ok]]
-                w, vis = segment_metric_lengths(metric, nodes[src], nodes[dst])
-                rows.append(src[vis])
-                cols.append(dst[vis])
-                wts.append(w[vis])
+                pairs.append((src_idx[ok], index[i2[ok], j2[ok]]))
+        # one segment_metric_lengths per offset, its chunks spread by the runner
+        lengths = run_chunks(metric, [(nodes[src], nodes[dst]) for src, dst in pairs], self.runner)
+        rows = [src[vis] for (src, _), (_, vis) in zip(pairs, lengths)]
+        cols = [dst[vis] for (_, dst), (_, vis) in zip(pairs, lengths)]
+        wts = [w[vis] for w, vis in lengths]
         self._tree = cKDTree(nodes)
         if np.isinf(metric.mu) and metric.domain.n_holes:
             rim = self._rim_nodes()
@@ -321,14 +201,16 @@ class GeodesicGrid:
         """Directed edges between graph nodes (each undirected edge counted twice)."""
         return 2 * int(self._edges[0].shape[0])
 
-    def _links(self, points: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _links(self, points: np.ndarray, scale: float = 1.0,
+               per_segment: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(point index, graph node, weight) of the visible links of each point within
-        scale × link_radius × local spacing; every point needs one."""
+        scale × link_radius × local spacing; every point needs one. per_segment: each link's
+        weight depends on that link alone (segment_metric_lengths), not on the other points'."""
         r = scale * self.link_radius * self.local_spacing(points)
         near = self._tree.query_ball_point(points, r + 1e-12)
         pi = np.repeat(np.arange(points.shape[0]), [len(x) for x in near])
         node = np.fromiter((b for x in near for b in x), dtype=np.int64, count=len(pi))
-        w, vis = segment_metric_lengths(self.metric, points[pi], self.nodes[node])
+        [(w, vis)] = run_chunks(self.metric, [(points[pi], self.nodes[node])], self.runner, per_segment)
         pi, node, w = pi[vis], node[vis], w[vis]
         linked = np.bincount(pi, minlength=points.shape[0]) > 0
         if not np.all(linked):
@@ -380,8 +262,14 @@ class GeodesicGrid:
         One Dijkstra per source on the graph. A target inside a grid cell with 4 node corners reads
         Φ(q) + bilinear(D − Φ) of its corners (D − Φ is smooth up to ∂Ξ); the others read the
         minimum over their links of D(node) + link. Targets within link_radius of the source also
-        take the direct segment if it is shorter.
+        take the direct segment if it is shorter. Row a depends on sources[a] alone (the links
+        and direct segments are integrated per segment): any subset of the sources, split in any
+        calls, gives the same rows bit for bit.
         """
+        return self.source_rows(sources, targets).fill(out)
+
+    def source_rows(self, sources: np.ndarray, targets: np.ndarray) -> "SourceRows":
+        """The rows of distances(sources, targets), to be computed block by block (SourceRows)."""
         src = _as_points(sources)
         tgt = _as_points(targets)
         for name, pts in (("source", src), ("target", tgt)):
@@ -389,47 +277,86 @@ class GeodesicGrid:
             if np.any(c <= 0):
                 raise ValueError(f"{name} point {pts[np.argmax(c <= 0)]} lies outside Ξ.")
         g, m, n = self.n_nodes, src.shape[0], tgt.shape[0]
-        if out is None:
-            out = np.empty((m, n))
-        elif out.shape != (m, n):
-            raise ValueError(f"distances: out has shape {out.shape}, expected {(m, n)}.")
         er, ec, ew = self._edges
         # Sources link twice as far: straight links are exact geodesic pieces wherever σ is
         # smooth, so the wider star removes most of the stencil's angular error near the source.
-        si, sn, sw = self._links(src, scale=2.0)
+        si, sn, sw = self._links(src, scale=2.0, per_segment=True)
         rows = np.concatenate([er, ec, g + si])
         cols = np.concatenate([ec, er, sn])
         # A zero-length link (a source on a graph node) must survive as an explicit edge.
         wts = np.maximum(np.concatenate([ew, ew, sw]), 1e-300)
         graph = coo_matrix((wts, (rows, cols)), shape=(g + m, g + m)).tocsr()
-        phi_nodes = self.metric.barrier(self.nodes)
         bil_ok, bil = self._bilinear(tgt) if self.read_bilinear else (np.zeros(n, bool), None)
         bil_idx = np.flatnonzero(bil_ok)
-        bil_phi = self.metric.barrier(tgt[bil_idx])
         lnk_idx = np.flatnonzero(~bil_ok)
-        if len(lnk_idx):
-            ti, tn, tw = self._links(tgt[lnk_idx])  # sorted by target index (query order)
-            starts = np.searchsorted(ti, np.arange(len(lnk_idx)))
+        links = self._links(tgt[lnk_idx]) if len(lnk_idx) else None  # sorted by target index (query order)
         pairs = cKDTree(src).query_ball_tree(cKDTree(tgt), self.link_radius * self.step)
         pa = np.repeat(np.arange(m), [len(p) for p in pairs])
         pb = np.fromiter((b for p in pairs for b in p), dtype=np.int64, count=len(pa))
         direct_w = np.empty(0)
         if len(pa):
-            direct_w, vis = segment_metric_lengths(self.metric, src[pa], tgt[pb])
+            [(direct_w, vis)] = run_chunks(self.metric, [(src[pa], tgt[pb])], self.runner, per_segment=True)
             pa, pb, direct_w = pa[vis], pb[vis], direct_w[vis]
-        n_links = len(tn) if len(lnk_idx) else 0
-        chunk = max(1, min(_DIJKSTRA_CHUNK, int(4_000_000 // max(n_links, 1))))
-        block = np.empty((chunk, n))
-        for lo in range(0, m, chunk):
-            hi = min(m, lo + chunk)
-            b = block[: hi - lo]
-            dg = dijkstra(graph, directed=True, indices=np.arange(lo, hi) + g)[:, :g]
-            if len(bil_idx):
-                b[:, bil_idx] = (bil @ (dg - phi_nodes[None]).T).T + bil_phi[None]
-            if len(lnk_idx):
-                b[:, lnk_idx] = np.minimum.reduceat(dg[:, tn] + tw[None], starts, axis=1)
-            sel = (pa >= lo) & (pa < hi)
-            np.minimum.at(b, (pa[sel] - lo, pb[sel]), direct_w[sel])
+        return SourceRows(self, graph, (m, n), bil_idx, bil, self.metric.barrier(tgt[bil_idx]), lnk_idx, links,
+                          (pa, pb, direct_w))
+
+
+class SourceRows:
+    """The rows d̂(sources[a], targets) of one GeodesicGrid.distances call, computed on demand.
+
+    The graph holds every source's links, but no edge enters a source node, so a source's
+    Dijkstra sees its own links only; every read after it is per row. So any rows, in any blocks,
+    by any runner, are the whole call's rows bit for bit.
+    """
+
+    def __init__(self, grid: GeodesicGrid, graph: csr_matrix, shape: tuple[int, int], bil_idx: np.ndarray,
+                 bil: csr_matrix | None, bil_phi: np.ndarray, lnk_idx: np.ndarray, links, direct) -> None:
+        self.grid, self.graph, self.shape = grid, graph, shape
+        self._g = grid.n_nodes
+        self._phi_nodes = grid.metric.barrier(grid.nodes)
+        self._bil_idx, self._bil, self._bil_phi, self._lnk_idx = bil_idx, bil, bil_phi, lnk_idx
+        n_links = 0
+        if links is not None:
+            ti, self._tn, self._tw = links
+            self._starts = np.searchsorted(ti, np.arange(len(lnk_idx)))
+            n_links = len(self._tn)
+        self._pa, self._pb, self._pw = direct
+        self._pstart = np.searchsorted(self._pa, np.arange(shape[0] + 1))
+        # rows per Dijkstra call: bounded so that the link reads' (rows, n_links) gather stays small
+        self.chunk = max(1, min(_DIJKSTRA_CHUNK, int(4_000_000 // max(n_links, 1))))
+
+    def rows(self, idx: np.ndarray) -> np.ndarray:
+        """(len(idx), n) float64: the rows idx (source indices) of the call."""
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        b = np.empty((idx.size, self.shape[1]))
+        if idx.size == 0:
+            return b
+        g = self._g
+        dg = dijkstra(self.graph, directed=True, indices=idx + g)[:, :g]
+        if len(self._bil_idx):
+            b[:, self._bil_idx] = (self._bil @ (dg - self._phi_nodes[None]).T).T + self._bil_phi[None]
+        if len(self._lnk_idx):
+            b[:, self._lnk_idx] = np.minimum.reduceat(dg[:, self._tn] + self._tw[None], self._starts, axis=1)
+        lo, hi = self._pstart[idx], self._pstart[idx + 1]
+        cnt = hi - lo
+        if cnt.sum():
+            k = np.repeat(np.arange(idx.size), cnt)
+            e = np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(cnt.sum())
+            np.minimum.at(b, (k, self._pb[e]), self._pw[e])
+        return b
+
+    def fill(self, out: np.ndarray | None = None, runner: Runner | None = None) -> np.ndarray:
+        """All rows into out ((m, n), e.g. float32; default a new float64 array), in blocks of
+        `chunk` rows computed by `runner` (default the grid's)."""
+        m, n = self.shape
+        if out is None:
+            out = np.empty((m, n))
+        elif out.shape != (m, n):
+            raise ValueError(f"distances: out has shape {out.shape}, expected {(m, n)}.")
+        jobs = [(lo, min(m, lo + self.chunk)) for lo in range(0, m, self.chunk)]
+        dtype = out.dtype
+        blocks = (runner or self.grid.runner)(lambda j: self.rows(np.arange(*j)).astype(dtype, copy=False), jobs)
+        for (lo, hi), b in zip(jobs, blocks):
             out[lo:hi] = b
         return out
 
@@ -504,12 +431,16 @@ class DistanceTable:
               lattice_step: float = LATTICE_STEP_DEFAULT, stencil_radius: int = STENCIL_RADIUS_DEFAULT,
               link_radius: float = LINK_RADIUS_DEFAULT, refine_levels: int = REFINE_LEVELS_DEFAULT,
               grid: GeodesicGrid | None = None,
-              box: tuple[float, float, float, float] | None = None) -> "DistanceTable":
+              box: tuple[float, float, float, float] | None = None,
+              runner: Runner | None = None) -> "DistanceTable":
         """Fill the table by one Dijkstra per valid lattice node (pass `grid` to reuse a built grid).
 
         quad_points : (Q, 2) points of Ξ where the cost integrand is sampled.
         box         : optional (xmin, xmax, ymin, ymax): only agent positions inside it are
                       supported (fewer rows, fewer Dijkstras), e.g. the region one agent can reach.
+        runner      : where the grid's edges and the rows are computed when no grid is passed
+                      (poricov.agent.segments.Runner; default here, one after the other). The
+                      table is the same bit for bit whatever runs it.
         Cost: one Dijkstra per lattice node of Ξ (≈ π / lattice_step² of them).
         """
         q = _as_points(quad_points)
@@ -519,7 +450,7 @@ class DistanceTable:
             raise ValueError(f"lattice_step must lie in (0, 0.25], got {lattice_step}.")
         if grid is None:
             grid = GeodesicGrid(metric, step=grid_step, stencil_radius=stencil_radius, link_radius=link_radius,
-                                refine_levels=refine_levels)
+                                refine_levels=refine_levels, runner=runner)
         elif grid.metric is not metric:
             raise ValueError("DistanceTable.build: the grid was built for another metric.")
         h = float(lattice_step)

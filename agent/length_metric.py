@@ -82,6 +82,7 @@ class LengthMetric:
         # single-point paths below (called several times per agent and round)
         self._holes = [(cx, cy, r) for (cx, cy), r in zip(domain.centers.tolist(), domain.radii.tolist())]
         self._terms = [(cx, cy, r, 1.0) for cx, cy, r in self._holes] + ([(0.0, 0.0, 1.0, -1.0)] if self.outer_term else [])
+        self._last_at: tuple[float, float, tuple[float, float, float, float]] | None = None
 
     def __repr__(self) -> str:
         return f"LengthMetric(n_holes={self.domain.n_holes}, mu={self.mu}, outer_term={self.outer_term})"
@@ -184,8 +185,19 @@ class LengthMetric:
         return c
 
     def barrier_and_gradient_at(self, p: np.ndarray) -> tuple[float, float, float, float]:
-        """(Φ, ∂xΦ, ∂yΦ, σ_0) at one point of Ξ; Φ = σ_0 = inf (gradient nan) outside or on ∂Ξ."""
+        """(Φ, ∂xΦ, ∂yΦ, σ_0) at one point of Ξ; Φ = σ_0 = inf (gradient nan) outside or on ∂Ξ.
+
+        The last point's values are kept: an agent's round asks for its own position twice (the
+        cost gradient's table read, then σ_i of the control law)."""
         x, y = float(p[0]), float(p[1])
+        last = self._last_at
+        if last is not None and last[0] == x and last[1] == y:
+            return last[2]
+        out = self._barrier_and_gradient_at(p, x, y)
+        self._last_at = (x, y, out)
+        return out
+
+    def _barrier_and_gradient_at(self, p: np.ndarray, x: float, y: float) -> tuple[float, float, float, float]:
         if self.clearance_at(p) <= 0:
             return math.inf, math.nan, math.nan, math.inf
         if math.isinf(self.mu):

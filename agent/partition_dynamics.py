@@ -6,6 +6,21 @@ mod 2π with the agents' ring order kept. Linearised about a balanced partition 
 (∂m_i/∂ψ_{i+1} = ω̂(ψ_{i+1}), ∂m_i/∂ψ_i = −ω̂(ψ_i)), δψ ← (I − Δt k_ψ L_cycle Ω) δψ with
 Ω = diag ω̂(ψ_i); L_cycle Ω is similar to Ω^½ L_cycle Ω^½, whose eigenvalues lie in
 [0, ω_max λ_max(L_cycle)], so the step is stable while Δt k_ψ ω_max λ_max(L_cycle) < 2.
+
+The slowest mode of that diffusion has λ ≈ λ_2(L_cycle) ω̄ ~ (2π/N)² ω̄ (ω̄ = M/2π), so eq. 5
+needs O(N²) rounds. `momentum_step` adds heavy-ball momentum, each agent from its own past only:
+
+  ψ_i^{t+1} = ψ_i^t + Δt k_ψ (m_i − m_{i−1}) + β (ψ_i^t − ψ_i^{t−1})            (eq. 5 + momentum)
+
+Its fixed points are eq. 5's (ψ^t = ψ^{t−1} makes it eq. 5). Linearised, per eigenvalue λ of
+L_cycle Ω and μ = Δt k_ψ λ, the iteration (δψ^{t+1}, δψ^t) ← [[(1+β)I − Δt k_ψ L_cycle Ω, −βI],
+[I, 0]] (δψ^t, δψ^{t−1}) has the roots of z² − (1 + β − μ) z + β = 0, both inside the unit
+circle iff |β| < 1 and 0 < μ < 2(1 + β) (Jury). So the step is stable iff |β| < 1 and
+Δt k_ψ λ_max(L_cycle Ω) < 2(1 + β); sufficient: Δt k_ψ ω_max λ_max(L_cycle) < 2(1 + β) — for
+0 ≤ β < 1 wider than eq. 5's bound. (λ = 0, the rotation of the balanced family, gives z = 1 and
+z = β: the equilibria form a curve, as for eq. 5.) With β = (1 − √μ_min)² (`momentum_beta`,
+μ_min = Δt k_ψ λ_min) the roots of every mode in [μ_min, (1 + √β)²] have modulus ≤ √β =
+1 − √μ_min: O(N) rounds. λ_min comes from the shared map (poricov.agent.swarm.spectral_floor).
 """
 from __future__ import annotations
 
@@ -15,6 +30,10 @@ from typing import Callable, Hashable, Sequence
 import numpy as np
 
 from poricov.agent.partition import TWO_PI, unwrap_ring
+
+PARTITION_UPDATES = ("paper", "momentum")
+"""Scenario key partition.update: "paper" — eq. 5 (partition_step); "momentum" — eq. 5 with
+heavy-ball momentum (momentum_step, β = momentum_beta)."""
 
 
 def cycle_laplacian_eigenvalues(n: int) -> np.ndarray:
@@ -42,6 +61,43 @@ def stable_step_bound(k_psi: float, omega_max: float, n: int) -> float:
     return 2.0 / den if den > 0 else float("inf")
 
 
+def momentum_stable(k_psi: float, dt: float, omega_max: float, n: int, beta: float) -> bool:
+    """The momentum step's stability condition: |β| < 1 and Δt k_ψ ω_max λ_max(L_cycle) < 2(1 + β).
+    Sufficient for every Ω with ω̂ ≤ ω_max; also necessary when ω̂ ≡ ω_max (a uniform disk)."""
+    return abs(float(beta)) < 1.0 and step_stability_number(k_psi, dt, omega_max, n) < 2.0 * (1.0 + float(beta))
+
+
+def linearised_lambda_min(omega: np.ndarray, anchored: int | None = None) -> float:
+    """Smallest non-zero eigenvalue of L_cycle Ω, Ω = diag(omega) — eq. 5's linearisation at bars
+    where ω̂ takes these values — computed on the similar Ω^½ L_cycle Ω^½. anchored: the index of
+    a bar held fixed (Alg. 2's anchor): its row and column go, and the smallest eigenvalue of
+    what is left (all > 0) is returned (0 for a single bar)."""
+    w = np.asarray(omega, dtype=float).reshape(-1)
+    n = w.size
+    if n < 2:
+        return 0.0
+    eye = np.eye(n)
+    s = np.sqrt(w)
+    a = s[:, None] * (2.0 * eye - np.roll(eye, 1, axis=1) - np.roll(eye, -1, axis=1)) * s[None, :]
+    if anchored is not None:
+        keep = np.arange(n) != int(anchored) % n
+        return float(np.linalg.eigvalsh(a[np.ix_(keep, keep)])[0])
+    return float(np.linalg.eigvalsh(a)[1])
+
+
+def momentum_beta(k_psi: float, dt: float, lam_min: float) -> float:
+    """β = (1 − √μ_min)² of the momentum step, μ_min = Δt k_ψ λ_min, λ_min the smallest non-zero
+    eigenvalue of the linearisation L_cycle Ω (linearised_lambda_min; 0 when μ_min ∉ (0, 1)).
+
+    Then the slowest mode sits at the double root z = √β and every faster one up to
+    μ = (1 + √β)² has complex roots of modulus √β: the error decays like (1 − √μ_min)^t, and as
+    μ_min ~ (2π/N)² ω̄ that is O(N) rounds. A λ_min estimated low only makes the rate
+    1 − √(Δt k_ψ λ_estimate) (still every mode complex); estimated high leaves the slowest mode
+    with a real root, slower. β ≥ 0: the step is stable wherever eq. 5's is (momentum_stable)."""
+    mu_min = float(dt) * float(k_psi) * float(lam_min)
+    return float((1.0 - np.sqrt(mu_min)) ** 2) if 0.0 < mu_min < 1.0 else 0.0
+
+
 def partition_step(psi: np.ndarray, m: np.ndarray, k_psi: float, dt: float,
                    anchor: int | None = None, order_guard: bool = True) -> np.ndarray:
     """One step of eq. 5. psi (N,) phases in ring order, m (N,) their sector workloads.
@@ -55,12 +111,44 @@ def partition_step(psi: np.ndarray, m: np.ndarray, k_psi: float, dt: float,
                   which conserves Σ ψ̃_i. Set False for the literal update.
     Returns (N,) phases in [0, 2π), same ring order.
     """
+    pt, step = _eq5_step(psi, m, k_psi, dt)
+    return _advance(pt, step, anchor, order_guard)
+
+
+def momentum_step(psi: np.ndarray, psi_prev: np.ndarray, m: np.ndarray, k_psi: float, dt: float,
+                  beta: float, anchor: int | None = None, order_guard: bool = True) -> np.ndarray:
+    """One step of eq. 5 with heavy-ball momentum (module docstring):
+    ψ_i^{t+1} = ψ_i^t + Δt k_ψ (m_i − m_{i−1}) + β (ψ_i^t − ψ_i^{t−1}).
+
+    psi_prev : (N,) ψ^{t−1} of the same ring members (pass psi itself where there is no past:
+               the step is then eq. 5's, bit for bit). ψ_i^t − ψ_i^{t−1} is read mod 2π in
+               [−π, π) (the order guard keeps every move under π).
+    beta     : the momentum factor (momentum_beta); stable iff momentum_stable.
+    anchor, order_guard : as in partition_step — the anchor holds (no momentum either), and the
+               guard clips the whole move, momentum included, so bars still never cross; the
+               clipped move is what the next step's momentum sees.
+    """
+    pt, step = _eq5_step(psi, m, k_psi, dt)
+    prev = np.asarray(psi_prev, dtype=float).reshape(-1)
+    if prev.shape != pt.shape:
+        raise ValueError(f"momentum_step needs one previous phase per phase: {pt.size} phases, "
+                         f"{prev.size} previous.")
+    velocity = np.mod(np.asarray(psi, dtype=float).reshape(-1) - prev + np.pi, TWO_PI) - np.pi
+    return _advance(pt, step + float(beta) * velocity, anchor, order_guard)
+
+
+def _eq5_step(psi: np.ndarray, m: np.ndarray, k_psi: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ψ̃ unwrapped, Δt k_ψ (m_i − m_{i−1})): eq. 5's move of every bar."""
     pt = unwrap_ring(psi)
     mm = np.asarray(m, dtype=float).reshape(-1)
     if mm.shape != pt.shape:
         raise ValueError(f"partition_step needs one workload per phase: {pt.size} phases, "
                          f"{mm.size} workloads.")
-    step = (dt * k_psi) * (mm - np.roll(mm, 1))  # eq. (5): ψ̇_i = k_ψ (m_i − m_{i−1})
+    return pt, (dt * k_psi) * (mm - np.roll(mm, 1))  # eq. (5): ψ̇_i = k_ψ (m_i − m_{i−1})
+
+
+def _advance(pt: np.ndarray, step: np.ndarray, anchor: int | None, order_guard: bool) -> np.ndarray:
+    """ψ̃ + step with the anchor held and the order guard (partition_step), mod 2π."""
     if anchor is not None:
         step[int(anchor)] = 0.0
     if order_guard and pt.size > 1:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from poricov.agent.density import PAPER_DENSITY, SURFACE_VARIABLES, XI_VARIABLES, DensityError, parse_expression
+from poricov.agent.partition_dynamics import PARTITION_UPDATES
 
 
 class ScenarioError(ValueError):
@@ -100,6 +101,13 @@ class Convergence:
 
 
 @dataclass(frozen=True)
+class PartitionSpec:
+    """ψ's update (poricov.agent.partition_dynamics.PARTITION_UPDATES): "paper" eq. 5, or "momentum"."""
+
+    update: str = "paper"
+
+
+@dataclass(frozen=True)
 class Fault:
     """At iteration `at_iteration`, the listed agents (1-based ids, as in the paper) fail."""
 
@@ -173,6 +181,7 @@ class Scenario:
     gains: Gains = field(default_factory=Gains)
     metric: MetricSpec = field(default_factory=MetricSpec)
     convergence: Convergence = field(default_factory=Convergence)
+    partition: PartitionSpec = field(default_factory=PartitionSpec)
     faults: tuple[Fault, ...] = PAPER_FAULTS
     body: BodySpec = field(default_factory=BodySpec)
     disturbances: tuple[Disturbance, ...] = ()
@@ -213,6 +222,7 @@ class Scenario:
                 },
                 "metric": {"mu": self.metric.mu, "r_a": self.metric.r_a, "outer_term": self.metric.outer_term},
                 "convergence": {"imbalance": self.convergence.imbalance, "u": self.convergence.u},
+                "partition": {"update": self.partition.update},
                 "faults": [
                     {"at_iteration": f.at_iteration, "kind": f.kind, "agents": list(f.agents)} for f in self.faults
                 ],
@@ -250,7 +260,7 @@ def _drop_none(d: Any) -> Any:
 
 _KEYS: dict[str, tuple[str, ...]] = {
     "": ("name", "seed", "agents", "iterations", "dt", "surface", "density", "initial", "gains", "metric",
-         "convergence", "faults", "body", "disturbances"),
+         "convergence", "partition", "faults", "body", "disturbances"),
     "surface": ("mesh", "outer_loop", "generator"),
     "surface.generator": ("holes", "vertices", "seed"),
     "density": ("on", "expr", "per_vertex"),
@@ -258,6 +268,7 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "gains": ("k_psi", "k_p", "beta", "K_star", "T_eps"),
     "metric": ("mu", "r_a", "outer_term"),
     "convergence": ("imbalance", "u"),
+    "partition": ("update",),
     "faults[]": ("at_iteration", "kind", "agents"),
     "body": ("model", "v_max", "omega_max", "lag", "noise_sigma", "seed"),
     "disturbances[]": ("at_iteration", "agent", "kind", "offset", "duration", "factor"),
@@ -600,6 +611,7 @@ def scenario_from_dict(d: Mapping[str, Any]) -> Scenario:
         gains=_gains(_subtable(top, "", "gains")),
         metric=_metric(_subtable(top, "", "metric")),
         convergence=_convergence(_subtable(top, "", "convergence")),
+        partition=PartitionSpec(_string(_subtable(top, "", "partition"), "partition", "update", "paper", PARTITION_UPDATES)),
         faults=_faults(top.get("faults", [{"at_iteration": 200, "kind": "kill", "agents": [4, 5, 6]}]), agents, iterations),
         body=_body(_subtable(top, "", "body"), seed),
         disturbances=_disturbances(top.get("disturbances", []), agents, iterations),

@@ -5,28 +5,37 @@ A round t, in lockstep (the order the runtime's --lockstep mode reproduces exact
   2. m^t = sector workloads of ψ^t (Alg. 1, eq. mi); sector labels of the cost quadrature;
   3. agent i: (Ĵ_i, ∇Ĵ_i) at p̂_i^t over its sector, u_i = −k_p (1+σ_i)⁻² ∇Ĵ_i (eq. u),
      p̂_i^{t+1} = safe_step(p̂_i^t, u_i) against the others' p̂^t;
-  4. ψ^{t+1} = ψ^t + Δt k_ψ (m_i − m_{i−1}) (eq. 5), the anchor of Alg. 2 (if any) held.
+  4. ψ^{t+1} = ψ^t + Δt k_ψ (m_i − m_{i−1}) (eq. 5), the anchor of Alg. 2 (if any) held; with
+     ControlParams.update = "momentum" plus β (ψ_i^t − ψ_i^{t−1}) (partition_update).
 Agents are kept in ring order; `ids` carries their 1-based paper ids across failures.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from poricov.agent.control import control_velocity, safe_step
-from poricov.agent.partition_dynamics import partition_step
+from poricov.agent.partition_dynamics import (PARTITION_UPDATES, linearised_lambda_min, momentum_beta, momentum_step,
+                                              partition_step)
 from poricov.agent.world import World
 
 
 @dataclass(frozen=True)
 class SwarmState:
-    """ids (N,) 1-based agent ids in ring order; psi (N,) phases; p (N,2) positions in Ξ."""
+    """ids (N,) 1-based agent ids in ring order; psi (N,) phases; p (N,2) positions in Ξ.
+
+    psi_prev : (N,) ψ^{t−1} of the same ring members, read only by the "momentum" update; None
+               where the ring has no past — the start, an Alg. 2 anchoring (planning.anchored),
+               a re-link (remove_agents) or an admission: zero momentum, the step is eq. 5's.
+    """
 
     ids: tuple[int, ...]
     psi: np.ndarray
     p: np.ndarray
     iteration: int = 0
+    psi_prev: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -42,12 +51,18 @@ class RoundRecord:
 @dataclass(frozen=True)
 class ControlParams:
     """The constants of one round: the gains k_ψ (eq. 5) and k_p (eq. u) of the scenario's Table I
-    (poricov.agent.scenario.Gains), the step Δt and the agent radius r_a (the safe step's margin)."""
+    (poricov.agent.scenario.Gains), the step Δt, the agent radius r_a (the safe step's margin) and
+    the partition update (scenario partition.update: "paper" eq. 5, or "momentum")."""
 
     k_psi: float
     k_p: float
     dt: float
     r_a: float
+    update: str = "paper"
+
+    def __post_init__(self):
+        if self.update not in PARTITION_UPDATES:
+            raise ValueError(f"partition update {self.update!r} is unknown: use one of {', '.join(PARTITION_UPDATES)}.")
 
 
 def sector_labels(world: World, psi: np.ndarray) -> np.ndarray:
@@ -90,15 +105,57 @@ def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Con
     return new, u, J_i
 
 
+def partition_update(world: World, psi: np.ndarray, psi_prev: np.ndarray | None, m: np.ndarray,
+                     g: ControlParams, anchor: int | None = None) -> np.ndarray:
+    """ψ^{t+1} from ψ^t, m^t (and ψ^{t−1}): g.update "paper" is eq. 5 (partition_step, psi_prev
+    unused); "momentum" is momentum_step with β = momentum_beta(k_ψ, Δt, λ_min), λ_min =
+    spectral_floor(world, N, the anchor's phase while Alg. 2 holds it) — the map, N and the
+    anchor's phase, all known to every agent — and psi_prev None read as ψ^t."""
+    if g.update == "paper":
+        return partition_step(psi, m, g.k_psi, g.dt, anchor=anchor)
+    lam = spectral_floor(world, len(psi), None if anchor is None else float(psi[anchor]))
+    beta = momentum_beta(g.k_psi, g.dt, lam)
+    return momentum_step(psi, psi if psi_prev is None else psi_prev, m, g.k_psi, g.dt, beta, anchor=anchor)
+
+
+# Members of the balanced family (shifts by 1/FLOOR_SHIFTS of a sector's mass) spectral_floor tries.
+FLOOR_SHIFTS = 8
+_FLOORS: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
+
+
+def spectral_floor(world: World, n: int, anchor_phase: float | None = None) -> float:
+    """λ_min of eq. 5's linearisation L_cycle Ω̂ (partition_dynamics.linearised_lambda_min) at the
+    map's balanced partitions of n bars (balanced_phases): with anchor_phase, the one with a bar
+    there, that bar held; without, the least over FLOOR_SHIFTS members of the balanced family
+    (λ_min depends on where the bars sit when ω̂ varies; the least errs on the safe side,
+    momentum_beta). Only the shared map, n and the anchor's phase (rounded to 1e-9) enter, so
+    every agent computes the same β alone; computed once per map and key."""
+    key = (int(n), None if anchor_phase is None else round(float(anchor_phase) % (2 * np.pi), 9))
+    cache = _FLOORS.setdefault(world.workload, {})
+    if key not in cache:
+        wl = world.workload
+        if key[1] is not None:
+            cache[key] = linearised_lambda_min(wl.marginal_density(balanced_phases(world, key[1], key[0])), anchored=0)
+        else:
+            grid = np.linspace(0.0, 2 * np.pi, 8193)
+            w = wl.cumulative_mass(grid)
+            starts = np.interp(w[0] + np.arange(FLOOR_SHIFTS) * world.total_mass / (FLOOR_SHIFTS * key[0]), w, grid)
+            cache[key] = min(linearised_lambda_min(wl.marginal_density(balanced_phases(world, float(s), key[0])))
+                             for s in starts)
+    return cache[key]
+
+
 def agent_round(world: World, i: int, psi: np.ndarray, p: np.ndarray, g: ControlParams,
-                anchor: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
-    """Ring member i's share of swarm_round, from the ring's ψ^t and p̂^t: (m^t, p̂_i^{t+1}, u_i,
-    Ĵ_i, ψ^{t+1}) — the same calls in the same order, so bit for bit what swarm_round gives it
-    (an agent process computes this alone; swarm_round shares m^t and the labels between all)."""
+                anchor: int | None = None, psi_prev: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+    """Ring member i's share of swarm_round, from the ring's ψ^t and p̂^t (and ψ^{t−1}, the
+    "momentum" update's SwarmState.psi_prev): (m^t, p̂_i^{t+1}, u_i, Ĵ_i, ψ^{t+1}) — the same calls
+    in the same order, so bit for bit what swarm_round gives it (an agent process computes this
+    alone; swarm_round shares m^t and the labels between all)."""
     m = world.workload.sector_workloads(psi)
     labels = sector_labels(world, psi)
     new_p, u, J_i = agent_motion(world, i, p, labels, g)
-    return m, new_p, u, J_i, partition_step(psi, m, g.k_psi, g.dt, anchor=anchor)
+    return m, new_p, u, J_i, partition_update(world, psi, psi_prev, m, g, anchor)
 
 
 def swarm_round(world: World, state: SwarmState, g: ControlParams, anchor: int | None = None) -> tuple[SwarmState, RoundRecord]:
@@ -112,9 +169,9 @@ def swarm_round(world: World, state: SwarmState, g: ControlParams, anchor: int |
         new_p[i], ui, J_i = agent_motion(world, i, state.p, labels, g)
         u[i] = float(np.hypot(*ui))
         J += J_i
-    psi = partition_step(state.psi, m, g.k_psi, g.dt, anchor=anchor)
+    psi = partition_update(world, state.psi, state.psi_prev, m, g, anchor)
     rec = RoundRecord(m=m, u=u, psi=state.psi.copy(), cost=J)
-    return SwarmState(state.ids, psi, new_p, state.iteration + 1), rec
+    return SwarmState(state.ids, psi, new_p, state.iteration + 1, psi_prev=state.psi), rec
 
 
 def total_cost(world: World, state: SwarmState) -> float:
@@ -124,11 +181,14 @@ def total_cost(world: World, state: SwarmState) -> float:
 
 def remove_agents(state: SwarmState, failed: tuple[int, ...]) -> SwarmState:
     """Agents with these ids fail: their bars disappear and the ring re-links (Appendix F; on ψ
-    alone, by ring position: poricov.agent.partition_dynamics.remove_bars)."""
+    alone, by ring position: poricov.agent.partition_dynamics.remove_bars). The momentum restarts
+    (psi_prev None): the survivors' equilibrium and β (of N) change with the ring, and a velocity
+    towards the old equilibrium would only have to be undone."""
     keep = np.array([i not in failed for i in state.ids])
     if not keep.any():
         raise ValueError("every agent failed; at least one must survive.")
-    return replace(state, ids=tuple(i for i in state.ids if i not in failed), psi=state.psi[keep], p=state.p[keep])
+    return replace(state, ids=tuple(i for i in state.ids if i not in failed), psi=state.psi[keep], p=state.p[keep],
+                   psi_prev=None)
 
 
 def balanced_phases(world: World, psi_1: float, n: int) -> np.ndarray:

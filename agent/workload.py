@@ -33,6 +33,7 @@ from typing import Callable
 import numpy as np
 
 from poricov.agent.partition import TWO_PI, PartitionGeometry, unwrap_ring
+from poricov.agent.segments import Runner, serial_runner
 from poricov.mapper.circles import CircleDomain
 
 Density = Callable[[np.ndarray], np.ndarray]
@@ -141,20 +142,20 @@ class WorkloadField:
     def __init__(self, domain: CircleDomain, density: Density, n_agents: int, beta: float,
                  c: tuple[float, float] | np.ndarray = (0.0, 0.0), *, angular_bins: int = 4096,
                  theta_nodes: int = 4, radial_nodes: int = 16, ring_bins: int = 1024,
-                 ring_theta_nodes: int = 3, ring_radial_nodes: int = 6) -> None:
+                 ring_theta_nodes: int = 3, ring_radial_nodes: int = 6, runner: Runner | None = None) -> None:
         self.geometry = PartitionGeometry(domain, beta, n_agents, c)
         bin_mass, rho_max = self._bins_from_density(density, int(angular_bins), int(theta_nodes),
-                                                    int(radial_nodes))
+                                                    int(radial_nodes), runner or serial_runner)
         self._finish(bin_mass, density, rho_max, int(ring_bins), int(ring_theta_nodes),
-                     int(ring_radial_nodes))
+                     int(ring_radial_nodes), runner or serial_runner)
 
     @classmethod
     def from_weighted_points(cls, domain: CircleDomain, points: np.ndarray, weights: np.ndarray,
                              density: Density, n_agents: int, beta: float,
                              c: tuple[float, float] | np.ndarray = (0.0, 0.0), *,
                              angular_bins: int | None = None, ring_bins: int = 1024,
-                             ring_theta_nodes: int = 3, ring_radial_nodes: int = 6
-                             ) -> "WorkloadField":
+                             ring_theta_nodes: int = 3, ring_radial_nodes: int = 6,
+                             runner: Runner | None = None) -> "WorkloadField":
         """Field from a density given on the surface mesh.
 
         points  : (q, 2) Ξ positions (e.g. τ of triangle centroids).
@@ -182,14 +183,14 @@ class WorkloadField:
         inside = self.geometry.domain.contains(p)
         rho_pts = np.asarray(density(p[inside]), dtype=float) if inside.any() else np.zeros(1)
         self._finish(bin_mass, density, float(rho_pts.max(initial=0.0)), int(ring_bins),
-                     int(ring_theta_nodes), int(ring_radial_nodes))
+                     int(ring_theta_nodes), int(ring_radial_nodes), runner or serial_runner)
         return self
 
     # -- construction ---------------------------------------------------------------------------
     def _rays(self, ang: np.ndarray) -> np.ndarray:
         return np.column_stack([np.cos(ang), np.sin(ang)])
 
-    def _bins_from_density(self, density: Density, bins: int, n_theta: int, n_r: int
+    def _bins_from_density(self, density: Density, bins: int, n_theta: int, n_r: int, runner: Runner
                            ) -> tuple[np.ndarray, float]:
         g = self.geometry
         dom, c = g.domain, g.c
@@ -205,9 +206,10 @@ class WorkloadField:
         ang, wt, cell = _split_nodes(edges, breaks, n_theta)
         omega = np.empty_like(ang)
         rho_max = 0.0
-        for s in range(0, ang.size, _RAY_CHUNK):
-            u = self._rays(ang[s:s + _RAY_CHUNK])
-            omega[s:s + _RAY_CHUNK], rm = self._ray_omega(density, u, o, r, n_r)
+        starts = range(0, ang.size, _RAY_CHUNK)
+        chunks = runner(lambda s: self._ray_omega(density, self._rays(ang[s:s + _RAY_CHUNK]), o, r, n_r), starts)
+        for s, (om, rm) in zip(starts, chunks):
+            omega[s:s + _RAY_CHUNK] = om
             rho_max = max(rho_max, rm)
         return np.bincount(cell, weights=wt * omega, minlength=bins), rho_max
 
@@ -241,7 +243,7 @@ class WorkloadField:
         return mass.sum(axis=1), rho_max
 
     def _finish(self, bin_mass: np.ndarray, density: Density, rho_max: float, ring_bins: int,
-                ring_theta_nodes: int, ring_radial_nodes: int) -> None:
+                ring_theta_nodes: int, ring_radial_nodes: int, runner: Runner = serial_runner) -> None:
         bins = bin_mass.size
         self._h = TWO_PI / bins
         self._edges = np.linspace(0.0, TWO_PI, bins + 1)
@@ -254,10 +256,11 @@ class WorkloadField:
         self._edges2 = np.concatenate([self._edges, self._edges[1:] + TWO_PI])
         self._w_nodes2 = np.concatenate([self._w_nodes, self._w_nodes[1:] + self.total_mass])
         self._ring_rho_max = 0.0
-        self._build_ring_tables(density, ring_bins, ring_theta_nodes, ring_radial_nodes)
+        self._build_ring_tables(density, ring_bins, ring_theta_nodes, ring_radial_nodes, runner)
         self.density_max = max(rho_max, self._ring_rho_max)
 
-    def _build_ring_tables(self, density: Density, cells: int, n_theta: int, n_r: int) -> None:
+    def _build_ring_tables(self, density: Density, cells: int, n_theta: int, n_r: int,
+                           runner: Runner = serial_runner) -> None:
         g = self.geometry
         K, N = g.centers.shape[0], g.n_bars
         # grid of hole k: delta = ψ − φ_k from −α̂_k to α̂_k in `cells` cells.
@@ -266,6 +269,7 @@ class WorkloadField:
         self._ring_h = 1.0 / self._ring_inv_h
         self._ring_cells = cells
         tables = np.zeros((K, N, cells + 1))
+        plans = []
         for k in range(K):
             lo, hi = g.phi[k] - g.alpha[k, N - 1], g.phi[k] + g.alpha[k, N - 1]
             edges = np.linspace(lo, hi, cells + 1)
@@ -273,17 +277,28 @@ class WorkloadField:
                                                 [g.alpha_hole[k], -g.alpha_hole[k]]])
             ang, wt, cell = _split_nodes(edges, breaks, n_theta)
             radii = np.concatenate([[g.radii[k]], g.rank_radii[k]])  # R_0 = r̂_k, R_ρ
+            plans.append((ang, wt, cell, radii))
+
+        def masses(job):
+            k, s = job
+            ang, _, _, radii = plans[k]
+            u = self._rays(ang[s:s + _RAY_CHUNK])
+            t_in, t_out, _ = _chords(g.c, u, np.repeat(g.centers[[k]], N + 1, axis=0), radii)
+            # annulus b between R_{b−1} and R_b: [in_b, in_{b−1}] and [out_{b−1}, out_b]
+            lo_t = np.concatenate([t_in[:, 1:], t_out[:, :-1]], axis=1)
+            hi_t = np.concatenate([t_in[:, :-1], t_out[:, 1:]], axis=1)
+            focus = None
+            if g.c @ g.c > 0:
+                focus = (-(u @ g.c), np.abs(u[:, 0] * g.c[1] - u[:, 1] * g.c[0]))
+            return _interval_mass(density, g.c, u, lo_t, hi_t, n_r, focus)
+
+        jobs = [(k, s) for k in range(K) for s in range(0, plans[k][0].size, _RAY_CHUNK)]
+        results = iter(runner(masses, jobs))
+        for k in range(K):
+            _, wt, cell, _ = plans[k]
             piece = np.zeros((N, cells))
-            for s in range(0, ang.size, _RAY_CHUNK):
-                u = self._rays(ang[s:s + _RAY_CHUNK])
-                t_in, t_out, _ = _chords(g.c, u, np.repeat(g.centers[[k]], N + 1, axis=0), radii)
-                # annulus b between R_{b−1} and R_b: [in_b, in_{b−1}] and [out_{b−1}, out_b]
-                lo_t = np.concatenate([t_in[:, 1:], t_out[:, :-1]], axis=1)
-                hi_t = np.concatenate([t_in[:, :-1], t_out[:, 1:]], axis=1)
-                focus = None
-                if g.c @ g.c > 0:
-                    focus = (-(u @ g.c), np.abs(u[:, 0] * g.c[1] - u[:, 1] * g.c[0]))
-                mass, rm = _interval_mass(density, g.c, u, lo_t, hi_t, n_r, focus)
+            for s in range(0, plans[k][0].size, _RAY_CHUNK):
+                mass, rm = next(results)
                 self._ring_rho_max = max(self._ring_rho_max, rm)
                 per_ray = (mass[:, :N] + mass[:, N:]) * wt[s:s + _RAY_CHUNK, None]
                 for b in range(N):

@@ -15,6 +15,7 @@ from poricov.agent.density import density_on_surface, density_on_xi, face_masses
 from poricov.agent.geodesic import GRID_STEP_DEFAULT, LATTICE_STEP_DEFAULT, DistanceTable
 from poricov.agent.length_metric import LengthMetric
 from poricov.agent.scenario import Scenario
+from poricov.agent.segments import Runner
 from poricov.agent.workload import WorkloadField
 from poricov.mapper.circles import CircleDomain
 from poricov.mapper.reference import ConformalMap
@@ -94,11 +95,13 @@ def cost_quadrature(domain: CircleDomain, rho_hat, step: float = COST_QUADRATURE
 
 def world_parts(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray | None = None,
                 check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None,
-                resolution: Resolution = Resolution(), workload_state: dict | None = None):
+                resolution: Resolution = Resolution(), workload_state: dict | None = None,
+                runner: Runner | None = None):
     """Everything of the World but the distance table: (domain, workload, metric, quad points,
     quad weights, ρ̂). check(domain, workload, rho_hat) runs before the metric and quadrature, so
     a scenario that must be refused (e.g. N above N_max) fails fast. workload_state: a saved
-    WorkloadField.state() restored instead of integrating ρ̂ again (the costly part)."""
+    WorkloadField.state() restored instead of integrating ρ̂ again (the costly part). runner:
+    where the workload's ray chunks are integrated (the same field whatever runs them)."""
     domain = cmap.domain
     rho_hat, face_mass = xi_density(scenario, cmap, per_vertex)
     n, beta = scenario.agents, scenario.gains.beta
@@ -107,10 +110,10 @@ def world_parts(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
     elif face_mass is None:
         # The field integrates along exact ray chords outside the holes, where the masked ρ̂
         # equals the bare expression: skip the mask (a point-in-hole test per sample).
-        workload = WorkloadField(domain, density_on_xi(scenario.density.expr), n, beta)
+        workload = WorkloadField(domain, density_on_xi(scenario.density.expr), n, beta, runner=runner)
     else:
         centroids = cmap.W[cmap.mesh.faces].mean(axis=1)
-        workload = WorkloadField.from_weighted_points(domain, centroids, face_mass, rho_hat, n, beta)
+        workload = WorkloadField.from_weighted_points(domain, centroids, face_mass, rho_hat, n, beta, runner=runner)
     if check is not None:
         check(domain, workload, rho_hat)
     metric = LengthMetric(domain, mu=scenario.metric.mu, outer_term=scenario.metric.outer_term)
@@ -122,19 +125,25 @@ def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
                 progress: Progress | None = None,
                 check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None,
                 resolution: Resolution = Resolution(),
-                grid_factory: Callable[[LengthMetric], object] | None = None) -> World:
+                grid_factory: Callable[[LengthMetric], object] | None = None,
+                runner: Runner | None = None) -> World:
     """The World of a scenario on a map (the expensive part is the distance table).
 
     check        : see world_parts.
     grid_factory : grid_factory(metric) → the geodesic grid the table's Dijkstras run on
-                   (default poricov.agent.geodesic's own); poricov.runtime.setup.prepare passes a forked, parallel one.
+                   (default poricov.agent.geodesic's own); poricov.runtime.setup.prepare passes one
+                   whose rows the agents of a swarm share.
+    runner       : where the default grid's edges and the table's rows are computed
+                   (poricov.agent.segments.Runner; poricov.runtime.setup.parallel forks workers);
+                   the World is the same bit for bit whatever runs it.
     """
-    domain, workload, metric, quad, weights, rho_hat = world_parts(scenario, cmap, per_vertex, check, resolution)
+    domain, workload, metric, quad, weights, rho_hat = world_parts(scenario, cmap, per_vertex, check, resolution,
+                                                                   runner=runner)
     if progress:
         progress("workload field", 1.0)
     grid = grid_factory(metric) if grid_factory is not None else None
     table = DistanceTable.build(metric, quad, grid_step=resolution.grid_step, lattice_step=resolution.lattice_step,
-                                grid=grid)
+                                grid=grid, runner=runner)
     if progress:
         progress("distance table", 1.0)
     return World(domain, workload, metric, CostModel(table, weights), quad, rho_hat)

@@ -15,17 +15,19 @@ from poricov.runtime.bench import coverage as bench_coverage
 from poricov.runtime.bench import hosts as bench_hosts
 from poricov.runtime.bench import map as bench_map
 from poricov.runtime.bench import patches as bench_patches
+from poricov.runtime.bench import rebalance as bench_rebalance
 from poricov.runtime.bench import runtime as bench_runtime
 from poricov.runtime.bench import secure as bench_secure
 from poricov.runtime.bench import view as bench_view
+from poricov.runtime.bench import world as bench_world
 from poricov.runtime.commands import chaos, mesh, nemesis, replay, run, simulate
 from poricov.runtime.commands.common import dispatch
 from poricov.runtime.swarm import router
 
 COMMAND_MODULES = (mesh, bench_map, bench_patches, chaos, nemesis, simulate, bench_coverage, run, replay, router, bench_runtime,
-                   bench_secure, bench_hosts, bench_view, bench_bodies)
+                   bench_secure, bench_hosts, bench_view, bench_bodies, bench_world, bench_rebalance)
 """surface and map, bench-map, bench-patches, chaos, nemesis, simulate, bench-coverage, run and agent,
-replay, router, bench-runtime, bench-secure, bench-hosts, bench-view, bench-bodies."""
+replay, router, bench-runtime, bench-secure, bench-hosts, bench-view, bench-bodies, bench-world, bench-rebalance."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -20,7 +20,8 @@ class AgentConfig:
     map_builder    : Scenario → MapResult, run in the map phase (runtime passes prepare) — or
     map_phase      : a MapPhase object of its own (the future patch pipeline); exactly one.
     lockstep       : round-synchronous (reproduces poricov.runtime.sim.simulate) or async on a timer.
-    round_period   : async mode: seconds between rounds.
+    round_period   : async mode: seconds between rounds; lockstep: between the rounds of an agent
+                     alone in its ring (after merge_wait), which hears returning peers in between.
     hello_period   : discover: seconds between Hello re-announcements.
     stall_warning  : lockstep/centre: log the missing peers after this many seconds of waiting
                      (covering: after stall_warning … 2 × stall_warning — the watch is armed once
@@ -37,6 +38,8 @@ class AgentConfig:
                      round_period 0.05 s on 2 loaded cores were > 20 rounds apart within 400.
     merge_wait     : lockstep: seconds a round waits for the view of a peer that re-appeared (or,
                      alone in the ring, for peers to re-appear) before going on without it.
+    keep_rounds    : how many of its own per-round records AgentMachine.history keeps, the latest
+                     (None: every one — for tests that compare each round with the simulator).
     """
 
     agent_id: int
@@ -57,6 +60,7 @@ class AgentConfig:
     join: bool = False
     round_window: int = 100
     merge_wait: float = 2.0
+    keep_rounds: int | None = 1
 
     def __post_init__(self):
         n = self.scenario.agents
@@ -66,6 +70,9 @@ class AgentConfig:
                              f"(a new id beyond {n} only with join=True).")
         if isinstance(self.round_window, bool) or not isinstance(self.round_window, int) or self.round_window < 2:
             raise ValueError(f"round_window = {self.round_window!r} must be an integer ≥ 2.")
+        if self.keep_rounds is not None and (isinstance(self.keep_rounds, bool) or not isinstance(self.keep_rounds, int)
+                                             or self.keep_rounds < 1):
+            raise ValueError(f"keep_rounds = {self.keep_rounds!r} must be an integer ≥ 1 or None (every round).")
         keys.swarm_prefix(self.swarm)  # validates the swarm id
         given = sum(x is not None for x in (self.map_result, self.map_builder, self.map_phase))
         if given != 1:

@@ -23,6 +23,7 @@ IllegalEventError naming the event and the phase.
 """
 from __future__ import annotations
 
+from collections import deque
 from typing import Callable
 
 import numpy as np
@@ -88,8 +89,13 @@ class AgentMachine:
         self.has_position = False  # a joiner that covered before keeps its own p̂
         self.park_at: int | None = None
         self.crash_at: int | None = None
-        self.history: list[dict] = []
-        """Own per-round record (round, ψ, m (full vector), u, J_i, p̂ before the step)."""
+        self.history: deque[dict] = deque(maxlen=config.keep_rounds)
+        """Own per-round records, the latest config.keep_rounds (round, ψ, m (full vector), u, J_i,
+        p̂ before the step)."""
+        self.rounds_computed = 0
+        """Rounds this agent computed (every one, whatever history keeps)."""
+        self.body_loop = None
+        """Covering with an inexact body: its poricov.agent.machine.body_loop.BodyLoop."""
         self.phase = PHASE_CLASSES[INITIAL_PHASE](self)
         self.state = self.phase.NAME
 
@@ -136,11 +142,14 @@ class AgentMachine:
         """A JSON-ready summary of this agent (the runtime writes it into agent.json)."""
         last = self.history[-1] if self.history else None
         return dict(
-            agent_id=self.me, phase=self.state, rounds=len(self.history), ring=list(self.ring), epoch=self.epoch,
+            agent_id=self.me, phase=self.state, rounds=self.rounds_computed, ring=list(self.ring), epoch=self.epoch,
             k_star=self.k_star, episode_costs={str(k): c for k, c in sorted(self.episodes.costs.items())},
             centre_rounds=self.centre_round,
             centre_residual=None if self.centre_value is None else float(np.linalg.norm(self.centre_value - C_STAR)),
             psi=self.psi_own, position_xi=[float(x) for x in self.p_own], counters=dict(self.counters),
+            body=None if self.body_loop is None else dict(
+                model=self.body_loop.model.name, position_xi=[float(x) for x in self.body_loop.state.p],
+                heading=float(self.body_loop.state.heading), projections=int(self.body_loop.state.projections)),
             departed={str(k): v for k, v in sorted(self.dead_at.items())},
             last_round=None if last is None else dict(round=last["round"], m=[float(x) for x in last["m"]],
                                                       u=last["u"], J=last["J"]),
@@ -187,6 +196,11 @@ class AgentMachine:
 
     def count(self, reason: str, n: int = 1):
         self.counters[reason] = self.counters.get(reason, 0) + n
+
+    def record_round(self, record: dict):
+        """A round computed: its record goes into `history` (which keeps the latest few)."""
+        self.history.append(record)
+        self.rounds_computed += 1
 
     def log(self, level: str, text: str, **fields):
         self.emit(Log(level, text, dict(agent=self.me, phase=self.state, **fields)))

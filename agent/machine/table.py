@@ -101,6 +101,7 @@ TRANSITIONS: dict[tuple[str, type[Event], str | None], Transition] = {
     ("cover", TimerFired, "cover.round"): _t("round_timer", *_ROUNDS),
     ("cover", TimerFired, "cover.stall"): _t("stall_timer", "cover"),
     ("cover", TimerFired, "cover.merge_wait"): _t("merge_wait_timer", *_ROUNDS),
+    ("cover", TimerFired, "cover.alone"): _t("alone_timer", *_ROUNDS),
     ("cover", TimerFired, "cover.probation"): _t("probation_timer", "cover"),
     ("cover", TimerFired, "cover.views"): _t("views_timer", "cover"),
     ("cover", TimerFired, "cover.resend_plan"): _t("resend_plan_timer", "cover"),

@@ -14,13 +14,14 @@ Rows (every one lockstep, the map and World prepared once and loaded by every ag
                 the others must detect it and re-balance (post-fault imbalance ≤ 1.005).
 wall s = the supervisor's wall time from launching the agents to the last one exiting (namespace
 and router set-up is shown apart as setup s); extra = K hosts − one host.
+Progress on stderr (poricov.runtime.progress; none with --json): the preparation, then one step
+per run (the one-host rows' round of T), the ETA, each run's wall time as it ends.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -46,22 +47,25 @@ def run_bench(scenario_path: str | None = None, overrides: Sequence[str] = (), h
               repeat: int = 1, progress=None) -> dict:
     """Prepare once, then run the rows `repeat` times interleaved (one host, K hosts, K hosts cut,
     one host, …) so load from other work falls on every row alike; each row printed is the run
-    with the median wall time, with every run's wall time in "walls"."""
+    with the median wall time, with every run's wall time in "walls". progress: a
+    poricov.runtime.progress.Progress (None: quiet)."""
     from poricov.runtime.chaos.multihost import HostFault, phases_from_events, run_hosts, spread
     from poricov.runtime.chaos.netns import skip_reason
+    from poricov.runtime.progress import RoundWatch, Steps
     from poricov.runtime.setup.prepare import prepare_run, resolution_from_option
     from poricov.runtime.setup.scenario_file import load_scenario
     from poricov.runtime.swarm.supervisor import free_base_port, run_swarm
 
-    say = progress or (lambda s: None)
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="poricov-bench-hosts-"))
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_path, list(overrides))
     path = out / "scenario.json"
     path.write_text(json.dumps(scenario.to_dict(), indent=2))
-    say("preparing the map and World once")
+    if progress is not None:
+        progress.update("bench-hosts: preparing the map and World once", f"{scenario.agents} agents")
     t0 = time.monotonic()
-    _, _, prepared = prepare_run(scenario, out / "prepared", resolution=resolution_from_option(resolution))
+    _, _, prepared = prepare_run(scenario, out / "prepared", resolution=resolution_from_option(resolution),
+                                 progress=progress)
     prepare_s = time.monotonic() - t0
     options = dict(prepared, lockstep="1")
     tag = f"bh{os.getpid()}"
@@ -69,18 +73,17 @@ def run_bench(scenario_path: str | None = None, overrides: Sequence[str] = (), h
     kills = [f for f in scenario.faults if f.kind == "kill"]
 
     def one_host(i):
-        say(f"[{i + 1}/{repeat}] one host (loopback)")
         port = free_base_port(scenario.agents, start=16500, stop=17000)
         run_dir = out / f"one-host-{i}"
         rep = run_swarm(swarm=f"{tag}one{i}", out=run_dir, n_agents=scenario.agents, scenario_path=str(path),
-                        base_port=port, faults=scenario.faults, options=options, timeout=timeout)
+                        base_port=port, faults=scenario.faults, options=options, timeout=timeout,
+                        listeners=[] if steps is None else [RoundWatch(steps, scenario.iterations)])
         killed = [a for f in rep.get("faults") or [] if f["kind"] == "kill" and f["fired_round"] is not None
                   for a in f["agents"]]
         phases = phases_from_events(scenario, run_dir / "events.jsonl", range(1, scenario.agents + 1), killed)
         return _row("one host", rep["wall_s"], None, phases, rep.get("messages"), rep.get("outcome"))
 
     def on_hosts(i):
-        say(f"[{i + 1}/{repeat}] {hosts} namespace hosts")
         placement = spread(range(1, scenario.agents + 1), hosts)
         r = run_hosts(scenario=scenario, scenario_path=str(path), options=options, out=out / f"{hosts}-hosts-{i}",
                       swarm=f"{tag}hosts{i}", hosts=hosts, placement=placement, faults=scenario.faults,
@@ -92,7 +95,6 @@ def run_bench(scenario_path: str | None = None, overrides: Sequence[str] = (), h
         f = kills[0]
         victims = sorted(f.agents)
         rest = [a for a in range(1, scenario.agents + 1) if a not in victims]
-        say(f"[{i + 1}/{repeat}] {hosts} namespace hosts, host {hosts} cut at iteration {f.at_iteration}")
         place = {**spread(rest, hosts - 1), **{a: hosts for a in victims}}
         later = [g for g in scenario.faults if g is not f]
         c = run_hosts(scenario=scenario, scenario_path=str(path), options=options, out=out / f"{hosts}-hosts-cut-{i}",
@@ -104,15 +106,30 @@ def run_bench(scenario_path: str | None = None, overrides: Sequence[str] = (), h
                     isolated_rings=sorted({tuple(v["ring"] or ()) for v in c["isolated_agents"].values()}),
                     transition_rounds=_phase(c.get("phases"), "post-fault").get("transition_rounds"))
 
-    kinds = [one_host]
+    kinds = [(one_host, "one host (loopback)")]
     if reason is None:
-        kinds.append(on_hosts)
+        kinds.append((on_hosts, f"{hosts} namespace hosts"))
         if cut and kills and hosts >= 2 and scenario.agents - len(kills[0].agents) >= hosts - 1:
-            kinds.append(cut_host)
+            kinds.append((cut_host, f"{hosts} namespace hosts, host {hosts} cut at iteration {kills[0].at_iteration}"))
+    repeat = max(1, int(repeat))
+    steps = None if progress is None else Steps(progress, "bench-hosts", repeat * len(kinds))
     runs: list[list[dict]] = [[] for _ in kinds]
-    for i in range(max(1, int(repeat))):
-        for k, kind in enumerate(kinds):
-            runs[k].append(kind(i))
+    for i in range(repeat):
+        for k, (kind, name) in enumerate(kinds):
+            if steps is not None:
+                steps.start(f"{name}, run {i + 1}/{repeat}", "starting")
+            try:
+                runs[k].append(kind(i))
+            except Exception as exc:
+                if steps is not None:
+                    steps.end(failure=str(exc))
+                raise
+            if steps is not None:
+                r = runs[k][-1]
+                steps.end(f"wall {r['wall_s']:.1f} s", failure=None if r.get("outcome") == "exited"
+                          else f"outcome {r.get('outcome')} (wall {r['wall_s']:.1f} s)")
+    if progress is not None:
+        progress.done()
     rows = []
     for rs in runs:
         ordered = sorted(rs, key=lambda r: r["wall_s"])
@@ -125,7 +142,7 @@ def run_bench(scenario_path: str | None = None, overrides: Sequence[str] = (), h
         row["extra_wall_s"] = row["wall_s"] - one
         row["ratio"] = row["wall_s"] / one if one else None
     return dict(scenario=scenario.name, agents=scenario.agents, iterations=scenario.iterations, prepare_s=prepare_s,
-                repeat=max(1, int(repeat)), load_average=os.getloadavg(), rows=rows, out=str(out),
+                repeat=repeat, load_average=os.getloadavg(), rows=rows, out=str(out),
                 hosts_skipped=reason)
 
 
@@ -169,7 +186,9 @@ def format_table(result: dict) -> str:
 
 def main(scenario_path: str | None = None, overrides: Sequence[str] = (), hosts: int = 3, cut: bool = True,
          as_json: bool = False, out: str | None = None, resolution: str | None = None, repeat: int = 1) -> int:
-    progress = None if as_json else (lambda s: print(f"  {s} …", file=sys.stderr, flush=True))
+    from poricov.runtime.progress import Progress
+
+    progress = None if as_json else Progress()
     result = run_bench(scenario_path, overrides, hosts=hosts, cut=cut, out=out, resolution=resolution,
                        repeat=repeat, progress=progress)
     Path(result["out"], "bench-hosts.json").write_text(json.dumps(to_jsonable(result), indent=2) + "\n")

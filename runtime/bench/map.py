@@ -79,10 +79,15 @@ def _floor(path: Path) -> float:
 
 
 def main(sizes: list[int], meshes_dir: Path | None, as_json: bool, family: int = 0, pipeline: str = "reference") -> int:
+    from poricov.runtime.progress import Progress, Steps
+
+    progress = None if as_json else Progress()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         cases = []
-        for n in sizes:
+        for k, n in enumerate(sizes):
+            if progress is not None:
+                progress.update("bench-map: generating the surfaces", f"{n:,} vertices", frac=k / len(sizes))
             path = Path(tmp) / f"generated_{n}.ply"
             subprocess.run(
                 [sys.executable, "-m", "poricov.runtime.cli", "surface", "--holes", "5", "--vertices", str(n), "--out", str(path)],
@@ -94,6 +99,8 @@ def main(sizes: list[int], meshes_dir: Path | None, as_json: bool, family: int =
             from poricov.mapper.mesh_io import write_mesh
 
             for seed in range(family):
+                if progress is not None:
+                    progress.update("bench-map: generating the family", f"sheet {seed + 1}/{family}", frac=seed / family)
                 V, F, spec = family_surface(seed)
                 path = Path(tmp) / f"{spec.name}.ply"
                 write_mesh(path, V, F)
@@ -102,12 +109,16 @@ def main(sizes: list[int], meshes_dir: Path | None, as_json: bool, family: int =
             for name in ("peaks_7.ply", "alex_3.ply", "lion_5.ply", "amoeba2.ply"):
                 if (meshes_dir / name).exists():
                     cases.append((name, meshes_dir / name, "shared"))
+        steps = None if progress is None else Steps(progress, "bench-map", len(cases))
         for label, path, group in cases:
-            print(f"mapping {label} …", file=sys.stderr, flush=True)
+            if steps is not None:
+                steps.start(label, f"poricov map --pipeline {pipeline}")
             q, rss, failure = _try(["map", str(path), "--json", "--pipeline", pipeline])
             row = dict(mesh=label, group=group, peak_rss_mib=round(rss, 1), failure=failure)
             if q is not None:
                 row.update(q)
+                if steps is not None and q["vertices"] <= 50_000:
+                    steps.update("the free-boundary floor (LSCM)")
                 row["free_boundary_mean_deg"] = _floor(path) if q["vertices"] <= 50_000 else float("nan")
                 err = max(q["outer_circle_error"], q["hole_circle_error_max"])
                 row["success"] = q["flipped_faces"] == 0 and err <= 1e-9
@@ -116,6 +127,11 @@ def main(sizes: list[int], meshes_dir: Path | None, as_json: bool, family: int =
             if path.name in PACM:
                 row["pacm"] = dict(zip(("seconds", "mean_deg", "std_deg", "mu_max", "flips"), PACM[path.name]))
             rows.append(row)
+            if steps is not None:
+                steps.end(f"{row['seconds']:.2f} s, {rss:.0f} MiB, {'ok' if row['success'] else 'not ok'}"
+                          if q is not None else "", failure=failure or None)
+    if progress is not None:
+        progress.done()
     if as_json:
         print(json.dumps(rows))
         return 0

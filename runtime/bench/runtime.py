@@ -34,6 +34,8 @@
    handle and publishing times from their driver records, the machine's load average.
 8. --repeat K: K such measurements; the figure is the median of their overheads over their own
    raw round trips (`summarize`), each printed.
+9. Progress on stderr (poricov.runtime.progress; none with --json): the preparation's phases,
+   then one step per measurement — raw round trips, the swarms in turns (round of T), the ETA.
 
 A benchmark prints figures; it asserts nothing (the machine may be loaded by others; the
 baseline is measured in the same run, in turns, so both see the same load).
@@ -184,14 +186,15 @@ def _median_us(v) -> float | None:
     return 1e6 * statistics.median(v) if v else None
 
 
-def prepare(agents: int, iterations: int, out: Path) -> tuple:
+def prepare(agents: int, iterations: int, out: Path, progress=None) -> tuple:
     """The bench scenario's map and World in `out` (poricov.runtime.setup.prepare.prepare_run; it forks, so
-    before any Zenoh session): (scenario, world, agent options). Every measurement of a --repeat uses it."""
+    before any Zenoh session): (scenario, world, agent options). Every measurement of a --repeat uses it.
+    progress: prepare_run's (stage, frac) callback."""
     from poricov.agent.world import COARSE
     from poricov.runtime.setup.prepare import prepare_run
 
     scenario = _scenario(agents, iterations)
-    _, world, options = prepare_run(scenario, out, resolution=COARSE)
+    _, world, options = prepare_run(scenario, out, resolution=COARSE, progress=progress)
     (out / "scenario.json").write_text(json.dumps(scenario.to_dict()))
     return scenario, world, options
 
@@ -208,15 +211,18 @@ def _window_cpu(cpu: list[float], rounds_by_window: list[list[int]]) -> tuple[fl
 
 def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base_port: int | None = None,
             out: str | Path | None = None, prepared: tuple | None = None, block_s: float = BLOCK_S,
-            skip: int = SKIP, agent_options: dict[str, str] | None = None) -> dict:
+            skip: int = SKIP, agent_options: dict[str, str] | None = None, step=None) -> dict:
     """One measurement: the raw round trip, the two swarms alternating in blocks of block_s
     (poricov.runtime.bench.interleave), the raw round trip again. prepared: prepare(agents, iterations, out)'s
     result for this `out` (else made here). agent_options: extra options of the real agents
-    (`poricov agent --option`, e.g. inline_dispatch=0) — to measure what one of them is worth."""
+    (`poricov agent --option`, e.g. inline_dispatch=0) — to measure what one of them is worth.
+    step: the command's poricov.runtime.progress.Steps (None: quiet); told on the supervisor's
+    ticks only, so the swarm measured pays nothing more per round."""
     import signal
 
     from poricov.runtime.bench import zenoh as bench_zenoh
     from poricov.runtime.bench.interleave import Swarm, alternate, periods_in_windows, rounds_in_windows
+    from poricov.runtime.progress import RoundWatch
     from poricov.runtime.swarm.report import metric_rows_from_history, trace_from_metrics
     from poricov.runtime.swarm.supervisor import Supervisor, free_base_port
 
@@ -229,7 +235,9 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
     lo, hi = 5, max(6, iterations - 5)  # the real swarm's rounds that may be timed
     try:
         scenario, world, options = prepared if prepared is not None else prepare(agents, iterations, out)
+        say = (lambda detail: None) if step is None else step.update
         zport = None if base_port is None else base_port + agents + 1  # the raw pair, beside the swarm
+        say("raw Zenoh round trips, before the swarms")
         raw_before = bench_zenoh.measure(rounds=raw_rounds, port=zport)
         port = base_port if base_port is not None else free_base_port(agents)
         sup = Supervisor(swarm=f"benchrt{os.getpid()}", out=out, n_agents=agents, scenario_path=str(out / "scenario.json"),
@@ -246,6 +254,9 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
         def real_signal(kind: str):
             return lambda: [sup.signal(a, kind) for a in list(sup.procs)]
 
+        watch = RoundWatch(step, iterations, "the real swarm starting") if step is not None else None
+        if watch is not None:
+            sup.listeners.append(watch)
         with sup:
             sup.wait(timeout=300, until=lambda x: x.max_round() >= lo)
             real_signal("pause")()
@@ -254,6 +265,8 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
             try:
                 base.wait_ready()
                 base.signal(signal.SIGSTOP)
+                if watch is not None:
+                    watch.stage = f"the two swarms in turns of {1e3 * block_s:.0f} ms"
                 windows = alternate(
                     Swarm("runtime", real_signal("pause"), real_signal("resume"), real_run_for, lambda: not sup.running()),
                     Swarm("baseline", lambda: base.signal(signal.SIGSTOP), lambda: base.signal(signal.SIGCONT), time.sleep,
@@ -261,10 +274,13 @@ def measure(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, base
                     block_s, until=lambda: sup.max_round() >= hi)
                 base.signal(signal.SIGCONT)
                 real_signal("resume")()
+                if watch is not None:
+                    watch.stage = "both swarms to their end"
                 outcome = sup.wait(timeout=300)
                 baseline = base.results()
             finally:
                 base.kill()
+        say("raw Zenoh round trips, after the swarms")
         raw_after = bench_zenoh.measure(rounds=raw_rounds, port=zport)
         trace, _, _ = trace_from_metrics(metric_rows_from_history(sup.metric_history()))
         if outcome != "exited":
@@ -386,11 +402,9 @@ def plot(r: dict, path: str | Path) -> Path:
     return path
 
 
-def _print_measurement(k: int, repeat: int, p: dict) -> None:
-    if repeat > 1:
-        print(f"measurement {k + 1}/{repeat}: runtime {p['period_median_us']:.1f} µs, baseline "
-              f"{p['baseline_period_median_us']:.1f} µs, overhead {p['overhead_per_round_us']:.1f} µs, raw RTT "
-              f"{p['raw_rtt_median_us']:.1f} µs → {p['overhead_over_raw']:.2f}×", file=sys.stderr, flush=True)
+def _measurement_text(p: dict) -> str:
+    return (f"runtime {p['period_median_us']:.1f} µs, baseline {p['baseline_period_median_us']:.1f} µs, overhead "
+            f"{p['overhead_per_round_us']:.1f} µs, raw RTT {p['raw_rtt_median_us']:.1f} µs → {p['overhead_over_raw']:.2f}×")
 
 
 def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json: bool = False,
@@ -402,13 +416,29 @@ def main(agents: int = 2, iterations: int = 150, raw_rounds: int = 1000, as_json
               f"got {agents}), --iterations ≥ 20 (rounds 5 … iterations − 5 are timed; got {iterations}), "
               f"--repeat ≥ 1 (got {repeat}) and 10 ≤ --block-ms ≤ 10000 (got {block_ms})", file=sys.stderr)
         return 2
+    from poricov.runtime.progress import Progress, Steps
+
+    progress = None if as_json else Progress()
+    steps = None if progress is None else Steps(progress, "bench-runtime", repeat)
     pairs = []
     with tempfile.TemporaryDirectory(prefix="poricov-bench-") as tmp:
-        prepared = prepare(agents, iterations, Path(tmp))  # once for every measurement
-        for k in range(repeat):
-            pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port, out=tmp, prepared=prepared,
-                                 block_s=block_ms / 1e3, agent_options=agent_options))
-            _print_measurement(k, repeat, pairs[-1])
+        if progress is not None:
+            progress.update("bench-runtime: preparing the scenario", f"{agents} agents, {iterations} rounds")
+        prepared = prepare(agents, iterations, Path(tmp), progress=progress)  # once for every measurement
+        for _ in range(repeat):
+            if steps is not None:
+                steps.start("measurement")
+            try:
+                pairs.append(measure(agents, iterations, raw_rounds, base_port=base_port, out=tmp, prepared=prepared,
+                                     block_s=block_ms / 1e3, agent_options=agent_options, step=steps))
+            except Exception as exc:
+                if steps is not None:
+                    steps.end(failure=str(exc))
+                raise
+            if steps is not None:
+                steps.end(_measurement_text(pairs[-1]))
+    if progress is not None:
+        progress.done()
     summary = summarize(pairs)
     r = pairs[summary["median_pair"]]
     if plot_path:

@@ -22,7 +22,9 @@
    ring size is the median over its repeats; a ratio is taken per ring size, then the median.
 
 Prints each deployment's per-round time and the ratios secure/plain (goal: ≤ 1.20)
-and secure/router. A benchmark prints figures; it asserts nothing.
+and secure/router. A benchmark prints figures; it asserts nothing. Progress on stderr
+(poricov.runtime.progress; none with --json): the preparation, then one step per run (its round
+of T, the ETA) and each run's per-round time as it ends.
 """
 from __future__ import annotations
 
@@ -104,8 +106,11 @@ def _supervisor_class(per_agent_dir: Path | None):
     return PerAgentSupervisor
 
 
-def run_once(mode: str, scenario, out: Path, options: dict, certs: Path, port: int, timeout: float) -> dict:
-    """One lockstep swarm in deployment `mode`; its per-round times and outcome."""
+def run_once(mode: str, scenario, out: Path, options: dict, certs: Path, port: int, timeout: float,
+             step=None) -> dict:
+    """One lockstep swarm in deployment `mode`; its per-round times and outcome. step: the
+    command's poricov.runtime.progress.Steps (None: quiet), told on the supervisor's ticks."""
+    from poricov.runtime.progress import RoundWatch
     from poricov.runtime.swarm.report import metric_rows_from_history, trace_from_metrics
 
     out.mkdir(parents=True, exist_ok=True)
@@ -125,6 +130,8 @@ def run_once(mode: str, scenario, out: Path, options: dict, certs: Path, port: i
         sup = cls(swarm=certs.name, out=out, n_agents=scenario.agents, scenario_path=str(out.parent / "scenario.json"),
                   zenoh_config=zenoh_config, base_port=port, faults=scenario.faults,
                   options={"lockstep": "1", **options})
+        if step is not None:
+            sup.listeners.append(RoundWatch(step, scenario.iterations))
         t0 = time.monotonic()
         with sup:
             outcome = sup.wait(timeout=timeout)
@@ -150,7 +157,10 @@ def run_once(mode: str, scenario, out: Path, options: dict, certs: Path, port: i
 
 def measure(scenario_path: str | None = None, overrides: list[str] = (), repeats: int = 2,
             resolution: str | None = None, base_port: int = 19100, timeout: float = 600,
-            modes: tuple[str, ...] = MODES, out: str | Path | None = None) -> dict:
+            modes: tuple[str, ...] = MODES, out: str | Path | None = None, progress=None) -> dict:
+    """The runs and their figures (module docstring). progress: a poricov.runtime.progress.Progress
+    (None: quiet)."""
+    from poricov.runtime.progress import Steps
     from poricov.runtime.setup.prepare import prepare_run, resolution_from_option
     from poricov.runtime.setup.scenario_file import load_scenario
 
@@ -163,17 +173,37 @@ def measure(scenario_path: str | None = None, overrides: list[str] = (), repeats
     load_before = os.getloadavg()
     try:
         t0 = time.monotonic()
-        _, _, options = prepare_run(scenario, out, resolution=resolution_from_option(resolution))  # before any session
+        if progress is not None:
+            progress.update("bench-secure: preparing the scenario", f"{scenario.agents} agents")
+        _, _, options = prepare_run(scenario, out, resolution=resolution_from_option(resolution),
+                                    progress=progress)  # before any session
         prepare_s = time.monotonic() - t0
         (out / "scenario.json").write_text(json.dumps(scenario.to_dict()))
         swarm = f"bsec{os.getpid()}"
         secure_port = base_port + scenario.agents + 2
+        if progress is not None:
+            progress.update("bench-secure: certificates (deploy/certs.sh)", f"{scenario.agents} agents")
         certs = make_certs(swarm, out / swarm, scenario.agents, f"tls/127.0.0.1:{secure_port}")
+        steps = None if progress is None else Steps(progress, "bench-secure", repeats * len(modes))
         runs = []
         for k in range(repeats):
             for mode in modes:
                 port = secure_port if mode == "secure" else base_port + (scenario.agents + 1 if mode == "router" else 0)
-                runs.append(run_once(mode, scenario, out / f"{mode}-{k}", options, certs, port, timeout))
+                if steps is not None:
+                    steps.start(f"{mode} (run {k + 1}/{repeats})", "starting")
+                try:
+                    runs.append(run_once(mode, scenario, out / f"{mode}-{k}", options, certs, port, timeout, step=steps))
+                except Exception as exc:
+                    if steps is not None:
+                        steps.end(failure=str(exc))
+                    raise
+                if steps is not None:
+                    r = runs[-1]
+                    per = "n/a" if r["round_median_us"] is None else f"{r['round_median_us'] / 1000:.2f} ms per round"
+                    steps.end(f"{per}, {r['rounds']} rounds", failure=None if r["outcome"] == "exited"
+                              else f"outcome {r['outcome']} ({per}, {r['rounds']} rounds)")
+        if progress is not None:
+            progress.done()
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -204,7 +234,10 @@ def measure(scenario_path: str | None = None, overrides: list[str] = (), repeats
 def main(scenario_path: str | None = None, overrides: list[str] = (), repeats: int = 2, resolution: str | None = None,
          base_port: int = 19100, as_json: bool = False, out: str | None = None) -> int:
     """The `poricov bench-secure` command body (out: keep the run directories there)."""
-    r = measure(scenario_path, overrides, repeats, resolution, base_port, out=out)
+    from poricov.runtime.progress import Progress
+
+    r = measure(scenario_path, overrides, repeats, resolution, base_port, out=out,
+                progress=None if as_json else Progress())
     if as_json:
         print(json.dumps(r))
         return 0

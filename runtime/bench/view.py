@@ -8,7 +8,8 @@ takes from the swarm), and the ratios view / none.
 With --viewer (the default) a stand-in viewer connects to the live view and subscribes to every
 channel, as Foxglove does, so the server really encodes and sends every scene; it counts what it
 receives. Each run is a fresh `poricov run` process (--no-mcap: the recording is the same work
-for both and not the live view's).
+for both and not the live view's). Progress on stderr (poricov.runtime.progress; none with
+--json): one step per run, the ETA, each run's figures as it ends.
 """
 from __future__ import annotations
 
@@ -234,18 +235,31 @@ def one_run(out: Path, view: bool, extra: list[str], viewer: bool) -> dict:
 
 
 def main(pairs: int, out: Path, extra: list[str], viewer: bool, as_json: bool) -> int:
+    from poricov.runtime.progress import Progress, Steps
+
+    progress = None if as_json else Progress()
+    steps = None if progress is None else Steps(progress, "bench-view", 2 * pairs)
     rows = []
     for k in range(pairs):
         for view in ((False, True) if k % 2 == 0 else (True, False)):
-            row = one_run(out / f"{'view' if view else 'none'}-{k}", view, extra, viewer)
+            if steps is not None:
+                steps.start(f"poricov run {'--view' if view else '(no view)'}, pair {k + 1}/{pairs}",
+                            "a viewer on every channel" if view and viewer else "")
+            try:
+                row = one_run(out / f"{'view' if view else 'none'}-{k}", view, extra, viewer)
+            except Exception as exc:
+                if steps is not None:
+                    steps.end(failure=str(exc))
+                raise
             rows.append(row)
-            if not as_json:
+            if steps is not None:
                 got = (f", viewer got {row['viewer_scenes']} scenes / {row['viewer_messages']} messages "
                        f"({row['viewer_mb']:.1f} MB)") if "viewer_messages" in row else ""
-                print(f"  {'--view' if view else 'none  '}: swarm {row['swarm_s']:.1f} s, cover {row['cover_s']:.2f} s "
-                      f"({row['rounds']} rounds), process {row['process_s']:.1f} s, CPU {row['cpu_s']:.1f} s "
-                      f"(supervisor {row['supervisor_cpu_s']:.2f} s){got}",
-                      file=sys.stderr, flush=True)
+                steps.end(f"swarm {row['swarm_s']:.1f} s, cover {row['cover_s']:.2f} s ({row['rounds']} rounds), "
+                          f"process {row['process_s']:.1f} s, CPU {row['cpu_s']:.1f} s "
+                          f"(supervisor {row['supervisor_cpu_s']:.2f} s){got}")
+    if progress is not None:
+        progress.done()
 
     def mean(view: bool, key: str) -> float:
         v = [r[key] for r in rows if r["view"] is view]

@@ -247,25 +247,45 @@ def chaos_faults(schedule: Schedule):
 
 
 # -- running one ----------------------------------------------------------------------------------
-def prepare_nemesis(out: Path, agents: int, duration_s: float):
+def prepare_nemesis(out: Path, agents: int, duration_s: float, progress=None):
     """The scenario (NEMESIS_OVERRIDES with N agents and ROUNDS_PER_S_MAX), its COARSE map and World prepared once into
-    <out>/prepared (every agent, restarted ones too, loads them). Before any Zenoh session."""
+    <out>/prepared (every agent, restarted ones too, loads them). Before any Zenoh session.
+    progress: prepare_run's (stage, frac) callback."""
     from poricov.agent.world import COARSE
     from poricov.runtime.setup.prepare import prepare_run
     from poricov.runtime.setup.scenario_file import load_scenario
 
     iterations = int(duration_s * ROUNDS_PER_S_MAX) + 10_000
     scenario = load_scenario(None, [*NEMESIS_OVERRIDES, f"agents={agents}", f"iterations={iterations}"])
-    _, _, options = prepare_run(scenario, out / "prepared", resolution=COARSE, workers=2)
+    _, _, options = prepare_run(scenario, out / "prepared", resolution=COARSE, workers=2, progress=progress)
     path = out / "scenario.json"
     path.write_text(json.dumps(scenario.to_dict(), indent=2))
     return scenario, str(path), options
 
 
+def nemesis_watch(progress, sup, schedule: Schedule):
+    """The nemesis' progress line (a listener of its ChaosSupervisor): starting, then the seconds
+    of the schedule gone (ETA), the round, agents alive and faults fired; a note for each fault as
+    it fires and is undone, each agent failed, back or joined (poricov.runtime.progress.FaultProgress)."""
+    from poricov.runtime.progress import FaultProgress
+
+    def draw(w) -> None:
+        if sup.cover_t0 is None:
+            progress.update("nemesis: starting", f"{len(w.alive)}/{schedule.agents} agents alive")
+            return
+        spent = time.monotonic() - sup.cover_t0
+        progress.update("nemesis: faults and quiet periods",
+                        f"{spent:.0f}/{schedule.duration_s:.0f} s, round {w.round}, {len(w.alive)} alive, "
+                        f"{w.fired}/{len(w.faults)} faults fired", frac=min(1.0, spent / max(schedule.duration_s, 1e-9)))
+
+    return FaultProgress(progress, sup.chaos, schedule.agents, 0, draw)
+
+
 def run_nemesis(schedule: Schedule, out: str | Path, *, base_port: int | None = None, swarm: str | None = None,
                 startup_timeout: float = 240.0, progress=None) -> dict:
     """Run `schedule` on real agent processes (loopback), then check the run directory. Returns
-    {"seed", "agents", "duration_s", "schedule", "invariants", "crashes", "exit_codes", …}."""
+    {"seed", "agents", "duration_s", "schedule", "invariants", "crashes", "exit_codes", …}.
+    progress: a poricov.runtime.progress.Progress (None: quiet)."""
     import os
 
     from poricov.runtime.chaos.adversary import Adversary
@@ -276,22 +296,24 @@ def run_nemesis(schedule: Schedule, out: str | Path, *, base_port: int | None = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / SCHEDULE_FILE).write_text(schedule.to_json() + "\n")  # first: any run can be replayed
-    say = progress or (lambda _text: None)
-    say(f"preparing the scenario ({schedule.agents} agents)")
-    scenario, scenario_path, prepared = prepare_nemesis(out, schedule.agents, schedule.duration_s)
+    say = (lambda _phase: None) if progress is None else progress.update
+    say(f"nemesis: preparing the scenario ({schedule.agents} agents)")
+    scenario, scenario_path, prepared = prepare_nemesis(out, schedule.agents, schedule.duration_s, progress=progress)
     swarm = swarm or f"nemesis{os.getpid()}"
     options = dict(prepared, lockstep="1" if schedule.lockstep else "0", round_period="0.05")
     sup = ChaosSupervisor(swarm=swarm, out=out, n_agents=schedule.agents, scenario_path=scenario_path,
                           base_port=base_port, options=options, chaos=chaos_faults(schedule), adversary=Adversary(swarm))
     sup.memory_log_every = 2.0
+    if progress is not None:
+        sup.listeners.append(nemesis_watch(progress, sup, schedule))
     t0 = time.monotonic()
     with sup:
         sup.rec.event("nemesis", seed=schedule.seed, agents=schedule.agents, duration_s=schedule.duration_s)
-        say("waiting for the swarm to cover")
         if sup.wait(startup_timeout, until=lambda s: s.cover_t0 is not None) != "condition":
             sup.rec.event("nemesis_no_cover")
+            if progress is not None:
+                progress.note(f"the swarm did not cover within {startup_timeout:.0f} s")
         else:
-            say(f"covering; {len(schedule.faults)} faults over {schedule.duration_s:.0f} s")
             sup.wait(max(0.0, schedule.duration_s - (time.monotonic() - sup.cover_t0)))
         sup.garbage_done(10.0)
         cover_wall = None if sup.cover_t0 is None else sup.t0_wall + (sup.cover_t0 - sup.t0)
@@ -302,8 +324,10 @@ def run_nemesis(schedule: Schedule, out: str | Path, *, base_port: int | None = 
         swarm=swarm, cover_wall=cover_wall, stop_wall=time.time(), fired=fired, wall_s=time.monotonic() - t0,
         processes=report["processes"], adversary=dict(captured=sup.adversary.captured, made=sup.adversary.made))),
         indent=1) + "\n")
-    say("checking the invariants")
+    say("nemesis: checking the invariants")
     result = check_run(out)
+    if progress is not None:
+        progress.done()
     (out / "nemesis.json").write_text(json.dumps(to_jsonable(result), indent=1) + "\n")
     return result
 
@@ -319,7 +343,9 @@ def main(*, agents: int = 8, duration_s: float = 600.0, seed: int = 0, faults: s
     else:
         schedule = make_schedule(seed, agents, duration_s, parse_kinds(faults, lockstep), lockstep)
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="poricov-nemesis-"))
-    progress = None if as_json else (lambda text: print(f"  {text}", file=sys.stderr, flush=True))
+    from poricov.runtime.progress import Progress
+
+    progress = None if as_json else Progress()
     result = run_nemesis(schedule, out, base_port=base_port, progress=progress)
     if as_json:
         print(json.dumps(result))

@@ -44,6 +44,7 @@ from poricov.runtime.chaos.analysis import (IMBALANCE_TARGET, count_crashes, cra
 from poricov.runtime.chaos.faults import ChaosFault, ChaosSupervisor, counted_rejections, expected_by_reason
 from poricov.runtime.node.procmem import pid_alive
 from poricov.runtime.node.recorder import read_events, to_jsonable
+from poricov.runtime.progress import FaultProgress, Progress, Steps
 from poricov.runtime.swarm.report import first_round_after, metric_rows_from_run
 from poricov.runtime.node.transport import FaultSettings
 
@@ -119,24 +120,40 @@ def default_cases() -> list[ChaosCase]:
 
 
 # -- preparation ---------------------------------------------------------------------------------
-def prepare_small(out: str | Path, overrides: Sequence[str] = CHAOS_OVERRIDES):
+def prepare_small(out: str | Path, overrides: Sequence[str] = CHAOS_OVERRIDES, progress=None):
     """Scenario + map/World prepared once into `out` (COARSE); returns (scenario, scenario_path, options).
-    Call before any Zenoh session is open in this process (the table build forks)."""
+    Call before any Zenoh session is open in this process (the table build forks). progress: the
+    (stage, frac) callback of poricov.runtime.setup.prepare.prepare_run."""
     from poricov.agent.world import COARSE
     from poricov.runtime.setup.prepare import prepare_run
     from poricov.runtime.setup.scenario_file import load_scenario
 
     out = Path(out)
     scenario = load_scenario(None, list(overrides))
-    _, _, options = prepare_run(scenario, out / "prepared", resolution=COARSE, workers=2)
+    _, _, options = prepare_run(scenario, out / "prepared", resolution=COARSE, workers=2, progress=progress)
     path = out / "scenario.json"
     path.write_text(json.dumps(scenario.to_dict(), indent=2))
     return scenario, str(path), options
 
 
 # -- running one case ----------------------------------------------------------------------------
+def case_watch(steps: Steps, faults: Sequence[ChaosFault], scenario) -> FaultProgress:
+    """The running case's step line: its round of T, agents alive, faults fired (and a note for
+    each fault and each agent failed, back or joined)."""
+    def draw(w: FaultProgress) -> None:
+        parts = [f"round {w.round}/{w.T}" if w.round >= 0 else "starting"]
+        if w.alive:
+            parts.append(f"{len(w.alive)} alive")
+        if w.faults:
+            parts.append(f"{w.fired}/{len(w.faults)} faults fired")
+        steps.update(", ".join(parts), frac=(w.round + 1) / w.T if w.round >= 0 and w.T else None)
+
+    return FaultProgress(steps.p, faults, scenario.agents, scenario.iterations, draw)
+
+
 def run_case(case: ChaosCase, *, scenario, scenario_path: str, prepared: dict, out: str | Path,
-             base_port: int, swarm: str) -> dict:
+             base_port: int, swarm: str, steps: Steps | None = None) -> dict:
+    """One row. steps: the matrix's progress (None: quiet)."""
     out = Path(out)
     options = dict(prepared, lockstep="1" if case.lockstep else "0", round_period=str(case.round_period))
     if case.overrides:  # same surface, density and N: the prepared map and World still fit (world_key)
@@ -148,11 +165,14 @@ def run_case(case: ChaosCase, *, scenario, scenario_path: str, prepared: dict, o
         Path(scenario_path).write_text(json.dumps(scenario.to_dict(), indent=2))
     if case.supervisor_kill_at is not None:
         return _run_supervisor_kill(case, scenario=scenario, scenario_path=scenario_path, options=options, out=out,
-                                    base_port=base_port, swarm=swarm)
+                                    base_port=base_port, swarm=swarm,
+                                    watch=None if steps is None else case_watch(steps, [], scenario))
     chaos = case.chaos()
     t0 = time.monotonic()
     sup = ChaosSupervisor(swarm=swarm, out=out, n_agents=scenario.agents, scenario_path=scenario_path,
                           base_port=base_port, options=options, chaos=chaos)
+    if steps is not None:
+        sup.listeners.append(case_watch(steps, chaos, scenario))
     with sup:
         outcome = sup.wait(case.timeout)
         sup.garbage_done(5.0)
@@ -214,9 +234,11 @@ print(r["outcome"], flush=True)
 """
 
 
-def _run_supervisor_kill(case: ChaosCase, *, scenario, scenario_path, options, out: Path, base_port, swarm) -> dict:
+def _run_supervisor_kill(case: ChaosCase, *, scenario, scenario_path, options, out: Path, base_port, swarm,
+                         watch: FaultProgress | None = None) -> dict:
     """The supervisor runs as its own process; SIGKILL it once round `supervisor_kill_at` is in its
-    log; the agents (own sessions) must finish alone and leave agent.json on disk."""
+    log; the agents (own sessions) must finish alone and leave agent.json on disk. watch: the
+    case's progress (the rounds read from the supervisor's log)."""
     t0 = time.monotonic()
     args = dict(swarm=swarm, out=str(out), n_agents=scenario.agents, scenario_path=scenario_path,
                 base_port=base_port, options=options, timeout=case.timeout)
@@ -234,6 +256,8 @@ def _run_supervisor_kill(case: ChaosCase, *, scenario, scenario_path, options, o
             time.sleep(0.1)
             ev = read_events(out / "events.jsonl") if (out / "events.jsonl").exists() else []
             rounds = [e["round"] for e in ev if e.get("kind") == "metric" and "psi" in (e.get("value") or {})]
+            if rounds and watch is not None:
+                watch.seen_round(max(rounds))
             if rounds and max(rounds) >= case.supervisor_kill_at:
                 killed_round = max(rounds)
             if sup.poll() is not None:
@@ -242,6 +266,8 @@ def _run_supervisor_kill(case: ChaosCase, *, scenario, scenario_path, options, o
         kill_wall = time.time()
         if sup.poll() is None:
             os.kill(sup.pid, signal.SIGKILL)
+            if watch is not None:
+                watch.p.note(f"fault: supervisor SIGKILL at round {killed_round}; the agents go on alone")
         sup.wait(timeout=10)
         while time.monotonic() < deadline and any(pid_alive(p) for p in pids.values()):
             time.sleep(0.1)
@@ -375,22 +401,32 @@ def format_table(rows: list[dict]) -> str:
 
 
 def run_matrix(out: str | Path, cases: Sequence[ChaosCase] | None = None, base_port: int | None = None,
-               progress: Callable[[dict], None] | None = None) -> list[dict]:
+               progress: Progress | None = None) -> list[dict]:
+    """Every case in turn (one broken row does not stop the others). progress: the preparation's
+    phases, then one step per case (round, agents alive, faults as they fire, each row's result)."""
     from poricov.runtime.swarm.supervisor import free_base_port
 
     out = Path(out)
-    scenario, scenario_path, prepared = prepare_small(out)
+    cases = list(cases if cases is not None else default_cases())
+    if progress is not None:
+        progress.update("chaos: preparing the small scenario", "map and World (COARSE)")
+    scenario, scenario_path, prepared = prepare_small(out, progress=progress)
+    steps = None if progress is None else Steps(progress, "chaos", len(cases))
     rows = []
-    for i, case in enumerate(cases if cases is not None else default_cases()):
+    for i, case in enumerate(cases):
         port = base_port + 10 * i if base_port is not None else free_base_port(scenario.agents)
+        if steps is not None:
+            steps.start(case.name, "starting")
         try:
             row = run_case(case, scenario=scenario, scenario_path=scenario_path, prepared=prepared,
-                           out=out / f"case-{i}", base_port=port, swarm=f"chaos{os.getpid()}x{i}")
+                           out=out / f"case-{i}", base_port=port, swarm=f"chaos{os.getpid()}x{i}", steps=steps)
         except Exception as exc:  # noqa: BLE001 — one broken row must not hide the others
             row = dict(fault=case.name, error=repr(exc), crashes=None)
         rows.append(row)
-        if progress is not None:
-            progress(row)
+        if steps is not None:
+            steps.end(f"passed ({_fmt(row.get('wall_s'), 'wall_s')} s)", failure="; ".join(row_problems(row)) or None)
+    if progress is not None:
+        progress.done()
     return rows
 
 
@@ -416,8 +452,7 @@ def main(as_json: bool = False, out: str | Path | None = None, base_port: int | 
     import tempfile
 
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="poricov-chaos-"))
-    progress = None if as_json else (lambda r: print(f"  {r['fault']}: done ({_fmt(r.get('wall_s'), 'wall_s')} s)",
-                                                     file=sys.stderr, flush=True))
+    progress = None if as_json else Progress()
     cases = default_cases() if faults is None else [case_from_file(faults, lockstep)]
     if only is not None:
         cases = [c for c in cases if only.lower() in c.name.lower()]

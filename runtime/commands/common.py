@@ -22,13 +22,16 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mesh", help="use this mesh instead of the scenario's surface")
     p.add_argument("--agents", type=int, help="number of agents N")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    p.add_argument("--body", choices=("ideal", "integrator", "unicycle"),
+                   help="robot model of every agent's body: --set body.model=MODEL (docs/robots.md)")
 
 
 def scenario_from_args(args):
-    """The Scenario of add_scenario_arguments' arguments: the file, then --set, --mesh, --agents."""
+    """The Scenario of add_scenario_arguments' arguments: the file, then --body, --set, --mesh, --agents."""
     from poricov.runtime.setup.scenario_file import load_scenario
 
-    overrides = list(args.set or [])
+    overrides = [] if getattr(args, "body", None) is None else [f"body.model={json.dumps(args.body)}"]
+    overrides += list(args.set or [])
     if args.mesh:
         overrides.append(f"surface.mesh={json.dumps(str(Path(args.mesh).resolve()))}")
     if args.agents is not None:
@@ -44,6 +47,11 @@ def print_phases(report: dict) -> None:
         print(f"{p['name']:<11}{p['agents']:>3}{p['m_bar']:>9.4f}{p['imbalance']:>11.5f}{p['rmse']:>10.2e}{it:>7}{1e3 * p['t_avg_s']:>10.3f}{p['cost']:>9.4f}")
     s = report["safety"]
     print(f"safety: min hole clearance {s['min_hole_clearance']}, min agent distance {s['min_agent_distance']:.4f}, outside steps {s['outside_steps']}")
+    if "bodies" in report:
+        from poricov.runtime.sim.closed_loop import bodies_line
+
+        b = report["bodies"]
+        print(bodies_line(b) if "error" not in b else f"bodies: {b['model']}: {b['error']}")
     if "baseline" in report:
         b = report["baseline"]
         print(f"voronoi baseline: J {b['cost_main_metric']:.4f} (ours {report['phases'][0]['cost']:.4f}), disconnected cells {b['disconnected_cells']}, "

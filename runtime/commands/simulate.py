@@ -3,6 +3,7 @@ run; optionally the Euclidean-Voronoi baseline and the paper's figures."""
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -18,7 +19,10 @@ def cmd_simulate(args) -> int:
     scenario = scenario_from_args(args)
     watch = SimulateWatch(args, scenario)  # progress, --view, --out (poricov.runtime.view.hooks)
     show = None if args.json else watch.stage
-    cmap, world = prepare(scenario, progress=show, map_source=getattr(args, "map_source", None) or "reference")
+    # The World's build forks workers (the same World for any count); not while a live view serves.
+    workers = 1 if getattr(args, "view", False) else (os.cpu_count() or 1)
+    cmap, world = prepare(scenario, progress=show, map_source=getattr(args, "map_source", None) or "reference",
+                          workers=workers)
     watch.started(cmap, scenario, world)
     report, trace = simulate(scenario, cmap, world, progress=show, on_round=watch.on_round)
     if args.baseline == "voronoi":
@@ -38,7 +42,9 @@ def cmd_simulate(args) -> int:
     else:
         print_phases(report)
     watch.finish(scenario, cmap, world, report, trace)
-    if not any(ph.get("iterations") is not None for ph in report.get("phases", [])):
+    from poricov.runtime.sim.closed_loop import converged_phases
+
+    if not converged_phases(report):
         print("poricov simulate: FAILED: no phase converged (no phase reached the convergence thresholds "
               f"imbalance ≤ {scenario.convergence.imbalance}, |u| ≤ {scenario.convergence.u})", file=sys.stderr)
         return 1

@@ -35,7 +35,7 @@ import heapq
 import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
@@ -74,11 +74,12 @@ class DriverStatistics:
     # execute thread-CPU seconds) of each event whose actions publish a round (the `round_of`
     # hook): what the core and the publishing cost per round, measured in the agent; wall − CPU
     # is the time the driver thread was not running (another thread or process had the core,
-    # or it waited for the GIL)
+    # or it waited for the GIL) — the latest Driver.MAX_ROUND_RECORDS of them, oldest first
     rounds: list = None
     inline_events: int = 0  # events handled on the offering thread (inline dispatch)
     inline_off_after_s: float | None = None  # CPU seconds of the inline handling that turned it off
     inline_wakes: int = 0  # inline dispatches that woke the driver thread (they set an earlier timer)
+    rounds_timed: int = 0  # events timed in all (those `rounds` no longer holds included)
 
 
 class Driver:
@@ -96,7 +97,8 @@ class Driver:
     actions right behind it go first (both needed; see execute).
     """
 
-    MAX_ROUND_RECORDS = 100_000
+    MAX_ROUND_RECORDS = 10_000
+    """The round records kept (a ring buffer of the latest, ~2.4 MB full): memory stays flat."""
 
     def __init__(self, machine: Machine, transport, *, recorder=None,
                  clock: Callable[[], float] = time.monotonic, tick_interval: float | None = None,
@@ -133,7 +135,8 @@ class Driver:
         self._round_of = round_of
         self._defer = defer if overtake is not None else None
         self._overtake = overtake
-        self._rounds: list[tuple[int, float, float, float, float]] = []  # see DriverStatistics.rounds
+        self._rounds: deque[tuple] = deque(maxlen=self.MAX_ROUND_RECORDS)  # see DriverStatistics.rounds
+        self._rounds_timed = 0
         # inline: True, or a predicate of the event, asked while holding the core (e.g. "the core
         # is covering": its handlers are short; a map phase's World build must not hold a Zenoh thread)
         self.inline = bool(inline)
@@ -290,8 +293,9 @@ class Driver:
         self.execute(actions)
         if self._round_of is not None and actions:
             r = self._round_of(actions)
-            if r is not None and len(self._rounds) < self.MAX_ROUND_RECORDS:
+            if r is not None:
                 self._rounds.append((r, t1 - t0, time.perf_counter() - t1, t0, c1 - c0, time.thread_time() - c1))
+                self._rounds_timed += 1
 
     def execute(self, actions) -> None:
         """Carry out actions in order (driver thread, or bootstrap before it starts) — except that
@@ -371,4 +375,4 @@ class Driver:
     def statistics(self) -> DriverStatistics:
         return DriverStatistics(self._events, self._actions, self._handle_s, self._max_queue,
                                 dict(self._by_event), dict(self._unknown), list(self._rounds), self._inline_events,
-                                self._inline_off_after, self._inline_wakes)
+                                self._inline_off_after, self._inline_wakes, self._rounds_timed)

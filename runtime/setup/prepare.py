@@ -36,6 +36,7 @@ from poricov.mapper.reference import ConformalMap, load_map, reference_map, save
 from poricov.mapper.surface import generate_surface
 from poricov.mapper.validate import load_mesh, validate_mesh
 from poricov.runtime.node.procmem import pid_alive
+from poricov.runtime.setup.parallel import fork_runner
 from poricov.runtime.setup.scenario_file import load_per_vertex_density
 
 
@@ -78,17 +79,15 @@ def prepare(scenario: Scenario, progress=None, resolution: Resolution = Resoluti
     """Map the scenario's surface (map_source: "reference" | "patches"), check N_max (eq.
     Nlimit), build the World.
 
-    workers > 1 spreads the distance table's Dijkstras over that many forked processes (the
-    World is bit-identical to workers=1, i.e. to poricov.agent.world.build_world); call it only before
-    this process opens a Zenoh session.
+    workers > 1 spreads the geodesic grid's edges and the distance table's Dijkstras over that many
+    processes (poricov.runtime.setup.parallel; the World is bit-identical to workers=1, i.e. to
+    poricov.agent.world.build_world); call it only before this process opens a Zenoh session.
     """
     cmap = scenario_map(scenario, map_source, progress)
     per_vertex = _per_vertex(scenario, cmap)
     check = lambda domain, workload, rho_hat: check_n_max_bound(scenario, domain, workload, rho_hat)  # noqa: E731
-    if workers <= 1:
-        world = build_world(scenario, cmap, per_vertex, progress=progress, check=check, resolution=resolution)
-    else:
-        world = _build_world_parallel(scenario, cmap, per_vertex, progress, check, resolution, workers)
+    world = build_world(scenario, cmap, per_vertex, progress=progress, check=check, resolution=resolution,
+                        runner=fork_runner(workers))
     return cmap, world
 
 
@@ -164,67 +163,6 @@ def world_key(scenario: Scenario, resolution: Resolution) -> str:
                            beta=d["gains"]["beta"], metric=d["metric"],
                            resolution=[resolution.quad_step, resolution.grid_step, resolution.lattice_step]),
                       sort_keys=True)
-
-
-class _ForkedGrid:
-    """A GeodesicGrid whose distances() spreads the sources over `workers` forked processes.
-
-    Sources are split at multiples of the grid's Dijkstra chunk (32), so every worker runs exactly
-    the chunks the sequential call runs and the table is bit-identical. Fork is safe here only
-    before this process opens a Zenoh session (DESIGN §4); the child computes into an anonymous
-    shared mapping and leaves by os._exit.
-    """
-
-    CHUNK = 32  # poricov.agent.geodesic._DIJKSTRA_CHUNK
-
-    def __init__(self, grid: GeodesicGrid, workers: int):
-        self._grid, self._workers = grid, max(1, int(workers))
-
-    def __getattr__(self, name):
-        return getattr(self._grid, name)
-
-    def distances(self, sources, targets, out=None):
-        import mmap
-
-        src = np.asarray(sources, dtype=float).reshape(-1, 2)
-        m, n = src.shape[0], np.asarray(targets).reshape(-1, 2).shape[0]
-        if out is None:
-            out = np.empty((m, n))
-        per = -(-m // self._workers)
-        per = -(-per // self.CHUNK) * self.CHUNK
-        bounds = [(lo, min(m, lo + per)) for lo in range(0, m, per)]
-        if len(bounds) == 1:
-            return self._grid.distances(src, targets, out=out)
-        buf = mmap.mmap(-1, out.nbytes)  # MAP_SHARED | MAP_ANONYMOUS: the children write here
-        shared = np.frombuffer(buf, dtype=out.dtype).reshape(out.shape)
-        pids = []
-        try:
-            for lo, hi in bounds[1:]:
-                pid = os.fork()
-                if pid == 0:
-                    code = 0
-                    try:
-                        self._grid.distances(src[lo:hi], targets, out=shared[lo:hi])
-                    except BaseException:  # noqa: BLE001
-                        code = 1
-                    os._exit(code)
-                pids.append(pid)
-            lo, hi = bounds[0]
-            self._grid.distances(src[lo:hi], targets, out=out[lo:hi])
-        finally:
-            status = [os.waitpid(pid, 0)[1] for pid in pids]
-        if any(status):
-            raise RuntimeError(f"a distance-table worker failed (wait statuses {status}).")
-        for lo, hi in bounds[1:]:
-            out[lo:hi] = shared[lo:hi]
-        del shared
-        buf.close()
-        return out
-
-
-def _build_world_parallel(scenario, cmap, per_vertex, progress, check, resolution, workers) -> World:
-    return build_world(scenario, cmap, per_vertex, progress=progress, check=check, resolution=resolution,
-                       grid_factory=lambda metric: _ForkedGrid(GeodesicGrid(metric, step=resolution.grid_step), workers))
 
 
 def save_world(path: str | Path, scenario: Scenario, world: World, resolution: Resolution) -> Path:
@@ -378,8 +316,9 @@ class _SharedRowsGrid:
     source rows are cut into chunks, each agent claims chunks (O_EXCL <parts>/c<call>-<j>.claim
     holding its pid; its own first, then any still unclaimed), computes them into
     c<call>-<j>.npy and reads the others' files — so the table's Dijkstras are divided between
-    the agents instead of repeated by each. A chunk whose claimant died is taken over. Rows are
-    independent Dijkstras, so the table is bit-identical to the sequential build."""
+    the agents instead of repeated by each. A chunk whose claimant died is taken over. A row
+    depends on its own source alone (GeodesicGrid.distances), so the table is bit-identical to
+    the sequential build for any number of agents and chunks."""
 
     def __init__(self, grid: GeodesicGrid, parts: Path, index: int, workers: int, poll: float = 0.02):
         self._grid, self._parts, self._index = grid, Path(parts), int(index)

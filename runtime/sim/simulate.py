@@ -18,6 +18,7 @@ from poricov.agent.swarm import ControlParams, RoundRecord, SwarmState, initial_
 from poricov.agent.world import World
 from poricov.mapper.inverse import InverseMap
 from poricov.mapper.reference import ConformalMap
+from poricov.runtime.sim.closed_loop import ClosedLoop, bodies_section, closed_loop
 
 
 @dataclass
@@ -31,23 +32,35 @@ class Trace:
 
 
 def gains_of(scenario: Scenario) -> ControlParams:
-    return ControlParams(scenario.gains.k_psi, scenario.gains.k_p, scenario.dt, scenario.metric.r_a)
+    """The round's constants; partition.update selects eq. 5 or its momentum form (swarm.partition_update)."""
+    return ControlParams(scenario.gains.k_psi, scenario.gains.k_p, scenario.dt, scenario.metric.r_a,
+                         update=scenario.partition.update)
 
 
 def run_rounds(world: World, state: SwarmState, g: ControlParams, start: int, stop: int, anchor: tuple[int, int] | None,
-               faults: dict[int, tuple[int, ...]], trace: Trace, progress=None, on_round=None) -> SwarmState:
+               faults: dict[int, tuple[int, ...]], trace: Trace, progress=None, on_round=None,
+               loop: ClosedLoop | None = None) -> SwarmState:
     """Rounds start … stop−1; anchor = (ring index, last anchored round + 1) or None.
     on_round(t, ids, p, record) after each round, p the positions the round started from
-    (watchers: progress, the live view)."""
+    (watchers: progress, the live view). loop: the bodies (poricov.runtime.sim.closed_loop) —
+    each round planned from their measured positions, which the trace's positions then are."""
     for t in range(start, stop):
         if t in faults:
             state = remove_agents(state, faults[t])
+            if loop is not None:
+                loop.remove(faults[t])
         a = anchor[0] if anchor is not None and t < anchor[1] else None
-        trace.positions.append(state.p.copy())
+        if loop is None:
+            trace.positions.append(state.p.copy())
         trace.ids.append(state.ids)
         t0 = time.perf_counter()
-        state, rec = swarm_round(world, state, g, anchor=a)
+        if loop is None:
+            state, rec = swarm_round(world, state, g, anchor=a)
+        else:
+            state, rec, measured = loop.round(world, state, g, a)
         trace.seconds.append(time.perf_counter() - t0)
+        if loop is not None:
+            trace.positions.append(measured)
         trace.records.append(rec)
         if on_round is not None:
             on_round(t, trace.ids[-1], trace.positions[-1], rec)
@@ -174,7 +187,9 @@ def planned_start(scenario: Scenario, world: World):
 def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None,
              on_round=None) -> tuple[dict, Trace]:
     """Run the scenario; returns (report dict as printed by --json, the full trace). on_round: see
-    run_rounds (not called for the fault-free continuation)."""
+    run_rounds (not called for the fault-free continuation). Bodies that are not exact
+    (scenario.body, scenario.disturbances) close the loop (poricov.runtime.sim.closed_loop) and add
+    the report's `bodies` section."""
     g = gains_of(scenario)
     t0 = time.perf_counter()
     state, a, steps, plan = planned_start(scenario, world)
@@ -184,11 +199,16 @@ def simulate(scenario: Scenario, cmap: ConformalMap, world: World, progress=None
     faults = fault_schedule(scenario)
     trace = Trace()
     first_fault = min(faults) if faults else scenario.iterations
-    mid = run_rounds(world, state, g, 0, first_fault, (a, steps), {}, trace, progress, on_round)
-    final = run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), faults, trace, progress, on_round)
+    loop = closed_loop(scenario, world, state)
+    mid = run_rounds(world, state, g, 0, first_fault, (a, steps), {}, trace, progress, on_round, loop)
+    fork = None if loop is None else loop.fork()
+    final = run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), faults, trace, progress, on_round, loop)
     nominal = None
     if faults:
         nominal = Trace(trace.records[:first_fault], trace.positions[:first_fault], trace.ids[:first_fault], trace.seconds[:first_fault])
-        run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), {}, nominal)
+        run_rounds(world, mid, g, first_fault, scenario.iterations, (a, steps), {}, nominal, loop=fork)
     plan_info = dict(k_star=plan.k_star + 1, anchor_phase=plan.anchor_phase, costs=plan.costs.tolist(), seconds=plan_seconds)
-    return assemble_report(scenario, cmap, world, trace, final, plan_info, nominal), trace
+    report = assemble_report(scenario, cmap, world, trace, final, plan_info, nominal)
+    if loop is not None:
+        report["bodies"] = bodies_section(scenario, cmap, trace, loop.records, loop.projections)
+    return report, trace

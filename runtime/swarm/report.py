@@ -19,7 +19,9 @@ So a lockstep run's report equals `poricov simulate`'s field for field, except:
 - plan.seconds: wall time from the centre being agreed to the first agent covering.
 
 Plus the runtime's fields (processes with pids and memory, messages, bytes, faults, liveliness,
-rounds, …) from Supervisor.report().
+rounds, …) from Supervisor.report(). With inexact bodies (poricov.agent.bodies.is_exact) every
+round row also carries the body's figures, and the report the same `bodies` section as
+simulate's (poricov.runtime.sim.closed_loop).
 """
 from __future__ import annotations
 
@@ -28,11 +30,13 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from poricov.agent.bodies import is_exact
 from poricov.agent.swarm import RoundRecord, SwarmState
 from poricov.agent.scenario import Scenario
 from poricov.agent.world import World
 from poricov.mapper.reference import ConformalMap, load_map
 from poricov.runtime.node.recorder import read_events
+from poricov.runtime.sim.closed_loop import bodies_section, body_records_from_rows, converged_phases
 from poricov.runtime.sim.simulate import Trace, assemble_report
 from poricov.runtime.node.telemetry import agent_rows_in, is_round_row_values, with_agent_rows
 from poricov.runtime.setup.prepare import MAP_FILE, WORLD_FILE, Resolution, load_world
@@ -160,6 +164,12 @@ def swarm_report(scenario: Scenario, cmap: ConformalMap, world: World, rows: lis
     report["incomplete_round"] = extra["incomplete_round"]
     report["nominal_phase"] = "the pre-fault rounds of this run (simulate adds a fault-free continuation)"
     report["t_avg_s_meaning"] = "wall seconds per round, agents computing in parallel (simulate: compute per agent)"
+    if not is_exact(scenario.body, scenario.disturbances):
+        try:
+            records, projections = body_records_from_rows(world, trace, rows)
+            report["bodies"] = bodies_section(scenario, cmap, trace, records, projections)
+        except ValueError as exc:
+            report["bodies"] = {"model": scenario.body.model, "error": str(exc)}
     if runtime:
         for k, v in runtime.items():
             report.setdefault(k, v)
@@ -268,7 +278,8 @@ def death_reason(out: str | Path, agent_id: int, pid: int | None, exit_code: int
 def run_verdict(report: dict, out: str | Path, killed: Iterable[int] = (), timed_out_ok: bool = False) -> dict:
     """Did the run go as scheduled? Every agent process must exit 0, except the victims of the
     scheduled kills (`killed`: a SIGKILL of theirs is the schedule's), and some phase of the
-    report must have converged (phases[*].iterations not None; a report without phases —
+    report must have converged (phases[*].iterations not None, or with noisy bodies the imbalance
+    alone: poricov.runtime.sim.closed_loop.converged_phases; a report without phases —
     report_error — converged nothing). Returns {"ok", "deaths": [{agent, pid, exit_code,
     reason}], "converged_phases": [names], "problems": [one sentence each]}."""
     import signal as _signal
@@ -284,8 +295,7 @@ def run_verdict(report: dict, out: str | Path, killed: Iterable[int] = (), timed
         else:
             reason = death_reason(out, a, p.get("pid"), code)
         deaths.append(dict(agent=a, pid=p.get("pid"), exit_code=code, reason=reason))
-    phases = report.get("phases") or []
-    converged = [ph["name"] for ph in phases if ph.get("iterations") is not None]
+    converged = converged_phases(report)
     problems = [f"agent {d['agent']} died unexpectedly (exit code {d['exit_code']}: {d['reason']})" for d in deaths]
     if not converged:
         why = report.get("report_error") or "no phase reached the convergence thresholds"

@@ -33,9 +33,10 @@ def shared():
 
 
 def machine(i, result, lockstep=True, **kw):
+    """Agent i; it keeps every round's record (keep_rounds=None: the tests read its rounds)."""
     sc = scenario_from_dict(BASE)
     return AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=result, lockstep=lockstep,
-                                    round_period=0.01, **kw))
+                                    round_period=0.01, keep_rounds=None, **kw))
 
 
 def swarm(result, lockstep=True, seed=0):
@@ -156,7 +157,7 @@ def test_a_full_ring_refuses_a_newcomer_and_it_stops_when_the_swarm_ends(shared)
     bus.run(until=finished, max_time=bus.now + 120)
     one_ring(bus, (1, 2, 3, 4))
     assert bus.machines[1].counters.get("ring_full", 0) >= 1
-    assert bus.machines[9].state == "converged" and bus.machines[9].history == []
+    assert bus.machines[9].state == "converged" and bus.machines[9].rounds_computed == 0
 
 
 def test_crash_fault_kills_and_the_ring_relinks(shared):
@@ -164,7 +165,7 @@ def test_crash_fault_kills_and_the_ring_relinks(shared):
     bus.command(3, Command(envelope(SWARM, 0), action="fault", kind="crash", params={"at_round": 25}))
     bus.run(until=finished, max_time=200)
     assert bus.crashed == [3]
-    assert len(bus.machines[3].history) == 25
+    assert bus.machines[3].rounds_computed == len(bus.machines[3].history) == 25
     one_ring(bus, (1, 2, 4))
 
 

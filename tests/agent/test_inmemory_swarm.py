@@ -40,6 +40,8 @@ def shared():
 
 
 def make_swarm(sc, result, seed=0, **config):
+    """The machines keep every round's record (keep_rounds=None): the tests compare each with simulate."""
+    config.setdefault("keep_rounds", None)
     ms = {i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=result, **config))
           for i in range(1, sc.agents + 1)}
     return InMemorySwarm(ms, seed=seed)
@@ -109,7 +111,8 @@ def test_order_of_delivery_does_not_matter(shared):
     sc = scenario([dict(at_iteration=40, agents=[2])])
     runs = []
     for seed, spread in ((1, 0.0), (2, 0.05)):
-        bus = InMemorySwarm({i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=result))
+        bus = InMemorySwarm({i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=result,
+                                                         keep_rounds=None))
                              for i in range(1, 5)}, seed=seed, latency=lambda r, s=spread: 1e-4 + s * r.random())
         bus.start()
         bus.command(2, Command(envelope(SWARM, 0), action="fault", kind="kill", params={"at_round": 40}))
@@ -185,7 +188,7 @@ def test_async_mode_covers(shared):
     assert all(m.state == "converged" and m.ring == (1, 2, 3) for m in survivors)
     last = survivors[0].history[-1]
     assert last["m"].max() / last["m"].min() < 1.01
-    assert {h["ids"] for m in survivors for h in m.history[35:]} == {(1, 2, 3)}
+    assert {h["ids"] for m in survivors for h in list(m.history)[35:]} == {(1, 2, 3)}
 
 
 def test_ring_notice_published(shared):
@@ -257,7 +260,7 @@ def test_planning_survives_lost_messages(shared):
     cmap, world, result = shared
     sc = scenario([])
     report, trace = simulate(sc, cmap, world)
-    ms = {i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=result))
+    ms = {i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=result, keep_rounds=None))
           for i in range(1, sc.agents + 1)}
     bus = _LosesFirstPlanCopies(ms, seed=3)
     bus.start()

@@ -1,9 +1,10 @@
 """Defects of the agent core that the nemesis and the adversary found, each as the smallest
-reproducer that fails today. They are marked xfail(strict=True): fixing the agent makes them
-pass, and strict turns that pass into a failure here, so the mark is removed with the fix.
-(agent/ is another engineer's; the runtime cannot work around them. The map phase's raises on a
-contradicting PatchAssignment or a record of another stage, found the same way, are fixed:
-tests/agent/test_patch_map_adversary.py.)"""
+reproducer, kept as regression tests: a lockstep agent left alone (a partition or a pause longer
+than merge_wait) plays its rounds paced, one per "cover.alone" timer, and merges back into the
+ring when its peers return instead of finishing the run alone; a covering machine keeps no state
+per round (AgentMachine.history holds the latest config.keep_rounds records). The map phase's
+raises on a contradicting PatchAssignment or a record of another stage, found the same way:
+tests/agent/test_patch_map_adversary.py."""
 from __future__ import annotations
 
 import pytest
@@ -37,27 +38,34 @@ def _bus(world, iterations, n=4):
     return bus
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="agent defect: a lockstep agent left alone computes every remaining round "
-                                       "in one handler call once merge_wait ends (cover.enter_round's loop never "
-                                       "returns), so a partition or pause longer than merge_wait makes it finish "
-                                       "the run alone, deaf to the peers that come back")
 def test_a_lone_lockstep_agent_does_not_race_through_its_rounds(world):
+    """Cut off for twice merge_wait, agent 1 goes on alone one round per event at most (paced),
+    hears its peers when the partition heals, leaves its ring of one and is admitted to theirs."""
     bus = _bus(world, iterations=3000)
     bus.run(until=lambda b: all(b.machines[i].state == "cover" and b.machines[i].t >= 30 for i in range(1, 5)))
     bus.partition([[1], [2, 3, 4]])
-    cut = bus.now
-    bus.run(until=lambda b: b.now > cut + 4.0)  # twice merge_wait, alone
+    cut, m1 = bus.now, bus.machines[1]
+    t_cut = m1.t
+    while bus.now <= cut + 4.0:  # twice merge_wait, alone
+        before = m1.t
+        assert bus.step()
+        assert m1.t - before <= 1
+    assert t_cut < m1.t < 3000  # it went on alone, and did not finish the run
     bus.heal()
     bus.run(until=lambda b: all(b.machines[i].state in ("converged", "stopped") for i in b.alive))
     rings = {i: tuple(bus.machines[i].ring) for i in range(1, 5)}
-    assert len(set(rings.values())) == 1, rings  # today: agent 1 finished its 3,000 rounds in a ring of one
+    assert len(set(rings.values())) == 1 and sorted(rings[1]) == [1, 2, 3, 4], rings
+    assert m1.counters.get("merge_join") == 1 and m1.state == "converged"
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="agent defect: AgentMachine.history keeps one record per round forever "
-                                       "(~1.3 KB: a 10-minute lockstep run grows each agent's heap by tens of MB)")
 def test_a_covering_machine_keeps_no_state_per_round(world):
     bus = _bus(world, iterations=100_000, n=2)
     bus.run(until=lambda b: all(b.machines[i].state == "cover" and b.machines[i].t >= 500 for i in (1, 2)))
-    at_500 = len(bus.machines[1].history)
+    m1 = bus.machines[1]
+    at_500, computed = len(m1.history), m1.rounds_computed
     bus.run(until=lambda b: all(b.machines[i].t >= 1500 for i in (1, 2)))
-    assert len(bus.machines[1].history) == at_500  # today: 1,000 more records
+    assert len(m1.history) == at_500 == 1
+    assert m1.rounds_computed - computed >= 1000
+    report = m1.report()
+    assert report["rounds"] == m1.rounds_computed == m1.t
+    assert report["last_round"]["round"] == m1.history[-1]["round"] == m1.t - 1

@@ -260,13 +260,15 @@ def test_row_columns_read_back_what_the_row_log_wrote(tmp_path):
 
 
 # -- one short nemesis on real processes -----------------------------------------------------------
-KNOWN_AGENT_DEFECTS = {"memory_flat": "test_agent_defects.py::test_a_covering_machine_keeps_no_state_per_round"}
-"""Invariants an agent defect breaks, each with its strict-xfail reproducer: when the agent is
-fixed the reproducer passes (and fails as XPASS), and the entry goes."""
+KNOWN_BROKEN = {"memory_flat": "a garbage burst (~3 s at 1,000 payloads/s) leaves each agent that receives it "
+                               "5–8 MB more private memory, in one step, not per round (measured on this schedule: "
+                               "runs without garbage grow ≤ 2.5 MB over 4,000 rounds); its source is not found"}
+"""Invariants this short run breaks for a known reason not yet fixed (invariant → why); an entry
+goes when its cause is fixed."""
 SHORT_KINDS = "kill,crash,pause,restart,join,delay,garbage,supervisor"
-"""Every kind but partition (a lockstep agent isolated past merge_wait races through its rounds
-alone: an agent defect, tests/runtime/test_agent_defects.py) and loss (lockstep has no
-retransmission)."""
+"""Every kind but partition (its lockstep recovery — a lone agent's paced rounds, the merge when
+it heals — is tested on the in-memory bus: tests/runtime/test_agent_defects.py) and loss
+(lockstep has no retransmission)."""
 
 
 def test_a_short_nemesis_run_holds_every_invariant(tmp_path):
@@ -284,7 +286,7 @@ def test_a_short_nemesis_run_holds_every_invariant(tmp_path):
     assert [f["kind"] for f in result["schedule"]] == [f.kind for f in schedule.faults]
     for name, v in result["invariants"].items():
         assert set(v) == {"held", "first_broken_round", "detail"}
-        assert v["held"] or name in KNOWN_AGENT_DEFECTS, (name, v["detail"])
+        assert v["held"] or name in KNOWN_BROKEN, (name, v["detail"])
         assert v["held"] == (v["first_broken_round"] is None)
     assert result["crashes"] == sum(1 for f in schedule.faults if f.kind == "crash")
     assert result["rounds"] > 500

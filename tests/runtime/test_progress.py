@@ -1,12 +1,22 @@
 """The progress line (poricov.runtime.progress): in place on a terminal, one line per phase
-elsewhere, an ETA from the fraction done, failures on lines of their own; and `poricov run`'s
-phases as the supervisor and the agents' event logs tell them. A fake clock: no waiting."""
+elsewhere, an ETA from the fraction done, failures on lines of their own; `poricov run`'s
+phases as the supervisor and the agents' event logs tell them; a job of k of n steps with the
+whole job's ETA; a swarm under a chaos schedule. A fake clock: no waiting. The long commands
+(`poricov chaos`, a benchmark) run on tiny settings: their progress on a stderr that is not a
+terminal, none with --json."""
 from __future__ import annotations
 
 import io
 import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
-from poricov.runtime.progress import Progress, SwarmProgress
+from poricov.runtime.progress import FaultProgress, Progress, RoundWatch, Steps, SwarmProgress
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 class Clock:
@@ -116,3 +126,172 @@ def test_agents_that_finish_are_not_reported_as_failed(tmp_path):
     sp("tick")
     text = out.getvalue()
     assert "agent 1 failed" not in text and "agent 2 failed at round 9" in text
+
+
+def test_steps_off_a_terminal_one_line_per_step_with_the_whole_jobs_eta():
+    out, clock = io.StringIO(), Clock()
+    p = Progress(out, live=False, clock=clock, heartbeat=None)
+    p.update("chaos: preparing the small scenario")
+    clock.t = 5.0
+    steps = Steps(p, "chaos", 4)
+    steps.start("none", "starting")
+    for r in range(10):
+        clock.t = 5.0 + r
+        steps.update(f"round {r}/10", frac=r / 10)
+    clock.t = 15.0
+    steps.end("passed (10.0 s)")
+    steps.start("kill 2 of 4")  # a quarter in 10 s: 30 s to go
+    clock.t = 20.0
+    steps.end(failure="agents [3] stuck")
+    steps.start("pause")  # half in 15 s
+    p.done()
+    assert out.getvalue().splitlines() == [
+        "  [    0 s] chaos: preparing the small scenario",
+        "  [    5 s] chaos 1/4, none: starting —   0.0 %",
+        "  [   15 s] chaos 1/4, none: passed (10.0 s)",
+        "  [   15 s] chaos 2/4, kill 2 of 4 —  25.0 %, ETA 30 s",
+        "  [   20 s] FAILED chaos 2/4, kill 2 of 4: agents [3] stuck",
+        "  [   20 s] chaos 3/4, pause —  50.0 %, ETA 15 s",
+    ]
+    assert steps.failures == 1 and steps.k == 2
+
+
+def test_on_a_terminal_a_steps_share_counts_in_the_jobs_eta_and_echo_keeps_the_line():
+    out, clock = io.StringIO(), Clock()
+    p = Progress(out, live=True, min_interval=0.1, clock=clock, heartbeat=None)
+    steps = Steps(p, "bench-view", 4)
+    steps.start("none")
+    clock.t = 10.0
+    steps.end()
+    steps.start("--view")
+    clock.t = 15.0
+    steps.update("half", frac=0.5)  # 1.5 of 4 steps in 15 s: 25 s to go
+    assert out.getvalue().rsplit("\r", 1)[1].rstrip().endswith("bench-view 2/4, --view: half —  37.5 %, ETA 25 s")
+    p.echo("   3      —    1.00000", file=out)  # a table row: the progress line is ended first
+    assert out.getvalue().endswith("ETA 25 s\n   3      —    1.00000\n")
+    clock.t = 15.01
+    steps.update("again", frac=0.6)  # drawn at once, on a line of its own
+    assert out.getvalue().rsplit("\n", 1)[1].startswith("\r") and "again" in out.getvalue().rsplit("\n", 1)[1]
+    p.done()
+
+
+def test_fault_progress_notes_each_fault_and_each_failure_as_they_happen():
+    from poricov.runtime.chaos.faults import ChaosFault
+
+    out, clock = io.StringIO(), Clock()
+    p = Progress(out, live=False, clock=clock, heartbeat=None)
+    faults = [ChaosFault("partition", 10, groups=((1, 2), (3, 4)), duration_s=5.0),
+              ChaosFault("sigkill", 30, agents=(3, 4))]
+    drawn = []
+    w = FaultProgress(p, faults, 4, 120, draw=lambda w: drawn.append((w.round, len(w.alive), w.fired)))
+    for a in (1, 2, 3, 4):
+        w("peer", agent=a, alive=True)
+
+    def rounds(rs, agents):
+        for r in rs:
+            for a in agents:
+                w("metric", agent=a, round=r, values={"psi": 0.1, "x": 0.0, "y": 0.0, "u": 0.0, "imbalance": 1.0})
+
+    rounds(range(11), (1, 2, 3, 4))
+    faults[0].fired_round, faults[0].fired_wall = 10, 1.0  # as ChaosSupervisor fires it
+    w("tick")
+    rounds(range(11, 20), (1, 2, 3, 4))
+    faults[0].undone_wall = 2.0
+    w("tick")
+    rounds(range(20, 31), (1, 2, 3, 4))
+    faults[1].fired_round, faults[1].fired_wall = 30, 3.0
+    w("tick")
+    w("peer", agent=3, alive=False)
+    w("peer", agent=4, alive=False)
+    w("tick")
+    rounds(range(31, 33), (1, 2))
+    text = out.getvalue()
+    notes = [line.split("] ", 1)[1] for line in text.splitlines()]
+    assert notes == ["fault: partition into 1,2 | 3,4 for 5 s at round 10",
+                     "fault over: partition into 1,2 | 3,4 for 5 s, at round 19",
+                     "fault: sigkill of agent(s) 3, 4 at round 30",
+                     "agent 3 failed at round 30: its liveliness token is gone (3 alive)",
+                     "agent 4 failed at round 30: its liveliness token is gone (2 alive)"]
+    assert drawn[-1] == (32, 2, 2)
+
+
+def test_round_watch_draws_on_ticks_only():
+    out, clock = io.StringIO(), Clock()
+    p = Progress(out, live=True, min_interval=0.0, clock=clock, heartbeat=None)
+    steps = Steps(p, "bench-secure", 2)
+    steps.start("plain (run 1/1)")
+    w = RoundWatch(steps, 100, "in turns")
+    w("peer", agent=1, alive=True)
+    drawn = out.getvalue().count("\r")
+    for r in range(50):
+        w("metric", agent=1, round=r, values={"psi": 0.1})
+    assert out.getvalue().count("\r") == drawn  # the rounds' messages draw nothing
+    w("tick")
+    assert out.getvalue().rsplit("\r", 1)[1].rstrip().endswith("in turns: round 49/100, 1 alive —  25.0 %")
+    p.done()
+
+
+# -- the long commands, on tiny settings ---------------------------------------------------------
+def _poricov(args: list[str], timeout: float) -> tuple[int, str, str]:
+    """`poricov ARGS` with stdout and stderr pipes (not terminals); its process group is ended
+    (SIGTERM, then SIGKILL) if it outlives `timeout`."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "poricov.runtime.cli", *args], cwd=str(REPO), env=env, text=True,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGTERM)
+        try:
+            p.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.communicate()
+        raise
+    return p.returncode, out, err
+
+
+def test_chaos_shows_its_case_faults_and_failures_off_a_terminal_and_nothing_with_json(tmp_path):
+    code, out, err = _poricov(["chaos", "--only", "kill 2 of 4", "--out", str(tmp_path / "shown")], timeout=240)
+    lines = err.splitlines()
+    assert "\r" not in err
+    assert lines[0].endswith("chaos: preparing the small scenario: map and World (COARSE)")
+    case = "chaos 1/1, kill 2 of 4 @30 (SIGKILL)"
+    assert sum(line.split("] ", 1)[1].startswith(case + ": starting") for line in lines) == 1
+    assert any("fault: sigkill of agent(s) 3, 4 at round" in line for line in lines)
+    assert any("agent 3 failed at round" in line for line in lines)
+    assert any((f"] {case}: passed" if code == 0 else f"] FAILED {case}") in line for line in lines)
+    assert "kill 2 of 4 @30 (SIGKILL)" in out  # the table, on stdout
+
+    code, out, err = _poricov(["chaos", "--only", "none (lockstep)", "--json", "--out", str(tmp_path / "quiet")],
+                              timeout=240)
+    assert json.loads(out.strip().splitlines()[-1])[0]["fault"] == "none (lockstep)"
+    assert "chaos 1/1" not in err and "preparing" not in err and "distance table" not in err
+
+
+def test_bench_map_shows_each_mesh_off_a_terminal_and_nothing_with_json(tmp_path):
+    args = ["bench-map", "--sizes", "2000", "--meshes", str(tmp_path / "no-meshes")]
+    code, out, err = _poricov(args, timeout=180)
+    assert code == 0 and "\r" not in err
+    phases = [line.split("] ", 1)[1] for line in err.splitlines()]
+    assert phases[0] == "bench-map: generating the surfaces: 2,000 vertices"
+    assert phases[1].startswith("bench-map 1/1, generated 2k (5 holes): poricov map --pipeline reference")
+    assert phases[2].startswith("bench-map 1/1, generated 2k (5 holes): ") and phases[2].endswith(", ok")
+    assert "generated 2k (5 holes)" in out  # the table, on stdout
+
+    code, out, err = _poricov(args + ["--json"], timeout=180)
+    assert code == 0 and json.loads(out)[0]["mesh"] == "generated 2k (5 holes)"
+    assert "bench-map" not in err and "[" not in err
+
+
+def test_on_a_terminal_a_finished_line_is_drawn_at_once_but_not_again_and_again():
+    out, clock = io.StringIO(), Clock()
+    p = Progress(out, live=True, min_interval=0.1, clock=clock, heartbeat=None)
+    p.update("cover", "round 99/100", frac=0.99)
+    p.update("cover", "round 100/100", frac=1.0)  # within the interval, drawn: the end shows
+    drawn = out.getvalue().count("\r")
+    for _ in range(50):  # the same finished line, told again within the interval: not drawn
+        p.update("cover", "round 100/100", frac=1.0)
+    assert drawn == 2 and out.getvalue().count("\r") == drawn
+    p.done()

@@ -296,3 +296,25 @@ def test_driver_round_records_tell_computing_from_waiting():
     assert c0 >= 0.02 and c0 <= h0 + 1e-3  # spun: on a core the whole handle
     assert h1 >= 0.02 and c1 < 0.5 * h1  # slept: the handle's wall time was not CPU
     assert 0 <= xc0 <= x0 + 1e-3
+
+
+def test_driver_round_records_are_a_ring_buffer_of_the_latest():
+    """driver.rounds keeps the latest MAX_ROUND_RECORDS rounds (memory stays flat however long the
+    run); rounds_timed counts every timed round."""
+
+    class Rounds:
+        codec = TinyCodec
+
+        def handle(self, event, now):
+            return [Publish("partition", Ping(1, event.message.seq))]
+
+    class SmallDriver(Driver):
+        MAX_ROUND_RECORDS = 3
+
+    tr = Transport(FakeLink(), TinyCodec, None, swarm="s", agent_id=1)
+    d = SmallDriver(Rounds(), tr, round_of=lambda actions: actions[0].message.seq)
+    for seq in range(10):
+        d._dispatch(MessageReceived("in", Ping(2, seq)))
+    stats = d.statistics()
+    assert [r[0] for r in stats.rounds] == [7, 8, 9]
+    assert stats.rounds_timed == 10

@@ -15,14 +15,17 @@ exactly where poricov.runtime.sim.simulate puts it, whatever the delivery order.
 
 Lockstep holds: a round waits (≤ merge_wait) while a peer that re-appeared has not told us its
 ring, or while we are alone after losing every peer (so a resumed agent does not race through
-the rounds alone before it learns it was left behind). Admissions and views of other rings:
-poricov.agent.machine.ring.RingKeeper.
+the rounds alone before it learns it was left behind). After that wait a lone agent (a ring of
+one in a swarm of N > 1) plays one round per "cover.alone" timer, config.round_period apart:
+between two rounds it hears the peers that come back (their tokens, Hellos and views), and the
+rings merge. Admissions and views of other rings: poricov.agent.machine.ring.RingKeeper.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from poricov.agent.events import PeerJoined, TimerFired
+from poricov.agent.machine.body_loop import measure as measure_own_body, plan_and_move
 from poricov.agent.machine.phases.base import goto
 from poricov.agent.machine.phases.plan import plan_unconfirmed, resend_plan
 from poricov.agent.machine.ring import NEVER, RingKeeper
@@ -38,13 +41,14 @@ class Cover(RingKeeper):
     anchor      : Alg. 2's anchor (ring position), held for t < T_ε/Δt.
     unresolved  : lockstep: re-appeared peers whose view (their ring) a round waits for.
     alone_hold  : lockstep: alone in the ring, waiting merge_wait for peers to re-appear.
+    alone_turn  : lockstep, alone after that wait: the "cover.alone" timer fired, one round is due.
     fresh_member: within merge_wait of our placement: members' views may predate it (stale_view).
     out_of_step : ring members whose round values fell outside our window (we may be left behind).
     """
 
     NAME = "cover"
     TIMERS = ("cover.round", "cover.stall", "cover.merge_wait", "cover.probation", "cover.views",
-              "cover.resend_plan")
+              "cover.resend_plan", "cover.alone")
     HELLO_WHERE = "cover"
     IN_ROUNDS = True
     FLOOR = True
@@ -55,6 +59,7 @@ class Cover(RingKeeper):
         self.anchor: int | None = None
         self.unresolved: set[int] = set()
         self.alone_hold = False
+        self.alone_turn = False
         self.fresh_member = False
         self.out_of_step: set[int] = set()
         self.stall_round = -1  # our round when the stall watch was (re-)armed
@@ -104,6 +109,7 @@ class Cover(RingKeeper):
                 m.crash()
                 return None
             t = m.t
+            measure_own_body(m, t)  # an inexact body: p̂_i^t is where it is measured
             m.publish_state(t)
             self.maybe_admit()
             if not cfg.lockstep:
@@ -112,7 +118,7 @@ class Cover(RingKeeper):
             if not m.armed("cover.stall"):  # one watch; stall_timer re-arms it (not a timer a round)
                 self.stall_round = t
                 m.set_timer("cover.stall", cfg.stall_warning)
-            if not self.lockstep_ready():
+            if not self.lockstep_ready() or self.paced():
                 return None
             self.apply_joins()
             self.compute_round(*self.lockstep_inputs())
@@ -159,15 +165,21 @@ class Cover(RingKeeper):
         t, ring = m.t, m.members.ids
         i = ring.index(m.me)
         a = self.anchor if (self.anchor is not None and t < m.steps and self.anchor < len(ring)) else None
-        mt, new_p, u, J_i, new_psi = agent_round(m.world, i, psi, p, m.gains, anchor=a)
+        loop = m.body_loop
+        if loop is None:
+            mt, new_p, u, J_i, new_psi = agent_round(m.world, i, psi, p, m.gains, anchor=a)
+        else:
+            mt, new_p, u, J_i, new_psi = plan_and_move(m, loop, i, psi, p, t, a)
         mt = np.asarray(mt)
         ml = mt.tolist()  # small: Python's max/min and indexing beat numpy's per-call cost (exact alike)
         u_norm = float(np.hypot(*u))
-        m.history.append(dict(round=t, ids=ring, psi=psi.copy(), m=mt.copy(), u=u_norm, J=float(J_i),
-                              p=m.p_own.copy()))
+        m.record_round(dict(round=t, ids=ring, psi=psi.copy(), m=mt.copy(), u=u_norm, J=float(J_i),
+                            p=m.p_own.copy()))
         every = m.config.metrics_every
         if every and t % every == 0:
             extra = {"max_age": max(ages.values(), default=0)} if not m.config.lockstep else {}
+            if loop is not None:
+                extra.update(loop.row)
             x, y = m.p_own.tolist()
             m.metrics(t, psi=m.psi_own, m=ml[i], u=u_norm, J=float(J_i), x=x, y=y, agents=len(ring),
                       epoch=m.members.epoch, imbalance=max(ml) / min(ml), **extra)
@@ -176,15 +188,30 @@ class Cover(RingKeeper):
         m.t = t + 1
 
     def advance(self):
-        """Lockstep: compute every round whose values are all in."""
+        """Lockstep: compute every round whose values are all in (alone: the one due, paced)."""
         if not self.m.config.lockstep:
             return None
         self.relink()
-        if self.lockstep_ready():
+        if self.lockstep_ready() and not self.paced():
             self.apply_joins()
             self.compute_round(*self.lockstep_inputs())
             return self.enter_round()
         return None
+
+    def paced(self) -> bool:
+        """Lockstep, alone in a ring of one while peers may come back (N > 1): True unless a
+        round is due — one per "cover.alone" timer, config.round_period apart (armed here) — so
+        the peers' tokens, Hellos and views are handled between rounds, not after the last."""
+        m = self.m
+        if m.n_agents == 1 or m.members.alive(m.t) != (m.me,) \
+                or any(R <= m.t for R in m.members.join_at.values()):
+            return False
+        if self.alone_turn:
+            self.alone_turn = False
+            return False
+        if not m.armed("cover.alone"):
+            m.set_timer("cover.alone", m.config.round_period)
+        return True
 
     def values_in(self):
         return self.advance()
@@ -234,6 +261,11 @@ class Cover(RingKeeper):
                   alone=self.alone_hold)
         self.unresolved = set()
         self.alone_hold = False
+        return self.advance()
+
+    def alone_timer(self, event: TimerFired):
+        """Alone in the ring: the next round is due (paced)."""
+        self.alone_turn = True
         return self.advance()
 
     def probation_timer(self, event: TimerFired):

@@ -1,0 +1,129 @@
+"""partition.update = "momentum" in the in-process simulator: the trace is the momentum step
+(reset at the start and at every re-link), each agent's share (agent_round with ψ^{t−1}) is
+bit for bit the swarm's round, and "paper" stays eq. 5 bit for bit."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from poricov.agent.partition_dynamics import momentum_beta, momentum_step, partition_step
+from poricov.agent.scenario import ScenarioError, apply_overrides, default_scenario, scenario_from_dict
+from poricov.agent.swarm import ControlParams, agent_round, initial_state, remove_agents, spectral_floor, swarm_round
+from poricov.agent.world import COARSE, build_world
+from poricov.mapper.reference import reference_map
+from poricov.runtime.setup.prepare import scenario_mesh
+from poricov.runtime.sim.simulate import gains_of, simulate
+
+SMALL = dict(agents=5, iterations=120, faults=[dict(at_iteration=70, kind="kill", agents=[2, 3])],
+             gains=dict(K_star=3, T_eps=10), surface=dict(generator=dict(vertices=1000)),
+             initial=dict(phases="agents"))
+
+
+@pytest.fixture(scope="module")
+def world():
+    sc = scenario_from_dict(SMALL)
+    cmap = reference_map(scenario_mesh(sc))
+    return sc, cmap, build_world(sc, cmap, resolution=COARSE)
+
+
+@pytest.fixture(scope="module")
+def runs(world):
+    sc, cmap, w = world
+    out = {}
+    for update in ("paper", "momentum"):
+        s = scenario_from_dict(dict(SMALL, partition=dict(update=update)))
+        out[update] = (s, *simulate(s, cmap, w))
+    return out
+
+
+def test_the_scenario_key(world):
+    assert default_scenario().partition.update == "paper"
+    assert scenario_from_dict({"partition": {"update": "momentum"}}).partition.update == "momentum"
+    d = apply_overrides(default_scenario().to_dict(), ["partition.update=momentum"])
+    assert scenario_from_dict(d).to_dict()["partition"] == {"update": "momentum"}
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict({"partition": {"update": "chebyshev"}})
+    assert 'partition.update = "chebyshev" is not allowed: must be one of "paper", "momentum"' in str(err.value)
+    with pytest.raises(ScenarioError, match="unknown key 'partition.beta'"):
+        scenario_from_dict({"partition": {"beta": 0.5}})
+    with pytest.raises(ValueError, match="unknown"):
+        ControlParams(0.2, 0.12, 1.0, 0.02, update="chebyshev")
+    assert gains_of(scenario_from_dict({"partition": {"update": "momentum"}})).update == "momentum"
+
+
+def _anchor_of(scenario, report, trace, t):
+    """Alg. 2's anchor (ring index) in round t, from the plan and the first round's phases."""
+    steps = int(round(scenario.gains.T_eps / scenario.dt))
+    if t >= steps:
+        return None
+    psi0 = trace.records[0].psi
+    return int(np.argmin(np.abs(np.angle(np.exp(1j * (psi0 - report["plan"]["anchor_phase"]))))))
+
+
+def test_paper_trace_is_eq_5_bit_for_bit(runs):
+    sc, report, trace = runs["paper"]
+    recs = trace.records
+    for t in range(len(recs) - 1):
+        if trace.ids[t + 1] != trace.ids[t]:
+            continue
+        want = partition_step(recs[t].psi, recs[t].m, sc.gains.k_psi, sc.dt, anchor=_anchor_of(sc, report, trace, t))
+        np.testing.assert_array_equal(recs[t + 1].psi, want)
+
+
+def test_momentum_trace_is_the_momentum_step_reset_at_every_relink(runs, world):
+    sc, report, trace = runs["momentum"]
+    _, _, w = world
+    recs = trace.records
+    resets = 0
+    for t in range(len(recs) - 1):
+        if trace.ids[t + 1] != trace.ids[t]:
+            continue
+        fresh = t == 0 or trace.ids[t - 1] != trace.ids[t]  # no past: the start, a re-link
+        resets += fresh
+        prev = recs[t].psi if fresh else recs[t - 1].psi
+        a = _anchor_of(sc, report, trace, t)
+        lam = spectral_floor(w, len(trace.ids[t]), None if a is None else float(recs[t].psi[a]))
+        want = momentum_step(recs[t].psi, prev, recs[t].m, sc.gains.k_psi, sc.dt, momentum_beta(sc.gains.k_psi, sc.dt, lam),
+                             anchor=a)
+        np.testing.assert_array_equal(recs[t + 1].psi, want)
+    assert resets == 2
+    # and it is not eq. 5: the momentum moved the bars differently
+    p_trace = runs["paper"][2]
+    assert not np.allclose(p_trace.records[30].psi, recs[30].psi)
+
+
+def test_both_updates_converge_to_the_same_balance(runs, world):
+    _, _, w = world
+    for update, (sc, report, trace) in runs.items():
+        for ph in report["phases"]:
+            assert ph["iterations"] is not None, (update, ph)
+            assert ph["imbalance"] < sc.convergence.imbalance
+    n_final = len(runs["momentum"][2].ids[-1])
+    for update in runs:
+        np.testing.assert_allclose(runs[update][2].records[-1].m, w.total_mass / n_final, rtol=2e-3)
+    it = {u: [ph["iterations"] for ph in runs[u][1]["phases"]] for u in runs}
+    print("iterations (nominal, pre-fault, post-fault):", it)
+
+
+def test_each_agents_share_is_the_swarm_round_bit_for_bit(world):
+    """The lockstep contract: agent i computes ψ_i^{t+1} with agent_round from ψ^t, p̂^t and ψ^{t−1}
+    (None after a re-link) — the same as swarm_round's, including the rounds right after a
+    failure and the anchor's release."""
+    sc, _, w = world
+    g = ControlParams(sc.gains.k_psi, sc.gains.k_p, sc.dt, sc.metric.r_a, update="momentum")
+    state = initial_state(w, 5, seed=1, r_a=sc.metric.r_a, phases="agents")
+    checked = 0
+    for t in range(14):
+        if t == 8:
+            state = remove_agents(state, (2,))
+            assert state.psi_prev is None
+        a = 1 if t < 5 else None
+        nxt, rec = swarm_round(w, state, g, anchor=a)
+        if t in (0, 1, 4, 5, 6, 8, 9, 13):
+            for i in range(len(state.ids)):
+                _, new_p, _, _, new_psi = agent_round(w, i, state.psi, state.p, g, anchor=a, psi_prev=state.psi_prev)
+                assert new_psi[i] == nxt.psi[i] and np.array_equal(new_p, nxt.p[i])
+                checked += 1
+        np.testing.assert_array_equal(nxt.psi_prev, state.psi)
+        state = nxt
+    assert checked > 30
