@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from poricov.agent.events import PeerJoined, TimerFired
-from poricov.agent.machine.body_loop import measure as measure_own_body, plan_and_move
+from poricov.agent.machine.body_loop import body_ready, body_waiting, measure as measure_own_body, plan_and_move
 from poricov.agent.machine.phases.base import goto
 from poricov.agent.machine.phases.plan import plan_unconfirmed, resend_plan
 from poricov.agent.machine.ring import NEVER, RingKeeper
@@ -92,6 +92,8 @@ class Cover(RingKeeper):
         """Start round m.t: re-link, maybe finish or park, publish ψ_i^t and p̂_i^t, try to compute."""
         m, cfg = self.m, self.m.config
         while True:
+            if not body_ready(m, m.t):  # an external body: its pose after the last command first (pose_in)
+                return None
             if m.t >= m.scenario.iterations:  # (peers that finish and exit now are no failure)
                 # the state after the last round (poricov.runtime.sim.simulate's final ψ and p̂)
                 m.metrics(m.t, converged=1, rounds=m.t, agents=len(m.members.ids), psi_final=m.psi_own,
@@ -146,7 +148,7 @@ class Cover(RingKeeper):
         are in, and no re-appeared peer's ring is still unknown."""
         m = self.m
         members = m.members.alive(m.t)
-        if m.me not in members or self.unresolved or self.alone_hold:
+        if m.me not in members or self.unresolved or self.alone_hold or body_waiting(m):
             return False
         joiners = tuple(x for x, R in m.members.join_at.items() if R <= m.t)
         psi, p = m.inbox.psi.get(m.t, {}), m.inbox.p.get(m.t, {})
@@ -252,6 +254,9 @@ class Cover(RingKeeper):
             self.stall_round = m.t
         else:
             m.log("warning", "still waiting", waiting_for=self.waiting_for())
+            # ours may be the values lost on the way to them (a link that closed and came back
+            # drops what it held): a duplicate of round t's state is the same state, ignored
+            m.publish_state(m.t)
         m.set_timer("cover.stall", m.config.stall_warning)
 
     def merge_wait_timer(self, event: TimerFired):
@@ -289,6 +294,8 @@ class Cover(RingKeeper):
         if not self.note_joined(j):
             return None
         m.hello()
+        if j in m.members.alive(m.t):  # a member whose link came back may have lost our round's values
+            m.publish_state(m.t)
         # it may hold another view of the ring (a healed partition, a resumed agent): tell it
         # ours, and in lockstep let no round pass until we know which ring it is in
         self.publish_view()
@@ -303,6 +310,10 @@ class Cover(RingKeeper):
     # -- hooks -------------------------------------------------------------------------------
     def hello_heard(self, sender, where, msg):
         return self.advance()
+
+    def pose_in(self):
+        """An external body's pose came in: the round start that waits for it goes on."""
+        return self.enter_round() if body_waiting(self.m) else None
 
     def resolved(self, j: int):
         self.unresolved.discard(j)
