@@ -6,7 +6,7 @@ A round t, in lockstep (the order the runtime's --lockstep mode reproduces exact
   3. agent i: (Ĵ_i, ∇Ĵ_i) at p̂_i^t over its sector, u_i = −k_p (1+σ_i)⁻² ∇Ĵ_i (eq. u),
      p̂_i^{t+1} = safe_step(p̂_i^t, u_i) against the others' p̂^t;
   4. ψ^{t+1} = ψ^t + Δt k_ψ (m_i − m_{i−1}) (eq. 5), the anchor of Alg. 2 (if any) held; with
-     ControlParams.update = "momentum" plus β (ψ_i^t − ψ_i^{t−1}) (partition_update).
+     ControlParams.update = "momentum" plus the momentum terms of ψ^{t−1}, m^{t−1} (partition_update).
 Agents are kept in ring order; `ids` carries their 1-based paper ids across failures.
 """
 from __future__ import annotations
@@ -17,8 +17,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from poricov.agent.control import control_velocity, safe_step
-from poricov.agent.partition_dynamics import (PARTITION_UPDATES, linearised_lambda_min, momentum_beta, momentum_step,
-                                              partition_step)
+from poricov.agent.partition_dynamics import (PARTITION_UPDATES, linearised_lambda_min, momentum_coefficients,
+                                              momentum_step, partition_step)
 from poricov.agent.world import World
 
 
@@ -26,9 +26,10 @@ from poricov.agent.world import World
 class SwarmState:
     """ids (N,) 1-based agent ids in ring order; psi (N,) phases; p (N,2) positions in Ξ.
 
-    psi_prev : (N,) ψ^{t−1} of the same ring members, read only by the "momentum" update; None
-               where the ring has no past — the start, an Alg. 2 anchoring (planning.anchored),
-               a re-link (remove_agents) or an admission: zero momentum, the step is eq. 5's.
+    psi_prev, m_prev : (N,) ψ^{t−1} of the same ring members and their workloads m^{t−1}, read
+               only by the "momentum" update; None where the ring has no past — the start, an
+               Alg. 2 anchoring (planning.anchored), a re-link (remove_agents) or an admission:
+               no momentum, the step is eq. 5's.
     """
 
     ids: tuple[int, ...]
@@ -36,6 +37,7 @@ class SwarmState:
     p: np.ndarray
     iteration: int = 0
     psi_prev: np.ndarray | None = None
+    m_prev: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -106,16 +108,32 @@ def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Con
 
 
 def partition_update(world: World, psi: np.ndarray, psi_prev: np.ndarray | None, m: np.ndarray,
-                     g: ControlParams, anchor: int | None = None) -> np.ndarray:
-    """ψ^{t+1} from ψ^t, m^t (and ψ^{t−1}): g.update "paper" is eq. 5 (partition_step, psi_prev
-    unused); "momentum" is momentum_step with β = momentum_beta(k_ψ, Δt, λ_min), λ_min =
-    spectral_floor(world, N, the anchor's phase while Alg. 2 holds it) — the map, N and the
-    anchor's phase, all known to every agent — and psi_prev None read as ψ^t."""
+                     g: ControlParams, anchor: int | None = None, m_prev: np.ndarray | None = None) -> np.ndarray:
+    """ψ^{t+1} from ψ^t, m^t (and ψ^{t−1}, m^{t−1}): g.update "paper" is eq. 5 (partition_step, the
+    past unused); "momentum" is momentum_step with momentum_coefficients(k_ψ, Δt, λ_min, ω_max, N),
+    λ_min = spectral_floor(world, N, the anchor's phase while Alg. 2 holds it) — the map, N and
+    the anchor's phase, all known to every agent. psi_prev None: no past (eq. 5's step); m_prev
+    None with psi_prev given: m^{t−1} = the workloads of psi_prev (the same numbers, recomputed)."""
     if g.update == "paper":
         return partition_step(psi, m, g.k_psi, g.dt, anchor=anchor)
-    lam = spectral_floor(world, len(psi), None if anchor is None else float(psi[anchor]))
-    beta = momentum_beta(g.k_psi, g.dt, lam)
-    return momentum_step(psi, psi if psi_prev is None else psi_prev, m, g.k_psi, g.dt, beta, anchor=anchor)
+    n = len(psi)
+    lam = spectral_floor(world, n, None if anchor is None else float(psi[anchor]))
+    beta, gamma = momentum_coefficients(g.k_psi, g.dt, lam, world.workload.omega_max, n)
+    if psi_prev is None:
+        psi_prev, m_prev = psi, None
+    elif m_prev is None:
+        m_prev = world.workload.sector_workloads(psi_prev)
+    return momentum_step(psi, psi_prev, m, m_prev, g.k_psi, g.dt, beta, gamma, anchor=anchor)
+
+
+def ring_past(ids: tuple[int, ...], t: int, last: dict | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(ψ^{t−1}, m^{t−1}) for round t of the ring `ids` from the record of the last round an agent
+    computed (keys "round", "ids", "psi", "m": the ring, ψ and m that round started from), or
+    (None, None) — no past, as SwarmState after a re-link, an admission or the start — unless that
+    record is round t − 1 of the same ring. What swarm_round carries in SwarmState.psi_prev/m_prev."""
+    if last is None or last["round"] != t - 1 or tuple(last["ids"]) != tuple(ids):
+        return None, None
+    return last["psi"], last["m"]
 
 
 # Members of the balanced family (shifts by 1/FLOOR_SHIFTS of a sector's mass) spectral_floor tries.
@@ -128,8 +146,8 @@ def spectral_floor(world: World, n: int, anchor_phase: float | None = None) -> f
     map's balanced partitions of n bars (balanced_phases): with anchor_phase, the one with a bar
     there, that bar held; without, the least over FLOOR_SHIFTS members of the balanced family
     (λ_min depends on where the bars sit when ω̂ varies; the least errs on the safe side,
-    momentum_beta). Only the shared map, n and the anchor's phase (rounded to 1e-9) enter, so
-    every agent computes the same β alone; computed once per map and key."""
+    momentum_coefficients). Only the shared map, n and the anchor's phase (rounded to 1e-9)
+    enter, so every agent computes the same coefficients alone; computed once per map and key."""
     key = (int(n), None if anchor_phase is None else round(float(anchor_phase) % (2 * np.pi), 9))
     cache = _FLOORS.setdefault(world.workload, {})
     if key not in cache:
@@ -146,16 +164,16 @@ def spectral_floor(world: World, n: int, anchor_phase: float | None = None) -> f
 
 
 def agent_round(world: World, i: int, psi: np.ndarray, p: np.ndarray, g: ControlParams,
-                anchor: int | None = None, psi_prev: np.ndarray | None = None
+                anchor: int | None = None, psi_prev: np.ndarray | None = None, m_prev: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
-    """Ring member i's share of swarm_round, from the ring's ψ^t and p̂^t (and ψ^{t−1}, the
-    "momentum" update's SwarmState.psi_prev): (m^t, p̂_i^{t+1}, u_i, Ĵ_i, ψ^{t+1}) — the same calls
-    in the same order, so bit for bit what swarm_round gives it (an agent process computes this
-    alone; swarm_round shares m^t and the labels between all)."""
+    """Ring member i's share of swarm_round, from the ring's ψ^t and p̂^t (and, for the "momentum"
+    update, SwarmState.psi_prev and m_prev: ψ^{t−1} and m^{t−1}, or None): (m^t, p̂_i^{t+1}, u_i,
+    Ĵ_i, ψ^{t+1}) — the same calls in the same order, so bit for bit what swarm_round gives it
+    (an agent process computes this alone; swarm_round shares m^t and the labels between all)."""
     m = world.workload.sector_workloads(psi)
     labels = sector_labels(world, psi)
     new_p, u, J_i = agent_motion(world, i, p, labels, g)
-    return m, new_p, u, J_i, partition_update(world, psi, psi_prev, m, g, anchor)
+    return m, new_p, u, J_i, partition_update(world, psi, psi_prev, m, g, anchor, m_prev)
 
 
 def swarm_round(world: World, state: SwarmState, g: ControlParams, anchor: int | None = None) -> tuple[SwarmState, RoundRecord]:
@@ -169,9 +187,9 @@ def swarm_round(world: World, state: SwarmState, g: ControlParams, anchor: int |
         new_p[i], ui, J_i = agent_motion(world, i, state.p, labels, g)
         u[i] = float(np.hypot(*ui))
         J += J_i
-    psi = partition_update(world, state.psi, state.psi_prev, m, g, anchor)
+    psi = partition_update(world, state.psi, state.psi_prev, m, g, anchor, state.m_prev)
     rec = RoundRecord(m=m, u=u, psi=state.psi.copy(), cost=J)
-    return SwarmState(state.ids, psi, new_p, state.iteration + 1, psi_prev=state.psi), rec
+    return SwarmState(state.ids, psi, new_p, state.iteration + 1, psi_prev=state.psi, m_prev=m), rec
 
 
 def total_cost(world: World, state: SwarmState) -> float:
@@ -182,13 +200,13 @@ def total_cost(world: World, state: SwarmState) -> float:
 def remove_agents(state: SwarmState, failed: tuple[int, ...]) -> SwarmState:
     """Agents with these ids fail: their bars disappear and the ring re-links (Appendix F; on ψ
     alone, by ring position: poricov.agent.partition_dynamics.remove_bars). The momentum restarts
-    (psi_prev None): the survivors' equilibrium and β (of N) change with the ring, and a velocity
-    towards the old equilibrium would only have to be undone."""
+    (psi_prev, m_prev None): the previous workloads belong to the old ring's sectors, the
+    coefficients change with N, and keeping the survivors' past re-balances no faster."""
     keep = np.array([i not in failed for i in state.ids])
     if not keep.any():
         raise ValueError("every agent failed; at least one must survive.")
     return replace(state, ids=tuple(i for i in state.ids if i not in failed), psi=state.psi[keep], p=state.p[keep],
-                   psi_prev=None)
+                   psi_prev=None, m_prev=None)
 
 
 def balanced_phases(world: World, psi_1: float, n: int) -> np.ndarray:

@@ -31,6 +31,7 @@ import numpy as np
 from poricov.agent.events import (
     EVENT_TYPES, Action, CancelTimer, Crash, Event, Log, Publish, SetTimer, Subscribe, TimerFired,
 )
+from poricov.agent.machine.body_loop import body_waiting
 from poricov.agent.machine.config import AgentConfig
 from poricov.agent.machine.inbox import RoundInbox
 from poricov.agent.machine.phases.base import Next
@@ -66,7 +67,7 @@ class AgentMachine:
         self._out: list[Action] = []
         self._timers: set[str] = set()  # armed: all of them the current phase's
         s = config.scenario
-        self.gains = ControlParams(s.gains.k_psi, s.gains.k_p, s.dt, s.metric.r_a)
+        self.gains = ControlParams(s.gains.k_psi, s.gains.k_p, s.dt, s.metric.r_a, update=s.partition.update)
         self.steps = int(round(s.gains.T_eps / s.dt))
         # Alg. 2 episodes start from the balanced family member through the anchor when the
         # initial bars are balanced (as poricov.runtime.sim.simulate does)
@@ -271,7 +272,10 @@ class AgentMachine:
         """Round t's ψ and p̂ in ONE PartitionState (one publication, one decode at each peer per
         round). The final state (t = iterations) also sends a Position with p_i = τ⁻¹(p̂_i): no
         peer reads p_s during the rounds, and τ⁻¹'s point location every round cost ~100–400 µs
-        on the round's critical path."""
+        on the round's critical path. An external body whose pose for the round is not in yet
+        has no p̂ to tell (nothing is sent)."""
+        if body_waiting(self):
+            return
         self.publish("partition", PartitionState(self.env(t), psi=self.psi_own, m=self.m_last, p_xi=self.p_own))
         if t >= self.scenario.iterations:
             p_s = None if self.to_surface is None else np.asarray(self.to_surface(self.p_own[None]))[0]

@@ -147,6 +147,28 @@ def test_lockstep_swarm_equals_simulate(tmp_path, small, small_patches, mode, po
         assert swarm_processes(swarm) == []
 
 
+def test_lockstep_swarm_equals_simulate_with_the_momentum_update(tmp_path):
+    """partition.update = "momentum": each agent carries its ring's ψ^{t−1}, m^{t−1} from its own
+    last round (none after planning and after the kill's re-link), as SwarmState does."""
+    scenario = load_scenario(None, OVERRIDES + ['partition.update="momentum"'])
+    cmap, world = prepare(scenario, resolution=COARSE)
+    report, trace = simulate(scenario, cmap, world)
+    paper = simulate(load_scenario(None, OVERRIDES), cmap, world)[1]
+    assert not np.allclose(trace.records[5].psi, paper.records[5].psi)  # the momentum update ran
+    swarm, port = "lsem18130", 18130
+    with time_limit(240):
+        scenario_path = tmp_path / "scenario.json"
+        scenario_path.write_text(json.dumps(scenario.to_dict()))
+        options = {"lockstep": "1", "resolution": "coarse"}
+        options.update(prepare_run(scenario, tmp_path, resolution=COARSE, workers=2)[2])
+        r = run_swarm(swarm=swarm, out=tmp_path, n_agents=4, scenario_path=str(scenario_path), base_port=port,
+                      faults=scenario.faults, timeout=180, options=options,
+                      report_builder=report_builder(scenario, cmap, world))
+        assert r["outcome"] == "exited"
+        _assert_equal_to_simulate(report, trace, r, metric_rows_from_run(tmp_path))
+        assert swarm_processes(swarm) == []
+
+
 def test_poricov_run_exits_0_writes_the_report_and_leaves_no_process(tmp_path):
     swarm = "lsecli"
     out = tmp_path / "run"

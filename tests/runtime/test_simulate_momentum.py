@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from poricov.agent.partition_dynamics import momentum_beta, momentum_step, partition_step
+from poricov.agent.partition_dynamics import momentum_coefficients, momentum_step, partition_step
 from poricov.agent.scenario import ScenarioError, apply_overrides, default_scenario, scenario_from_dict
-from poricov.agent.swarm import ControlParams, agent_round, initial_state, remove_agents, spectral_floor, swarm_round
+from poricov.agent.swarm import (ControlParams, agent_round, initial_state, remove_agents, ring_past, spectral_floor,
+                                 swarm_round)
 from poricov.agent.world import COARSE, build_world
 from poricov.mapper.reference import reference_map
 from poricov.runtime.setup.prepare import scenario_mesh
@@ -80,11 +81,11 @@ def test_momentum_trace_is_the_momentum_step_reset_at_every_relink(runs, world):
             continue
         fresh = t == 0 or trace.ids[t - 1] != trace.ids[t]  # no past: the start, a re-link
         resets += fresh
-        prev = recs[t].psi if fresh else recs[t - 1].psi
-        a = _anchor_of(sc, report, trace, t)
-        lam = spectral_floor(w, len(trace.ids[t]), None if a is None else float(recs[t].psi[a]))
-        want = momentum_step(recs[t].psi, prev, recs[t].m, sc.gains.k_psi, sc.dt, momentum_beta(sc.gains.k_psi, sc.dt, lam),
-                             anchor=a)
+        prev, m_prev = (recs[t].psi, None) if fresh else (recs[t - 1].psi, recs[t - 1].m)
+        a, n = _anchor_of(sc, report, trace, t), len(trace.ids[t])
+        lam = spectral_floor(w, n, None if a is None else float(recs[t].psi[a]))
+        beta, gamma = momentum_coefficients(sc.gains.k_psi, sc.dt, lam, w.workload.omega_max, n)
+        want = momentum_step(recs[t].psi, prev, recs[t].m, m_prev, sc.gains.k_psi, sc.dt, beta, gamma, anchor=a)
         np.testing.assert_array_equal(recs[t + 1].psi, want)
     assert resets == 2
     # and it is not eq. 5: the momentum moved the bars differently
@@ -107,8 +108,8 @@ def test_both_updates_converge_to_the_same_balance(runs, world):
 
 def test_each_agents_share_is_the_swarm_round_bit_for_bit(world):
     """The lockstep contract: agent i computes ψ_i^{t+1} with agent_round from ψ^t, p̂^t and ψ^{t−1}
-    (None after a re-link) — the same as swarm_round's, including the rounds right after a
-    failure and the anchor's release."""
+    (None after a re-link), with m^{t−1} or without it (recomputed from ψ^{t−1}) — the same as
+    swarm_round's, including the rounds right after a failure and the anchor's release."""
     sc, _, w = world
     g = ControlParams(sc.gains.k_psi, sc.gains.k_p, sc.dt, sc.metric.r_a, update="momentum")
     state = initial_state(w, 5, seed=1, r_a=sc.metric.r_a, phases="agents")
@@ -116,14 +117,58 @@ def test_each_agents_share_is_the_swarm_round_bit_for_bit(world):
     for t in range(14):
         if t == 8:
             state = remove_agents(state, (2,))
-            assert state.psi_prev is None
+            assert state.psi_prev is None and state.m_prev is None
         a = 1 if t < 5 else None
         nxt, rec = swarm_round(w, state, g, anchor=a)
         if t in (0, 1, 4, 5, 6, 8, 9, 13):
             for i in range(len(state.ids)):
-                _, new_p, _, _, new_psi = agent_round(w, i, state.psi, state.p, g, anchor=a, psi_prev=state.psi_prev)
+                m_prev = state.m_prev if i % 2 else None
+                _, new_p, _, _, new_psi = agent_round(w, i, state.psi, state.p, g, anchor=a, psi_prev=state.psi_prev,
+                                                      m_prev=m_prev)
                 assert new_psi[i] == nxt.psi[i] and np.array_equal(new_p, nxt.p[i])
                 checked += 1
         np.testing.assert_array_equal(nxt.psi_prev, state.psi)
+        np.testing.assert_array_equal(nxt.m_prev, rec.m)
         state = nxt
     assert checked > 30
+
+
+@pytest.mark.parametrize("n", [3, 5])  # (the World is built for 5 bars)
+def test_spectral_floor_is_the_least_lambda_min_of_the_balanced_partitions(world, n):
+    """spectral_floor (from the map alone) against λ_min of the linearisation measured on the
+    workloads themselves (detours included) at balanced partitions reached by eq. 5 from several
+    starts: not above their least (to a few %), and not far below it."""
+    from poricov.agent.partition import TWO_PI, unwrap_ring
+    from poricov.agent.partition_dynamics import balance_partition
+
+    _, _, w = world
+    wl = w.workload
+    measured = []
+    for s0 in np.linspace(0.0, 1.0, 4):
+        run = balance_partition(wl.sector_workloads, np.mod(s0 + TWO_PI * np.arange(n) / n, TWO_PI), 0.2, 1.0,
+                                1 + 1e-10, 20000)
+        pt = unwrap_ring(run.psi)
+        J = np.column_stack([(wl.sector_workloads(pt + e) - wl.sector_workloads(pt - e)) / 2e-7
+                             for e in 1e-7 * np.eye(n)])
+        measured.append(np.sort(np.linalg.eigvals(-(J - np.roll(J, 1, axis=0))).real)[1])
+    floor = spectral_floor(w, n)
+    print(f"n = {n}: floor {floor:.4f}, measured {np.round(measured, 4)}")
+    assert 0.75 * min(measured) <= floor <= 1.05 * min(measured)
+    assert spectral_floor(w, n) == floor and 0 < spectral_floor(w, n, 1.0) < floor  # cached; anchored lower
+
+
+def test_ring_past_is_the_swarm_states_past(world):
+    """An agent's record of its last round gives the SwarmState's psi_prev/m_prev: round t − 1 of
+    the same ring, nothing across a re-link, an admission or a gap."""
+    sc, _, w = world
+    g = ControlParams(sc.gains.k_psi, sc.gains.k_p, sc.dt, sc.metric.r_a, update="momentum")
+    state = initial_state(w, 5, seed=2, r_a=sc.metric.r_a)
+    assert ring_past(state.ids, 0, None) == (None, None)
+    nxt, rec = swarm_round(w, state, g)
+    last = dict(round=0, ids=state.ids, psi=rec.psi, m=rec.m)
+    psi_prev, m_prev = ring_past(nxt.ids, 1, last)
+    np.testing.assert_array_equal(psi_prev, nxt.psi_prev)
+    np.testing.assert_array_equal(m_prev, nxt.m_prev)
+    assert ring_past(nxt.ids, 2, last) == (None, None)  # a gap
+    assert ring_past(remove_agents(nxt, (3,)).ids, 1, last) == (None, None)  # re-linked
+    assert ring_past(nxt.ids + (6,), 1, last) == (None, None)  # a joiner

@@ -31,7 +31,7 @@ from poricov.agent.machine.phases.plan import plan_unconfirmed, resend_plan
 from poricov.agent.machine.ring import NEVER, RingKeeper
 from poricov.agent.partition import unwrap_ring
 from poricov.agent.planning import anchored
-from poricov.agent.swarm import agent_round
+from poricov.agent.swarm import agent_round, ring_past
 from poricov.protocol.messages import RingMembership
 
 
@@ -167,11 +167,16 @@ class Cover(RingKeeper):
         t, ring = m.t, m.members.ids
         i = ring.index(m.me)
         a = self.anchor if (self.anchor is not None and t < m.steps and self.anchor < len(ring)) else None
+        # the momentum update's past (ψ^{t−1}, m^{t−1}): none after planning, a re-link or an
+        # admission; none in async mode either (values of mixed ages: eq. 5's step)
+        last = m.history[-1] if (m.history and m.config.lockstep) else None
+        psi_prev, m_prev = ring_past(ring, t, last)
         loop = m.body_loop
         if loop is None:
-            mt, new_p, u, J_i, new_psi = agent_round(m.world, i, psi, p, m.gains, anchor=a)
+            mt, new_p, u, J_i, new_psi = agent_round(m.world, i, psi, p, m.gains, anchor=a, psi_prev=psi_prev,
+                                                     m_prev=m_prev)
         else:
-            mt, new_p, u, J_i, new_psi = plan_and_move(m, loop, i, psi, p, t, a)
+            mt, new_p, u, J_i, new_psi = plan_and_move(m, loop, i, psi, p, t, a, psi_prev=psi_prev)
         mt = np.asarray(mt)
         ml = mt.tolist()  # small: Python's max/min and indexing beat numpy's per-call cost (exact alike)
         u_norm = float(np.hypot(*u))
