@@ -3,7 +3,9 @@
 Both are small frozen records (h11's _events.py). The core never reads a clock or a socket:
 `now` comes with every `AgentMachine.handle` call, timers are `SetTimer` actions the driver arms
 and answers with `TimerFired`, messages go out as `Publish` and come in as `MessageReceived`
-(already decoded by poricov.protocol.codec — decoding errors are the driver's to count and drop).
+(already decoded by poricov.protocol.codec — decoding errors are the driver's to count and drop);
+a robot the runtime drives for the agent reports its pose as PoseMeasured and takes each round's
+command as DriveBody.
 """
 from __future__ import annotations
 
@@ -59,7 +61,26 @@ class CommandReceived(Event):
     command: Any
 
 
-EVENT_TYPES: tuple[type[Event], ...] = (MessageReceived, Tick, TimerFired, PeerJoined, PeerLeft, CommandReceived)
+@dataclass(frozen=True)
+class PoseMeasured(Event):
+    """The robot under this agent reported where it is (an external body: config.external_body).
+
+    p_xi        : its position in Ξ, (x, y) — the runtime carries the robot's pose there (τ of the
+                  pose projected onto S); the core projects it into Ξ if it is outside.
+    heading     : its heading in Ξ (rad), or None when unknown (informational: the core plans from
+                  the position alone).
+    after_round : the round of the last DriveBody the robot had finished (and stopped after) when
+                  this pose was taken; None before any. A round plans only from a pose taken after
+                  the previous round's command — never from a stale one.
+    """
+
+    p_xi: tuple[float, float]
+    heading: float | None = None
+    after_round: int | None = None
+
+
+EVENT_TYPES: tuple[type[Event], ...] = (MessageReceived, Tick, TimerFired, PeerJoined, PeerLeft, CommandReceived,
+                                        PoseMeasured)
 
 
 # -- actions -------------------------------------------------------------------------------
@@ -121,6 +142,19 @@ class Stop(Action):
     Not emitted when parked by a "kill" fault — the supervisor SIGKILLs a parked agent."""
 
     reason: str
+
+
+@dataclass(frozen=True)
+class DriveBody(Action):
+    """Drive the agent's external body for round `round`: hold the velocity (Ξ units per time
+    unit, from where it was measured towards `target`) for `duration` time units, stop, and
+    deliver PoseMeasured(after_round=round). How a velocity in Ξ becomes the robot's command
+    (τ⁻¹'s Jacobian, the robot's frame and limits, a Twist) is the runtime's."""
+
+    round: int
+    velocity: tuple[float, float]
+    duration: float
+    target: tuple[float, float]
 
 
 @dataclass(frozen=True)

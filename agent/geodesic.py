@@ -29,6 +29,7 @@ tests/agent/test_length_metric.py asserts these with margins on smaller samples.
 from __future__ import annotations
 
 import math
+import threading
 from math import gcd
 
 import numpy as np
@@ -396,23 +397,38 @@ class DistanceTable:
     nodes within 3 lattice steps. Within ~1/μ of ∂Ξ the lattice does not resolve D̃ (errors of a
     few percent there); elsewhere see the module docstring.
 
-    Build cost: one Dijkstra per lattice node in Ξ (≈ 1800 for lattice 0.04, ~6 ms each on the
-    refined 0.02 grid), memory 4 bytes × rows × Q (≈ 100 MB for Q = 10⁴). Per call: a 16-row
-    gather, a (3, 16) @ (16, M) product and a few M-vectors.
+    Build cost: one Dijkstra per lattice node in Ξ (≈ 1600–1800 for lattice 0.04, ~7 ms each on
+    the refined 0.02 grid), memory 4 bytes × rows × Q (≈ 100 MB for Q = 10⁴); a lazy table (build)
+    runs a node's Dijkstra the first time a read needs its row. Per call: a 16-row gather, a
+    (3, 16) @ (16, M) product and a few M-vectors.
     """
 
     def __init__(self, metric: LengthMetric, quad_points: np.ndarray, lattice_step: float,
                  half: int, node_row: np.ndarray, table: np.ndarray, valid: np.ndarray,
-                 grid_step: float, stencil_radius: int) -> None:
+                 grid_step: float, stencil_radius: int, pending: "_PendingRows | None" = None) -> None:
         self.metric = metric
         self.quad_points = quad_points
         self.lattice_step = float(lattice_step)
         self._half = int(half)
         self._node_row = node_row
-        self.table = table
+        self._table = table
+        self._pending = pending
         self.valid_rows = valid
         self.grid_step = float(grid_step)
         self.stencil_radius = int(stencil_radius)
+
+    @property
+    def table(self) -> np.ndarray:
+        """The whole (rows, Q) float32 table D̃ (a lazy table computes its missing rows first)."""
+        if self._pending is not None:
+            self._pending.ensure(np.arange(self._table.shape[0]))
+            self._pending = None
+        return self._table
+
+    @property
+    def rows_computed(self) -> int:
+        """Rows of D̃ computed so far (all but a lazy table's unread ones)."""
+        return self._table.shape[0] if self._pending is None else int(self._pending.done.sum())
 
     @property
     def n_quad(self) -> int:
@@ -420,11 +436,11 @@ class DistanceTable:
 
     @property
     def n_rows(self) -> int:
-        return int(self.table.shape[0])
+        return int(self._table.shape[0])
 
     @property
     def nbytes(self) -> int:
-        return int(self.table.nbytes)
+        return int(self._table.nbytes)
 
     @classmethod
     def build(cls, metric: LengthMetric, quad_points: np.ndarray, grid_step: float = GRID_STEP_DEFAULT,
@@ -432,7 +448,7 @@ class DistanceTable:
               link_radius: float = LINK_RADIUS_DEFAULT, refine_levels: int = REFINE_LEVELS_DEFAULT,
               grid: GeodesicGrid | None = None,
               box: tuple[float, float, float, float] | None = None,
-              runner: Runner | None = None) -> "DistanceTable":
+              runner: Runner | None = None, lazy: bool = False) -> "DistanceTable":
         """Fill the table by one Dijkstra per valid lattice node (pass `grid` to reuse a built grid).
 
         quad_points : (Q, 2) points of Ξ where the cost integrand is sampled.
@@ -441,6 +457,9 @@ class DistanceTable:
         runner      : where the grid's edges and the rows are computed when no grid is passed
                       (poricov.agent.segments.Runner; default here, one after the other). The
                       table is the same bit for bit whatever runs it.
+        lazy        : run no Dijkstra here: a row is computed (here, in this process) the first
+                      time a read needs it, the same bits as the full build's; `table` computes
+                      the rest. For one process that reads only where its agents go.
         Cost: one Dijkstra per lattice node of Ξ (≈ π / lattice_step² of them).
         """
         q = _as_points(quad_points)
@@ -470,6 +489,11 @@ class DistanceTable:
         node_row.ravel()[needed] = np.arange(rows_xy.shape[0])
         valid_rows = valid[needed]
         vxy = rows_xy[valid_rows]
+        if lazy:
+            table = np.empty((rows_xy.shape[0], q.shape[0]), dtype=np.float32)
+            pending = _PendingRows(table, valid_rows, grid.source_rows(vxy, q), metric.barrier(vxy).astype(np.float32),
+                                   _linear_extrapolation(rows_xy[~valid_rows], vxy, h))
+            return cls(metric, q, h, half, node_row, table, valid_rows, grid.step, grid.stencil_radius, pending)
         d = grid.distances(vxy, q, out=np.empty((vxy.shape[0], q.shape[0]), dtype=np.float32))
         if not np.all(np.isfinite(d)):
             raise ValueError("DistanceTable.build: some quadrature points are unreachable on the grid; refine it.")
@@ -515,7 +539,9 @@ class DistanceTable:
         (an index array, a slice, or None for all)."""
         p = self._check_point(p)
         rows, coef = self._stencil(p)
-        t = self.table
+        if self._pending is not None:
+            self._pending.ensure(rows)
+        t = self._table
         if columns is None:
             block = np.take(t, rows, axis=0)
         elif isinstance(columns, slice):
@@ -538,6 +564,52 @@ class DistanceTable:
     def distances_and_gradients(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(Q,) d̂(p, q) and (Q, 2) ∇_p d̂(p, q)."""
         return self.interpolate(p)
+
+
+class _PendingRows:
+    """The rows of a lazy DistanceTable not computed yet. ensure(rows) computes the missing ones
+    as DistanceTable.build does — valid rows by their Dijkstras (SourceRows, any subset gives the
+    same bits) minus Φ in float32, extrapolated rows by the same sparse rows of the fit over the
+    same float32 values — so the table holds the full build's bits wherever it was read."""
+
+    def __init__(self, table: np.ndarray, valid_rows: np.ndarray, rows: SourceRows, phi32: np.ndarray,
+                 extrap: csr_matrix) -> None:
+        self.table, self._rows, self._phi32, self._extrap = table, rows, phi32, extrap
+        self.done = np.zeros(valid_rows.shape[0], dtype=bool)
+        self._valid = valid_rows
+        self._valid_idx = np.flatnonzero(valid_rows)       # table row of valid row k
+        self._inv_idx = np.flatnonzero(~valid_rows)        # table row of extrapolated row k
+        self._pos = np.empty(valid_rows.shape[0], dtype=np.int64)   # k of each table row
+        self._pos[self._valid_idx] = np.arange(self._valid_idx.size)
+        self._pos[self._inv_idx] = np.arange(self._inv_idx.size)
+        self._lock = threading.Lock()
+
+    def ensure(self, rows: np.ndarray) -> None:
+        """Compute the rows (table row indices) not computed yet."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if self.done[rows].all():
+            return
+        with self._lock:
+            miss = np.unique(rows[~self.done[rows]])
+            inv = miss[~self._valid[miss]]
+            val = self._pos[miss[self._valid[miss]]]
+            e = self._extrap[self._pos[inv]] if inv.size else None
+            if e is not None:
+                deps = np.unique(e.indices)
+                val = np.union1d(val, deps[~self.done[self._valid_idx[deps]]])
+            for lo in range(0, val.size, self._rows.chunk):
+                k = val[lo:lo + self._rows.chunk]
+                b = self._rows.rows(k).astype(np.float32)
+                if not np.all(np.isfinite(b)):
+                    raise ValueError("DistanceTable: some quadrature points are unreachable on the grid; refine it.")
+                b -= self._phi32[k][:, None]
+                self.table[self._valid_idx[k]] = b
+                self.done[self._valid_idx[k]] = True
+            if e is not None:
+                x = self.table[self._valid_idx[deps]].astype(np.float64)
+                local = csr_matrix((e.data, np.searchsorted(deps, e.indices), e.indptr), shape=(inv.size, deps.size))
+                self.table[inv] = local @ x
+                self.done[inv] = True
 
 
 def _catmull_rom(t: float) -> tuple[list[float], list[float]]:

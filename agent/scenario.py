@@ -102,9 +102,9 @@ class Convergence:
 
 @dataclass(frozen=True)
 class PartitionSpec:
-    """ψ's update (poricov.agent.partition_dynamics.PARTITION_UPDATES): "paper" eq. 5, or "momentum"."""
+    """ψ's update (poricov.agent.partition_dynamics.PARTITION_UPDATES): "momentum" (the default: eq. 5 with momentum, docs/design.md) or "paper" (eq. 5)."""
 
-    update: str = "paper"
+    update: str = "momentum"
 
 
 @dataclass(frozen=True)
@@ -611,7 +611,7 @@ def scenario_from_dict(d: Mapping[str, Any]) -> Scenario:
         gains=_gains(_subtable(top, "", "gains")),
         metric=_metric(_subtable(top, "", "metric")),
         convergence=_convergence(_subtable(top, "", "convergence")),
-        partition=PartitionSpec(_string(_subtable(top, "", "partition"), "partition", "update", "paper", PARTITION_UPDATES)),
+        partition=PartitionSpec(_string(_subtable(top, "", "partition"), "partition", "update", "momentum", PARTITION_UPDATES)),
         faults=_faults(top.get("faults", [{"at_iteration": 200, "kind": "kill", "agents": [4, 5, 6]}]), agents, iterations),
         body=_body(_subtable(top, "", "body"), seed),
         disturbances=_disturbances(top.get("disturbances", []), agents, iterations),

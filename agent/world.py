@@ -126,7 +126,7 @@ def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
                 check: Callable[[CircleDomain, WorkloadField, Callable], None] | None = None,
                 resolution: Resolution = Resolution(),
                 grid_factory: Callable[[LengthMetric], object] | None = None,
-                runner: Runner | None = None) -> World:
+                runner: Runner | None = None, lazy: bool = False) -> World:
     """The World of a scenario on a map (the expensive part is the distance table).
 
     check        : see world_parts.
@@ -136,6 +136,8 @@ def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
     runner       : where the default grid's edges and the table's rows are computed
                    (poricov.agent.segments.Runner; poricov.runtime.setup.parallel forks workers);
                    the World is the same bit for bit whatever runs it.
+    lazy         : the distance table computes a row the first time a read needs it
+                   (DistanceTable.build), the full table's bits; for one process, e.g. simulate.
     """
     domain, workload, metric, quad, weights, rho_hat = world_parts(scenario, cmap, per_vertex, check, resolution,
                                                                    runner=runner)
@@ -143,7 +145,7 @@ def build_world(scenario: Scenario, cmap: ConformalMap, per_vertex: np.ndarray |
         progress("workload field", 1.0)
     grid = grid_factory(metric) if grid_factory is not None else None
     table = DistanceTable.build(metric, quad, grid_step=resolution.grid_step, lattice_step=resolution.lattice_step,
-                                grid=grid, runner=runner)
+                                grid=grid, runner=runner, lazy=lazy)
     if progress:
         progress("distance table", 1.0)
     return World(domain, workload, metric, CostModel(table, weights), quad, rho_hat)

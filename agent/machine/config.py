@@ -40,6 +40,8 @@ class AgentConfig:
                      alone in the ring, for peers to re-appear) before going on without it.
     keep_rounds    : how many of its own per-round records AgentMachine.history keeps, the latest
                      (None: every one — for tests that compare each round with the simulator).
+    external_body  : the agent's body is a robot the runtime drives (PoseMeasured in, DriveBody
+                     out; poricov.agent.machine.body_loop), not the scenario's body model.
     """
 
     agent_id: int
@@ -61,6 +63,7 @@ class AgentConfig:
     round_window: int = 100
     merge_wait: float = 2.0
     keep_rounds: int | None = 1
+    external_body: bool = False
 
     def __post_init__(self):
         n = self.scenario.agents

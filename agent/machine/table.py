@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from poricov.agent.events import EVENT_TYPES, CommandReceived, Event, MessageReceived, PeerJoined, PeerLeft, Tick, TimerFired
+from poricov.agent.events import (
+    EVENT_TYPES, CommandReceived, Event, MessageReceived, PeerJoined, PeerLeft, PoseMeasured, Tick, TimerFired,
+)
 from poricov.agent.machine.phases.base import Phase
 from poricov.agent.machine.phases.centre import Centre
 from poricov.agent.machine.phases.converged import Converged, Stopped
@@ -46,8 +48,9 @@ PHASE_CLASSES: dict[str, type[Phase]] = {
 PHASES = tuple(PHASE_CLASSES)
 INITIAL_PHASE = "discover"
 TERMINAL_PHASES = frozenset({"converged", "stopped"})
-REQUIRED_EVERYWHERE = (MessageReceived, PeerJoined, PeerLeft, CommandReceived)
-"""Network-driven events: legal in every phase (peer join/leave handled everywhere)."""
+REQUIRED_EVERYWHERE = (MessageReceived, PeerJoined, PeerLeft, CommandReceived, PoseMeasured)
+"""Events that come when the world sends them: legal in every phase (peer join/leave handled
+everywhere; an external body's pose kept whatever the phase, and resuming a round that waits for it)."""
 
 _MAPPED = ("map", "centre", "plan", "join")
 _AFTER_PLAN = ("plan", "cover", "converged", "stopped")
@@ -62,6 +65,7 @@ TRANSITIONS: dict[tuple[str, type[Event], str | None], Transition] = {
     ("discover", PeerLeft, None): _t("on_peer_left", "discover"),
     ("discover", CommandReceived, None): _t("on_command", "discover", "map", "stopped"),
     ("discover", Tick, None): _t("on_tick", "discover"),
+    ("discover", PoseMeasured, None): _t("on_pose", "discover"),
 
     ("map", MessageReceived, None): _t("on_message", *_MAPPED),
     ("map", TimerFired, "map.begin"): _t("begin_timer", *_MAPPED),
@@ -70,6 +74,7 @@ TRANSITIONS: dict[tuple[str, type[Event], str | None], Transition] = {
     ("map", PeerLeft, None): _t("on_peer_left", "map"),
     ("map", CommandReceived, None): _t("on_command", "map", "stopped"),
     ("map", Tick, None): _t("on_tick", "map"),
+    ("map", PoseMeasured, None): _t("on_pose", "map"),
 
     ("centre", MessageReceived, None): _t("on_message", "centre", "plan"),
     ("centre", TimerFired, "centre.stall"): _t("stall_timer", "centre"),
@@ -77,6 +82,7 @@ TRANSITIONS: dict[tuple[str, type[Event], str | None], Transition] = {
     ("centre", PeerLeft, None): _t("on_peer_left", "centre", "plan"),
     ("centre", CommandReceived, None): _t("on_command", "centre", "stopped"),
     ("centre", Tick, None): _t("on_tick", "centre"),
+    ("centre", PoseMeasured, None): _t("on_pose", "centre"),
 
     ("plan", MessageReceived, None): _t("on_message", *_AFTER_PLAN),
     ("plan", TimerFired, "plan.episode"): _t("episode_timer", *_AFTER_PLAN),
@@ -86,6 +92,7 @@ TRANSITIONS: dict[tuple[str, type[Event], str | None], Transition] = {
     ("plan", PeerLeft, None): _t("on_peer_left", *_AFTER_PLAN),
     ("plan", CommandReceived, None): _t("on_command", "plan", "stopped"),
     ("plan", Tick, None): _t("on_tick", "plan"),
+    ("plan", PoseMeasured, None): _t("on_pose", "plan"),
 
     # join (Appendix F, forwards): a restarted or new agent, or one the swarm went on without,
     # asks to be admitted, adopts the swarm's round and enters the ring (poricov.agent.machine.ring)
@@ -96,6 +103,7 @@ TRANSITIONS: dict[tuple[str, type[Event], str | None], Transition] = {
     ("join", PeerLeft, None): _t("on_peer_left", *_AFTER_JOIN),
     ("join", CommandReceived, None): _t("on_command", "join", "stopped"),
     ("join", Tick, None): _t("on_tick", "join"),
+    ("join", PoseMeasured, None): _t("on_pose", "join"),
 
     ("cover", MessageReceived, None): _t("on_message", *_AFTER_COVER),
     ("cover", TimerFired, "cover.round"): _t("round_timer", *_ROUNDS),
@@ -109,6 +117,8 @@ TRANSITIONS: dict[tuple[str, type[Event], str | None], Transition] = {
     ("cover", PeerLeft, None): _t("on_peer_left", *_AFTER_COVER),
     ("cover", CommandReceived, None): _t("on_command", "cover", "stopped"),
     ("cover", Tick, None): _t("on_tick", "cover"),
+    # an external body's pose: a round that waits for it goes on (and may finish or park)
+    ("cover", PoseMeasured, None): _t("on_pose", *_ROUNDS),
 
     # terminal: the phase's timers died with it (CancelTimer on leaving) but the final-state re-send
     ("converged", MessageReceived, None): _t("on_message", "converged"),
@@ -117,12 +127,14 @@ TRANSITIONS: dict[tuple[str, type[Event], str | None], Transition] = {
     ("converged", PeerLeft, None): _t("on_peer_left", "converged"),
     ("converged", CommandReceived, None): _t("on_command", "converged", "stopped"),
     ("converged", Tick, None): _t("on_tick", "converged"),
+    ("converged", PoseMeasured, None): _t("on_pose", "converged"),
 
     ("stopped", MessageReceived, None): _t("ignore", "stopped"),
     ("stopped", PeerJoined, None): _t("ignore", "stopped"),
     ("stopped", PeerLeft, None): _t("ignore", "stopped"),
     ("stopped", CommandReceived, None): _t("ignore", "stopped"),
     ("stopped", Tick, None): _t("ignore", "stopped"),
+    ("stopped", PoseMeasured, None): _t("ignore", "stopped"),
 }
 
 

@@ -19,9 +19,12 @@ events, the supervisor's events — each reported with the first swarm round tha
                           accepted by anyone would show); async: every value used was within
                           the round window (max_age ≤ round_window)
     memory_flat           every agent's private memory (RssAnon) stays within 10 % of its value at
-                          the end of the first quiet period it lived through (RSS also counts the
-                          memory-mapped distance table, paged in as agents move: reported, not held
-                          to the bound)
+                          the end of the first quiet period it lived through; for an agent that
+                          heard garbage, until its first garbage burst, and from then on within 10 %
+                          of its value 5 s into the quiet period after that burst (Zenoh's
+                          shared-memory reader is set up, once, by the first payload that comes
+                          through shared memory: docs/faults.md) (RSS also counts the memory-mapped
+                          distance table, paged in as agents move: reported, not held to the bound)
     rows_durable          every round row the supervisor heard live from an agent is in that agent's
                           row log — a killed process loses nothing it had written
 
@@ -46,6 +49,7 @@ LEASE_S = 3.0
 MERGE_S = 2 * LEASE_S
 QUIET_ROUNDS = 100
 MEMORY_SLACK = 0.10
+GARBAGE_SETTLE_S = 5.0  # into the quiet period after an agent's first garbage burst: its memory baseline
 STEP_S = 0.25  # the time grid of the checks that compare agents at one moment
 ROW_FIELDS = ("t", "round", "psi", "m", "u", "x", "y", "agents", "imbalance", "max_age")
 VIEW_TEXTS = ("ring re-linked", "peer took its place in the ring", "took its place in the ring")
@@ -382,27 +386,53 @@ def accepted_values(h: History, tl: _Timeline) -> dict:
                                "members' own ψ, to 1e-9")
 
 
+def _memory_windows(h: History, first: float) -> list[tuple[float, float]]:
+    """The (baseline time, until) windows memory_flat judges for a process whose first sample is
+    at `first`: from the end of the first quiet period it saw whole — until its first garbage
+    burst, if it lived through one, and then again from GARBAGE_SETTLE_S into the quiet period
+    after that burst (the one-time native pools the first big payloads set up are there by
+    then: docs/faults.md, the nemesis' memory baseline)."""
+    q_end = next((qe for qs, qe in h.quiet if qs >= first - 1e-9), None)
+    if q_end is None:
+        return []
+    g = next((f for f in sorted(h.faults, key=lambda f: f.start)
+              if f.kind == "garbage" and (f.end if f.end is not None else f.start) >= first), None)
+    if g is None:
+        return [(q_end, math.inf)]
+    g_end = g.end if g.end is not None else g.start
+    out = [(q_end, g.start)] if g.start > q_end else []
+    after = next(((qs, qe) for qs, qe in h.quiet if qs >= g_end - 1e-9), None)
+    if after is not None:
+        out.append((max(q_end, min(after[0] + GARBAGE_SETTLE_S, (after[0] + after[1]) / 2)), math.inf))
+    return out
+
+
 def memory_flat(h: History, tl: _Timeline) -> dict:
     per: dict[tuple[int, int | None], list[tuple[float, dict]]] = {}
     for t, a, pid, m in h.rss:
         per.setdefault((a, pid), []).append((t, m))
     worst, summary = None, []
     for (a, pid), samples in sorted(per.items(), key=lambda kv: (kv[0][0], kv[1][0][0])):
-        first = samples[0][0]
-        q_end = next((qe for qs, qe in h.quiet if qs >= first - 1e-9), None)  # the first quiet period it saw whole
-        base = next((m for t, m in samples if q_end is not None and t >= q_end), None)
-        if base is None:
-            continue
-        key = "anon_kb" if "anon_kb" in base else "rss_kb"
-        later = [(t, m.get(key, 0)) for t, m in samples if t >= q_end]
-        peak = max(v for _, v in later)
-        rss_peak = max(m.get("rss_kb", 0) for t, m in samples if t >= q_end)
-        summary.append(f"{a}: {base[key] / 1024:.1f}→{peak / 1024:.1f} MB (RSS ≤ {rss_peak / 1024:.0f} MB)")
-        if peak > (1 + MEMORY_SLACK) * base[key]:
-            over = next(t for t, v in later if v > (1 + MEMORY_SLACK) * base[key])
-            if worst is None or over < worst[0]:
-                worst = (over, f"agent {a} (pid {pid}): {key} {base[key] / 1024:.1f} MB after its first quiet period, "
-                               f"{peak / 1024:.1f} MB later (> +{MEMORY_SLACK:.0%})")
+        parts = []
+        for k, (since, until) in enumerate(_memory_windows(h, samples[0][0])):
+            window = [(t, m) for t, m in samples if since <= t < until]
+            if not window:
+                continue
+            base = window[0][1]
+            key = "anon_kb" if "anon_kb" in base else "rss_kb"
+            later = [(t, m.get(key, 0)) for t, m in window]
+            peak = max(v for _, v in later)
+            rss_peak = max(m.get("rss_kb", 0) for _, m in window)
+            after = "after its first garbage burst " if until == math.inf and (k or since > samples[0][0]) \
+                and any(f.kind == "garbage" and f.start < since for f in h.faults) else ""
+            parts.append(f"{after}{base[key] / 1024:.1f}→{peak / 1024:.1f} MB (RSS ≤ {rss_peak / 1024:.0f} MB)")
+            if peak > (1 + MEMORY_SLACK) * base[key]:
+                over = next(t for t, v in later if v > (1 + MEMORY_SLACK) * base[key])
+                if worst is None or over < worst[0]:
+                    worst = (over, f"agent {a} (pid {pid}): {key} {base[key] / 1024:.1f} MB at its baseline, "
+                                   f"{peak / 1024:.1f} MB later (> +{MEMORY_SLACK:.0%})")
+        if parts:
+            summary.append(f"{a}: " + ", ".join(parts))
     if worst is None:
         return _result(True, None, "private memory: " + ("; ".join(summary) or "no samples"))
     return _result(False, tl.round_at(worst[0]), worst[1] + "; all: " + "; ".join(summary))

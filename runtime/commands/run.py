@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from poricov.runtime.commands.common import add_scenario_arguments, print_phases, scenario_from_args
+from poricov.runtime.commands.ros2 import add_agent_ros2_arguments, add_run_ros2_arguments
 from poricov.runtime.view.hooks import RunWatch, add_view_arguments
 
 
@@ -26,6 +27,10 @@ def cmd_run(args) -> int:
     Exit 1 (the reasons in report["verdict"] and one line on stderr) when an agent process died
     of anything but a scheduled kill, no phase converged, or the swarm did not finish by itself
     (poricov.runtime.swarm.report.run_verdict).
+
+    --ros2-robots: one stand-in ROS 2 robot per agent (poricov.runtime.swarm.robots), each agent
+    driving its own over rmw_zenoh as its body (body.model unicycle, the reference map); the report
+    gets a ros2_robots section.
     """
     import time
 
@@ -35,7 +40,14 @@ def cmd_run(args) -> int:
     from poricov.runtime.swarm.supervisor import run_swarm
 
     t0 = time.monotonic()
+    ros2 = getattr(args, "ros2_robots", False)
+    if ros2 and args.body is None:
+        args.body = "unicycle"  # the stand-in robots are unicycles
     scenario = scenario_from_args(args)
+    if ros2:
+        from poricov.runtime.commands.ros2 import check_ros2_robots
+
+        check_ros2_robots(args, scenario)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # Agents re-read the scenario themselves: hand them the effective one (overrides applied).
@@ -44,7 +56,7 @@ def cmd_run(args) -> int:
     resolution = resolution_from_option(args.resolution)
     watch = RunWatch(args, out, scenario)  # progress, --view, run.mcap (poricov.runtime.view.hooks)
     show = watch.progress
-    source = args.map_source or "patches"
+    source = args.map_source or ("reference" if ros2 else "patches")
     if source == "reference":
         cmap, world, prepared = prepare_run(scenario, out, resolution=resolution, progress=show)
         builder = report_builder(scenario, cmap, world)
@@ -61,9 +73,28 @@ def cmd_run(args) -> int:
         builder = patches_report_builder(scenario, out, resolution)
     t_prepared = time.monotonic()
     options = {"lockstep": "1" if args.lockstep else "0", **prepared}
-    report = run_swarm(swarm=args.swarm, out=out, n_agents=scenario.agents, scenario_path=str(scenario_path),
-                       zenoh_config=args.zenoh_config, faults=scenario.faults, timeout=args.timeout, options=options,
-                       base_port=args.base_port, report_builder=builder, listeners=watch.listeners)
+    robots, base_port = None, args.base_port
+    if ros2:
+        from poricov.runtime.commands.ros2 import standin_robots
+        from poricov.runtime.swarm.supervisor import free_base_port
+
+        base_port = base_port if base_port is not None else free_base_port(scenario.agents)
+        robots = standin_robots(args, scenario, world, out, base_port)
+    try:
+        if robots is not None:
+            robots.start()
+        report = run_swarm(swarm=args.swarm, out=out, n_agents=scenario.agents, scenario_path=str(scenario_path),
+                           zenoh_config=args.zenoh_config, faults=scenario.faults, timeout=args.timeout,
+                           options=options, base_port=base_port, report_builder=builder, listeners=watch.listeners,
+                           agent_options=None if robots is None else robots.agent_options)
+    finally:
+        if robots is not None:
+            robots.stop()
+    if robots is not None:
+        from poricov.runtime.commands.ros2 import robots_true_cost
+
+        report["ros2_robots"] = robots.report()
+        report["ros2_robots"]["J_true_final"] = robots_true_cost(report, world)
     watch.swarm_done()
     report.setdefault("map", {"map_source": source})
     report["prepare_s"] = t_prepared - t0
@@ -78,6 +109,10 @@ def cmd_run(args) -> int:
             print_phases(report)
         elif "report_error" in report:
             print(f"no coverage report: {report['report_error']}")
+        if "ros2_robots" in report:
+            from poricov.runtime.commands.ros2 import robots_line
+
+            print(robots_line(report["ros2_robots"]))
         print(f"outcome: {report.get('outcome')}; processes: {len(report.get('processes', []))}; "
               f"messages: {report.get('messages')}; bytes: {report.get('bytes')}; "
               f"wall {report['total_wall_s']:.1f} s (prepare {report['prepare_s']:.1f} s)")
@@ -98,7 +133,10 @@ def cmd_agent(args) -> int:
 
     # By hand, without a run directory's map.npz/world.npz, the agent maps and builds the World
     # itself; --map / --world / --resolution / --map-source go to it as options.
+    from poricov.runtime.commands.ros2 import agent_ros2_options
+
     options = {k: str(getattr(args, k)) for k in ("map", "world", "resolution", "map_source") if getattr(args, k, None)}
+    options.update(agent_ros2_options(args))  # --ros2 NAMESPACE: the agent drives that robot
     return run_agent(swarm=args.swarm, agent_id=args.id, scenario_path=args.scenario, zenoh_config=args.zenoh_config,
                      out=args.out, options=options)
 
@@ -111,9 +149,11 @@ def register(sub) -> None:
     r.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True, help="round-synchronous execution (default on)")
     r.add_argument("--timeout", type=float, default=None, help="stop the swarm after this many seconds")
     r.add_argument("--resolution", choices=["default", "coarse"], default=None, help="cost-table resolution (default: the accurate one)")
-    r.add_argument("--map-source", choices=["patches", "reference"], default="patches",
-                   help="patches: the agents compute τ between them (default); reference: prepared once here")
+    r.add_argument("--map-source", choices=["patches", "reference"], default=None,
+                   help="patches: the agents compute τ between them (default); reference: prepared once here "
+                        "(the default with --ros2-robots)")
     r.add_argument("--base-port", type=int, default=None, help="first loopback port (default: the first free block from 20000)")
+    add_run_ros2_arguments(r)
     r.add_argument("--json", action="store_true")
     add_view_arguments(r)
     r.add_argument("--out", default="runs/default")
@@ -130,4 +170,5 @@ def register(sub) -> None:
     ag.add_argument("--resolution", choices=["default", "coarse"])
     ag.add_argument("--map-source", choices=["patches", "reference"], default=None,
                     help="patches (default without --map): map with the swarm; reference: the reference map")
+    add_agent_ros2_arguments(ag)
     ag.set_defaults(func=cmd_agent)

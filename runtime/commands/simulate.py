@@ -22,7 +22,7 @@ def cmd_simulate(args) -> int:
     # The World's build forks workers (the same World for any count); not while a live view serves.
     workers = 1 if getattr(args, "view", False) else (os.cpu_count() or 1)
     cmap, world = prepare(scenario, progress=show, map_source=getattr(args, "map_source", None) or "reference",
-                          workers=workers)
+                          workers=workers, lazy=getattr(args, "lazy_world", False))
     watch.started(cmap, scenario, world)
     report, trace = simulate(scenario, cmap, world, progress=show, on_round=watch.on_round)
     if args.baseline == "voronoi":
@@ -59,5 +59,8 @@ def register(sub) -> None:
     sim.add_argument("--map-source", choices=["reference", "patches"], default="reference",
                      help="τ: the reference map, or the patch pipeline's (what `poricov run` agents compute)")
     sim.add_argument("--baseline", choices=["voronoi"], help="also run the Euclidean-Voronoi Lloyd baseline (Fig. 9)")
+    sim.add_argument("--lazy-world", action="store_true",
+                     help="compute the distance table's rows when the agents first need them, not all up front "
+                          "(less CPU, the same results; t_avg then includes those Dijkstras)")
     add_view_arguments(sim, simulate=True)
     sim.set_defaults(func=cmd_simulate)

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any, Callable, Sequence  # noqa: E402
 
-from poricov.agent.events import Crash, Publish  # noqa: E402
+from poricov.agent.events import Crash, DriveBody, Publish  # noqa: E402
 from poricov.protocol.messages import Metrics, PartitionState, Position  # noqa: E402
 
 DEFAULT_MACHINE = "poricov.runtime.node.process:core_machine"
@@ -40,6 +40,7 @@ class AgentContext:
     out: Path
     options: dict[str, str] = field(default_factory=dict)
     recorder: Any = None
+    cmap: Any = None  # the agent's ConformalMap once its map phase built it (a ROS 2 robot's map frame needs τ)
 
 
 def core_machine(ctx: AgentContext):
@@ -65,6 +66,8 @@ def core_machine(ctx: AgentContext):
                            file carries its own and is refused for another scenario).
     Every reference way yields the same World for the same scenario; the patches way yields
     the World of run_pipeline's τ (`poricov simulate --map-source patches`).
+    ros2=NAMESPACE (and the ros2_* options of poricov.runtime.ros2.agent_body.ros2_body_from_options):
+    the agent's body is that ROS 2 robot (config.external_body).
     """
     from poricov.agent.machine import AgentConfig, AgentMachine
     from poricov.agent.map_phase import MapResult
@@ -84,6 +87,7 @@ def core_machine(ctx: AgentContext):
         else:
             cmap, world = prepare(scenario, resolution=resolution)
             how = "built"
+        ctx.cmap = cmap
         if ctx.recorder is not None:
             ctx.recorder.event("map_ready", how=how, seconds=time.monotonic() - t0, map=o.get("map"),
                                world=o.get("world"))
@@ -97,7 +101,8 @@ def core_machine(ctx: AgentContext):
                          **map_kw, lockstep=o.get("lockstep", "1") not in ("0", "false"),
                          round_period=float(o.get("round_period", 0.05)),
                          wait_for_start=o.get("wait_for_start", "0") in ("1", "true"),
-                         join=o.get("join", "0") in ("1", "true"))
+                         join=o.get("join", "0") in ("1", "true"),
+                         external_body=bool(o.get("ros2")) or o.get("external_body", "0") in ("1", "true"))
     return AgentMachine(config)
 
 
@@ -132,6 +137,7 @@ def _patch_map_phase(ctx: AgentContext):
         cache = o.get("cache") or str(ctx.out / "world-cache")
         share = None if o.get("world_share", "1") in ("0", "false") else (ctx.agent_id - 1, scenario.agents)
         world, info = world_cache(scenario, cmap, cache, resolution_from_option(o.get("resolution")), share=share)
+        ctx.cmap = cmap
         if ctx.recorder is not None:
             ctx.recorder.event("map_ready", how="patches", map_source="patches", seconds=time.monotonic() - t["begin"],
                                map_s=t_tau - t["begin"], world_s=time.monotonic() - t_tau, rounds=stats.rounds,
@@ -210,6 +216,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     link = ZenohLink(load_config(zenoh_config, listen=listen, connect=connect))
     driver: Driver | None = None
     transport = None
+    robot = None
     rows = None
     code = 0
     t_start = time.monotonic()
@@ -223,6 +230,14 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         rows = RowPublisher(transport.publish, RowLog(out / ROWS_FILE), agent_id,
                             float(ctx.options.get("metrics_live", LIVE_PERIOD_DEFAULT)))
         driver.set_handler(Publish, rows)  # round rows to our run directory (poricov.runtime.node.telemetry)
+        if ctx.options.get("ros2"):  # the body is a ROS 2 robot: its poses in, each round's command out
+            from poricov.runtime.ros2.agent_body import ros2_body_from_options
+
+            robot = ros2_body_from_options(ctx.options, driver.post, lambda: ctx.cmap,
+                                           getattr(getattr(core, "scenario", None), "body", None))
+            driver.set_handler(DriveBody, robot.drive)
+            rec.event("ros2_robot", namespace=ctx.options["ros2"], pose_key=robot.link.pose_key,
+                      cmd_key=robot.link.cmd_key, frame=robot.frame.name, time_scale=robot.time_scale)
         if install_signals:
             def on_signal(signum, _frame):
                 rec.event("signal", signum=signum)
@@ -235,6 +250,8 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         transport.announce()  # … then our own token.
         rec.event("alive", seconds=time.monotonic() - t_start)
         driver.start()
+        if robot is not None:
+            robot.start()
         while driver.running:  # the main thread stays free for signal handlers
             driver._thread.join(0.2)
         driver.join()
@@ -254,6 +271,12 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
             link.close()
         if driver is not None:
             summary["driver"] = asdict(driver.statistics())
+        if robot is not None:
+            summary["robot"] = robot.statistics()
+            try:
+                robot.close()
+            except Exception as exc:  # noqa: BLE001 - the agent's report is written whatever the robot's session does
+                summary["robot_close_error"] = repr(exc)
         if rows is not None:
             rows.log.close()
             summary["rows"] = dict(recorded=rows.rows, live=rows.live_rows)

@@ -183,7 +183,7 @@ class ZenohLink:
         self._config = config
         self.session = zenoh.open(config)
         self._subs: dict[str, object] = {}
-        self._sub_specs: dict[str, Callable[[str, bytes], None]] = {}
+        self._sub_specs: dict[str, tuple] = {}  # key_expr → (on_bytes, max_bytes, on_oversize)
         self._publishers: dict[str, object] = {}
         self._liveliness_subs: list[object] = []
         self._watch_specs: list[tuple[str, Callable[[int, bool], None], int | None]] = []
@@ -226,27 +226,39 @@ class ZenohLink:
             self._published += 1
             self._published_bytes += len(payload)
 
-    def subscribe(self, key_expr: str, on_bytes: Callable[[str, bytes], None]) -> None:
-        """Deliver every sample on key_expr as on_bytes(key, payload). Idempotent per key_expr."""
+    def subscribe(self, key_expr: str, on_bytes: Callable[[str, bytes], None], *, max_bytes: int | None = None,
+                  on_oversize: Callable[[str, int], None] | None = None) -> None:
+        """Deliver every sample on key_expr as on_bytes(key, payload). Idempotent per key_expr.
+        max_bytes: a larger payload is never copied out of Zenoh — on_oversize(key, size) instead
+        (counted as received): a hostile sender's megabyte payloads cost no Python allocation
+        (the copy and its release left glibc's heaps holding several MB per receiving thread)."""
         if key_expr in self._subs:
             return
-        self._sub_specs[key_expr] = on_bytes
-        self._subs[key_expr] = self._declare_subscriber(key_expr, on_bytes)
+        spec = (on_bytes, max_bytes, on_oversize)
+        self._sub_specs[key_expr] = spec
+        self._subs[key_expr] = self._declare_subscriber(key_expr, *spec)
 
-    def _declare_subscriber(self, key_expr: str, on_bytes: Callable[[str, bytes], None]):
+    def _declare_subscriber(self, key_expr: str, on_bytes: Callable[[str, bytes], None], max_bytes: int | None = None,
+                            on_oversize: Callable[[str, int], None] | None = None):
         keep = THREAD_STATES.keep if self.direct_callbacks else (lambda: None)
+        limit = None if max_bytes is None or on_oversize is None else int(max_bytes)
 
         def listener(sample) -> None:
             keep()  # a Zenoh thread's Python state survives the callback (poricov.runtime.node.thread_state)
-            data = sample.payload.to_bytes()
+            payload = sample.payload
+            size = len(payload)
+            data = payload.to_bytes() if limit is None or size <= limit else None
             key = str(sample.key_expr)
             att = sample.attachment
             with self._lock:
                 self._received += 1
-                self._received_bytes += len(data)
+                self._received_bytes += size
                 if att is not None:
                     self._count_tag(key, att.to_bytes())
-            on_bytes(key, data)
+            if data is None:
+                on_oversize(key, size)
+            else:
+                on_bytes(key, data)
 
         z = self._zenoh
         handler = z.handlers.Callback(listener, indirect=False) if self.direct_callbacks else listener
@@ -336,7 +348,7 @@ class ZenohLink:
                         raise
                     time.sleep(0.05 * (i + 1))
             self._publishers = {}
-            self._subs = {k: self._declare_subscriber(k, cb) for k, cb in self._sub_specs.items()}
+            self._subs = {k: self._declare_subscriber(k, *spec) for k, spec in self._sub_specs.items()}
             self._liveliness_subs = [self._declare_watch(*spec) for spec in self._watch_specs]
             if self._token_key is not None:
                 self._token = self.session.liveliness().declare_token(self._token_key)

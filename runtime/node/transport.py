@@ -178,6 +178,9 @@ class Transport:
         self._dropped = 0
         self._alive: set[int] = set()  # peers whose token exists (what liveliness says)
         self._cmd_prefix = f"poricov/{swarm}/cmd/"
+        # the codec's size limit (poricov.protocol.limits.MAX_MESSAGE_BYTES): a larger payload is
+        # counted as "oversize" without being copied out of Zenoh (ZenohLink.subscribe)
+        self._max_bytes: int | None = getattr(codec, "MAX_MESSAGE_BYTES", None)
         initial = os.environ.get(FAULTS_ENV)
         if initial:  # faults from the start (before any subscription delivers)
             settings = FaultSettings.from_json(initial.encode())
@@ -193,10 +196,14 @@ class Transport:
 
     # -- in ---------------------------------------------------------------------------------
     def subscribe(self, key_expr: str) -> None:
-        self.link.subscribe(key_expr, self._on_bytes)
+        self.link.subscribe(key_expr, self._on_bytes, max_bytes=self._max_bytes, on_oversize=self._on_oversize)
 
     def unsubscribe(self, key_expr: str) -> None:
         self.link.unsubscribe(key_expr)
+
+    def _on_oversize(self, _key: str, _size: int) -> None:  # Zenoh thread: never copied out of Zenoh
+        with self._lock:
+            self._rejected["oversize"] += 1
 
     def _on_bytes(self, key: str, data: bytes) -> None:  # Zenoh thread: decode + hand over only
         try:

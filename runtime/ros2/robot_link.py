@@ -48,7 +48,10 @@ class RobotLink:
     def _on_pose(self, payload: bytes) -> None:
         try:
             pose = decode_pose(payload, self.profile.pose_type, self.profile.distro)
+            ok = bool(np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.orientation)))
         except Exception:  # noqa: BLE001 - a malformed CDR payload is counted, never raised on a Zenoh thread
+            ok = False
+        if not ok:  # undecodable, or a pose that is not finite
             with self._cond:
                 self._bad += 1
             return
@@ -78,6 +81,18 @@ class RobotLink:
                     return None
                 self._cond.wait(left)
             return self._pose
+
+    def wait_newer(self, after: int, timeout: float) -> tuple[Pose | None, int, float]:
+        """(latest pose, poses received so far, its arrival time on time.monotonic) once more than
+        `after` poses have arrived, or as they stand after timeout s."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._poses <= after:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._cond.wait(left)
+            return self._pose, self._poses, self._pose_at
 
     def send_twist(self, v: float, omega: float) -> None:
         """Publish linear.x = v, angular.z = ω on the command topic."""

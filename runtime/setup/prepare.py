@@ -75,19 +75,20 @@ def scenario_map(scenario: Scenario, map_source: str = "reference", progress=Non
 
 
 def prepare(scenario: Scenario, progress=None, resolution: Resolution = Resolution(),
-            workers: int = 1, map_source: str = "reference") -> tuple[ConformalMap, World]:
+            workers: int = 1, map_source: str = "reference", lazy: bool = False) -> tuple[ConformalMap, World]:
     """Map the scenario's surface (map_source: "reference" | "patches"), check N_max (eq.
     Nlimit), build the World.
 
     workers > 1 spreads the geodesic grid's edges and the distance table's Dijkstras over that many
     processes (poricov.runtime.setup.parallel; the World is bit-identical to workers=1, i.e. to
     poricov.agent.world.build_world); call it only before this process opens a Zenoh session.
+    lazy: the distance table computes its rows as reads need them (poricov.agent.world.build_world).
     """
     cmap = scenario_map(scenario, map_source, progress)
     per_vertex = _per_vertex(scenario, cmap)
     check = lambda domain, workload, rho_hat: check_n_max_bound(scenario, domain, workload, rho_hat)  # noqa: E731
     world = build_world(scenario, cmap, per_vertex, progress=progress, check=check, resolution=resolution,
-                        runner=fork_runner(workers))
+                        runner=fork_runner(workers), lazy=lazy)
     return cmap, world
 
 

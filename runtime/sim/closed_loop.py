@@ -112,15 +112,24 @@ def bodies_section(scenario: Scenario, cmap: ConformalMap, trace, records: list[
 def body_records_from_rows(world: World, trace, rows: list[dict]) -> tuple[list[BodyRecord], dict[int, int]]:
     """The body records of a run's trace (poricov.runtime.swarm.report.trace_from_metrics) from its
     Metrics rows (module docstring): round t's values in trace.ids[t] order, the cost at the
-    true positions computed as coupled_round does."""
+    true positions computed as coupled_round does.
+
+    An external body's row (ext = 1: a robot the agent drives, poricov.agent.machine.body_loop)
+    has no bx, by: where the robot got to in round t is its measurement at the start of round
+    t + 1 (after the last round: the final state it measured); a robot that left the ring with
+    round t (a kill) has no later measurement, and its target stands in."""
     by = {(int(r["agent"]), int(r["round"])): r["values"] for r in rows
-          if isinstance(r.get("values"), dict) and "bx" in r["values"] and "psi" in r["values"]}
+          if isinstance(r.get("values"), dict) and ("bx" in r["values"] or "ext" in r["values"])
+          and "psi" in r["values"]}
+    final = {int(r["agent"]): r["values"] for r in rows
+             if isinstance(r.get("values"), dict) and "x_final" in r["values"]}
     records, projections = [], {}
     for t, ids in enumerate(trace.ids):
         vals = [by.get((a, t)) for a in ids]
         if any(v is None for v in vals):
             raise ValueError(f"round {t}: an agent of {ids} reported no body values.")
-        actual = np.array([[float(v["bx"]), float(v["by"])] for v in vals]).reshape(-1, 2)
+        actual = np.array([[float(v["bx"]), float(v["by"])] if "bx" in v else _reached(trace, t, a, final, v)
+                           for a, v in zip(ids, vals)]).reshape(-1, 2)
         targets = np.array([[float(v["tx"]), float(v["ty"])] for v in vals]).reshape(-1, 2)
         for a, v in zip(ids, vals):
             projections[a] = int(v["proj"])
@@ -130,6 +139,16 @@ def body_records_from_rows(world: World, trace, rows: list[dict]) -> tuple[list[
                                   cost=float(world.cost.total_cost(actual, labels)),
                                   separated=tuple(a for a, v in zip(ids, vals) if int(v["sep"]))))
     return records, projections
+
+
+def _reached(trace, t: int, agent: int, final: dict, values: dict) -> list[float]:
+    """Where an external body got to in round t (body_records_from_rows)."""
+    if t + 1 < len(trace.ids) and agent in trace.ids[t + 1]:
+        return [float(c) for c in trace.positions[t + 1][trace.ids[t + 1].index(agent)]]
+    f = final.get(agent)
+    if t + 1 == len(trace.ids) and f is not None:
+        return [float(f["x_final"]), float(f["y_final"])]
+    return [float(values["tx"]), float(values["ty"])]
 
 
 def converged_phases(report: dict) -> list[str]:

@@ -105,6 +105,7 @@ class Supervisor:
     codec: for the Metrics (default poricov.protocol.codec); round_keys: the keys they come on.
     launcher(agent_id) → a command prefix for that agent's process (e.g. `ip netns exec <ns>`
     to place it on a host of poricov.runtime.chaos.netns; poricov.runtime.chaos.multihost), None: run it directly.
+    agent_options(agent_id) → options for that agent alone (e.g. which robot it drives), over `options`.
     """
 
     POLL_S = 0.02
@@ -120,7 +121,8 @@ class Supervisor:
                  faults: Sequence[Any] = (), codec=None, python: str = sys.executable,
                  stop_timeout: float = 5.0, round_keys: Sequence[str] | None = None,
                  tick_interval: float | None = None, env: dict[str, str] | None = None,
-                 launcher: Callable[[int], Sequence[str]] | None = None):
+                 launcher: Callable[[int], Sequence[str]] | None = None,
+                 agent_options: Callable[[int], dict[str, str]] | None = None):
         if agent_ids is None:
             if n_agents is None:
                 raise ValueError("give n_agents or agent_ids")
@@ -138,6 +140,7 @@ class Supervisor:
             f"poricov/{swarm}/metrics/*"]
         self.env = env
         self.launcher = launcher
+        self.agent_options = agent_options
         self.rec = Recorder(self.out, source="supervisor")
         self.procs: dict[int, AgentProcess] = {}
         self.past: list[AgentProcess] = []  # earlier incarnations of restarted agents
@@ -189,7 +192,8 @@ class Supervisor:
             cmd += ["--scenario", str(self.scenario_path)]
         if self.tick_interval:
             cmd += ["--tick", str(self.tick_interval)]
-        for k, v in {**self.options, **(options or {})}.items():
+        own = self.agent_options(agent_id) if self.agent_options is not None else {}
+        for k, v in {**self.options, **own, **(options or {})}.items():
             cmd += ["--option", f"{k}={v}"]
         return cmd
 
@@ -541,17 +545,18 @@ def run_swarm(*, swarm: str, out: str | Path, n_agents: int, scenario_path: str 
               zenoh_config: str | None = None, base_port: int | None = None, faults: Sequence[Any] = (),
               timeout: float | None = None, machine: str = DEFAULT_MACHINE, options: dict | None = None,
               codec=None, report_builder: Callable[[Supervisor, dict], dict] | None = None,
-              listeners: Sequence[Callable[..., None]] = ()) -> dict:
+              listeners: Sequence[Callable[..., None]] = (),
+              agent_options: Callable[[int], dict[str, str]] | None = None) -> dict:
     """`poricov run`'s engine: start the swarm, watch it to the end (or Ctrl-C/SIGTERM/timeout),
     stop it cleanly, write <out>/report.json and return the report.
 
     report_builder(supervisor, runtime_report) → the full report (the simulate-shaped JSON built
     from the agents' Metrics); without it the runtime report alone is written. listeners: see
-    Supervisor.listeners.
+    Supervisor.listeners. agent_options: see Supervisor.
     """
     sup = Supervisor(swarm=swarm, out=out, n_agents=n_agents, scenario_path=scenario_path,
                      zenoh_config=zenoh_config, base_port=base_port, faults=faults, machine=machine,
-                     options=options, codec=codec)
+                     options=options, codec=codec, agent_options=agent_options)
     sup.listeners.extend(listeners)
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     for s in previous:

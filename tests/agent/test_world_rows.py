@@ -83,3 +83,20 @@ def test_any_subset_of_sources_gives_the_same_rows():
     assert np.array_equal(rows.fill(runner=reverse), whole)
     other = GeodesicGrid(met, step=0.04, runner=reverse)
     assert all(np.array_equal(a, b) for a, b in zip(other._edges, grid._edges))
+
+
+def test_a_lazy_table_reads_and_completes_to_the_full_tables_bits():
+    met = LengthMetric(TWO_HOLES, mu=30.0)
+    quad = _quad(met, 0.06)
+    grid = GeodesicGrid(met, step=0.04)
+    full = DistanceTable.build(met, quad, grid=grid, lattice_step=0.08)
+    lazy = DistanceTable.build(met, quad, grid=grid, lattice_step=0.08, lazy=True)
+    assert lazy.rows_computed == 0
+    cols = np.arange(5, 140)
+    for p in ([0.62, 0.41], [-0.3, 0.16], [0.35, -0.13], [-0.55, -0.3]):  # near and between the holes
+        p = np.array(p)
+        for a, b in zip(lazy.interpolate_raw(p, cols), full.interpolate_raw(p, cols)):
+            assert np.array_equal(a, b)
+        assert np.array_equal(lazy.distances_and_gradients(p)[1], full.distances_and_gradients(p)[1])
+    assert 0 < lazy.rows_computed < lazy.n_rows
+    assert np.array_equal(lazy.table, full.table) and lazy.rows_computed == lazy.n_rows

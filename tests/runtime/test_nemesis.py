@@ -236,6 +236,27 @@ def test_memory_that_grows_after_the_first_quiet_period_is_reported():
     assert got["memory_flat"]["first_broken_round"] == _round_at(T0 + 10)  # +18 % at t+10 s
 
 
+def test_a_one_time_step_at_the_first_garbage_burst_is_not_a_leak_but_growth_before_or_after_it_is():
+    """The baseline moves past an agent's first garbage burst (the native pools its first big
+    payloads set up once); what grows before that burst, or after the new baseline, still counts."""
+    def history(anon):
+        h = _history()
+        h.faults = [Span("garbage", T0 + 10.5, T0 + 11.5)]  # in the burst between the quiet periods
+        h.rss = [(T0 + k, a, 100 + a, {"rss_kb": 100_000, "anon_kb": anon(a, k)}) for k in range(0, 20) for a in (1, 2, 3)]
+        return h
+
+    step = lambda a, k: 50_000 + (8_000 if k >= 11 else 0)  # noqa: E731 — +16 % once, in the burst
+    got = check(history(step))["memory_flat"]
+    assert got["held"], got["detail"]
+    assert "48.8→48.8 MB (RSS ≤ 98 MB), after its first garbage burst 56.6→56.6 MB" in got["detail"]
+    later = lambda a, k: step(a, k) + (7_000 if a == 3 and k >= 17 else 0)  # noqa: E731 — +12 % after the new baseline
+    got = check(history(later))["memory_flat"]
+    assert not got["held"] and got["first_broken_round"] == _round_at(T0 + 17)
+    before = lambda a, k: step(a, k) + (6_000 if a == 1 and k == 9 else 0)  # noqa: E731
+    got = check(history(before))["memory_flat"]  # +12 % before any garbage was heard
+    assert not got["held"] and got["first_broken_round"] == _round_at(T0 + 9)
+
+
 def test_a_row_heard_live_but_missing_from_the_log_is_reported():
     h = _history()
     keep = h.rows[3]["round"] < 1500  # the log lost rounds 1500 on (the live ones heard are not all there)
@@ -260,9 +281,7 @@ def test_row_columns_read_back_what_the_row_log_wrote(tmp_path):
 
 
 # -- one short nemesis on real processes -----------------------------------------------------------
-KNOWN_BROKEN = {"memory_flat": "a garbage burst (~3 s at 1,000 payloads/s) leaves each agent that receives it "
-                               "5–8 MB more private memory, in one step, not per round (measured on this schedule: "
-                               "runs without garbage grow ≤ 2.5 MB over 4,000 rounds); its source is not found"}
+KNOWN_BROKEN: dict[str, str] = {}
 """Invariants this short run breaks for a known reason not yet fixed (invariant → why); an entry
 goes when its cause is fixed."""
 SHORT_KINDS = "kill,crash,pause,restart,join,delay,garbage,supervisor"
@@ -291,3 +310,43 @@ def test_a_short_nemesis_run_holds_every_invariant(tmp_path):
     assert result["crashes"] == sum(1 for f in schedule.faults if f.kind == "crash")
     assert result["rounds"] > 500
     assert json.loads((tmp_path / "nemesis.json").read_text())["invariants"] == json.loads(json.dumps(result["invariants"]))
+
+
+def _rss_steps(run, agent: int, spans) -> list[int]:
+    """RssAnon (kB) of `agent` across each (fired, undone) wall span: the first sample 2 s after the
+    span minus the last one before it (the supervisor samples every 2 s)."""
+    events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines() if line.strip()]
+    rss = [(e["t"], e["anon_kb"]) for e in events if e.get("kind") == "rss" and e.get("agent") == agent]
+    steps = []
+    for fired, undone in spans:
+        before = [v for t, v in rss if t <= fired]
+        after = [v for t, v in rss if t >= undone + 2.0]
+        steps.append(after[0] - before[-1])
+    return steps
+
+
+def test_a_second_and_third_garbage_burst_do_not_grow_an_agents_memory(tmp_path):
+    """Three garbage bursts, quiet periods between them: the first payloads that come through Zenoh's
+    shared memory set up its reader once (docs/faults.md, the nemesis' memory baseline); the second
+    and third bursts add nothing to any agent's private memory, and memory_flat holds."""
+    from poricov.runtime.chaos.nemesis import NemesisFault, run_nemesis
+    from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
+
+    bursts = [(20.0, 23.0), (38.0, 41.0), (56.0, 59.0)]
+    schedule = Schedule(seed=11, agents=3, duration_s=74.0, lockstep=True, kinds=["garbage"],
+                        faults=[NemesisFault("garbage", a, i, duration_s=b - a, rate=1000.0)
+                                for i, (a, b) in enumerate(bursts)],
+                        bursts=[list(b) for b in bursts], quiet=[[0.0, 20.0], [23.0, 38.0], [41.0, 56.0], [59.0, 74.0]])
+    with time_limit(300):
+        result = run_nemesis(schedule, tmp_path, base_port=19790, swarm="nemgarbage")
+    assert swarm_processes("nemgarbage") == []
+    broken = {k: v["detail"] for k, v in result["invariants"].items() if not v["held"]}
+    assert broken == {}, broken
+    fired = json.loads((tmp_path / "nemesis-run.json").read_text())["fired"]
+    spans = [(f["fired_wall"], f["undone_wall"]) for f in fired]
+    assert len(spans) == 3 and all(f["sent"] for f in fired)
+    for a in (1, 2, 3):
+        tagged = json.loads((tmp_path / "agents" / str(a) / "agent.json").read_text())["transport"]["tagged"]
+        assert sum(n for per in tagged.values() for n in per.values()) > 1000  # the bursts reached it
+        first, second, third = _rss_steps(tmp_path, a, spans)
+        assert second <= 1024 and third <= 1024, (a, first, second, third)

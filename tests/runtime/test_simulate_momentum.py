@@ -38,10 +38,11 @@ def runs(world):
 
 
 def test_the_scenario_key(world):
-    assert default_scenario().partition.update == "paper"
-    assert scenario_from_dict({"partition": {"update": "momentum"}}).partition.update == "momentum"
-    d = apply_overrides(default_scenario().to_dict(), ["partition.update=momentum"])
-    assert scenario_from_dict(d).to_dict()["partition"] == {"update": "momentum"}
+    assert default_scenario().partition.update == "momentum"
+    assert scenario_from_dict({}).partition.update == "momentum"
+    assert scenario_from_dict({"partition": {"update": "paper"}}).partition.update == "paper"
+    d = apply_overrides(default_scenario().to_dict(), ["partition.update=paper"])
+    assert scenario_from_dict(d).to_dict()["partition"] == {"update": "paper"}
     with pytest.raises(ScenarioError) as err:
         scenario_from_dict({"partition": {"update": "chebyshev"}})
     assert 'partition.update = "chebyshev" is not allowed: must be one of "paper", "momentum"' in str(err.value)

@@ -79,8 +79,10 @@ class FakeLink:
     def put(self, key, payload):
         self.sent.append((key, payload))
 
-    def subscribe(self, key_expr, on_bytes):
+    def subscribe(self, key_expr, on_bytes, max_bytes=None, on_oversize=None):
         self.subs[key_expr] = on_bytes
+        self.limits = getattr(self, "limits", {})
+        self.limits[key_expr] = (max_bytes, on_oversize)
 
     def unsubscribe(self, key_expr):
         self.subs.pop(key_expr, None)
@@ -262,6 +264,40 @@ def test_decode_errors_are_counted_per_reason():
         link.subs["k"]("k", payload)
     assert got == []
     assert tr.statistics().rejected == {"malformed": 1, "shape": 1, "version": 1}
+
+
+def test_a_payload_over_the_codecs_limit_is_counted_without_being_copied_out_of_zenoh():
+    """ZenohLink.subscribe(max_bytes=…): a larger sample goes to on_oversize(key, size), never to
+    on_bytes (no Python copy of it); the transport passes the codec's MAX_MESSAGE_BYTES and counts
+    such a payload as "oversize"."""
+    from poricov.protocol import codec
+    from poricov.runtime.node.session import ZenohLink, load_config, loopback_endpoint, LOOPBACK_CONFIG
+
+    link = FakeLink()
+    tr = Transport(link, codec, [].append, swarm="s", agent_id=1)
+    tr.subscribe("k")
+    max_bytes, on_oversize = link.limits["k"]
+    assert max_bytes == codec.MAX_MESSAGE_BYTES
+    on_oversize("k", max_bytes + 1)
+    assert tr.statistics().rejected == {"oversize": 1}
+    with time_limit(40):
+        a = ZenohLink(load_config(LOOPBACK_CONFIG, listen=[loopback_endpoint(17650)], multicast=False))
+        b = ZenohLink(load_config(LOOPBACK_CONFIG, listen=[loopback_endpoint(17651)],
+                                  connect=[loopback_endpoint(17650)], multicast=False))
+        try:
+            small, big = [], []
+            a.subscribe("poricov/ov/x", lambda k, d: small.append(d), max_bytes=1000,
+                        on_oversize=lambda k, n: big.append((k, n)))
+            wait_for(lambda: b.put("poricov/ov/x", b"warm") or small, 20, "a first sample")
+            b.put("poricov/ov/x", b"y" * 5000)
+            b.put("poricov/ov/x", b"z" * 1000)
+            wait_for(lambda: len(small) >= 2 and b"z" * 1000 in small, 20, "the payload at the limit")
+            assert big == [("poricov/ov/x", 5000)] and all(len(d) <= 1000 for d in small)
+            s = a.statistics()
+            assert s.received == len(small) + 1 and s.received_bytes == sum(map(len, small)) + 5000
+        finally:
+            b.close()
+            a.close()
 
 
 def msgpack_packb(x):

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from poricov.agent.events import CommandReceived, Event, MessageReceived, PeerJoined, PeerLeft, Publish, Tick, TimerFired
+from poricov.agent.events import (
+    CommandReceived, Event, MessageReceived, PeerJoined, PeerLeft, PoseMeasured, Publish, Tick, TimerFired,
+)
+from poricov.agent.machine.body_loop import note_pose
 from poricov.agent.map_phase import MAP_MESSAGE_TYPES
 from poricov.protocol.messages import (
     CentreConsensus, Command, EpisodeChoice, EpisodeCost, Hello, PartitionState, Position, RingMembership,
@@ -82,6 +85,10 @@ class Phase:
         self.note_left(event.agent_id)
         return self.advance()
 
+    def on_pose(self, event: PoseMeasured) -> Next | None:
+        """An external body's pose: kept (a bad one counted and dropped), then pose_in."""
+        return self.pose_in() if note_pose(self.m, event) else None
+
     def stall_timer(self, event: TimerFired):
         m = self.m
         m.log("warning", "still waiting", waiting_for=self.waiting_for())
@@ -123,6 +130,10 @@ class Phase:
 
     def waiting_for(self) -> list[int]:
         return []
+
+    def pose_in(self) -> Next | None:
+        """An external body's pose came in (a round may wait for it)."""
+        return None
 
     def map_message(self, key: str, msg) -> Next | None:
         """Done mapping: still answer a peer's map re-sends (only the MapStep's publications)."""
