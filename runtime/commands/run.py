@@ -12,6 +12,21 @@ from poricov.runtime.commands.ros2 import add_agent_ros2_arguments, add_run_ros2
 from poricov.runtime.view.hooks import RunWatch, add_view_arguments
 
 
+def default_map_source(scenario, ros2: bool = False) -> str:
+    """The agents' map phase when --map-source is not given: the patch pipeline between them,
+    except with --ros2-robots (the robots need τ before the swarm starts) and on a surface
+    without holes (Algorithm 3 decomposes S around its holes; a disk is one reference map)."""
+    if ros2:
+        return "reference"
+    if scenario.surface.mesh is None:
+        holes = scenario.surface.generator.holes
+    else:
+        from poricov.runtime.setup.prepare import scenario_mesh
+
+        holes = scenario_mesh(scenario).n_holes
+    return "patches" if holes > 0 else "reference"
+
+
 def cmd_run(args) -> int:
     """The supervisor and N agent processes over Zenoh on this machine.
 
@@ -56,7 +71,10 @@ def cmd_run(args) -> int:
     resolution = resolution_from_option(args.resolution)
     watch = RunWatch(args, out, scenario)  # progress, --view, run.mcap (poricov.runtime.view.hooks)
     show = watch.progress
-    source = args.map_source or ("reference" if ros2 else "patches")
+    source = args.map_source or default_map_source(scenario, ros2)
+    if source == "reference" and args.map_source is None and not ros2:
+        print("note: the surface has no hole, so the agents map it with the reference mapper (the patch "
+              "pipeline decomposes S around its holes)", file=sys.stderr)
     if source == "reference":
         cmap, world, prepared = prepare_run(scenario, out, resolution=resolution, progress=show)
         builder = report_builder(scenario, cmap, world)
