@@ -617,7 +617,7 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
             tau_g, domain_g = correction.match_gauge(tau, domain, theta_guess, prob)
             theta_paper = correction.theta_from_boundary(prob, tau_g, domain_g)
             E_paper = prob.energy(theta_paper) if correction.valid_circles(domain_g) else np.inf
-        except (RuntimeError, ValueError):
+        except (RuntimeError, ValueError, ZeroDivisionError):  # no circle domain to match: the guess
             E_paper = np.inf
         E_guess = prob.energy(theta_guess)
         report["correction_start_energy"] = dict(paper=float(E_paper), filled_disk=float(E_guess))
@@ -635,9 +635,14 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
     # balanced gauge is given up for the initial one as poricov.mapper.reference does
     try:
         cmap = untangled_map(mesh, cmap, rings=BALANCED_RINGS)
-    except EmbeddingError:
+    except (EmbeddingError, np.linalg.LinAlgError):
         s = 0j
-        cmap = untangled_map(mesh, first)
+        try:
+            cmap = untangled_map(mesh, first)
+        except np.linalg.LinAlgError as exc:  # the untangling's Hessian overflowed on this start
+            raise EmbeddingError(f"the patch pipeline's boundary map with {dec.n_patches} patches could not be "
+                                 f"untangled ({exc}); map with another patch count (--patches) or the reference "
+                                 f"mapper (--pipeline reference).") from None
     stats: dict = dict(lm_largest_patch_unknowns=0, lm_interface_unknowns=0)
     if correct:
         cmap = correct_angles(mesh, dec, cmap, ex, stats)

@@ -151,6 +151,8 @@ def distributed_similarities(msgs, n_pieces: int, ledger: Ledger | None = None, 
         return tot
 
     x0 = np.array([1.0, 0.0], complex)
+    if not pieces:  # one piece (one hole's annulus): its frame is the fixed one, nothing to solve
+        return x0[None, :].copy(), 0
     # b_i = −N_i0 x_0 (known to neighbours of piece 0 only)
     b = {i: -sum((Nij @ x0 for j, Nij in blocks[i] if j == 0), np.zeros(2, complex)) for i in pieces}
     Minv = {i: np.linalg.inv(dict(blocks[i])[i]) for i in pieces}

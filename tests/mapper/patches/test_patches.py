@@ -269,3 +269,21 @@ def test_annulus_map_by_halves_equals_the_whole_solve():
     sizes = annulus_solve_sizes(V.shape[0], inner, outer, shared)
     assert sizes["angle"] == (V.shape[0] - 1, outer.size - (1 if shared[0] else 0))
     assert whole["largest_private_unknowns"] == sizes["angle"][0] - sizes["angle"][1]
+
+
+@pytest.mark.skipif(not MESHES.exists(), reason="shared meshes absent")
+def test_one_star_shaped_hole_is_one_annulus_patch():
+    """amoeba2: one star-shaped hole, so the fewest admissible patches is one annulus — no free
+    piece to weld (eq. eg has no unknowns) and no circle domain from steps 1–5 to match: the
+    correction starts from the filled-disk guess and ends at the reference map."""
+    mesh = load_mesh(MESHES / "amoeba2.ply")
+    cmap, report = run_pipeline(mesh)
+    assert report["patches"] == 1 and report["correction_start"] == "filled-disk"
+    q = cmap.quality()
+    assert q["flipped_faces"] == 0 and q["outer_circle_error"] <= 1e-9 and q["hole_circle_error_max"] <= 1e-9
+    assert report["distance_to_reference"] <= 1e-6
+
+
+def test_one_piece_is_the_fixed_frame():
+    T, iters = distributed_similarities([], 1)
+    assert iters == 0 and T.shape == (1, 2) and T[0, 0] == 1 and T[0, 1] == 0
