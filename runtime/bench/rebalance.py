@@ -85,7 +85,12 @@ def main(agents: list[int], holes: int, vertices: int, seed: int, kill_at: int, 
     from poricov.agent.scenario import default_scenario, scenario_from_dict
     from poricov.runtime.setup.prepare import RESOLUTIONS, prepare
 
-    say = (lambda *a: None) if as_json else (lambda *a: print(*a, flush=True))
+    from poricov.runtime.progress import Progress, Steps
+
+    progress = None if as_json else Progress()
+    say = (lambda *a: None) if as_json else (lambda *a: progress.echo(" ".join(map(str, a))))
+    steps = None if progress is None else Steps(progress, "bench-rebalance",
+                                                len(agents) * len(UPDATES) + (len(UPDATES) if nominal_agents else 0))
     rows: list[dict] = []
     if agents:
         base = default_scenario().to_dict()
@@ -93,9 +98,9 @@ def main(agents: list[int], holes: int, vertices: int, seed: int, kill_at: int, 
                     gains=dict(base["gains"], K_star=1), initial=dict(base["initial"], phases="balanced"))
         big = scenario_from_dict(dict(base, agents=max(agents), faults=[],
                                       metric=dict(base["metric"], r_a=min(0.02, 0.1 / math.sqrt(max(agents))))))
-        print(f"building the map and the World once ({holes} holes, {vertices} vertices, seed {seed}; "
-              f"coarse cost table) …", file=sys.stderr, flush=True)
-        cmap, world = prepare(big, resolution=RESOLUTIONS["coarse"])
+        if progress is not None:
+            progress.update("bench-rebalance: the map and the World", f"{holes} holes, {vertices} vertices, seed {seed}")
+        cmap, world = prepare(big, resolution=RESOLUTIONS["coarse"], progress=progress)
         say(f"re-balancing after the last quarter of the ring fails at round {kill_at} "
             f"(generated surface: {holes} holes, {vertices} vertices, seed {seed}; imbalance ≤ "
             f"{big.convergence.imbalance}, |u| ≤ {big.convergence.u})")
@@ -104,7 +109,11 @@ def main(agents: list[int], holes: int, vertices: int, seed: int, kill_at: int, 
         for n in agents:
             cap = int(max_after_factor * n)
             for update in UPDATES:
+                if steps is not None:
+                    steps.start(f"N = {n}, {update}", f"kill at round {kill_at}, up to {cap} rounds after")
                 r = kill_row(cmap, world, base, n, update, kill_at, cap)
+                if steps is not None:
+                    steps.end(f"{_rounds(r['rounds_after_kill'], r['rounds_run'])} rounds to balance")
                 r["kind"] = "kill"
                 rows.append(r)
                 met = r["rounds_after_kill"] is not None and r["rounds_after_kill"] <= r["goal"]
@@ -116,13 +125,18 @@ def main(agents: list[int], holes: int, vertices: int, seed: int, kill_at: int, 
         base = default_scenario().to_dict()
         base.update(agents=nominal_agents, faults=[], iterations=nominal_iterations,
                     initial=dict(base["initial"], phases="agents"))
-        print("building the default map and World …", file=sys.stderr, flush=True)
-        cmap, world = prepare(scenario_from_dict(base))
+        if progress is not None:
+            progress.update("bench-rebalance: the default map and World")
+        cmap, world = prepare(scenario_from_dict(base), progress=progress)
         say(f"\nnominal iterations from initial.phases = \"agents\" (default scenario, N = {nominal_agents}, "
             f"no faults; goal ≤ {nominal_goal})")
         say(f"  {'update':<9}{'iterations':>11}{'goal':>6}{'imbalance':>11}{'k*':>4}{'wall s':>8}")
         for update in UPDATES:
+            if steps is not None:
+                steps.start(f"nominal, {update}", f"N = {nominal_agents}")
             r = nominal_row(cmap, world, base, update)
+            if steps is not None:
+                steps.end(f"{_rounds(r['iterations'], nominal_iterations)} iterations")
             r.update(kind="nominal", goal=nominal_goal)
             rows.append(r)
             met = r["iterations"] is not None and r["iterations"] <= nominal_goal

@@ -96,7 +96,8 @@ def _accuracy(metric, grid, table, quad, workers: int) -> dict:
 
 
 def run(seeds: list[int], default: bool = True, workers: list[int] | None = None, accuracy: bool = True,
-        agents: int = 8) -> list[dict]:
+        agents: int = 8, steps=None) -> list[dict]:
+    """steps: a poricov.runtime.progress.Steps the cases and builds report to (None: quiet)."""
     from poricov.agent.world import Resolution
     from poricov.mapper.reference import reference_map
 
@@ -104,22 +105,30 @@ def run(seeds: list[int], default: bool = True, workers: list[int] | None = None
     resolution = Resolution()
     out = []
     for name, mesh, scenario in _cases(seeds, default, agents):
+        if steps is not None:
+            steps.start(name, "τ (reference map)")
         t = time.perf_counter()
         cmap = reference_map(mesh)
         case = dict(case=name, vertices=int(mesh.vertices.shape[0]), holes=int(cmap.domain.n_holes),
                     agents=scenario.agents, map_s=time.perf_counter() - t, builds=[])
         first = None
-        for w in workers:
+        for k, w in enumerate(workers):
+            if steps is not None:
+                steps.update(f"the World with {w} worker{'s' if w > 1 else ''}", frac=(1 + k) / (len(workers) + 2))
             b = _build(scenario, cmap, resolution, w)
             b["same_table"] = True if first is None else bool(np.array_equal(b["_table"].table, first["_table"].table))
             first = first or b
             case["builds"].append(b)
         if accuracy:
+            if steps is not None:
+                steps.update("accuracy against the fine reference", frac=(1 + len(workers)) / (len(workers) + 2))
             case["accuracy"] = _accuracy(first["_metric"], first["_grid"], first["_table"], first["_quad"], max(workers))
         for b in case["builds"]:
             for k in [k for k in b if k.startswith("_")]:
                 del b[k]
         out.append(case)
+        if steps is not None:
+            steps.end(f"World {case['builds'][-1]['world_s']:.1f} s")
     return out
 
 
@@ -147,7 +156,13 @@ def print_table(cases: list[dict]) -> None:
 def _command(args) -> int:
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     workers = [int(w) for w in args.workers.split(",")] if args.workers else None
-    cases = run(seeds, default=not args.no_default, workers=workers, accuracy=not args.no_accuracy, agents=args.agents)
+    steps = None
+    if not args.json:
+        from poricov.runtime.progress import Progress, Steps
+
+        steps = Steps(Progress(), "bench-world", len(seeds) + (0 if args.no_default else 1))
+    cases = run(seeds, default=not args.no_default, workers=workers, accuracy=not args.no_accuracy, agents=args.agents,
+                steps=steps)
     if args.json:
         print(json.dumps(cases))
     else:

@@ -285,6 +285,22 @@ def test_bench_map_shows_each_mesh_off_a_terminal_and_nothing_with_json(tmp_path
     assert "bench-map" not in err and "[" not in err
 
 
+def test_bench_rebalance_shows_each_run_off_a_terminal_and_nothing_with_json():
+    args = ["bench-rebalance", "--agents", "8", "--holes", "3", "--vertices", "800", "--max-after", "3",
+            "--nominal-agents", "0"]
+    code, out, err = _poricov(args, timeout=240)
+    assert code == 0 and "\r" not in err
+    phases = [line.split("] ", 1)[1] for line in err.splitlines()]
+    assert phases[0].startswith("bench-rebalance: the map and the World")
+    assert any(p.startswith("bench-rebalance 1/2, N = 8, paper: kill at round 200") for p in phases)
+    assert any(p.startswith("bench-rebalance 2/2, N = 8, momentum: ") and p.endswith("rounds to balance") for p in phases)
+    assert "momentum" in out and "paper" in out  # the table, on stdout
+
+    code, out, err = _poricov(args + ["--json"], timeout=240)
+    assert code == 0 and {json.loads(line)["update"] for line in out.splitlines()} == {"paper", "momentum"}
+    assert "bench-rebalance" not in err and "[" not in err
+
+
 def test_on_a_terminal_a_finished_line_is_drawn_at_once_but_not_again_and_again():
     out, clock = io.StringIO(), Clock()
     p = Progress(out, live=True, min_interval=0.1, clock=clock, heartbeat=None)
