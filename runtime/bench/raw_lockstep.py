@@ -111,6 +111,7 @@ def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port:
 
     starts, cpu, compute = [], [], []  # per round: when its compute began, this process's CPU seconds
     # then, and the compute's thread-CPU seconds
+    past: tuple = (None, None)
     for t in range(rounds):
         pub.put(_WIRE.pack(DATA, index, t, psi_own, float(p_own[0]), float(p_own[1])))
         box = inbox.setdefault(t, {})
@@ -121,7 +122,10 @@ def run(out: str, map_path: str, world_path: str, index: int, n: int, base_port:
         c0 = time.thread_time()
         psi = np.array([psi_own if j == index else box[j][0] for j in range(n)])
         p = np.array([p_own if j == index else box[j][1:] for j in range(n)])
-        _, new_p, _, _, new_psi = agent_round(world, index, psi, p, g, anchor=anchor if t < steps else None)
+        # the momentum update's past: the ring's ψ^{t−1}, m^{t−1} of the round before (none at t = 0)
+        mt, new_p, _, _, new_psi = agent_round(world, index, psi, p, g, anchor=anchor if t < steps else None,
+                                               psi_prev=past[0], m_prev=past[1])
+        past = (psi, np.asarray(mt))
         psi_own, p_own = float(new_psi[index]), np.asarray(new_p, dtype=float)
         compute.append(time.thread_time() - c0)
         del inbox[t]

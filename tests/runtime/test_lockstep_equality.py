@@ -153,7 +153,7 @@ def test_lockstep_swarm_equals_simulate_with_the_momentum_update(tmp_path):
     scenario = load_scenario(None, OVERRIDES + ['partition.update="momentum"'])
     cmap, world = prepare(scenario, resolution=COARSE)
     report, trace = simulate(scenario, cmap, world)
-    paper = simulate(load_scenario(None, OVERRIDES), cmap, world)[1]
+    paper = simulate(load_scenario(None, OVERRIDES + ['partition.update="paper"']), cmap, world)[1]
     assert not np.allclose(trace.records[5].psi, paper.records[5].psi)  # the momentum update ran
     swarm, port = "lsem18130", 18130
     with time_limit(240):

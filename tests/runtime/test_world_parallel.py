@@ -29,10 +29,19 @@ def test_a_failing_worker_raises_here_and_leaves_no_child():
             raise ValueError("job nine")
         return os.getpid()
 
+    before = _children()
     with pytest.raises(RuntimeError, match="job nine"):
         fork_map(job, list(range(10)), 2)
-    with pytest.raises(ChildProcessError):
-        os.waitpid(-1, os.WNOHANG)  # every child was reaped
+    assert _children() <= before  # every worker was reaped (a zombie is still a child)
+
+
+def _children() -> set[int]:
+    """This process's children (zombies included), from /proc."""
+    pids: set[int] = set()
+    for task in os.listdir("/proc/self/task"):
+        with open(f"/proc/self/task/{task}/children") as f:
+            pids |= {int(x) for x in f.read().split()}
+    return pids
 
 
 def test_world_is_the_same_for_every_worker_count():
