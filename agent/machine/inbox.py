@@ -7,7 +7,8 @@ cover our round is 0. Senders: a member that has not left by round r (`not_membe
 joiner only once its "join" Hello is in and from its first round on (`before_admission`). A final
 state (round = iterations) counts only from a member near the end — lockstep: our own t ≥
 iterations − 2 (the phase says); async: its own last ψ within FINAL_SLACK of the end
-(`early_final`). Rejects are counted as future_round, stale_round, early_final,
+(`early_final`). An admission notice names a first round a coordinator within the window could
+have named (`admission_ok`). Rejects are counted as future_round, stale_round, early_final,
 before_admission, not_member.
 """
 from __future__ import annotations
@@ -19,6 +20,9 @@ import numpy as np
 from poricov.agent.machine.ring import NEVER, Membership
 
 FINAL_SLACK = 5
+LATE_ADMISSION = 50
+"""Rounds an admission notice may arrive after its first round (links that reorder — a delay with
+jitter — can let round values overtake it; the ring counts it late_admission); an older one is a replay."""
 """Async: a final-state notice counts only if the sender's last ψ we hold is this near the end."""
 
 Count = Callable[[str], None]
@@ -44,6 +48,19 @@ class RoundInbox:
             count("future_round")
             return False
         if r < t - self.window:
+            count("stale_round")
+            return False
+        return True
+
+    def admission_ok(self, R: int, t: int, steps: int, count: Count) -> bool:
+        """Could a coordinator within the round window of our round t have named R as a joiner's
+        first round? It names max(t_c + 2, steps) (poricov.agent.machine.ring): an admission notice
+        further ahead (a forged round) or older than the window and LATE_ADMISSION (a replay) is
+        counted and refused."""
+        if R > max(t + self.window + 2, steps):
+            count("future_round")
+            return False
+        if R < t - max(self.window, LATE_ADMISSION):
             count("stale_round")
             return False
         return True

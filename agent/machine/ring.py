@@ -51,13 +51,14 @@ class Membership:
     member_since  : the round we (last) took our place in the ring.
     live          : peers whose liveliness token we hold (PeerJoined, not PeerLeft).
     known         : peers whose Hello we heard.
+    moved_on      : peers whose Hello said they are past discovery (until their token goes).
     answered_views: (sender, epoch, size) of disjoint views we answered with ours (once each).
     sent_admissions: coordinator: our admission notices by joiner, re-sent when it asks again.
     """
 
     def __init__(self, ids=(), *, epoch: int = 0, member_since: int = 0, live: set[int] | None = None,
                  known: set[int] | None = None, answered_views: set | None = None,
-                 sent_admissions: dict[int, RingMembership] | None = None):
+                 sent_admissions: dict[int, RingMembership] | None = None, moved_on: set[int] | None = None):
         self.ids: tuple[int, ...] = tuple(ids)
         self.epoch = epoch
         self.dead_at: dict[int, int] = {}
@@ -68,6 +69,7 @@ class Membership:
         self.member_since = member_since
         self.live: set[int] = set() if live is None else live
         self.known: set[int] = set() if known is None else known
+        self.moved_on: set[int] = set() if moved_on is None else moved_on
         self.answered_views: set[tuple[int, int, int]] = set() if answered_views is None else answered_views
         self.sent_admissions: dict[int, RingMembership] = {} if sent_admissions is None else sent_admissions
 
@@ -75,7 +77,8 @@ class Membership:
         """The view of an agent that leaves its ring to join one: no ring yet. What it knows of
         its peers stays, and so does the epoch (our envelopes carry it until we take our place)."""
         return Membership(epoch=self.epoch, member_since=self.member_since, live=self.live, known=self.known,
-                          answered_views=self.answered_views, sent_admissions=self.sent_admissions)
+                          answered_views=self.answered_views, sent_admissions=self.sent_admissions,
+                          moved_on=self.moved_on)
 
     def alive(self, at_round: int) -> tuple[int, ...]:
         """The ring members at round `at_round` (ring order)."""
@@ -229,6 +232,8 @@ class RingKeeper(Phase):
         ids = tuple(msg.ids)
         alive = members.alive(m.t)
         if members.is_admission(msg, sender, m.me, alive, m.config.lockstep):
+            if not m.inbox.admission_ok(msg.round, m.t, m.steps, m.count):
+                return None  # a forged or replayed notice: its joiner would hold every later admission
             self.admit(ids[-1], msg.round, sender)
             return self.advance()
         self.unresolved.discard(sender)

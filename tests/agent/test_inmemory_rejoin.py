@@ -213,3 +213,33 @@ def test_async_with_20pc_loss_from_the_start_converges(shared):
     bus.run(until=finished, max_time=300)
     assert bus.dropped > 500  # 20 % of the messages (one PartitionState a round carries ψ and p̂)
     one_ring(bus, (1, 2, 3, 4))
+
+
+class _DeafAtStart(InMemorySwarm):
+    """Every Hello sent to agent 2 before `deaf_until` is lost."""
+
+    deaf_until = -1.0
+
+    def _link(self, src, dst, event):
+        if dst == 2 and isinstance(event, MessageReceived) and type(event.message).__name__ == "Hello" \
+                and self.now < self.deaf_until:
+            return
+        super()._link(src, dst, event)
+
+
+def test_an_agent_that_lost_every_discovery_hello_is_answered_when_it_re_announces(shared):
+    """`poricov chaos` loss row, 1 run in 5: the last agent to start lost its peers' answers to its
+    first Hello (20 % loss); they had moved on to planning and announced no more — it waited in
+    discover, and they for its episode, for good."""
+    bus = _DeafAtStart({i: machine(i, shared) for i in (1, 3, 4)}, seed=0)
+    bus.start()
+    bus.run(max_time=0.3)  # the others wait in discover for agent 2, which starts last
+    bus.deaf_until = bus.now + 0.2  # (it re-announces every hello_period, 0.5 s)
+    bus.add(machine(2, shared))
+    bus.run(until=at_round(20), max_time=120)
+    replay = next(msg for t, src, key, msg in bus.published if src == 2 and key.endswith("/hello"))
+    assert replay.capabilities[-1] == "discover"
+    answer = bus.machines[1].handle(MessageReceived(keys.agent_key(SWARM, 2, "hello"), replay), bus.now)
+    assert not any(type(getattr(a, "message", None)).__name__ == "Hello" for a in answer)  # it has moved on
+    bus.run(until=finished, max_time=120)
+    one_ring(bus, (1, 2, 3, 4))

@@ -93,3 +93,13 @@ def test_an_admission_comes_from_the_coordinator_and_adds_one_peer():
     assert members.is_admission(notice(2, (2, 3, 7)), 2, 3, alive, lockstep=False)
     assert not members.is_admission(notice(2, (2, 3, 4, 7), removed=(4,)), 2, 3, alive, lockstep=True)
     assert not members.is_admission(notice(2, (2, 4, 3)), 2, 4, alive, lockstep=False)  # nobody new
+
+
+def test_an_admission_names_a_first_round_a_coordinator_in_our_window_could_name():
+    box, (c, count) = RoundInbox(2), _counting()
+    # t_c ≤ t + 1 in lockstep: R = t_c + 2 ≤ t + 3; before the anchor window ends, R = steps
+    assert [box.admission_ok(R, 100, 50, count) for R in (50, 99, 103, 104, 105, 100 + 10 ** 6)] \
+        == [True, True, True, True, False, False]  # (late by up to LATE_ADMISSION: links that reorder)
+    assert box.admission_ok(500, 10, 500, count) and not box.admission_ok(49, 100, 50, count)
+    assert not RoundInbox(100).admission_ok(150, 300, 50, count)  # async: older than the window
+    assert c == {"future_round": 2, "stale_round": 2}

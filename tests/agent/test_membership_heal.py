@@ -72,14 +72,15 @@ def test_views_lost_at_the_heal_are_sent_again(shared):
 
 
 def test_stale_views_after_admission_do_not_drive_a_fresh_member_out(shared):
-    """Seed 6 with 1–31 ms links (rounds of 10 ms): agent 2's view (1, 2) — sent before it heard
-    of 3's admission, with a round past 3's — reached 3 just after it took its place."""
-    bus = _partitioned(shared, seed=6, latency=lambda r: 0.001 + 0.03 * r.random())
+    """Seed 0 with 1–31 ms links (rounds of 10 ms): a member's view — sent before it heard of a
+    joiner's admission, with a round past the joiner's — reached the joiner just after it took
+    its place (first seen with seed 6: agent 2's view (1, 2) reaching agent 3)."""
+    bus = _partitioned(shared, seed=0, latency=lambda r: 0.001 + 0.03 * r.random())
     bus.heal()
     bus.run(until=finished, max_time=bus.now + 120)
     one_ring(bus, (1, 2, 3, 4))
     assert {i: bus.machines[i].counters.get("merge_join") for i in (3, 4)} == {3: 1, 4: 1}
-    assert bus.machines[3].counters.get("stale_view", 0) >= 1
+    assert sum(bus.machines[i].counters.get("stale_view", 0) for i in (3, 4)) >= 1
 
 
 def test_a_view_without_us_is_ignored_only_while_fresh(shared):
@@ -122,10 +123,31 @@ def test_goodbye_to_the_old_ring_arriving_after_the_admission_does_not_cancel_it
     bus = _partitioned(shared, seed=0)
     m2 = bus.machines[2]
     bus.heal()
-    bus.run(until=lambda b: 3 in m2.join_at)
-    goodbye = RingMembership(envelope(SWARM, 3, round=m2.join_at[3] - 2, epoch=9), ids=(4,), removed=(3,))
+    bus.run(until=lambda b: m2.join_at)  # the first of 3 and 4 admitted; the other is still in (3, 4)
+    (x, R), = m2.join_at.items()
+    other = 7 - x
+    assert other not in m2.members.alive(m2.t)
+    goodbye = RingMembership(envelope(SWARM, x, round=R - 2, epoch=9), ids=(other,), removed=(x,))
     m2.handle(MessageReceived(keys.ring_key(SWARM), goodbye), bus.now)
-    assert 3 in m2.join_at and m2.counters.get("old_ring_departure") == 1
+    assert x in m2.join_at and m2.counters.get("old_ring_departure") == 1
     bus.run(until=finished, max_time=bus.now + 120)
     one_ring(bus, (1, 2, 3, 4))
     assert {i: bus.machines[i].counters.get("merge_join") for i in (3, 4)} == {3: 1, 4: 1}
+
+
+def test_a_forged_or_replayed_admission_is_refused_and_later_joiners_are_admitted(shared):
+    """Nemesis seed 11 (partition, garbage, kill, join): the adversary moved the coordinator's
+    admission of agent 4 a million rounds ahead; members 2 and 3 admitted 4 from round 1,002,503
+    — it never came — and refused every later admission (agent 5 re-joined for the rest of the run)."""
+    from tests.agent.test_inmemory_rejoin import swarm
+
+    bus = swarm(shared)
+    bus.run(until=lambda b: all(b.machines[i].state == "cover" and b.machines[i].t >= 10 for i in b.alive))
+    for i in (2, 3, 4):
+        m = bus.machines[i]
+        for R in (m.t + 10 ** 6, m.t - 500):  # a forged round, a replay
+            notice = RingMembership(envelope(SWARM, 1, round=R, epoch=m.epoch), ids=m.ring + (9,))
+            m.handle(MessageReceived(keys.ring_key(SWARM), notice), bus.now)
+        assert 9 not in m.join_at and m.counters.get("future_round") == 1 and m.counters.get("stale_round") == 1
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))

@@ -285,23 +285,22 @@ KNOWN_BROKEN: dict[str, str] = {}
 """Invariants this short run breaks for a known reason not yet fixed (invariant → why); an entry
 goes when its cause is fixed."""
 SHORT_KINDS = "kill,crash,pause,restart,join,delay,garbage,supervisor"
-"""Every kind but partition (its lockstep recovery — a lone agent's paced rounds, the merge when
-it heals — is tested on the in-memory bus: tests/runtime/test_agent_defects.py) and loss
-(lockstep has no retransmission)."""
+"""Every kind but partition (the run with a partition: below) and loss (lockstep has no
+retransmission)."""
 
 
-def test_a_short_nemesis_run_holds_every_invariant(tmp_path):
+def _short_run(tmp_path, schedule: Schedule, base_port: int, swarm: str) -> dict:
+    """Run `schedule` on real processes; every invariant holds (but KNOWN_BROKEN) and the result is
+    the nemesis' JSON, also in <run>/nemesis.json."""
     from poricov.runtime.chaos.nemesis import SCHEDULE_FILE, run_nemesis
     from tests.runtime.test_zenoh_helpers import swarm_processes, time_limit
 
-    schedule = make_schedule(5, 4, 60, kinds=parse_kinds(SHORT_KINDS, True), lockstep=True)
-    assert len(schedule.faults) >= 2
     with time_limit(300):
-        result = run_nemesis(schedule, tmp_path, base_port=19760, swarm="nemshort")
-    assert swarm_processes("nemshort") == []
+        result = run_nemesis(schedule, tmp_path, base_port=base_port, swarm=swarm)
+    assert swarm_processes(swarm) == []
     assert Schedule.from_json((tmp_path / SCHEDULE_FILE).read_text()).to_json() == schedule.to_json()
     assert set(result) >= {"seed", "agents", "duration_s", "schedule", "invariants", "crashes", "exit_codes"}
-    assert result["seed"] == 5 and result["agents"] == 4 and result["duration_s"] == 60
+    assert (result["seed"], result["agents"], result["duration_s"]) == (schedule.seed, schedule.agents, schedule.duration_s)
     assert [f["kind"] for f in result["schedule"]] == [f.kind for f in schedule.faults]
     for name, v in result["invariants"].items():
         assert set(v) == {"held", "first_broken_round", "detail"}
@@ -310,6 +309,30 @@ def test_a_short_nemesis_run_holds_every_invariant(tmp_path):
     assert result["crashes"] == sum(1 for f in schedule.faults if f.kind == "crash")
     assert result["rounds"] > 500
     assert json.loads((tmp_path / "nemesis.json").read_text())["invariants"] == json.loads(json.dumps(result["invariants"]))
+    return result
+
+
+def test_a_short_nemesis_run_holds_every_invariant(tmp_path):
+    schedule = make_schedule(5, 4, 60, kinds=parse_kinds(SHORT_KINDS, True), lockstep=True)
+    assert len(schedule.faults) >= 2
+    _short_run(tmp_path, schedule, 19760, "nemshort")
+
+
+def test_a_short_nemesis_run_with_a_partition_splits_the_ring_heals_it_and_holds_every_invariant(tmp_path):
+    """Seed 11 of the lockstep default kinds: a 2–2 partition for 4.3 s, a garbage burst (2,000/s)
+    as it heals, a kill, a join."""
+    schedule = make_schedule(11, 4, 60, kinds=list(LOCKSTEP_DEFAULT), lockstep=True)
+    part = [f for f in schedule.faults if f.kind == "partition"]
+    assert len(part) == 1 and sorted(map(len, part[0].groups)) == [2, 2]
+    assert {f.kind for f in schedule.faults} >= {"partition", "garbage", "kill", "join"}
+    _short_run(tmp_path, schedule, 19820, "nempart")
+    h = checker.load_history(tmp_path)
+    span = next(f for f in h.faults if f.kind == "partition")
+    assert span.end is not None and span.end - span.start >= part[0].duration_s - 0.5
+    for group in span.groups:  # each side went on as a ring of its own while it lasted
+        for a in group:
+            seen = {v for t, v in h.views[a] if span.start <= t <= span.end and v is not None}
+            assert set(group) in [set(v) for v in seen], (a, seen)
 
 
 def _rss_steps(run, agent: int, spans) -> list[int]:

@@ -42,7 +42,7 @@ class Phase:
     TIMERS         : the timers it sets; each has a row in the table and dies with the phase.
     DELEGATE_TIMERS: a prefix for timers armed by a delegate (the MapPhase object), handled by
                      the phase's (phase, TimerFired, None) row.
-    HELLO_WHERE    : our Hello's last capability in this phase (None: assembling).
+    HELLO_WHERE    : our Hello's last capability in this phase (None: assembling past discovery).
     IN_ROUNDS      : our round is m.t (else 0) for the round windows and our Hello.
     FLOOR          : lockstep: values of rounds we have computed are stale.
     FORGIVES       : a peer that left and came back before any round was played is no failure.
@@ -114,11 +114,14 @@ class Phase:
         sender = msg.env.sender
         if sender == m.me:
             return None  # our own publication echoed back
-        if tag in MAP_MESSAGE_TYPES:
-            return self.map_message(event.key, msg)
         if tag == "metrics":
             return None
-        if not m.members.is_peer(sender, m.n_agents):
+        peer = m.members.is_peer(sender, m.n_agents)
+        if peer and tag != "hello":
+            m.members.moved_on.add(sender)  # only Hellos come from a discovering agent
+        if tag in MAP_MESSAGE_TYPES:
+            return self.map_message(event.key, msg)
+        if not peer:
             m.count("unknown_sender")
             return None
         return getattr(self, "msg_" + tag)(msg, sender)
@@ -226,6 +229,7 @@ class Phase:
         """Peer j's token vanished: it leaves the ring (from departure_round) and any admission."""
         m, members = self.m, self.m.members
         members.live.discard(j)
+        members.moved_on.discard(j)  # a process started again discovers again
         members.join_requests.discard(j)
         self.resolved(j)
         members.join_fresh.discard(j)
@@ -274,10 +278,17 @@ class Phase:
     # -- messages ----------------------------------------------------------------------------
     def msg_hello(self, msg: Hello, sender: int) -> Next | None:
         m = self.m
+        where = msg.capabilities[-1] if msg.capabilities else ""
         if sender not in m.members.known:
             m.members.known.add(sender)
             m.hello()  # the newcomer may have missed our earlier Hellos
-        where = msg.capabilities[-1] if msg.capabilities else ""
+        elif where == "discover" and self.NAME != "discover" and sender not in m.members.moved_on:
+            # still discovering (it re-announces until it has heard every agent) and we have moved
+            # on: our answer to its first Hello may have been lost, and we announce no more (a
+            # replay of its discovery Hello, once it has moved on too, is not answered)
+            m.hello()
+        if where != "discover":
+            m.members.moved_on.add(sender)
         if where != "cover":
             self.resolved(sender)
         if where == "join":

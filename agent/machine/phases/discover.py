@@ -1,5 +1,6 @@
 """discover — Hello from every scenario agent 1..N (answering each new Hello, re-announcing on a
-timer); with config.wait_for_start also a Command "start". A "cover" Hello (a restart with an old
+timer; peers past discovery answer each re-announcement); with config.wait_for_start also a
+Command "start". A "cover" Hello (a restart with an old
 id, or config.join for a new id) means the swarm is running: map, then join it; a "converged" one
 means it has finished: nothing to join."""
 from __future__ import annotations
@@ -14,6 +15,7 @@ class Discover(Phase):
 
     NAME = "discover"
     TIMERS = ("discover.hello",)
+    HELLO_WHERE = "discover"  # peers that have moved on answer it (our first answers may be lost)
     FORGIVES = True
 
     def __init__(self, m):
