@@ -17,6 +17,7 @@ from poricov.runtime.bench import map as bench_map
 from poricov.runtime.bench import patches as bench_patches
 from poricov.runtime.bench import rebalance as bench_rebalance
 from poricov.runtime.bench import runtime as bench_runtime
+from poricov.runtime.bench import scale as bench_scale
 from poricov.runtime.bench import secure as bench_secure
 from poricov.runtime.bench import view as bench_view
 from poricov.runtime.bench import world as bench_world
@@ -25,9 +26,9 @@ from poricov.runtime.commands.common import dispatch
 from poricov.runtime.swarm import router
 
 COMMAND_MODULES = (mesh, bench_map, bench_patches, chaos, nemesis, simulate, bench_coverage, run, replay, router, bench_runtime,
-                   bench_secure, bench_hosts, bench_view, bench_bodies, bench_world, bench_rebalance)
+                   bench_secure, bench_hosts, bench_view, bench_bodies, bench_world, bench_rebalance, bench_scale)
 """surface and map, bench-map, bench-patches, chaos, nemesis, simulate, bench-coverage, run and agent,
-replay, router, bench-runtime, bench-secure, bench-hosts, bench-view, bench-bodies, bench-world, bench-rebalance."""
+replay, router, bench-runtime, bench-secure, bench-hosts, bench-view, bench-bodies, bench-world, bench-rebalance, bench-scale."""
 
 
 def build_parser() -> argparse.ArgumentParser:

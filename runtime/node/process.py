@@ -201,7 +201,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     from poricov.protocol import codec as protocol_codec
     from poricov.runtime.node.driver import Driver
     from poricov.runtime.node.recorder import Recorder
-    from poricov.runtime.node.telemetry import LIVE_PERIOD_DEFAULT, ROWS_FILE, RowLog, RowPublisher
+    from poricov.runtime.node.telemetry import LIVE_PERIOD_DEFAULT, ROWS_FILE, CoverWindow, RowLog, RowPublisher
     from poricov.runtime.node.transport import Transport
     from poricov.runtime.node.session import ZenohLink, load_config
 
@@ -228,7 +228,8 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
                         inline=inline_while_covering(core) if ctx.options.get("inline_dispatch", "1") not in ("0", "false") else False)
         transport.sink = driver.offer  # Zenoh callbacks → the core when it is idle, else the driver's queue
         rows = RowPublisher(transport.publish, RowLog(out / ROWS_FILE), agent_id,
-                            float(ctx.options.get("metrics_live", LIVE_PERIOD_DEFAULT)))
+                            float(ctx.options.get("metrics_live", LIVE_PERIOD_DEFAULT)),
+                            window=CoverWindow(transport.received_counters))
         driver.set_handler(Publish, rows)  # round rows to our run directory (poricov.runtime.node.telemetry)
         if ctx.options.get("ros2"):  # the body is a ROS 2 robot: its poses in, each round's command out
             from poricov.runtime.ros2.agent_body import ros2_body_from_options
@@ -280,6 +281,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
         if rows is not None:
             rows.log.close()
             summary["rows"] = dict(recorded=rows.rows, live=rows.live_rows)
+            summary["cover"] = rows.window.summary()  # the cover phase's traffic, CPU and wall per round
         report = getattr(core, "report", None)
         if callable(report):
             try:

@@ -381,6 +381,12 @@ class ZenohLink:
         self._stop_watch = threading.Thread(target=run, name="poricov-stop-watch", daemon=True)
         self._stop_watch.start()
 
+    def received_totals(self) -> tuple[int, int]:
+        """(samples, payload bytes) received so far: statistics()' two counters alone, cheap
+        enough to read every round (poricov.runtime.node.telemetry.CoverWindow)."""
+        with self._lock:
+            return self._received, self._received_bytes
+
     def statistics(self) -> LinkStatistics:
         with self._lock:
             return LinkStatistics(self._published, self._published_bytes, self._received, self._received_bytes,

@@ -64,16 +64,62 @@ class RowLog:
             self._fd = None
 
 
+def process_cpu_seconds() -> float:
+    """User + system CPU seconds of this process so far, every thread counted
+    (CLOCK_PROCESS_CPUTIME_ID: nanoseconds, where os.times() counts clock ticks)."""
+    return time.process_time()
+
+
+class CoverWindow:
+    """What an agent's cover phase cost it, measured between its first and its latest round row:
+    wall seconds, process CPU seconds, and what it received — counters() → cumulative (samples,
+    payload bytes, {message class: (messages, bytes)}), e.g. Transport.received_counters. One
+    snapshot per row; summary() gives the differences over the `rounds` row intervals between the
+    first and the latest, so every figure divides by rounds that were measured."""
+
+    def __init__(self, counters: Callable[[], tuple], clock: Callable[[], float] = time.monotonic,
+                 cpu: Callable[[], float] = process_cpu_seconds):
+        self.counters, self.clock, self.cpu = counters, clock, cpu
+        self.first: tuple | None = None
+        self.last: tuple | None = None
+        self.rows = 0
+
+    def row(self) -> None:
+        """A round row was recorded: snapshot (wall, CPU, counters)."""
+        snap = (self.clock(), self.cpu(), self.counters())
+        if self.first is None:
+            self.first = snap
+        self.last = snap
+        self.rows += 1
+
+    def summary(self) -> dict | None:
+        """{"rounds", "wall_s", "cpu_s", "received": {"messages", "bytes"}, "received_by_kind":
+        {class: {"messages", "bytes"}}} over the row intervals after the first row (None before
+        a second row)."""
+        if self.first is None or self.rows < 2:
+            return None
+        (t0, c0, (n0, b0, k0)), (t1, c1, (n1, b1, k1)) = self.first, self.last
+        kinds = {}
+        for k, (m, b) in sorted(k1.items()):
+            m0, bb0 = k0.get(k, (0, 0))
+            if m > m0:
+                kinds[k] = dict(messages=m - m0, bytes=b - bb0)
+        return dict(rounds=self.rows - 1, wall_s=t1 - t0, cpu_s=c1 - c0,
+                    received=dict(messages=n1 - n0, bytes=b1 - b0), received_by_kind=kinds)
+
+
 class RowPublisher:
     """The driver's Publish handler: round rows → the row log (+ a live one per live_period),
-    the rest → transport.publish."""
+    the rest → transport.publish. window: a CoverWindow told of every round row, or None."""
 
     def __init__(self, publish: Callable[[str, object], None], log: RowLog | None, agent_id: int,
-                 live_period: float = LIVE_PERIOD_DEFAULT, clock: Callable[[], float] = time.monotonic):
+                 live_period: float = LIVE_PERIOD_DEFAULT, clock: Callable[[], float] = time.monotonic,
+                 window: CoverWindow | None = None):
         if not live_period >= 0:
             raise ValueError(f"metrics_live must be ≥ 0 seconds, got {live_period!r}")
         self.publish, self.log, self.agent_id = publish, log, int(agent_id)
         self.live_period, self.clock = float(live_period), clock
+        self.window = window
         self._last_live: float | None = None
         self.rows = self.live_rows = 0
 
@@ -81,6 +127,8 @@ class RowPublisher:
         m = action.message
         if self.log is not None and is_round_row(m):
             self.rows += 1
+            if self.window is not None:
+                self.window.row()
             self.log.write(self.agent_id, m.env.round, m.values)
             now = self.clock()
             if self._last_live is not None and now - self._last_live < self.live_period:

@@ -155,6 +155,8 @@ class TransportStatistics:
     dropped_by_faults: int = 0
     tagged: dict = field(default_factory=dict)  # key → fault injector's tag → received (session.TAG_PREFIX)
     reopened: int = 0  # sessions re-opened after the process was stopped (ZenohLink.watch_for_stops)
+    # message class → {"messages", "bytes"} (payload bytes) of what was received and decoded
+    received_by_kind: dict = field(default_factory=dict)
 
 
 class Transport:
@@ -176,6 +178,7 @@ class Transport:
         self._lock = threading.Lock()
         self._rejected: Counter[str] = Counter()
         self._dropped = 0
+        self._by_kind: dict[str, list[int]] = {}  # message class → [received, payload bytes]
         self._alive: set[int] = set()  # peers whose token exists (what liveliness says)
         self._cmd_prefix = f"poricov/{swarm}/cmd/"
         # the codec's size limit (poricov.protocol.limits.MAX_MESSAGE_BYTES): a larger payload is
@@ -212,6 +215,7 @@ class Transport:
             with self._lock:
                 self._rejected[str(getattr(exc, "reason", type(exc).__name__))] += 1
             return
+        self._count_kind(type(message).__name__, len(data))
         # Supervisor orders arrive as CommandReceived (the core's table treats them apart) — so
         # the core never sees their key or envelope: a command of another swarm is refused here.
         is_cmd = key.startswith(self._cmd_prefix)
@@ -224,6 +228,16 @@ class Transport:
             self.sink(CommandReceived(message))
             return
         self._inbound(MessageReceived(key, message), sender_of(message))
+
+    def _count_kind(self, kind: str, size: int) -> None:
+        """Count one decoded message of class `kind` and its payload bytes (what this agent
+        receives of each kind: the scale benchmark's traffic per round)."""
+        with self._lock:
+            c = self._by_kind.get(kind)
+            if c is None:
+                c = self._by_kind[kind] = [0, 0]
+            c[0] += 1
+            c[1] += size
 
     def _inbound(self, event: Any, sender: int | None) -> None:
         if self._passthrough:
@@ -324,7 +338,23 @@ class Transport:
         with self._lock:
             return TransportStatistics(s.published, s.published_bytes, s.received, s.received_bytes,
                                        dict(self._rejected), self._dropped, dict(s.tagged or {}),
-                                       int(getattr(self.link, "reopened", 0)))
+                                       int(getattr(self.link, "reopened", 0)), self._kinds_json())
+
+    def received_counters(self) -> tuple[int, int, dict[str, tuple[int, int]]]:
+        """What this agent has received so far: (samples its link delivered, their payload bytes,
+        {message class: (decoded messages, payload bytes)}). Cumulative; a snapshot cheap enough
+        to take every round (poricov.runtime.node.telemetry.CoverWindow)."""
+        totals = getattr(self.link, "received_totals", None)
+        if totals is not None:
+            n, b = totals()
+        else:
+            s = self.link.statistics()
+            n, b = s.received, s.received_bytes
+        with self._lock:
+            return n, b, {k: (c[0], c[1]) for k, c in self._by_kind.items()}
+
+    def _kinds_json(self) -> dict:  # under self._lock
+        return {k: dict(messages=c[0], bytes=c[1]) for k, c in self._by_kind.items()}
 
     def close(self) -> None:
         self._delay.stop()
