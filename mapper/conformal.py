@@ -83,35 +83,50 @@ class _BoundaryProblem:
         self.k = mesh.n_holes
 
     def _set_energy(self, S: np.ndarray, barrier: float) -> None:
-        """H = [[S, −P], [P, S]] from the Dirichlet-to-Neumann matrix S, and the boundary order:
-        next vertex on the loop, the 2π wrap at the loop's end, the loop's turning sense (+1 outer,
-        counter-clockwise; −1 holes), and the log-barrier weight that keeps the boundary angles in
-        order (E_C alone folds the boundary next to jagged corners)."""
-        P = self._area_form()
+        """S and the boundary order: next and previous vertex on the loop, the 2π wrap at the
+        loop's end, the loop's turning sense (+1 outer, counter-clockwise; −1 holes), each hole
+        loop's slice of B, and the log-barrier weight that keeps the boundary angles in order
+        (E_C alone folds the boundary next to jagged corners). The area form P is kept as these
+        neighbour lists: it only couples consecutive loop vertices."""
         self.next = np.empty(self.nB, int)
+        self.prev = np.empty(self.nB, int)
         self.wrap = np.zeros(self.nB)
         self.sign = np.where(self.loop_of == 0, 1.0, -1.0)
+        self.hole_slices = []
         off = 0
-        for loop in self.mesh.loops:
+        for j, loop in enumerate(self.mesh.loops):
             idx = off + np.arange(len(loop))
             self.next[idx] = np.roll(idx, -1)
+            self.prev[idx] = np.roll(idx, 1)
             self.wrap[idx[-1]] = self.sign[idx[-1]] * 2 * np.pi
+            if j:
+                self.hole_slices.append(slice(off, off + len(loop)))
             off += len(loop)
         self.barrier = barrier
-        self.Hxx, self.Hxy, self.Hyx, self.Hyy = S, -P, P, S
-        self.H = np.block([[S, -P], [P, S]])
+        self.Hxx = S
+
+    @property
+    def H(self) -> np.ndarray:
+        """The dense (2 n_B)² form [[S, −P], [P, S]] (built on demand; the Newton never needs it)."""
+        P = self._area_form()
+        return np.block([[self.Hxx, -P], [P, self.Hxx]])
 
     def _area_form(self) -> np.ndarray:
         """P with A(u) = x_Bᵀ P y_B: ½ (x_a y_b − x_b y_a) over boundary half-edges a → b."""
         P = np.zeros((self.nB, self.nB))
-        off = 0
-        for loop in self.mesh.loops:
-            a = off + np.arange(len(loop))
-            b = off + (np.arange(len(loop)) + 1) % len(loop)
-            P[a, b] += 0.5
-            P[b, a] -= 0.5
-            off += len(loop)
+        a = np.arange(self.nB)
+        P[a, self.next] += 0.5
+        P[self.next, a] -= 0.5
         return P
+
+    def area_apply(self, v: np.ndarray) -> np.ndarray:
+        """P v for v of shape (n_B,) or (n_B, m): (P v)_a = ½ (v_next(a) − v_prev(a))."""
+        return 0.5 * (v[self.next] - v[self.prev])
+
+    def _apply(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """H u for u = (x, y): (S x − P y, P x + S y), with one pass over S."""
+        Sxy = self.Hxx @ np.column_stack([x, y])
+        return Sxy[:, 0] - self.area_apply(y), self.area_apply(x) + Sxy[:, 1]
 
     def interior(self, u_B: np.ndarray) -> np.ndarray:
         """(n_I, 2) harmonic interior positions for boundary values u_B (2 n_B,)."""
@@ -123,7 +138,10 @@ class _BoundaryProblem:
         return self.L_IB.T @ self.solver.solve(f_I)
 
     def energy_u(self, u: np.ndarray) -> float:
-        return 0.5 * float(u @ (self.H @ u))
+        """½ uᵀ H u = ½ (xᵀS x + yᵀS y) − xᵀP y."""
+        x, y = u[: self.nB], u[self.nB :]
+        Sxy = self.Hxx @ np.column_stack([x, y])
+        return 0.5 * float(x @ Sxy[:, 0] + y @ Sxy[:, 1]) - float(x @ self.area_apply(y))
 
     def free_boundary(self) -> np.ndarray:
         """Reduced least-squares conformal map (free boundary), two outer vertices pinned."""
@@ -133,8 +151,9 @@ class _BoundaryProblem:
         free = np.setdiff1d(np.arange(2 * self.nB), pins)
         u = np.zeros(2 * self.nB)
         u[pins] = vals
-        rhs = -self.H[np.ix_(free, pins)] @ vals
-        u[free] = sla.solve(self.H[np.ix_(free, free)], rhs, assume_a="sym")
+        H = self.H
+        rhs = -H[np.ix_(free, pins)] @ vals
+        u[free] = sla.solve(H[np.ix_(free, free)], rhs, assume_a="sym")
         return u
 
     # -- parametrisation: θ = (φ per boundary vertex, (cx, cy, R) per hole) -------------------
@@ -161,62 +180,109 @@ class _BoundaryProblem:
             return np.inf
         return self.energy_u(self.positions(theta)) - self.barrier * float(np.sum(np.log(gaps)))
 
-    def gradient_hessian(self, theta: np.ndarray):
+    def _hole_jacobian(self, c: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Jx, Jy), each (n_B, 3k): d(x_B, y_B)/d(cx, cy, R) of every hole (zero off its loop)."""
+        nB, k = self.nB, self.k
+        Jx, Jy = np.zeros((nB, 3 * k)), np.zeros((nB, 3 * k))
+        for h, on in enumerate(self.hole_slices):
+            Jx[on, 3 * h] = 1.0
+            Jy[on, 3 * h + 1] = 1.0
+            Jx[on, 3 * h + 2] = c[on]
+            Jy[on, 3 * h + 2] = s[on]
+        return Jx, Jy
+
+    def _apply_to_holes(self, Jx: np.ndarray, Jy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """H [Jx; Jy] as its (x, y) halves. Each column of J lives on one hole loop, so S J is
+        taken loop by loop from S's column slices: O(n_B · hole vertices), not O(n_B² k)."""
+        SJx, SJy = np.empty_like(Jx), np.empty_like(Jy)
+        for h, on in enumerate(self.hole_slices):
+            cols = slice(3 * h, 3 * h + 3)
+            SJx[:, cols] = self.Hxx[:, on] @ Jx[on, cols]
+            SJy[:, cols] = self.Hxx[:, on] @ Jy[on, cols]
+        return SJx - self.area_apply(Jy), self.area_apply(Jx) + SJy
+
+    def _gradient_parts(self, theta: np.ndarray):
+        """(g, parts): the gradient of energy at θ and the pieces the Hessian reuses."""
         nB, k = self.nB, self.k
         phi = theta[:nB]
         _, _, R = self.circles(theta)
         c, s = np.cos(phi), np.sin(phi)
         u = self.positions(theta)
-        g_u = self.H @ u
-        gx, gy = g_u[:nB], g_u[nB:]
+        gx, gy = self._apply(u[:nB], u[nB:])
         tx, ty = -R * s, R * c
-        # Columns of du/dθ for the hole parameters (3 per hole), dense of length 2 nB.
-        Jc = np.zeros((2 * nB, 3 * k))
-        for h in range(k):
-            on = self.loop_of == h + 1
-            Jc[:nB, 3 * h][on] = 1.0
-            Jc[nB:, 3 * h + 1][on] = 1.0
-            Jc[:nB, 3 * h + 2][on] = c[on]
-            Jc[nB:, 3 * h + 2][on] = s[on]
-        n_p = nB + 3 * k
-        g = np.empty(n_p)
+        Jx, Jy = self._hole_jacobian(c, s)
+        g = np.empty(nB + 3 * k)
         g[:nB] = gx * tx + gy * ty
-        g[nB:] = Jc.T @ g_u
+        g[nB:] = Jx.T @ gx + Jy.T @ gy
+        gaps = None
+        if self.barrier > 0:
+            gaps = self._gaps(theta)
+            # −β Σ log(sign (φ_j − φ_i)), j = next(i) (a permutation: every index hit once)
+            gb = self.barrier / gaps * self.sign
+            g[self.next] -= gb
+            g[np.arange(nB)] += gb
+        return g, (R, c, s, gx, gy, tx, ty, Jx, Jy, gaps)
+
+    def gradient(self, theta: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
+        """The gradient of energy at θ (restricted to `free` if given): one pass over S."""
+        g = self._gradient_parts(theta)[0]
+        return g if free is None else g[free]
+
+    def gradient_hessian(self, theta: np.ndarray, free: np.ndarray | None = None):
+        """(g, Hessian) of energy at θ; with `free` (sorted indices), both restricted to it.
+
+        With tangents t = (−R sin φ, R cos φ) the angle block of Jᵀ H J is
+        S ∘ (tx txᵀ + ty tyᵀ) + P ∘ (ty txᵀ − tx tyᵀ): one rank-2 product times S, plus entries
+        on consecutive loop vertices only (P's pattern)."""
+        nB, k = self.nB, self.k
+        g, (R, c, s, gx, gy, tx, ty, Jx, Jy, gaps) = self._gradient_parts(theta)
+        n_p = nB + 3 * k
         Hm = np.empty((n_p, n_p))
-        # Hxx tx txᵀ + Hxy tx tyᵀ + Hyx ty txᵀ + Hyy ty tyᵀ (elementwise), with one temporary
+        T = np.column_stack([tx, ty])
         bb = Hm[:nB, :nB]
-        tmp = np.empty_like(bb)
-        for n, (Hab, a, b) in enumerate(((self.Hxx, tx, tx), (self.Hxy, tx, ty), (self.Hyx, ty, tx), (self.Hyy, ty, ty))):
-            dst = bb if n == 0 else tmp
-            np.multiply(Hab, b[None, :], out=dst)
-            dst *= a[:, None]
-            if n:
-                bb += tmp
-        HJc = self.H @ Jc
-        cross = tx[:, None] * HJc[:nB] + ty[:, None] * HJc[nB:]
+        np.matmul(T, T.T, out=bb)
+        bb *= self.Hxx
+        i, j = np.arange(nB), self.next
+        pij = 0.5 * (ty[i] * tx[j] - tx[i] * ty[j])
+        bb[i, j] += pij
+        bb[j, i] += pij
+        HJx, HJy = self._apply_to_holes(Jx, Jy)
+        cross = tx[:, None] * HJx + ty[:, None] * HJy
         Hm[:nB, nB:] = cross
         Hm[nB:, :nB] = cross.T
-        Hm[nB:, nB:] = Jc.T @ HJc
+        Hm[nB:, nB:] = Jx.T @ HJx + Jy.T @ HJy
         # Second-derivative terms of the circle parametrisation.
-        Hm[np.arange(nB), np.arange(nB)] += -(gx * R * c + gy * R * s)
-        for h in range(k):
-            on = np.flatnonzero(self.loop_of == h + 1)
+        Hm[i, i] += -(gx * R * c + gy * R * s)
+        for h, on in enumerate(self.hole_slices):
             col = nB + 3 * h + 2
             t = -gx[on] * s[on] + gy[on] * c[on]
             Hm[on, col] += t
             Hm[col, on] += t
-        if self.barrier > 0:
-            gaps = self._gaps(theta)
-            i, j = np.arange(nB), self.next
-            # −β Σ log(sign (φ_j − φ_i)): d/dφ_j = −β/(φ_j − φ_i)·…, Hessian β/gap² on the pair
-            np.add.at(g, j, -self.barrier / gaps * self.sign)
-            np.add.at(g, i, self.barrier / gaps * self.sign)
+        if gaps is not None:
+            # the barrier's Hessian: β/gap² on each pair (i, next(i))
             h2 = self.barrier / gaps**2
-            np.add.at(Hm, (i, i), h2)
-            np.add.at(Hm, (j, j), h2)
-            np.add.at(Hm, (i, j), -h2)
-            np.add.at(Hm, (j, i), -h2)
-        return g, Hm
+            Hm[i, i] += h2
+            Hm[j, j] += h2
+            Hm[i, j] -= h2
+            Hm[j, i] -= h2
+        if free is None:
+            return g, Hm
+        return g[free], _submatrix(Hm, free)
+
+
+def _submatrix(A: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """A[keep][:, keep] for sorted `keep`, copied run by run (the gauge drops only a few entries,
+    so this is a handful of block copies instead of a gather of every element)."""
+    keep = np.asarray(keep)
+    breaks = np.flatnonzero(np.diff(keep) != 1) + 1
+    starts = np.concatenate([[0], breaks])
+    stops = np.concatenate([breaks, [keep.size]])
+    runs = [(int(a), int(b), int(keep[a])) for a, b in zip(starts, stops)]
+    out = np.empty((keep.size, keep.size))
+    for a, b, src in runs:
+        for c, d, src2 in runs:
+            out[a:b, c:d] = A[src : src + b - a, src2 : src2 + d - c]
+    return out
 
 
 def _initial_theta(prob: _BoundaryProblem, u0: np.ndarray) -> np.ndarray:
