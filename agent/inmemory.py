@@ -63,6 +63,7 @@ class InMemorySwarm:
         self._held: dict[int, list] = {}
         self.cut_off: set[int] = set()  # paused past the lease: traffic to it is lost
         self.groups: list[frozenset[int]] | None = None  # partition
+        self.cut_links: set[frozenset[int]] = set()  # links whose lease lapsed (cut_link)
         self.crashed: list[int] = []
         self.stats = BusStats()
         self.published: list[tuple[float, int, str, object]] = []
@@ -74,7 +75,7 @@ class InMemorySwarm:
         heapq.heappush(self._queue, (when, self._seq, target, event, token))
 
     def _connected(self, a: int, b: int) -> bool:
-        if a in self.cut_off or b in self.cut_off:
+        if a in self.cut_off or b in self.cut_off or frozenset((a, b)) in self.cut_links:
             return False
         return self.groups is None or any(a in g and b in g for g in self.groups)
 
@@ -204,6 +205,19 @@ class InMemorySwarm:
         self.groups = None
         for a, b in hidden:
             self._link(b, a, PeerJoined(b))
+
+    def cut_link(self, a: int, b: int):
+        """The lease of the one link between a and b lapsed (a starved host: the rest of the
+        mesh stays up): no traffic between them, and each sees the other leave."""
+        self.cut_links.add(frozenset((a, b)))
+        self._link(a, b, PeerLeft(a))
+        self._link(b, a, PeerLeft(b))
+
+    def restore_link(self, a: int, b: int):
+        """The link between a and b is back: each sees the other again."""
+        self.cut_links.discard(frozenset((a, b)))
+        self._link(a, b, PeerJoined(a))
+        self._link(b, a, PeerJoined(b))
 
     def step(self) -> bool:
         """Deliver the next event; False when nothing is left."""

@@ -17,12 +17,9 @@ from typing import Callable
 
 import numpy as np
 
-from poricov.agent.machine.ring import NEVER, Membership
+from poricov.agent.machine.ring import LATE_ADMISSION, NEVER, Membership
 
 FINAL_SLACK = 5
-LATE_ADMISSION = 50
-"""Rounds an admission notice may arrive after its first round (links that reorder — a delay with
-jitter — can let round values overtake it; the ring counts it late_admission); an older one is a replay."""
 """Async: a final-state notice counts only if the sender's last ψ we hold is this near the end."""
 
 Count = Callable[[str], None]

@@ -36,6 +36,10 @@ from poricov.protocol.messages import RingMembership
 
 NEVER = 1 << 62
 """dead_at of a member that has not left."""
+LATE_ADMISSION = 50
+"""Rounds an admission or re-link notice may arrive after its round (links that reorder — a delay
+with jitter — can let round values overtake it; counted late_admission / late_removal); an older
+one is a replay."""
 
 
 class Membership:
@@ -54,6 +58,8 @@ class Membership:
     moved_on      : peers whose Hello said they are past discovery (until their token goes).
     answered_views: (sender, epoch, size) of disjoint views we answered with ours (once each).
     sent_admissions: coordinator: our admission notices by joiner, re-sent when it asks again.
+    followed      : peer → the round we removed it from by following a member's re-link notice.
+    placed_at     : admitted joiner → the round it took its place from (the latest admission).
     """
 
     def __init__(self, ids=(), *, epoch: int = 0, member_since: int = 0, live: set[int] | None = None,
@@ -72,6 +78,8 @@ class Membership:
         self.moved_on: set[int] = set() if moved_on is None else moved_on
         self.answered_views: set[tuple[int, int, int]] = set() if answered_views is None else answered_views
         self.sent_admissions: dict[int, RingMembership] = {} if sent_admissions is None else sent_admissions
+        self.followed: dict[int, int] = {}
+        self.placed_at: dict[int, int] = {}
 
     def for_joining(self) -> Membership:
         """The view of an agent that leaves its ring to join one: no ring yet. What it knows of
@@ -89,11 +97,12 @@ class Membership:
         return 1 <= j <= n_agents or j in self.live or j in self.ids
 
     def is_admission(self, msg: RingMembership, sender: int, me: int, alive: tuple[int, ...], lockstep: bool) -> bool:
-        """An admission notice: from our coordinator (the lowest id of our ring), nothing removed,
-        our ring (lockstep: exactly) followed by one peer that is not in it."""
+        """An admission notice: from our coordinator (the lowest id of our ring and of the joiners
+        it admitted: one just placed at its own end may admit the next before we placed it),
+        nothing removed, our ring (lockstep: exactly) followed by one peer that is not in it."""
         ids = tuple(msg.ids)
         x = ids[-1]
-        if msg.removed or not alive or sender != min(alive) or me not in ids:
+        if msg.removed or not alive or sender != min(set(alive) | set(self.join_at)) or me not in ids:
             return False
         if x in alive or x == me:
             return False
@@ -209,6 +218,7 @@ class RingKeeper(Phase):
                 psi = {j: (m.psi_own if j == m.me else inbox.latest[j][1]) for j in members.ids}
                 psi[x] = inbox.latest[x][1]
             members.ids = insert_by_phase(members.ids, psi, x)
+            members.placed_at[x] = R
             del members.join_at[x]
             if members.dead_at.get(x, NEVER) <= R:
                 del members.dead_at[x]  # its old departure (a new notice, from a later round, stays)
@@ -218,6 +228,59 @@ class RingKeeper(Phase):
             m.log("info", "peer took its place in the ring", peer=x, ring=list(members.ids), round=m.t)
         if placed:
             self.maybe_admit()
+
+    # -- re-link notices ---------------------------------------------------------------------
+    def removal_notice(self, msg: RingMembership, sender: int) -> Next | None:
+        """A member re-linked its ring without msg.removed from round msg.round on: we follow it.
+
+        Liveliness is per link: when the one link between members a and b lapses (a starved host,
+        the rest of the mesh up), a sees b leave and b sees a leave, nobody else does. Followed
+        only by each agent's own liveliness, the ring would split into overlapping rings ([a, …],
+        [b, …] and the full one at the others) whose bars cross within a few rounds. So a notice
+        from a member of our ring (or one it removed: dead_at is never forgotten) that keeps us
+        in its ring removes the same peers here too, from its round — the earliest any notice
+        names, so the members agree whatever order the notices arrive in (a notice comes before
+        its sender's values of that round: a lockstep member cannot have passed it; later than
+        our round it is counted `late_removal` and taken from our round). A notice that removes
+        us says the ring went on without us: we leave and join again (poricov.agent.machine.phases.join).
+        The sender counts if it is in our ring at the notice's round, or if we removed it by
+        following a notice (members.followed) at most a round window before: the two ends of a
+        lapsed link each remove the other, and whichever notice comes first, the other still
+        counts. Ignored: a notice from anyone else (a resumed agent that lost every link, removed
+        by our own liveliness long ago), outside the rounds of the window and LATE_ADMISSION, or
+        of a ring without us. In a partition notices do not cross; a kill's all name one round."""
+        m, members = self.m, self.m.members
+        member = sender in members.ids and members.dead_at.get(sender, NEVER) > msg.round
+        if not member and not msg.round <= members.followed.get(sender, -NEVER) + m.inbox.window:
+            return None
+        if not m.inbox.in_window(msg.round, m.t) and not (0 <= m.t - msg.round <= LATE_ADMISSION):
+            m.count("stale_round" if msg.round < m.t else "future_round")
+            return None
+        if m.me in msg.removed:
+            if sender not in members.alive(m.t) or self.fresh_member or msg.round < members.member_since:
+                m.count("stale_view")
+                return None
+            return self.leave_for(tuple(msg.ids), sender, "a member re-linked without us")
+        if m.me not in msg.ids:
+            return None
+        changed = []
+        for x in msg.removed:
+            if x == sender or x not in members.ids or members.placed_at.get(x, -1) > msg.round:
+                continue  # (placed after the notice's round: a replay from before its admission)
+            R = msg.round if m.config.lockstep else m.t
+            if R < m.t:
+                m.count("late_removal")
+                R = m.t
+            if members.dead_at.get(x, NEVER) > R:
+                members.dead_at[x] = R
+                members.followed[x] = R
+                changed.append(x)
+        if not changed:
+            return None
+        m.count("removal_followed")
+        m.log("warning", "member re-linked without peers: following it", by=sender, removed=changed,
+              from_round=msg.round, round=m.t)
+        return self.advance()
 
     # -- views -------------------------------------------------------------------------------
     def publish_view(self):
@@ -239,8 +302,7 @@ class RingKeeper(Phase):
         self.unresolved.discard(sender)
         # (no liveliness check: a view can arrive before the token of its sender)
         if msg.removed:
-            pass  # a re-link notice: what the sender removed, not a ring to compare with ours (a
-            # partition removes on both sides alike); the views that decide are sent on re-appearance
+            return self.removal_notice(msg, sender)
         elif msg.round < members.member_since:
             m.count("stale_view")  # sent before we took our place (e.g. when we re-appeared)
         elif m.me not in ids and (sender in alive or set(ids) & self.out_of_step):

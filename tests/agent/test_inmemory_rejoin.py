@@ -119,6 +119,78 @@ def test_a_joiners_token_arriving_after_its_join_hello_does_not_hold_the_rounds(
     assert 4 not in m3.unresolved  # … until its Hello says it is joining
 
 
+LAPSES = [((1, 2), 0.02, 1), ((1, 2), 0.1, 2), ((2, 3), 0.05, 3), ((1, 4), 0.05, 4), ((3, 4), 0.2, 5)]
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "async"])
+@pytest.mark.parametrize("pair, seconds, seed", LAPSES, ids=[f"{a}-{b}-{s}s" for (a, b), s, _ in LAPSES])
+def test_a_lease_lapsed_on_one_link_ends_in_one_ring(shared, lockstep, pair, seconds, seed):
+    """A starved host lets the lease of ONE link lapse: its two ends see each other leave, the
+    rest of the mesh sees nothing. Each end re-links without the other; the others follow the
+    first re-link notices (RingKeeper.removal_notice), the two ends hear they were left out,
+    leave and are admitted again. Without that the three views of the ring drove the bars
+    across each other and an agent's round raised (lockstep: out of ring order; async: an
+    empty sector's imbalance)."""
+    a, b = pair
+    bus = swarm(shared, lockstep, seed=seed)
+    bus.run(until=at_round(20))
+    bus.cut_link(a, b)
+    bus.run(max_time=bus.now + seconds)
+    bus.restore_link(a, b)
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))
+    followed = sum(bus.machines[i].counters.get("removal_followed", 0) for i in (1, 2, 3, 4) if i not in pair)
+    assert followed >= 1  # the agents off the lapsed link followed a re-link notice
+    assert all(bus.machines[i].counters.get("ring_disorder", 0) == 0 for i in (1, 2, 3, 4))
+
+
+def planning_swarm(shared, lockstep, seed):
+    """Four agents, K* = 4 episodes, run until every one of them plans."""
+    sc = scenario_from_dict(dict(BASE, gains=dict(K_star=4, T_eps=5.0)))
+    bus = InMemorySwarm({i: AgentMachine(AgentConfig(agent_id=i, swarm=SWARM, scenario=sc, map_result=shared,
+                                                     lockstep=lockstep, round_period=0.01, keep_rounds=None))
+                         for i in range(1, 5)}, seed=seed)
+    bus.start()
+    bus.run(until=lambda b: all(m.state == "plan" for m in b.machines.values()))
+    return bus
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "async"])
+def test_a_lease_lapsed_while_planning_ends_in_one_ring(shared, lockstep):
+    """The same lapse while the agents plan: the two ends share the episodes out over rings of
+    three, the others over four; each end goes on to cover without the other, and they are
+    admitted again — one ring, one k*."""
+    bus = planning_swarm(shared, lockstep, seed=7)
+    bus.cut_link(1, 2)
+    bus.run(max_time=bus.now + 0.05)
+    bus.restore_link(1, 2)
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))
+    assert len({m.k_star for m in bus.machines.values()}) == 1
+
+
+def test_a_planner_evaluates_the_episodes_nobody_sent_after_stall_warning(shared):
+    """Views of the ring that differ share the episodes out differently, and an episode can fall
+    to nobody: after stall_warning a planner evaluates every episode it has not heard of
+    (Plan.stall_timer) — the same J^k bit for bit as its peers' (no episode_conflict)."""
+    from poricov.agent.events import TimerFired
+
+    bus = planning_swarm(shared, True, seed=7)
+    m1 = bus.machines[1]
+    m1.episodes.costs.clear()  # as if the episodes had been shared out to nobody
+    m1.episodes.mine.clear()
+    m1.phase.pending.clear()
+    m1.handle(TimerFired("plan.stall"), bus.now)
+    assert m1.counters.get("episodes_taken_over") == 4 and sorted(m1.phase.pending) == [1, 2, 3, 4]
+    for _ in range(4):
+        m1.handle(TimerFired("plan.episode"), bus.now)
+    assert sorted(m1.episodes.mine) == [1, 2, 3, 4]
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))
+    ref = bus.machines[3].episodes.costs
+    assert all(m1.episodes.mine[k] == ref[k] for k in ref) and "episode_conflict" not in m1.counters
+
+
 @pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "async"])
 def test_healed_partition_merges_into_the_ring_with_precedence(shared, lockstep):
     bus = swarm(shared, lockstep, seed=2)

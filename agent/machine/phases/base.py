@@ -167,6 +167,9 @@ class Phase:
     def episode_cost_in(self, k: int) -> Next | None:
         return None
 
+    def peer_planning(self, sender: int, choice: bool):
+        """A plan message (EpisodeCost, or a repeated EpisodeChoice: choice) from `sender`."""
+
     def episode_choice_in(self) -> Next | None:
         return None
 
@@ -341,6 +344,7 @@ class Phase:
             m.log("error", "two costs for one episode", k=msg.k, ours=costs[msg.k], theirs=msg.cost)
             return None
         costs[msg.k] = msg.cost
+        self.peer_planning(sender, choice=False)
         return self.episode_cost_in(msg.k)
 
     def msg_episode_choice(self, msg: EpisodeChoice, sender: int) -> Next | None:
@@ -348,7 +352,9 @@ class Phase:
         if msg.K != m.scenario.gains.K_star:
             m.count("episode_K_mismatch")
             return None
+        first = sender not in m.episodes.choices
         m.episodes.choices[sender] = msg.k_star
+        self.peer_planning(sender, choice=not first)
         return self.episode_choice_in()
 
     def msg_partition(self, msg: PartitionState, sender: int) -> Next | None:

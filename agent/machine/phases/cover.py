@@ -63,6 +63,7 @@ class Cover(RingKeeper):
         self.fresh_member = False
         self.out_of_step: set[int] = set()
         self.stall_round = -1  # our round when the stall watch was (re-)armed
+        self.disorder_round = -1  # lockstep: the last round whose members' bars were out of order
 
     def enter(self):
         m = self.m
@@ -123,7 +124,8 @@ class Cover(RingKeeper):
             if not self.lockstep_ready() or self.paced():
                 return None
             self.apply_joins()
-            self.compute_round(*self.lockstep_inputs())
+            if not self.lockstep_round():
+                return None
 
     def relink(self):
         """Members gone by our round leave the ring: epoch + 1, RingMembership published."""
@@ -161,6 +163,27 @@ class Cover(RingKeeper):
         p = np.array([m.p_own if j == m.me else p_box[j] for j in m.members.ids])
         return psi, p, {}
 
+    def lockstep_round(self) -> bool:
+        """Compute round t from the members' values — unless their bars are out of ring order:
+        then the members' views of the ring differ (a re-link notice one of them has not heard
+        yet, poricov.agent.machine.ring.RingKeeper.removal_notice), and no round is computed
+        from them: counted `ring_disorder` once a round, our view published, and the round waits
+        for the notice that mends it (the stall watch re-sends our state meanwhile)."""
+        m = self.m
+        psi, p, ages = self.lockstep_inputs()
+        try:
+            unwrap_ring(psi)
+        except ValueError:
+            if self.disorder_round != m.t:
+                self.disorder_round = m.t
+                m.count("ring_disorder")
+                m.log("warning", "members' bars out of ring order: the ring views differ", round=m.t,
+                      ring=list(m.members.ids))
+                self.publish_view()
+            return False
+        self.compute_round(psi, p, ages)
+        return True
+
     def compute_round(self, psi: np.ndarray, p: np.ndarray, ages: dict[int, int]):
         """What poricov.agent.swarm.swarm_round computes for this agent at round t (bit for bit)."""
         m = self.m
@@ -188,8 +211,10 @@ class Cover(RingKeeper):
             if loop is not None:
                 extra.update(loop.row)
             x, y = m.p_own.tolist()
+            if min(ml) > 0:  # (an empty sector: bars that meet — async values of mixed ages)
+                extra["imbalance"] = max(ml) / min(ml)
             m.metrics(t, psi=m.psi_own, m=ml[i], u=u_norm, J=float(J_i), x=x, y=y, agents=len(ring),
-                      epoch=m.members.epoch, imbalance=max(ml) / min(ml), **extra)
+                      epoch=m.members.epoch, **extra)
         m.psi_own, m.p_own, m.m_last = float(new_psi[i]), np.asarray(new_p, dtype=float), ml[i]
         m.inbox.drop_through(t)
         m.t = t + 1
@@ -201,8 +226,8 @@ class Cover(RingKeeper):
         self.relink()
         if self.lockstep_ready() and not self.paced():
             self.apply_joins()
-            self.compute_round(*self.lockstep_inputs())
-            return self.enter_round()
+            if self.lockstep_round():
+                return self.enter_round()
         return None
 
     def paced(self) -> bool:
@@ -320,6 +345,20 @@ class Cover(RingKeeper):
         """An external body's pose came in: the round start that waits for it goes on."""
         return self.enter_round() if body_waiting(self.m) else None
 
+    def peer_planning(self, sender: int, choice: bool):
+        """A peer still planning re-sends its plan every hello_period: it may be waiting for ours.
+        (It saw us leave and come back while it planned; we re-send only while a member of our
+        ring has not been seen covering, and it may not be in our ring.) Answered once per its
+        re-send — on its repeated choice, or on its costs while it has none — unless we have seen
+        it covering (two covering agents would answer each other for ever)."""
+        m = self.m
+        led = m.episodes
+        if led.choice is None or sender in led.cover_heard or sender == m.me:
+            return
+        if choice or sender not in led.choices:
+            m.count("plan_answered")
+            resend_plan(m)
+
     def resolved(self, j: int):
         self.unresolved.discard(j)
 
@@ -328,6 +367,13 @@ class Cover(RingKeeper):
         ok = super().accepts(msg, sender)
         if not ok and sender in m.members.ids and not m.inbox.in_window(msg.round, m.t):
             self.out_of_step.add(sender)  # evidence that we were left behind
+        members = m.members
+        if not ok and sender in members.live and sender not in members.join_at \
+                and sender not in members.alive(m.t) and not m.armed("cover.views"):
+            # a live peer outside our ring covers: it is in a ring we are not in, or in ours
+            # with an admission we missed — views go out until the rings agree (views_timer)
+            self.publish_view()
+            m.set_timer("cover.views", m.config.hello_period)
         return ok
 
     def final_near(self) -> bool:

@@ -89,6 +89,23 @@ class Plan(Phase):
                 m.set_timer("plan.episode", 0.0)
         return self.advance()
 
+    def stall_timer(self, event: TimerFired):
+        """Still planning after stall_warning: evaluate every episode nobody has sent yet, too.
+        Agents whose views of the ring differ (one link's lease lapsed: its two ends each saw the
+        other leave, nobody else did) share the episodes out differently, and an episode can fall
+        to nobody. Every agent computes J^k from the same inputs, so a copy agrees bit for bit
+        with any that arrives later (msg_episode_cost: no conflict)."""
+        m = self.m
+        K = m.scenario.gains.K_star
+        missing = [k for k in range(1, K + 1) if k not in m.episodes.costs and k not in self.pending]
+        if missing:
+            m.count("episodes_taken_over", len(missing))
+            m.log("warning", "evaluating the episodes nobody sent", episodes=missing)
+            self.pending.extend(missing)
+            if not m.armed("plan.episode"):
+                m.set_timer("plan.episode", 0.0)
+        super().stall_timer(event)
+
     def resend_timer(self, event: TimerFired):
         resend_plan(self.m)
         self.m.set_timer("plan.resend", self.m.config.hello_period)
