@@ -224,6 +224,7 @@ class RingKeeper(Phase):
                 del members.dead_at[x]  # its old departure (a new notice, from a later round, stays)
             members.sent_admissions.pop(x, None)
             members.epoch += 1
+            self.out_of_step.clear()  # evidence about the ring we had
             placed = True
             m.log("info", "peer took its place in the ring", peer=x, ring=list(members.ids), round=m.t)
         if placed:

@@ -315,3 +315,32 @@ def test_an_agent_that_lost_every_discovery_hello_is_answered_when_it_re_announc
     assert not any(type(getattr(a, "message", None)).__name__ == "Hello" for a in answer)  # it has moved on
     bus.run(until=finished, max_time=120)
     one_ring(bus, (1, 2, 3, 4))
+
+
+def test_a_stale_or_behind_member_is_no_evidence_that_we_were_left_behind(shared):
+    """Round values from a member far ahead of our window are evidence that the ring went on
+    without us; from one far behind they are not (it is the one left behind: a resumed agent),
+    and evidence about a ring we have since re-linked is dropped. Kept, a resumed agent's
+    view of a ring of its own made every member leave, and nobody was left to admit anyone
+    (a 5-minute wedge of 7 agents in a 600 s nemesis run)."""
+    from poricov.agent.events import PeerLeft
+    from poricov.protocol.messages import RingMembership
+
+    bus = swarm(shared, True, seed=3)
+    bus.run(until=at_round(30))
+    m2 = bus.machines[2]
+
+    def values(r):
+        state = PartitionState(envelope(SWARM, 3, round=r), psi=m2.psi_own, p_xi=(0.0, 0.0))
+        m2.handle(MessageReceived(keys.agent_key(SWARM, 3, "partition"), state), bus.now)
+
+    values(m2.t - 10)
+    assert 3 not in m2.phase.out_of_step  # behind: no evidence
+    values(m2.t + 10)
+    assert 3 in m2.phase.out_of_step  # ahead: evidence …
+    m2.handle(PeerLeft(3), bus.now)
+    bus.run(until=lambda b: 3 not in b.machines[2].ring)
+    assert 3 not in m2.phase.out_of_step  # … about a ring we no longer have
+    view = RingMembership(envelope(SWARM, 3, round=m2.t - 10), ids=(3,))  # the resumed agent, alone
+    m2.handle(MessageReceived(keys.ring_key(SWARM), view), bus.now)
+    assert m2.state == "cover"

@@ -43,7 +43,7 @@ class Cover(RingKeeper):
     alone_hold  : lockstep: alone in the ring, waiting merge_wait for peers to re-appear.
     alone_turn  : lockstep, alone after that wait: the "cover.alone" timer fired, one round is due.
     fresh_member: within merge_wait of our placement: members' views may predate it (stale_view).
-    out_of_step : ring members whose round values fell outside our window (we may be left behind).
+    out_of_step : ring members whose round values came ahead of our window (we may be left behind).
     """
 
     NAME = "cover"
@@ -135,6 +135,7 @@ class Cover(RingKeeper):
             return
         members.ids = tuple(i for i in members.ids if i not in gone)
         members.epoch += 1
+        self.out_of_step.clear()  # evidence about the ring we had
         for j in gone:
             m.inbox.drop_sender(j)
         m.publish_ring(RingMembership(m.env(m.t), ids=members.ids, removed=gone))
@@ -365,8 +366,9 @@ class Cover(RingKeeper):
     def accepts(self, msg, sender: int) -> bool:
         m = self.m
         ok = super().accepts(msg, sender)
-        if not ok and sender in m.members.ids and not m.inbox.in_window(msg.round, m.t):
-            self.out_of_step.add(sender)  # evidence that we were left behind
+        if not ok and sender in m.members.ids and msg.round > m.t + m.inbox.window:
+            self.out_of_step.add(sender)  # evidence that we were left behind (a member far
+            # behind us is the one left behind: a resumed agent alone in a ring of its own)
         members = m.members
         if not ok and sender in members.live and sender not in members.join_at \
                 and sender not in members.alive(m.t) and not m.armed("cover.views"):
