@@ -344,3 +344,33 @@ def test_a_stale_or_behind_member_is_no_evidence_that_we_were_left_behind(shared
     view = RingMembership(envelope(SWARM, 3, round=m2.t - 10), ids=(3,))  # the resumed agent, alone
     m2.handle(MessageReceived(keys.ring_key(SWARM), view), bus.now)
     assert m2.state == "cover"
+
+
+@pytest.mark.parametrize("ahead", [10 ** 6, 3], ids=["far-future", "plausible"])
+def test_a_joiner_refuses_a_forged_admission_or_gives_it_up_and_is_admitted(shared, ahead):
+    """A well-formed admission with the wrong round, to an agent asking to join: one far ahead
+    of the members' rounds it holds is counted and refused (Join.plausible_round); one it cannot
+    tell from a real one is given up after ADMISSION_STALLS stall warnings without its round's
+    values (Join.stall_timer), and the agent asks again — one ring in the end either way.
+    Adopted for good, a forged round 10⁶ ahead kept a joiner waiting for the rest of a nemesis run."""
+    from poricov.protocol.messages import RingMembership
+
+    bus = swarm(shared, True, seed=1)
+    bus.run(until=at_round(20))
+    bus.pause(4)
+    bus.run(max_time=bus.now + 3.0)
+    bus.expire(4)
+    bus.run(until=lambda b: b.machines[1].t >= 60)
+    bus.resume(4)
+    bus.run(until=lambda b: b.machines[4].state == "join" and b.machines[4].inbox.psi)
+    m4 = bus.machines[4]
+    R = max(m4.inbox.psi) + ahead
+    forged = RingMembership(envelope(SWARM, 1, round=R), ids=(1, 2, 3, 4))
+    m4.handle(MessageReceived(keys.ring_key(SWARM), forged), bus.now)
+    if ahead > 100:
+        assert m4.phase.admission is None and m4.counters.get("future_round", 0) >= 1
+    else:
+        assert m4.phase.admission is not None and m4.phase.admission[0] == R
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))
+    assert m4.counters.get("admission_abandoned", 0) == (0 if ahead > 100 else 1)

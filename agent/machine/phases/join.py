@@ -12,9 +12,13 @@ import numpy as np
 from poricov.agent.events import PeerLeft, TimerFired
 from poricov.agent.machine.inbox import RoundInbox
 from poricov.agent.machine.phases.base import Phase, goto
-from poricov.agent.machine.ring import NEVER
+from poricov.agent.machine.ring import LATE_ADMISSION, NEVER
 from poricov.agent.membership import entry_phase, entry_position, insert_by_phase, keeps_position
 from poricov.protocol.messages import RingMembership
+
+
+ADMISSION_STALLS = 2
+"""Stall warnings (config.stall_warning apart) an admission may wait to be placed."""
 
 
 class Join(Phase):
@@ -32,6 +36,7 @@ class Join(Phase):
         self.why = why
         self.target = target
         self.admission: tuple[int, tuple[int, ...], int] | None = None
+        self.stalls = 0  # stall warnings since the admission
 
     def enter(self):
         m = self.m
@@ -50,10 +55,27 @@ class Join(Phase):
         m.set_timer("join.request", m.config.hello_period)
 
     def stall_timer(self, event: TimerFired):
+        """Log what we wait for; an admission not placed after ADMISSION_STALLS warnings is given
+        up (a departure notice cancels it at the members, poricov.agent.machine.phases.base
+        departure_notice) and we ask again: its round's values are not coming (a member died
+        with them, or the notice was forged)."""
         m, adm = self.m, self.admission
         m.log("warning", "still not admitted", admission=None if adm is None else dict(round=adm[0], ring=list(adm[1])),
               waiting_for=self.waiting_for())
         m.set_timer("join.stall", m.config.stall_warning)
+        if adm is None:
+            return
+        self.stalls += 1
+        if self.stalls >= ADMISSION_STALLS:
+            R, base, _ = adm
+            m.count("admission_abandoned")
+            m.log("warning", "giving the admission up: asking again", round=R, ring=list(base))
+            m.publish_ring(RingMembership(m.env(R), ids=base, removed=(m.me,)))
+            self.admission, self.stalls = None, 0
+            m.members.ids, m.members.dead_at = (), {}
+            m.inbox = RoundInbox(m.inbox.window)
+            m.hello()
+            m.set_timer("join.request", m.config.hello_period)
 
     def on_peer_left(self, event: PeerLeft):
         m, j = self.m, event.agent_id
@@ -71,8 +93,28 @@ class Join(Phase):
         base = set(ids[:-1])
         if (ids[-1] == self.m.me and not msg.removed and self.admission is None and base
                 and sender == min(base) and (self.target is None or base & self.target)):
+            if not self.plausible_round(msg.round):
+                return None
             return self.adopt(msg, sender)
         return None
+
+    def plausible_round(self, R: int) -> bool:
+        """Could a coordinator have named R, judged by the members' latest round values we hold?
+        It names max(t + 2, T_ε/Δt) (RingKeeper.maybe_admit). A forged round far ahead (or a
+        replay far behind) adopted would have us wait for round-R values that never come. With
+        no round values held there is nothing to judge by (the stall watch gives up on it)."""
+        m = self.m
+        rounds = set(m.inbox.psi) | set(m.inbox.p)
+        if not rounds:
+            return True
+        hi = max(rounds)
+        if R > max(hi + m.inbox.window + 2, m.steps):
+            m.count("future_round")
+            return False
+        if R < hi - max(m.inbox.window, LATE_ADMISSION):
+            m.count("stale_round")
+            return False
+        return True
 
     def accepts(self, msg, sender: int) -> bool:
         if self.admission is None:
@@ -105,6 +147,7 @@ class Join(Phase):
         m = self.m
         R, base = msg.round, tuple(msg.ids[:-1])
         self.admission = (R, base, msg.env.epoch)
+        self.stalls = 0
         m.t = R
         m.members.ids = base
         m.members.dead_at = {}  # (not from liveliness: a member's token can reach us after its notice)
