@@ -184,6 +184,12 @@ def test_agents_drive_standin_ros2_robots_over_rmw_zenoh(tmp_path, base, procs):
     for t, ids in enumerate(trace.ids):
         for k, a in enumerate(ids):
             p = tuple(float(c) for c in trace.positions[t][k])
+            if t == 0 and p not in published[a]:
+                # round 0 may use a pose of the still robot from before the sniffer's link to it
+                # was up: the sniffer's first ones differ by the noise (σ = 0.002) and at most one
+                # motion step (v ≤ 0.2) — agents stand ≥ 0.2 apart
+                assert min(math.dist(p, q) for q in published[a]) < 0.05, (t, a)
+                continue
             assert p in published[a], (t, a)
             if t > 0:
                 lag.append(math.dist(p, (ext[(a, t - 1)]["tx"], ext[(a, t - 1)]["ty"])))
