@@ -62,6 +62,17 @@ class RoundInbox:
             return False
         return True
 
+    def notice_ok(self, r: int, t: int, count: Count) -> bool:
+        """A re-link notice of round r, around our round t: inside the window, or up to
+        LATE_ADMISSION rounds late (links that reorder); otherwise counted and refused."""
+        if r > t + self.window:
+            count("future_round")
+            return False
+        if r < t - max(self.window, LATE_ADMISSION):
+            count("stale_round")
+            return False
+        return True
+
     def accepts(self, r: int, sender: int, members: Membership, t: int, floor: bool, count: Count) -> bool:
         """Round-r values of `sender` we keep: from a member (or an admitted joiner whose "join"
         Hello is in, from its first round on), not below t when `floor` (lockstep: a round once

@@ -254,8 +254,7 @@ class RingKeeper(Phase):
         member = sender in members.ids and members.dead_at.get(sender, NEVER) > msg.round
         if not member and not msg.round <= members.followed.get(sender, -NEVER) + m.inbox.window:
             return None
-        if not m.inbox.in_window(msg.round, m.t) and not (0 <= m.t - msg.round <= LATE_ADMISSION):
-            m.count("stale_round" if msg.round < m.t else "future_round")
+        if not m.inbox.notice_ok(msg.round, m.t, m.count):
             return None
         if m.me in msg.removed:
             if sender not in members.alive(m.t) or self.fresh_member or msg.round < members.member_since:

@@ -64,12 +64,6 @@ class RowLog:
             self._fd = None
 
 
-def process_cpu_seconds() -> float:
-    """User + system CPU seconds of this process so far, every thread counted
-    (CLOCK_PROCESS_CPUTIME_ID: nanoseconds, where os.times() counts clock ticks)."""
-    return time.process_time()
-
-
 class CoverWindow:
     """What an agent's cover phase cost it, measured between its first and its latest round row:
     wall seconds, process CPU seconds, and what it received — counters() → cumulative (samples,
@@ -78,7 +72,7 @@ class CoverWindow:
     first and the latest, so every figure divides by rounds that were measured."""
 
     def __init__(self, counters: Callable[[], tuple], clock: Callable[[], float] = time.monotonic,
-                 cpu: Callable[[], float] = process_cpu_seconds):
+                 cpu: Callable[[], float] = time.process_time):
         self.counters, self.clock, self.cpu = counters, clock, cpu
         self.first: tuple | None = None
         self.last: tuple | None = None

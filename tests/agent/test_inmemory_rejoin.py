@@ -55,6 +55,14 @@ def at_round(r):
         b.machines[i].state == "cover" for i in b.alive)
 
 
+def left_behind(bus, pause_s, until):
+    """Agent 4 paused for pause_s, then its link lease runs out; the swarm goes on until `until`."""
+    bus.pause(4)
+    bus.run(max_time=bus.now + pause_s)
+    bus.expire(4)
+    bus.run(until=until)
+
+
 def one_ring(bus, ids):
     """Every live agent converged, in the same ring of exactly `ids`, balanced at the end."""
     live = [bus.machines[i] for i in sorted(bus.alive)]
@@ -74,10 +82,7 @@ def one_ring(bus, ids):
 def test_paused_agent_past_its_lease_is_readmitted(shared, lockstep):
     bus = swarm(shared, lockstep, seed=1)
     bus.run(until=at_round(20))
-    bus.pause(4)
-    bus.run(max_time=bus.now + (3.0 if lockstep else 0.1))  # the lease (async rounds go on meanwhile)
-    bus.expire(4)
-    bus.run(until=lambda b: b.machines[1].t >= 60)
+    left_behind(bus, 3.0 if lockstep else 0.1, until=lambda b: b.machines[1].t >= 60)  # (async rounds go on)
     assert 4 not in bus.machines[1].ring  # the swarm went on without it
     bus.resume(4)
     bus.run(until=finished, max_time=bus.now + 120)
@@ -101,10 +106,7 @@ def test_a_joiners_token_arriving_after_its_join_hello_does_not_hold_the_rounds(
 
     bus = swarm(shared, True, seed=1)
     bus.run(until=at_round(20))
-    bus.pause(4)
-    bus.run(max_time=bus.now + 3.0)
-    bus.expire(4)
-    bus.run(until=lambda b: b.machines[2].t >= 40)
+    left_behind(bus, 3.0, until=lambda b: b.machines[2].t >= 40)
     m2 = bus.machines[2]
     assert 4 not in m2.ring and 4 not in m2.live
     hello = Hello(envelope(SWARM, 4), role="agent", capabilities=("lockstep", "map.x", "join"))
@@ -357,10 +359,7 @@ def test_a_joiner_refuses_a_forged_admission_or_gives_it_up_and_is_admitted(shar
 
     bus = swarm(shared, True, seed=1)
     bus.run(until=at_round(20))
-    bus.pause(4)
-    bus.run(max_time=bus.now + 3.0)
-    bus.expire(4)
-    bus.run(until=lambda b: b.machines[1].t >= 60)
+    left_behind(bus, 3.0, until=lambda b: b.machines[1].t >= 60)
     bus.resume(4)
     bus.run(until=lambda b: b.machines[4].state == "join" and b.machines[4].inbox.psi)
     m4 = bus.machines[4]

@@ -12,7 +12,7 @@ import numpy as np
 from poricov.agent.events import PeerLeft, TimerFired
 from poricov.agent.machine.inbox import RoundInbox
 from poricov.agent.machine.phases.base import Phase, goto
-from poricov.agent.machine.ring import LATE_ADMISSION, NEVER
+from poricov.agent.machine.ring import NEVER
 from poricov.agent.membership import entry_phase, entry_position, insert_by_phase, keeps_position
 from poricov.protocol.messages import RingMembership
 
@@ -64,18 +64,15 @@ class Join(Phase):
               waiting_for=self.waiting_for())
         m.set_timer("join.stall", m.config.stall_warning)
         if adm is None:
-            return
+            return None
         self.stalls += 1
-        if self.stalls >= ADMISSION_STALLS:
-            R, base, _ = adm
-            m.count("admission_abandoned")
-            m.log("warning", "giving the admission up: asking again", round=R, ring=list(base))
-            m.publish_ring(RingMembership(m.env(R), ids=base, removed=(m.me,)))
-            self.admission, self.stalls = None, 0
-            m.members.ids, m.members.dead_at = (), {}
-            m.inbox = RoundInbox(m.inbox.window)
-            m.hello()
-            m.set_timer("join.request", m.config.hello_period)
+        if self.stalls < ADMISSION_STALLS:
+            return None
+        R, base, _ = adm
+        m.count("admission_abandoned")
+        m.log("warning", "giving the admission up: asking again", round=R, ring=list(base))
+        m.publish_ring(RingMembership(m.env(R), ids=base, removed=(m.me,)))
+        return goto("join", why="an admission was given up", target=self.target)
 
     def on_peer_left(self, event: PeerLeft):
         m, j = self.m, event.agent_id
@@ -105,16 +102,7 @@ class Join(Phase):
         no round values held there is nothing to judge by (the stall watch gives up on it)."""
         m = self.m
         rounds = set(m.inbox.psi) | set(m.inbox.p)
-        if not rounds:
-            return True
-        hi = max(rounds)
-        if R > max(hi + m.inbox.window + 2, m.steps):
-            m.count("future_round")
-            return False
-        if R < hi - max(m.inbox.window, LATE_ADMISSION):
-            m.count("stale_round")
-            return False
-        return True
+        return not rounds or m.inbox.admission_ok(R, max(rounds), m.steps, m.count)
 
     def accepts(self, msg, sender: int) -> bool:
         if self.admission is None:
