@@ -4,7 +4,7 @@ events, the supervisor's events — each reported with the first swarm round tha
     no_unscheduled_death  no agent process ends but by the schedule: a SIGKILL of a kill fault, the
                           exit 1 of a crash fault, exit 0 at the nemesis' stop
     rings_merge           no two live, connected agents stay in different rings longer than two
-                          link leases (6 s) after the last fault that separated them healed (a
+                          link leases (6 s at 3 s) after the last fault that separated them healed (a
                           partition between them, a pause of either, the start of either process,
                           the adversary's forged ring views)
     quiet_convergence     within 100 rounds of each quiet period's start (once every process the
@@ -45,8 +45,7 @@ from typing import Callable
 import msgpack
 import numpy as np
 
-LEASE_S = 3.0
-MERGE_S = 2 * LEASE_S
+LEASE_S = 3.0  # when the run's Zenoh configs do not say
 QUIET_ROUNDS = 100
 MEMORY_SLACK = 0.10
 GARBAGE_SETTLE_S = 5.0  # into the quiet period after an agent's first garbage burst: its memory baseline
@@ -96,6 +95,7 @@ class History:
     round_window: int = 100
     workload: Callable[[np.ndarray], np.ndarray] | None = None  # ψ in ring order → m (lockstep check)
     max_checked_rounds: int = 50_000
+    lease_s: float = LEASE_S  # the agents' link lease (their Zenoh configs'; the loopback one scales with N)
 
 
 def _result(held: bool, first_round: int | None, detail: str) -> dict:
@@ -217,11 +217,11 @@ def rings_merge(h: History, tl: _Timeline, t0: float) -> dict:
                     continue
                 since = differ_since.setdefault(key, when)
                 checked += 1
-                if when - max(since, _last_heal(h, a, b, when)) > MERGE_S:
+                if when - max(since, _last_heal(h, a, b, when)) > 2 * h.lease_s:
                     return _result(False, tl.round_at(when),
                                    f"agents {a} and {b} in different rings {when - since:.1f} s at t+{when - t0:.1f} s: "
                                    f"{views[a]} vs {views[b]}")
-    return _result(True, None, f"no two live connected agents apart > {MERGE_S:.0f} s after a heal "
+    return _result(True, None, f"no two live connected agents apart > {2 * h.lease_s:.0f} s after a heal "
                                f"({checked} pair-moments apart within the grace)")
 
 
@@ -548,8 +548,20 @@ def load_history(run_dir: str | Path) -> History:
                 quiet=[(cover + a, cover + b) for a, b in schedule["quiet"]], stop=float(stop),
                 lockstep=bool(schedule["lockstep"]), rss=rss, live_rows=live, r_a=float(scenario["metric"]["r_a"]),
                 imbalance=float(scenario["convergence"]["imbalance"]), u_max=float(scenario["convergence"]["u"]))
+    h.lease_s = _lease_s(run)
     _attach_world(h, run)
     return h
+
+
+def _lease_s(run: Path) -> float:
+    """The longest link lease in the agents' Zenoh configs (LEASE_S when there are none)."""
+    leases = []
+    for path in sorted((run / "zenoh").glob("agent-*.json")):
+        try:
+            leases.append(float(json.loads(path.read_text())["transport"]["link"]["tx"]["lease"]) / 1000.0)
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return max(leases, default=LEASE_S)
 
 
 def _attach_world(h: History, run: Path) -> None:

@@ -9,6 +9,7 @@ opened before fork (agents are started with subprocess) and is always closed.
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -64,6 +65,31 @@ def load_config(path: str | Path | None = None, *, mode: str | None = None,
     return conf
 
 
+def config_lease_ms(path: str | Path) -> int:
+    """The link lease (transport/link/tx/lease) of a Zenoh config file, in ms."""
+    import zenoh
+
+    return int(json.loads(zenoh.Config.from_file(str(path)).get_json("transport/link/tx/lease")))
+
+
+AGENTS_PER_CORE_AT_BASE_LEASE = 6
+"""Agent processes a core carries within the template's link lease (3 s: measured up to 12 agents
+on 2 cores through the map phase); loopback_lease_ms scales the lease beyond."""
+
+
+def loopback_lease_ms(n_agents: int, base_ms: int, cores: int | None = None) -> int:
+    """The link lease for a loopback swarm of n_agents processes on this host's cores: base_ms
+    while there are at most AGENTS_PER_CORE_AT_BASE_LEASE agents a core, growing in proportion
+    beyond. Liveliness is the failure detector; on a host with more busy processes than cores
+    a process waits its turn for the CPU, and a lease shorter than that wait declares live peers
+    gone — every lapse restarts discovery or the map phase, whose traffic and work starve the
+    links further. A SIGKILLed peer is still seen at once (its sockets close); only a stopped or
+    cut-off one is told by the lease, later by the same factor."""
+    cores = cores or os.cpu_count() or 1
+    factor = max(1.0, float(n_agents) / (AGENTS_PER_CORE_AT_BASE_LEASE * cores))
+    return int(round(base_ms * factor))
+
+
 def loopback_ports(base_port: int, agent_ids: Iterable[int], supervisor: bool = True) -> dict[int, int]:
     """Port of every participant: agent i on base + i, the supervisor (id 0) on base."""
     ports = {int(i): base_port + int(i) for i in agent_ids}
@@ -97,11 +123,13 @@ def loopback_config_dict(me: int, ports: dict[int, int], template: str | Path = 
 
 
 def write_loopback_config(path: str | Path, me: int, ports: dict[int, int],
-                          template: str | Path = LOOPBACK_CONFIG, order: Sequence[int] | None = None) -> Path:
+                          template: str | Path = LOOPBACK_CONFIG, order: Sequence[int] | None = None,
+                          lease_ms: int | None = None) -> Path:
     """Write a complete JSON config for participant `me` (the supervisor hands one to each agent).
 
     Built from the template's own JSON (via zenoh.Config.get_json, so the template's JSON5
-    comments and syntax are parsed by Zenoh itself), with this participant's endpoints.
+    comments and syntax are parsed by Zenoh itself), with this participant's endpoints and, if
+    given, lease_ms as its link lease.
     """
     import zenoh
 
@@ -115,6 +143,8 @@ def write_loopback_config(path: str | Path, me: int, ports: dict[int, int],
                      "gossip": _defined(json.loads(base.get_json("scouting/gossip")))},
         "transport": {"link": {"tx": _defined(json.loads(base.get_json("transport/link/tx")))}},
     }
+    if lease_ms is not None:
+        doc["transport"]["link"]["tx"]["lease"] = int(lease_ms)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=2) + "\n")

@@ -29,8 +29,8 @@ from poricov.runtime.node.process import DEFAULT_MACHINE
 from poricov.runtime.node.procmem import proc_memory
 from poricov.runtime.node.recorder import Recorder, to_jsonable
 from poricov.runtime.node.transport import round_of, sender_of
-from poricov.runtime.node.session import (DEFAULT_BASE_PORT, LOOPBACK_CONFIG, ZenohLink, load_config,
-                                   loopback_config_dict, loopback_ports, write_loopback_config)
+from poricov.runtime.node.session import (DEFAULT_BASE_PORT, LOOPBACK_CONFIG, ZenohLink, config_lease_ms, load_config,
+                                   loopback_config_dict, loopback_lease_ms, loopback_ports, write_loopback_config)
 
 SIGNALS = {"kill": signal.SIGKILL, "pause": signal.SIGSTOP, "resume": signal.SIGCONT, "term": signal.SIGTERM}
 
@@ -131,6 +131,8 @@ class Supervisor:
         self.swarm, self.out = swarm, Path(out).resolve()  # agents may run in another folder
         self.scenario_path, self.zenoh_config = scenario_path, zenoh_config
         self.base_port = base_port if base_port is not None else free_base_port(max(self.ids))
+        # explicit loopback: the template's lease, scaled with the agents a core
+        self.lease_ms = loopback_lease_ms(len(self.ids), config_lease_ms(LOOPBACK_CONFIG))
         self.machine, self.options = machine, dict(options or {})
         self.faults = [FaultRecord(int(f.at_iteration), str(f.kind), tuple(int(a) for a in f.agents))
                        for f in sorted(faults, key=lambda f: f.at_iteration)]
@@ -183,7 +185,7 @@ class Supervisor:
             return str(self.zenoh_config)
         ports = loopback_ports(self.base_port, self.ids)
         return str(write_loopback_config(self.out / "zenoh" / f"agent-{agent_id}.json", agent_id, ports,
-                                         order=self._dial_order))
+                                         order=self._dial_order, lease_ms=self.lease_ms))
 
     def _command(self, agent_id: int, config: str, out: Path, options: dict[str, str] | None = None) -> list[str]:
         cmd = [self.python, "-m", "poricov.runtime.node.process", "--swarm", self.swarm, "--id", str(agent_id),
@@ -228,7 +230,8 @@ class Supervisor:
         reports the tokens already there)."""
         if self.zenoh_config is None:
             o = loopback_config_dict(0, loopback_ports(self.base_port, self.ids), order=self._dial_order)
-            conf = load_config(LOOPBACK_CONFIG, listen=o["listen"], connect=o["connect"], multicast=False)
+            conf = load_config(LOOPBACK_CONFIG, listen=o["listen"], connect=o["connect"], multicast=False,
+                               lease_ms=self.lease_ms)
         else:
             conf = load_config(self.zenoh_config)
         self.link = ZenohLink(conf)

@@ -16,7 +16,7 @@ from poricov.agent.world import COARSE
 from poricov.mapper.inverse import InverseMap
 from poricov.protocol import keys
 from poricov.protocol.messages import Command, PartitionState, Position, envelope
-from poricov.agent.events import MessageReceived
+from poricov.agent.events import MessageReceived, PeerLeft
 from poricov.runtime.setup.prepare import prepare
 
 SWARM = "mem"
@@ -144,6 +144,37 @@ def test_a_lease_lapsed_on_one_link_ends_in_one_ring(shared, lockstep, pair, sec
     followed = sum(bus.machines[i].counters.get("removal_followed", 0) for i in (1, 2, 3, 4) if i not in pair)
     assert followed >= 1  # the agents off the lapsed link followed a re-link notice
     assert all(bus.machines[i].counters.get("ring_disorder", 0) == 0 for i in (1, 2, 3, 4))
+
+
+@pytest.mark.parametrize("victim,unlucky", [(3, 2), (1, 4), (2, 1)])
+def test_a_kill_whose_last_values_miss_one_peer_does_not_wedge_it(shared, victim, unlucky):
+    """SIGKILL drops what is still queued on some of the victim's links: its last round's values
+    reach all peers but one. The others re-link from the round after (they hold it) and their
+    notices reach the unlucky peer before the victim's token vanishes there; it must not wait
+    for values that will never come (the nemesis's rings_merge wedge): at PeerLeft it goes on
+    without the victim from its first missing round, and the ring is one again."""
+    bus = swarm(shared, True, seed=11)
+    bus.run(until=at_round(20))
+    link = bus._link
+
+    def lossy(src, dst, event):
+        if src == victim and dst == unlucky:
+            if isinstance(event, MessageReceived):
+                return  # the victim's last publications never leave on this link
+            if isinstance(event, PeerLeft):  # its token's removal comes after the others' notices
+                bus._push(bus.now + 0.5, dst, event)
+                return
+        link(src, dst, event)
+
+    bus._link = lossy
+    sent = len(bus.published)
+    bus.run(until=lambda b: any(s == victim and isinstance(msg, PartitionState) for _, s, _, msg in b.published[sent:]))
+    bus.kill(victim)
+    bus._link = link
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, tuple(i for i in (1, 2, 3, 4) if i != victim))
+    assert bus.machines[unlucky].counters.get("values_lost") == 1
+    assert all(bus.machines[i].counters.get("ring_disorder", 0) == 0 for i in bus.alive)
 
 
 def planning_swarm(shared, lockstep, seed):

@@ -198,11 +198,16 @@ def test_discovery_can_wait_for_start():
     assert m.state == "map"
 
 
-def test_hello_timer_rearms_and_peer_join_reannounces():
+def test_hello_timer_rearms_backing_off_and_peer_join_reannounces():
     m = machine(1)
     m.start(0.0)
-    a = m.handle(TimerFired("discover.hello"), 0.5)
-    assert published(a, Hello) and SetTimer("discover.hello", 0.5) in a
+    delays, t = [], 0.0
+    for _ in range(6):
+        t += 0.5
+        a = m.handle(TimerFired("discover.hello"), t)
+        assert published(a, Hello)
+        delays += [x.delay for x in a if isinstance(x, SetTimer) and x.name == "discover.hello"]
+    assert delays == [1.0, 2.0, 4.0, 4.0, 4.0, 4.0]  # doubling up to 8 hello periods
     assert published(m.handle(PeerJoined(3), 0.6), Hello)
     assert published(m.handle(Tick(0.7), 0.7)) == []
 

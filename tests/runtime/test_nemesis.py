@@ -154,14 +154,14 @@ def test_two_rings_that_stay_apart_after_the_heal_are_reported():
         h.views[a].append((T0 + 2.0, (1, 2)))
     got = check(h)
     r = got["rings_merge"]["first_broken_round"]
-    assert not got["rings_merge"]["held"] and abs(r - _round_at(T0 + 2.0 + checker.MERGE_S)) <= 30, r
+    assert not got["rings_merge"]["held"] and abs(r - _round_at(T0 + 2.0 + 2 * checker.LEASE_S)) <= 30, r
     # the same, while a partition separates them and for 6 s after it heals: held
     h.faults = [Span("partition", T0 + 1.9, T0 + 14.5, groups=((1, 2), (3,)))]
     h.stop = T0 + 20.0
     assert check(h)["rings_merge"]["held"]
     h.faults = [Span("partition", T0 + 1.9, T0 + 10.0, groups=((1, 2), (3,)))]
     r = check(h)["rings_merge"]["first_broken_round"]
-    assert abs(r - _round_at(T0 + 10.0 + checker.MERGE_S)) <= 30, r
+    assert abs(r - _round_at(T0 + 10.0 + 2 * checker.LEASE_S)) <= 30, r
 
 
 def test_a_quiet_period_that_does_not_converge_is_reported_from_its_first_round():

@@ -238,9 +238,21 @@ class Phase:
         members.join_fresh.discard(j)
         if j in members.join_at:
             self.cancel_admission(j)  # admitted but gone before it took its place
-        if j != m.me and j in members.ids and j not in members.dead_at:
-            members.dead_at[j] = self.departure_round(j)
-            m.log("warning", "peer left", peer=j, from_round=members.dead_at[j])
+        if j == m.me or j not in members.ids:
+            return
+        R = self.departure_round(j)
+        if j not in members.dead_at:
+            members.dead_at[j] = R
+            m.log("warning", "peer left", peer=j, from_round=R)
+        elif R < members.dead_at[j]:
+            # a member's notice named a later round: it holds j's values of rounds we never got
+            # (a SIGKILL lost them on our link alone) and never will, now j's token is gone —
+            # without j from our first missing round, as if this PeerLeft had come first (the
+            # others, past that round, take our notice as a late_removal)
+            m.count("values_lost")
+            m.log("warning", "peer left before its values of a round reached us", peer=j,
+                  from_round=R, notice_round=members.dead_at[j])
+            members.dead_at[j] = R
 
     def cancel_admission(self, j: int):
         m = self.m

@@ -9,6 +9,11 @@ from poricov.agent.events import PeerLeft, TimerFired
 from poricov.agent.machine.phases.base import Phase, goto
 from poricov.protocol.messages import CentreConsensus, Hello
 
+HELLO_BACKOFF = 2.0
+"""discover: each re-announcement waits this many times longer than the one before …"""
+HELLO_BACKOFF_MAX = 8.0
+"""… up to this many config.hello_period."""
+
 
 class Discover(Phase):
     """go: the start command is in (or not needed); joining: map, then join the running swarm."""
@@ -23,10 +28,17 @@ class Discover(Phase):
         self.go = not m.config.wait_for_start
         self.joining = m.config.join
         self.swarm_running = False  # a "cover" Hello was heard
+        self.hello_delay = m.config.hello_period * HELLO_BACKOFF  # after the next re-announcement
 
     def hello_timer(self, event: TimerFired):
-        self.m.hello()
-        self.m.set_timer("discover.hello", self.m.config.hello_period)
+        """Re-announce, each time HELLO_BACKOFF times later, up to HELLO_BACKOFF_MAX periods: a
+        newcomer's Hello is answered at once by everyone (Phase.msg_hello), so re-announcements
+        only mend lost messages — at a fixed period N discovering agents cost N² deliveries a
+        period, which under load starved the links whose lapses made them discover again."""
+        m = self.m
+        m.hello()
+        m.set_timer("discover.hello", self.hello_delay)
+        self.hello_delay = min(self.hello_delay * HELLO_BACKOFF, m.config.hello_period * HELLO_BACKOFF_MAX)
 
     def on_peer_left(self, event: PeerLeft):
         # before the swarm is assembled a vanished peer may still come back: forget its Hello
