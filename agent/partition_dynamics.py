@@ -9,29 +9,38 @@ mod 2π with the agents' ring order kept. Linearised about a balanced partition 
 
 The slowest mode of that diffusion has λ ≈ λ_2(L_cycle) ω̄ ~ (2π/N)² ω̄ (ω̄ = M/2π), so eq. 5
 needs O(N²) rounds. `momentum_step` is accelerated (second-order) consensus on the ring, each
-agent from its own past only — g_i = m_i − m_{i−1}, h = Δt k_ψ:
+agent from its own past only — g_i = m_i − m_{i−1}, h = Δt k_ψ, a gain α (h' = α h):
 
-  ψ_i^{t+1} = ψ_i^t + h g_i^t + β (ψ_i^t − ψ_i^{t−1}) + γ h (g_i^t − g_i^{t−1})   (eq. 5 + momentum)
+  ψ_i^{t+1} = ψ_i^t + α h g_i^t + β (ψ_i^t − ψ_i^{t−1}) + γ α h (g_i^t − g_i^{t−1})   (eq. 5 + momentum)
 
 γ = 0 is heavy-ball momentum, γ = β Nesterov's. Its fixed points are eq. 5's: at ψ^t = ψ^{t−1}
-also g^t = g^{t−1} (m is a function of ψ), and the step is eq. 5's. Linearised, per eigenvalue λ
-of L_cycle Ω and μ = hλ, the iteration on (δψ^t, δψ^{t−1}) has the roots of
+also g^t = g^{t−1} (m is a function of ψ), and the step is α times eq. 5's. Linearised, per
+eigenvalue λ of L_cycle Ω and μ = α h λ, the iteration on (δψ^t, δψ^{t−1}) has the roots of
 
   z² − (1 + β − (1 + γ) μ) z + (β − γ μ) = 0,
 
 both inside the unit circle iff |β − γμ| < 1 and 0 < (1 + 2γ) μ < 2 (1 + β) (Jury). So the
 step is stable iff these hold for every non-zero eigenvalue λ of L_cycle Ω; as they are linear in
 μ, sufficient (and at μ̂ necessary when ω̂ ≡ ω_max): they hold at μ → 0 (|β| < 1) and at
-μ̂ = h ω_max λ_max(L_cycle) (`momentum_stable`). (λ = 0, the rotation of the balanced family,
-gives z = 1 and z = β: the equilibria form a curve, as for eq. 5.)
+μ̂ = α h ω_max λ_max(L_cycle) (`momentum_stable`). (λ = 0, the rotation of the balanced family,
+gives z = 1 and z = β: the equilibria form a curve, as for eq. 5.) The same holds for "every root
+within radius r" with z = r w: |β − γμ| ≤ r² and |1 + β − (1 + γ)μ| ≤ r + (β − γμ)/r, again
+linear in μ, so the two ends of [μ_min, μ̂] decide the rate of every mode between them.
 
-`momentum_coefficients` puts the slowest mode μ_min = h λ_min at the double root 1 − √μ_min and
-every faster one at a modulus no larger — O(N) rounds, where eq. 5 decays like (1 − μ_min)^t —
-with γ = β/μ̂, which makes the fastest mode eq. 5's (roots 0 and 1 − μ̂): heavy-ball alone
-(γ = 0) leaves every mode ringing at √β, and at a jump of the workloads (a detour or a buffer
-rank changing as a bar crosses a hole's span) that ringing keeps a limit cycle going. With these
-coefficients the step is stable whenever eq. 5's sufficient condition μ̂ < 2 holds. λ_min comes
-from the shared map (poricov.agent.swarm.spectral_floor).
+`momentum_coefficients` uses that: with κ = λ̂/λ_min (λ̂ = ω_max λ_max(L_cycle), λ_min from the
+shared map, poricov.agent.swarm.spectral_floor) it picks the rate r and (α, β, γ) so that the
+slowest mode μ_min = α h λ_min has the double root r (then (1 − r)² = μ_min) and the fastest,
+μ̂ = α h λ̂, the roots −r and −(1 − θ) r (θ = MOMENTUM_DAMPING): both ends sit on the radius-r
+conditions, so every mode of every L_cycle Ω with ω̂ ≤ ω_max and λ ≥ λ_min has modulus ≤ r, and
+r solves (1 − r)² κ = (1 + r)(1 + (1 − θ) r). θ = 0 is the optimal heavy-ball method,
+r = (√κ − 1)/(√κ + 1); θ = 1 gives the fastest mode the roots 0 and −r. r ≈ 1 − c/√κ with
+c = 2 (θ = 0), √3 (θ = ½), √2 (θ = 1): O(N) rounds, where eq. 5 decays like (1 − h λ_min)^t.
+θ > 0 is kept because heavy-ball alone leaves every mode ringing at r, and at a jump of the
+workloads (a detour or a buffer rank changing as a bar crosses a hole's span) that ringing keeps
+a limit cycle going (θ = 0 stalls at imbalance 1.03 after the bench's kill at N = 48); γ > 0
+damps the fast modes, which a jump excites. The step h' = α h follows from κ alone — μ̂ =
+(1 + r)(1 + (1 − θ) r) whatever Δt k_ψ is — and may exceed eq. 5's bound (μ̂ < 2): the momentum
+terms keep it stable (momentum_stable holds for every κ > 1).
 """
 from __future__ import annotations
 
@@ -45,6 +54,10 @@ from poricov.agent.partition import TWO_PI, unwrap_ring
 PARTITION_UPDATES = ("paper", "momentum")
 """Scenario key partition.update: "paper" — eq. 5 (partition_step); "momentum" — eq. 5 with
 momentum (momentum_step, coefficients momentum_coefficients)."""
+MOMENTUM_DAMPING = 0.5
+"""θ of momentum_coefficients: at the fastest mode μ̂ the roots are −r and −(1 − θ) r (their
+product (1 − θ) r²). 0: heavy-ball, fastest but ringing at workload jumps; 1: the fastest mode's
+second root at 0; ½ keeps most of the heavy-ball rate (r ≈ 1 − √3/√κ against 1 − 2/√κ)."""
 MOMENTUM_REACH = 0.25
 """momentum_step's order guard: a bar moves at most this fraction of the gap on the side it moves
 toward, so every gap keeps at least 1 − 2·0.25 = ½ of itself a step and no sector ever empties
@@ -76,11 +89,13 @@ def stable_step_bound(k_psi: float, omega_max: float, n: int) -> float:
     return 2.0 / den if den > 0 else float("inf")
 
 
-def momentum_stable(k_psi: float, dt: float, omega_max: float, n: int, beta: float, gamma: float = 0.0) -> bool:
+def momentum_stable(k_psi: float, dt: float, omega_max: float, n: int, beta: float, gamma: float = 0.0,
+                    gain: float = 1.0) -> bool:
     """The momentum step's stability condition for every Ω with ω̂ ≤ ω_max: |β| < 1, and at
-    μ̂ = Δt k_ψ ω_max λ_max(L_cycle): |β − γ μ̂| < 1 and (1 + 2γ) μ̂ < 2 (1 + β) (module docstring;
-    the conditions are linear in μ, so the ends of (0, μ̂] decide). Necessary at μ̂ when ω̂ ≡ ω_max."""
-    mu_hat = step_stability_number(k_psi, dt, omega_max, n)
+    μ̂ = α Δt k_ψ ω_max λ_max(L_cycle) (α = gain): |β − γ μ̂| < 1 and (1 + 2γ) μ̂ < 2 (1 + β)
+    (module docstring; the conditions are linear in μ, so the ends of (0, μ̂] decide). Necessary
+    at μ̂ when ω̂ ≡ ω_max."""
+    mu_hat = float(gain) * step_stability_number(k_psi, dt, omega_max, n)
     b, g = float(beta), float(gamma)
     return abs(b) < 1.0 and abs(b - g * mu_hat) < 1.0 and (1.0 + 2.0 * g) * mu_hat < 2.0 * (1.0 + b)
 
@@ -103,24 +118,31 @@ def linearised_lambda_min(omega: np.ndarray, anchored: int | None = None) -> flo
     return float(np.linalg.eigvalsh(a)[1])
 
 
-def momentum_coefficients(k_psi: float, dt: float, lam_min: float, omega_max: float, n: int) -> tuple[float, float]:
-    """(β, γ) of the momentum step: with μ_min = Δt k_ψ λ_min (λ_min the smallest non-zero
-    eigenvalue of the linearisation, linearised_lambda_min) and μ̂ = Δt k_ψ ω_max λ_max(L_cycle),
-    β = (1 − √μ_min)² / (1 − μ_min/μ̂), γ = β/μ̂; (0, 0) — eq. 5 — when μ_min ∉ (0, 1) or μ̂ ≤ μ_min.
+def momentum_coefficients(k_psi: float, dt: float, lam_min: float, omega_max: float, n: int,
+                          damping: float = MOMENTUM_DAMPING) -> tuple[float, float, float]:
+    """(β, γ, α) of the momentum step (α its gain: h' = α Δt k_ψ). With κ = ω_max λ_max(L_cycle)/λ_min
+    (λ_min the smallest non-zero eigenvalue of the linearisation, linearised_lambda_min) and
+    θ = damping, r is the root in (0, 1) of (1 − r)² κ = (1 + r)(1 + (1 − θ) r), and
+    α = (1 − r)²/μ_min, γ = θ r²/(α (μ̂ − μ_min)), β = r² + α γ μ_min, where μ_min = Δt k_ψ λ_min and
+    μ̂ = Δt k_ψ ω_max λ_max(L_cycle) (so α μ_min = (1 − r)², α μ̂ = (1 + r)(1 + (1 − θ) r)).
+    (0, 0, 1) — eq. 5 — when μ_min ≤ 0 or κ ≤ 1.
 
-    The slowest mode then has the double root 1 − √μ_min (the discriminant of its characteristic
-    polynomial vanishes: β − γμ_min = (1 − √μ_min)²), a faster one with complex roots has modulus
-    √(β (1 − μ/μ̂)) < 1 − √μ_min, and the fastest (μ = μ̂) has the roots 0 and 1 − μ̂, as eq. 5.
-    The error decays like (1 − √μ_min)^t (while |1 − μ̂| is smaller, as at Table I's step: μ̂ ≈ 1.4);
-    as μ_min ~ (2π/N)² ω̄ that is O(N) rounds. A λ_min
-    estimated low only slows the rate to 1 − √(Δt k_ψ λ_estimate); estimated high leaves the
-    slowest mode on a real root, slower still. Stable whenever μ̂ < 2 (momentum_stable)."""
+    The slowest mode then has the double root r, the fastest the roots −r and −(1 − θ) r, and
+    every mode between them modulus ≤ r (module docstring): the error decays like r^t,
+    r ≈ 1 − √(3/κ) at θ = ½, O(N) rounds as λ_min ~ (2π/N)² ω̄. A λ_min estimated low only
+    slows the rate (r is the rate for every λ ≥ the estimate); estimated high leaves the slowest
+    mode on a real root, slower. Stable for every κ > 1 (momentum_stable with gain α)."""
     h = float(dt) * float(k_psi)
     mu_min, mu_hat = h * float(lam_min), h * float(omega_max) * cycle_lambda_max(n)
-    if not (0.0 < mu_min < 1.0 and mu_hat > mu_min):
-        return 0.0, 0.0
-    beta = float((1.0 - np.sqrt(mu_min)) ** 2 / (1.0 - mu_min / mu_hat))
-    return (beta, beta / mu_hat) if beta < 1.0 else (0.0, 0.0)
+    if not (mu_min > 0.0 and mu_hat > mu_min):
+        return 0.0, 0.0, 1.0
+    kappa, theta = mu_hat / mu_min, float(damping)
+    # (κ − 1 + θ) r² − (2κ + 2 − θ) r + (κ − 1) = 0, its smaller root (as c / q: no cancellation)
+    b_, c_ = 2.0 * kappa + 2.0 - theta, kappa - 1.0
+    r = 2.0 * c_ / (b_ + np.sqrt(b_ * b_ - 4.0 * (kappa - 1.0 + theta) * c_))
+    alpha = (1.0 - r) ** 2 / mu_min
+    gamma = theta * r * r / (alpha * (mu_hat - mu_min))
+    return float(r * r + alpha * gamma * mu_min), float(gamma), float(alpha)
 
 
 def partition_step(psi: np.ndarray, m: np.ndarray, k_psi: float, dt: float,
@@ -142,16 +164,16 @@ def partition_step(psi: np.ndarray, m: np.ndarray, k_psi: float, dt: float,
 
 def momentum_step(psi: np.ndarray, psi_prev: np.ndarray, m: np.ndarray, m_prev: np.ndarray | None,
                   k_psi: float, dt: float, beta: float, gamma: float = 0.0, anchor: int | None = None,
-                  order_guard: bool = True, reach: float = MOMENTUM_REACH) -> np.ndarray:
-    """One step of eq. 5 with momentum (module docstring), g_i = m_i − m_{i−1}:
-    ψ_i^{t+1} = ψ_i^t + Δt k_ψ g_i^t + β (ψ_i^t − ψ_i^{t−1}) + γ Δt k_ψ (g_i^t − g_i^{t−1}).
+                  order_guard: bool = True, reach: float = MOMENTUM_REACH, gain: float = 1.0) -> np.ndarray:
+    """One step of eq. 5 with momentum (module docstring), g_i = m_i − m_{i−1}, α = gain:
+    ψ_i^{t+1} = ψ_i^t + α Δt k_ψ g_i^t + β (ψ_i^t − ψ_i^{t−1}) + γ α Δt k_ψ (g_i^t − g_i^{t−1}).
 
     psi_prev : (N,) ψ^{t−1} of the same ring members, m_prev (N,) their workloads m^{t−1} (None:
-               no difference term). Pass psi and None where there is no past: the step is then
-               eq. 5's wherever the guard is idle — near every fixed point — and bit for bit
+               no difference term). Pass psi, None and gain 1 where there is no past: the step is
+               then eq. 5's wherever the guard is idle — near every fixed point — and bit for bit
                partition_step's with reach = ½. ψ_i^t − ψ_i^{t−1} is read mod 2π in [−π, π)
                (the order guard keeps every move under π).
-    beta, gamma : the coefficients (momentum_coefficients); stable iff momentum_stable.
+    beta, gamma, gain : the coefficients (momentum_coefficients); stable iff momentum_stable.
     anchor, order_guard : as in partition_step — the anchor holds (no momentum either), and the
                guard clips the whole move, momentum included, to `reach` of the gap it moves
                into, so bars never cross and (reach < ½) never meet: each gap keeps ≥ 1 − 2 reach
@@ -159,6 +181,7 @@ def momentum_step(psi: np.ndarray, psi_prev: np.ndarray, m: np.ndarray, m_prev: 
     Fixed points: a clip keeps a move's sign, so (ψ, ψ) is fixed iff eq. 5's step is zero there.
     """
     pt, step = _eq5_step(psi, m, k_psi, dt)
+    step = float(gain) * step
     prev = np.asarray(psi_prev, dtype=float).reshape(-1)
     if prev.shape != pt.shape:
         raise ValueError(f"momentum_step needs one previous phase per phase: {pt.size} phases, "
@@ -167,7 +190,7 @@ def momentum_step(psi: np.ndarray, psi_prev: np.ndarray, m: np.ndarray, m_prev: 
     move = step + float(beta) * velocity
     if m_prev is not None:
         _, step_prev = _eq5_step(prev, m_prev, k_psi, dt)
-        move = move + float(gamma) * (step - step_prev)
+        move = move + float(gamma) * (step - float(gain) * step_prev)
     return _advance(pt, move, anchor, order_guard, float(reach))
 
 

@@ -6,7 +6,8 @@ A round t, in lockstep (the order the runtime's --lockstep mode reproduces exact
   3. agent i: (Ĵ_i, ∇Ĵ_i) at p̂_i^t over its sector, u_i = −k_p (1+σ_i)⁻² ∇Ĵ_i (eq. u),
      p̂_i^{t+1} = safe_step(p̂_i^t, u_i) against the others' p̂^t;
   4. ψ^{t+1} = ψ^t + Δt k_ψ (m_i − m_{i−1}) (eq. 5), the anchor of Alg. 2 (if any) held; with
-     ControlParams.update = "momentum" plus the momentum terms of ψ^{t−1}, m^{t−1} (partition_update).
+     ControlParams.update = "momentum", at the gain α and with the momentum terms of ψ^{t−1},
+     m^{t−1} (partition_update).
 Agents are kept in ring order; `ids` carries their 1-based paper ids across failures.
 """
 from __future__ import annotations
@@ -110,20 +111,23 @@ def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Con
 def partition_update(world: World, psi: np.ndarray, psi_prev: np.ndarray | None, m: np.ndarray,
                      g: ControlParams, anchor: int | None = None, m_prev: np.ndarray | None = None) -> np.ndarray:
     """ψ^{t+1} from ψ^t, m^t (and ψ^{t−1}, m^{t−1}): g.update "paper" is eq. 5 (partition_step, the
-    past unused); "momentum" is momentum_step with momentum_coefficients(k_ψ, Δt, λ_min, ω_max, N),
-    λ_min = spectral_floor(world, N, the anchor's phase while Alg. 2 holds it) — the map, N and
-    the anchor's phase, all known to every agent. psi_prev None: no past (eq. 5's step); m_prev
-    None with psi_prev given: m^{t−1} = the workloads of psi_prev (the same numbers, recomputed)."""
+    past unused); "momentum" is momentum_step with (β, γ, α) = momentum_coefficients(k_ψ, Δt, λ_min,
+    ω_max, N), λ_min = spectral_floor(world, N, the anchor's phase while Alg. 2 holds it) — the
+    map, N and the anchor's phase, all known to every agent. psi_prev None: no past — eq. 5's
+    step, at gain 1 (the gain α > 1 from rest would first amplify the fast modes, |1 − α μ̂| > 1;
+    eq. 5's step within its bound μ̂ < 2 shrinks every mode, and the iteration runs at rate r
+    from there); m_prev None with psi_prev given: m^{t−1} = the workloads of psi_prev (the same
+    numbers, recomputed)."""
     if g.update == "paper":
         return partition_step(psi, m, g.k_psi, g.dt, anchor=anchor)
     n = len(psi)
     lam = spectral_floor(world, n, None if anchor is None else float(psi[anchor]))
-    beta, gamma = momentum_coefficients(g.k_psi, g.dt, lam, world.workload.omega_max, n)
+    beta, gamma, gain = momentum_coefficients(g.k_psi, g.dt, lam, world.workload.omega_max, n)
     if psi_prev is None:
-        psi_prev, m_prev = psi, None
+        psi_prev, m_prev, gain = psi, None, 1.0
     elif m_prev is None:
         m_prev = world.workload.sector_workloads(psi_prev)
-    return momentum_step(psi, psi_prev, m, m_prev, g.k_psi, g.dt, beta, gamma, anchor=anchor)
+    return momentum_step(psi, psi_prev, m, m_prev, g.k_psi, g.dt, beta, gamma, anchor=anchor, gain=gain)
 
 
 def ring_past(ids: tuple[int, ...], t: int, last: dict | None) -> tuple[np.ndarray | None, np.ndarray | None]:

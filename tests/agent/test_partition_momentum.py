@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from poricov.agent.partition import TWO_PI, ring_gaps, unwrap_ring
 from poricov.agent.partition_dynamics import (
+    MOMENTUM_DAMPING,
     MOMENTUM_REACH,
     balance_partition,
     cycle_lambda_max,
@@ -70,7 +71,7 @@ def lap_omega_eigs(psi):
     return np.sort(np.linalg.eigvalsh(s[:, None] * lap * s[None, :]))
 
 
-def jacobian(psi_star, dt, beta, gamma, anchor=None, eps=1e-6):
+def jacobian(psi_star, dt, beta, gamma, anchor=None, eps=1e-6, gain=1.0):
     """Central-difference Jacobian of the implemented (ψ^t, ψ^{t−1}) ↦ (momentum_step(…), ψ^t) at
     (ψ*, ψ*) on the smooth ring, restricted to Σ δψ^t = Σ δψ^{t−1} = 0 (invariant; its complement
     is the neutral rotation of the balanced family, z ∈ {1, β}) — or, with an anchor, to the
@@ -81,7 +82,7 @@ def jacobian(psi_star, dt, beta, gamma, anchor=None, eps=1e-6):
     def F(x):
         cur, prev = pt + x[:n], pt + x[n:]
         new = momentum_step(cur, prev, smooth_workloads(cur), smooth_workloads(prev), K_PSI, dt, beta, gamma,
-                            anchor=anchor, order_guard=False)
+                            anchor=anchor, order_guard=False, gain=gain)
         return np.concatenate([wrap(unwrap_ring(new) - pt), x[:n]])
 
     J = np.column_stack([(F(e) - F(-e)) / (2 * eps) for e in eps * np.eye(2 * n)])
@@ -127,17 +128,18 @@ def test_fixed_points_are_eq_5s():
     f = WorkloadField(MIX, paper_density, 6, 0.005)
     run = balance_partition(f.sector_workloads, TWO_PI * np.arange(6) / 6, K_PSI, DT, 1 + 1e-12, 2000)
     psi = run.psi
-    beta, gamma = momentum_coefficients(K_PSI, DT, linearised_lambda_min(f.marginal_density(psi)), f.omega_max, 6)
-    assert 0 < beta < 1 and gamma > 0
+    beta, gamma, gain = momentum_coefficients(K_PSI, DT, linearised_lambda_min(f.marginal_density(psi)), f.omega_max, 6)
+    assert 0 < beta < 1 and gamma > 0 and gain > 1
     # an eq. 5 equilibrium, at rest, stays put under the momentum step …
     m = f.sector_workloads(psi)
-    out = momentum_step(psi, psi, m, m, K_PSI, DT, beta, gamma)
+    out = momentum_step(psi, psi, m, m, K_PSI, DT, beta, gamma, gain=gain)
     np.testing.assert_allclose(wrap(out - psi), 0.0, atol=1e-10)
     # … and where the momentum step comes to rest (ψ^{t+1} = ψ^t = ψ^{t−1}) the sectors balance
     p, prev, m_prev = TWO_PI * np.arange(6) / 6 + 0.2, None, None
     for _ in range(400):
         m = f.sector_workloads(p)
-        p, prev, m_prev = momentum_step(p, p if prev is None else prev, m, m_prev, K_PSI, DT, beta, gamma), p, m
+        p, prev, m_prev = momentum_step(p, p if prev is None else prev, m, m_prev, K_PSI, DT, beta, gamma,
+                                        gain=1.0 if prev is None else gain), p, m
     assert imbalance(f.sector_workloads(p)) < 1 + 1e-9
     np.testing.assert_allclose(wrap(p - prev), 0.0, atol=1e-10)
 
@@ -221,46 +223,82 @@ def test_momentum_stable_is_exact_at_mu_hat_on_a_uniform_disk(n):
     assert not momentum_stable(K_PSI, 0.1, w, n, 1.0) and not momentum_stable(K_PSI, 0.1, w, n, -1.0)
 
 
-def test_the_coefficients_are_stable_wherever_eq_5s_bound_holds():
+def test_the_coefficients_are_stable_for_every_step():
+    """momentum_stable (the Jury conditions at μ̂ = α Δt k_ψ ω_max λ_max) holds for the coefficients
+    inside eq. 5's bound and beyond it, and the gain puts μ̂ at (1 + r)(1 + (1 − θ) r), whatever Δt is."""
     for n in (2, 3, 6, 24, 96):
         for omega_max in (0.5, 1.75, 4.0):
             bound = stable_step_bound(K_PSI, omega_max, n)
-            for dt in (0.1 * bound, 0.5 * bound, 0.99 * bound):
+            for dt in (0.01 * bound, 0.1 * bound, 0.5 * bound, 0.99 * bound, 3.0 * bound):
                 for lam_min in (1e-4, 0.01, 0.3):
-                    beta, gamma = momentum_coefficients(K_PSI, dt, lam_min, omega_max, n)
-                    assert 0 <= beta < 1 and gamma >= 0
-                    assert momentum_stable(K_PSI, dt, omega_max, n, beta, gamma), (n, omega_max, dt, lam_min)
+                    for theta in (0.0, MOMENTUM_DAMPING, 1.0):
+                        beta, gamma, gain = momentum_coefficients(K_PSI, dt, lam_min, omega_max, n, damping=theta)
+                        assert 0 <= beta < 1 and gamma >= 0 and gain > 0
+                        assert momentum_stable(K_PSI, dt, omega_max, n, beta, gamma, gain=gain), (n, omega_max, dt,
+                                                                                                  lam_min, theta)
+                        h = gain * K_PSI * dt
+                        r = 1 - np.sqrt(h * lam_min)
+                        assert h * omega_max * cycle_lambda_max(n) == pytest.approx((1 + r) * (1 + (1 - theta) * r))
+    assert momentum_coefficients(K_PSI, DT, 5.0, 1.0, 6) == (0.0, 0.0, 1.0)  # κ < 1: eq. 5
+
+
+def stated_rate(kappa, theta):
+    """The root in (0, 1) of (1 − r)² κ = (1 + r)(1 + (1 − θ) r) (partition_dynamics' module docstring)."""
+    r = np.roots([kappa - 1 + theta, -(2 * kappa + 2 - theta), kappa - 1])
+    return float(min(r.real[(r.real > 0) & (r.real < 1)]))
 
 
 @pytest.mark.parametrize("anchored", [None, 3])
-def test_the_coefficients_give_the_rate_one_minus_sqrt_mu_min(anchored):
+@pytest.mark.parametrize("theta", [0.0, MOMENTUM_DAMPING, 1.0])
+def test_the_coefficients_give_the_stated_rate(anchored, theta):
     """On the smooth ring (ω̂ varying) with λ_min = linearised_lambda_min at the balanced bars —
-    free and anchored — the implemented step's spectral radius is 1 − √(Δt k_ψ λ_min) (eq. 5's:
-    1 − Δt k_ψ λ_min), and the fastest mode is eq. 5's: roots 0 and 1 − μ̂."""
+    free and anchored — the implemented step's spectral radius is the stated r (κ = ω_max λ_max/λ_min),
+    below eq. 5's 1 − Δt k_ψ λ_min and below the gain-1 double root 1 − √(Δt k_ψ λ_min); the
+    fastest mode has the roots −r and −(1 − θ) r. θ = 0 is the optimal heavy-ball rate."""
     n = 10
     psi = balanced_smooth(n)
     lam_min = linearised_lambda_min(omega(psi), anchored=anchored)
     if anchored is None:
         assert lam_min == pytest.approx(lap_omega_eigs(psi)[1])
-    beta, gamma = momentum_coefficients(K_PSI, DT, lam_min, OMEGA_MAX, n)
-    mu_min, mu_hat = K_PSI * DT * lam_min, K_PSI * DT * OMEGA_MAX * cycle_lambda_max(n)
-    assert gamma == pytest.approx(beta / mu_hat)
-    np.testing.assert_allclose(np.sort(np.abs(char_roots(mu_hat, beta, gamma))), [0.0, abs(1 - mu_hat)], atol=1e-12)
-    rho = np.abs(np.linalg.eigvals(jacobian(psi, DT, beta, gamma, anchor=anchored))).max()
-    assert rho == pytest.approx(1 - np.sqrt(mu_min), abs=2e-3)  # (a double root: FD √ε)
-    assert momentum_coefficients(K_PSI, DT, 0.0, OMEGA_MAX, n) == (0.0, 0.0)
+    beta, gamma, gain = momentum_coefficients(K_PSI, DT, lam_min, OMEGA_MAX, n, damping=theta)
+    kappa = OMEGA_MAX * cycle_lambda_max(n) / lam_min
+    r = stated_rate(kappa, theta)
+    if theta == 0:
+        assert r == pytest.approx((np.sqrt(kappa) - 1) / (np.sqrt(kappa) + 1)) and gamma == 0
+    mu_min, mu_hat = gain * K_PSI * DT * lam_min, gain * K_PSI * DT * OMEGA_MAX * cycle_lambda_max(n)
+    assert mu_min == pytest.approx((1 - r) ** 2)
+    np.testing.assert_allclose(np.sort(char_roots(mu_hat, beta, gamma).real), [-r, -(1 - theta) * r], atol=1e-6)
+    rho = np.abs(np.linalg.eigvals(jacobian(psi, DT, beta, gamma, anchor=anchored, gain=gain))).max()
+    assert rho == pytest.approx(r, abs=3e-3)  # (a double root: FD √ε)
+    assert rho < 1 - np.sqrt(K_PSI * DT * lam_min) - 0.01 < 1 - K_PSI * DT * lam_min
+    assert momentum_coefficients(K_PSI, DT, 0.0, OMEGA_MAX, n) == (0.0, 0.0, 1.0)
     assert linearised_lambda_min(np.ones(1)) == 0.0
 
 
+@settings(max_examples=200, deadline=None)
+@given(kappa=st.floats(1.05, 1e5), theta=st.floats(0.0, 1.0), h=st.floats(0.01, 5.0))
+def test_every_mode_between_the_bounds_decays_at_the_stated_rate(kappa, theta, h):
+    """The radius-r conditions are linear in μ, so with both ends on them every μ ∈ [μ_min, μ̂] —
+    any L_cycle Ω with ω̂ ≤ ω_max and λ ≥ λ_min — has both roots within r; below μ_min (λ_min
+    estimated high) they stay inside the unit circle."""
+    lam_min, omega_max, n = 1.0, kappa / 4.0, 6
+    beta, gamma, gain = momentum_coefficients(K_PSI, h, lam_min, omega_max, n, damping=theta)
+    r = stated_rate(kappa, theta)
+    mus = gain * K_PSI * h * lam_min * np.linspace(1.0, kappa, 400)
+    assert max(np.abs(char_roots(mu, beta, gamma)).max() for mu in mus) <= r + 1e-6 * (1 + kappa ** 0.5)
+    assert max(np.abs(char_roots(mu, beta, gamma)).max() for mu in mus[0] * np.linspace(0.01, 1.0, 50)) < 1.0
+
+
 def test_the_coefficients_on_a_uniform_ring():
-    """ω̂ ≡ ω: λ_min = ω λ_2(L_cycle) exactly, and every mode's roots have modulus ≤ 1 − √μ_min."""
+    """ω̂ ≡ ω: λ_min = ω λ_2(L_cycle) exactly, and every mode's roots have modulus ≤ r, with equality
+    at the slowest."""
     for n in (12, 24, 48):
         lam_min = linearised_lambda_min(np.full(n, 0.8))
         assert lam_min == pytest.approx(0.8 * (2 - 2 * np.cos(TWO_PI / n)))
-        beta, gamma = momentum_coefficients(K_PSI, DT, lam_min, 0.8, n)
+        beta, gamma, gain = momentum_coefficients(K_PSI, DT, lam_min, 0.8, n)
         lam = 0.8 * (2 - 2 * np.cos(TWO_PI * np.arange(1, n) / n))
-        rho = max(np.abs(char_roots(K_PSI * DT * l, beta, gamma)).max() for l in lam)
-        assert rho == pytest.approx(1 - np.sqrt(K_PSI * DT * lam_min), abs=1e-6)
+        rho = max(np.abs(char_roots(gain * K_PSI * DT * l, beta, gamma)).max() for l in lam)
+        assert rho == pytest.approx(stated_rate(4 * 0.8 / lam_min, MOMENTUM_DAMPING), abs=1e-6)
 
 
 # -- no crossing --------------------------------------------------------------------------------
@@ -313,6 +351,7 @@ def test_momentum_trajectories_keep_order_with_random_workloads_and_anchors():
         prev, m_prev = psi.copy(), None
         beta = float(rng.choice([0.5, 0.9, 0.99, rng.uniform(0, 1)]))
         gamma = float(rng.choice([0.0, beta, rng.uniform(0, 2)]))
+        gain = float(rng.choice([1.0, 2.0, rng.uniform(0.5, 4.0)]))
         anchor = int(rng.integers(n)) if trial % 4 == 0 else None
         for t in range(60):
             kind = rng.integers(3)
@@ -320,11 +359,46 @@ def test_momentum_trajectories_keep_order_with_random_workloads_and_anchors():
                  np.where(np.arange(n) == rng.integers(n), 50.0, 1.0) if kind == 1 else
                  np.eye(n)[rng.integers(n)] * 100.0)
             a = anchor if t < 30 else None
-            new = momentum_step(psi, prev, m, m_prev, K_PSI, DT, beta, gamma, anchor=a)
+            new = momentum_step(psi, prev, m, m_prev, K_PSI, DT, beta, gamma, anchor=a, gain=gain)
             unwrap_ring(new)  # raises if the order broke
             assert np.all(ring_gaps(new) >= 0.5 * ring_gaps(psi) - 1e-12), (trial, t)  # and never meet
             if a is not None:
                 assert abs(wrap(new[a] - psi[a])) < 1e-12  # (unwrap's rounding)
+            psi, prev, m_prev = new, psi, m
+
+
+def test_the_coefficients_keep_order_under_random_workload_jumps():
+    """The coefficients momentum_coefficients gives (gain included), on the smooth ring plus
+    random jumps of the workloads where bars cross random thresholds (a hole's span entering a
+    sector): order holds, no two bars meet, no sector empties, and an equilibrium at rest of the
+    jump-free ring moves by α times eq. 5's step (the same fixed points)."""
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        n = int(rng.integers(3, 30))
+        cuts, sizes = rng.uniform(0, TWO_PI, 5), rng.uniform(0.0, 0.3, 5)
+
+        def workloads(p):
+            base = smooth_workloads(p)
+            pt = unwrap_ring(p)
+            hi = np.append(pt[1:], pt[0] + TWO_PI)
+            inside = ((np.mod(cuts[None, :] - pt[:, None], TWO_PI) < (hi - pt)[:, None]) * sizes).sum(axis=1)
+            return base + inside
+
+        psi = balanced_smooth(n, rng.uniform(0, TWO_PI))
+        lam = linearised_lambda_min(omega(psi))
+        beta, gamma, gain = momentum_coefficients(K_PSI, DT, lam, OMEGA_MAX, n, damping=float(rng.choice([0.0, 0.5, 1.0])))
+        m = smooth_workloads(psi)
+        at_rest = wrap(momentum_step(psi, psi, m, m, K_PSI, DT, beta, gamma, gain=gain) - psi)  # α × eq. 5's step
+        np.testing.assert_allclose(at_rest, gain * wrap(partition_step(psi, m, K_PSI, DT) - psi), atol=1e-13)
+        assert np.abs(at_rest).max() < 1e-7
+        psi = np.sort(np.mod(psi + rng.normal(0, 0.3, n), TWO_PI)) if trial % 2 else np.sort(rng.uniform(0, 1.0, n))
+        prev, m_prev = psi, None
+        for t in range(120):
+            m = workloads(psi)
+            assert m.min() > 0
+            new = momentum_step(psi, prev, m, m_prev, K_PSI, DT, beta, gamma, gain=gain if t else 1.0)
+            unwrap_ring(new)  # raises if the order broke
+            assert np.all(ring_gaps(new) >= 0.5 * ring_gaps(psi) - 1e-12), (trial, t)
             psi, prev, m_prev = new, psi, m
 
 
@@ -333,13 +407,15 @@ def test_momentum_keeps_order_on_a_domain_with_holes():
     f = WorkloadField(MIX, paper_density, 12, 0.005)
     rng = np.random.default_rng(3)
     lam = linearised_lambda_min(f.marginal_density(TWO_PI * np.arange(12) / 12))
-    for beta, gamma in ((0.5, 0.0), momentum_coefficients(K_PSI, DT, lam, f.omega_max, 12), (0.99, 0.0), (0.99, 0.99)):
+    for beta, gamma, gain in ((0.5, 0.0, 1.0), momentum_coefficients(K_PSI, DT, lam, f.omega_max, 12),
+                              momentum_coefficients(K_PSI, DT, lam, f.omega_max, 12, damping=0.0), (0.99, 0.0, 3.0),
+                              (0.99, 0.99, 1.0)):
         psi = np.sort(rng.uniform(2.0, 2.3, 12))
         prev, m_prev = np.sort(np.mod(psi + rng.normal(0, 0.5, 12), TWO_PI)), None
         for _ in range(150):
             m = f.sector_workloads(psi)
             assert m.min() > 0  # no sector empties
-            new = momentum_step(psi, prev, m, m_prev, K_PSI, DT, beta, gamma)
+            new = momentum_step(psi, prev, m, m_prev, K_PSI, DT, beta, gamma, gain=gain)
             unwrap_ring(new)
             assert np.all(ring_gaps(new) >= 0.5 * ring_gaps(psi) - 1e-12)
             psi, prev, m_prev = new, psi, m
@@ -347,6 +423,9 @@ def test_momentum_keeps_order_on_a_domain_with_holes():
 
 # -- O(N) instead of O(N²) ------------------------------------------------------------------------
 def rounds_to(psi0, workloads, coefficients, tol=1.005, max_iter=5000):
+    """Rounds until imbalance ≤ tol for good (50 more), from rest: the first step eq. 5's at gain 1
+    (as swarm.partition_update after a re-link); coefficients (β, γ, α)."""
+    beta, gamma, gain = coefficients
     p, prev, m_prev = psi0.copy(), psi0.copy(), None
     bad = -1
     for t in range(max_iter):
@@ -355,13 +434,23 @@ def rounds_to(psi0, workloads, coefficients, tol=1.005, max_iter=5000):
             bad = t
         elif t - bad > 50:
             return bad + 1
-        p, prev, m_prev = momentum_step(p, prev, m, m_prev, K_PSI, DT, *coefficients), p, m
+        p, prev, m_prev = momentum_step(p, prev, m, m_prev, K_PSI, DT, beta, gamma,
+                                        gain=gain if t else 1.0), p, m
     return None
+
+
+def unit_gain_coefficients(lam_min, omega_max, n):
+    """The momentum step at gain 1 with the same two ends: slowest mode at the double root
+    1 − √(Δt k_ψ λ_min), fastest at the roots 0 and 1 − μ̂ — no acceleration from the gain."""
+    mu_min, mu_hat = K_PSI * DT * lam_min, K_PSI * DT * omega_max * cycle_lambda_max(n)
+    beta = (1 - np.sqrt(mu_min)) ** 2 / (1 - mu_min / mu_hat)
+    return beta, beta / mu_hat, 1.0
 
 
 def test_rebalancing_after_a_quarter_fails_takes_o_n_rounds():
     """A quarter of the ring (one block) fails at a balanced partition of a domain with holes:
-    eq. 5 needs ~N² rounds, the momentum step ~N (here ≤ 4 N_A and ≥ 3× fewer than eq. 5 at N = 24)."""
+    eq. 5 needs ~N² rounds, the momentum step ~N (here ≤ 2.5 N_A, ≥ 5× fewer than eq. 5 at N = 24,
+    and ≥ 15 % fewer than at gain 1, the same ends without the gain)."""
     f = WorkloadField(MIX, paper_density, 24, 0.005)
     out = {}
     for n in (12, 24):
@@ -369,9 +458,12 @@ def test_rebalancing_after_a_quarter_fails_takes_o_n_rounds():
         surv = remove_bars(run.psi, range(n - n // 4, n))
         na = surv.size
         bal = balance_partition(f.sector_workloads, TWO_PI * np.arange(na) / na, K_PSI, DT, 1.001, 5000).psi
-        coef = momentum_coefficients(K_PSI, DT, linearised_lambda_min(f.marginal_density(bal)), f.omega_max, na)
-        out[n] = (rounds_to(surv, f.sector_workloads, (0.0, 0.0)), rounds_to(surv, f.sector_workloads, coef))
-        print(f"N = {n} → {na}: eq. 5 {out[n][0]} rounds, momentum {out[n][1]} rounds")
-        assert out[n][1] is not None and out[n][1] <= 4 * na
-    assert 3 * out[24][1] <= out[24][0]
-    assert out[24][0] / out[12][0] > 3.0 and out[24][1] / out[12][1] < 3.0  # N² against N
+        lam = linearised_lambda_min(f.marginal_density(bal))
+        coef = momentum_coefficients(K_PSI, DT, lam, f.omega_max, na)
+        out[n] = tuple(rounds_to(surv, f.sector_workloads, c)
+                       for c in ((0.0, 0.0, 1.0), unit_gain_coefficients(lam, f.omega_max, na), coef))
+        print(f"N = {n} → {na}: eq. 5 {out[n][0]} rounds, gain 1 {out[n][1]}, momentum {out[n][2]} rounds")
+        assert out[n][2] is not None and out[n][2] <= 2.5 * na  # (21 and 36)
+        assert out[n][2] <= 0.85 * out[n][1]  # (gain 1: 27 and 48)
+    assert 5 * out[24][2] <= out[24][0]
+    assert out[24][0] / out[12][0] > 3.0 and out[24][2] / out[12][2] < 3.0  # N² against N

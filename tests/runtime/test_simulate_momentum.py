@@ -85,8 +85,9 @@ def test_momentum_trace_is_the_momentum_step_reset_at_every_relink(runs, world):
         prev, m_prev = (recs[t].psi, None) if fresh else (recs[t - 1].psi, recs[t - 1].m)
         a, n = _anchor_of(sc, report, trace, t), len(trace.ids[t])
         lam = spectral_floor(w, n, None if a is None else float(recs[t].psi[a]))
-        beta, gamma = momentum_coefficients(sc.gains.k_psi, sc.dt, lam, w.workload.omega_max, n)
-        want = momentum_step(recs[t].psi, prev, recs[t].m, m_prev, sc.gains.k_psi, sc.dt, beta, gamma, anchor=a)
+        beta, gamma, gain = momentum_coefficients(sc.gains.k_psi, sc.dt, lam, w.workload.omega_max, n)
+        want = momentum_step(recs[t].psi, prev, recs[t].m, m_prev, sc.gains.k_psi, sc.dt, beta, gamma, anchor=a,
+                             gain=1.0 if fresh else gain)
         np.testing.assert_array_equal(recs[t + 1].psi, want)
     assert resets == 2
     # and it is not eq. 5: the momentum moved the bars differently
