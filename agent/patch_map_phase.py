@@ -26,8 +26,9 @@ Loss: while waiting at exchange s an agent re-publishes its own exchange-s recor
 keeps forwarding map messages after the map phase) and hears such a re-send answers with its own
 exchange-s records (reply=True; replies are never answered). So a lost message costs one period.
 Failure: PeerLeft of an agent while mapping makes it a suspect; if its liveliness token is not
-back within `restart_grace` seconds (timer "map.restart": a loaded host's tokens flap), the
-script restarts with a new patch assignment (the left-out agents' patches dealt to the others —
+back within `restart_grace` seconds (timer "map.restart": a loaded host's tokens flap) and it
+owns a patch of this attempt (a follower's departure changes nothing the script needs: it is
+left out at the next restart, if any), the script restarts with a new patch assignment (the left-out agents' patches dealt to the others —
 their mirrors first, then the least loaded, lowest id on ties) under attempt = attempt_of(the
 left-out set). Agents need not see the same failures: every MapData carries the sender's
 left-out set, a receiver takes the union and restarts under it, so the whole swarm ends on one
@@ -151,6 +152,7 @@ class PatchMapPhase:
         self._co: ScriptCoroutine | None = None
         self._excluded: set[int] = set()  # every failure seen here or heard of (only grows)
         self._suspects: set[int] = set()  # left, within restart_grace
+        self._idle_gone: set[int] = set()  # left past the grace owning no patch: out at the next restart
         self._waiting = None  # (seq, stage, expect)
         self._seq = 0
         self._sent: dict[tuple[int, int], list[MapData]] = {}  # (attempt, seq) → own messages
@@ -276,6 +278,13 @@ class PatchMapPhase:
             self._suspects.clear()
             if not gone:
                 return MapStep()
+            owners = set(reassign(self.dec.patch_agent, self._served, self._dead).values())
+            if not gone & owners:
+                # followers: this attempt needs nothing of them (a larger swarm than patches
+                # loses and regains followers under load); they are left out at the next restart
+                self._idle_gone |= gone
+                return MapStep([Log("info", "patch map: a peer that owns no patch left; no restart",
+                                    dict(agent=self.me, peers=sorted(gone)))])
             self._excluded |= gone
             out = [Log("warning", "patch map: peer gone; restarting with its patches re-assigned",
                        dict(agent=self.me, peers=sorted(gone), left_out=sorted(self._dead)))]
@@ -307,6 +316,7 @@ class PatchMapPhase:
 
     def on_peer_joined(self, agent_id: int) -> MapStep:
         """A suspect's token is back within the grace: no restart for it."""
+        self._idle_gone.discard(agent_id)
         if agent_id in self._suspects:
             self._suspects.discard(agent_id)
             return MapStep([Log("info", "patch map: peer back within the grace; no restart",
@@ -319,6 +329,8 @@ class PatchMapPhase:
         return left_out(self._excluded, self.scenario.agents)
 
     def _restart(self, out: list) -> None:
+        self._excluded |= self._idle_gone  # a new assignment must not deal them a patch
+        self._idle_gone.clear()
         if self._co is not None:
             self._co.abort()
             self._co = None
