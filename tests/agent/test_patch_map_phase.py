@@ -235,6 +235,25 @@ def test_one_agents_view_of_a_failure_becomes_the_swarms(default, close_phases):
     assert bus.machines[2].map_phase._own_patches() == []  # left out while alive: it owned nothing
 
 
+def test_a_follower_leaving_restarts_nothing(default, close_phases):
+    """Six agents, five patches: agent 6 owns none in attempt 0 (it follows the owners' τ). Agent
+    1 sees it leave for good: the script needs nothing of a follower, so nobody restarts — a
+    swarm larger than its patch count loses and regains followers under load without re-mapping."""
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, bus_cls=_Flaps, seed=4, grace=0.02)
+    bus.peer = 6
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert bus.machines[1].map_phase.dec.n_patches < sc.agents
+    assert bus.fired_at is not None and _mapped(bus), bus.states()
+    assert bus.now - bus.fired_at > 0.02  # the map phase outlived the grace: a restart had time
+    _assert_same_tau(builder, ref, sc.agents)
+    assert all(s.restarts == 0 and s.attempt == 0 for _, s in builder.maps)
+    assert bus.machines[1].map_phase._idle_gone == {6}
+
+
 def test_left_out_keeps_someone_mapping():
     assert left_out(set(), 3) == set()
     assert left_out({2, 3}, 3) == {2, 3}
