@@ -164,3 +164,14 @@ class Crash(Action):
     traceback and exit code 1); the in-memory bus kills the agent. The core stays in its phase."""
 
     reason: str
+
+
+@dataclass(frozen=True)
+class Reconnect(Action):
+    """Re-dial every link: close the session and open it again (peers see us leave and come
+    back, we see them). For a link that did not come back — a peer the others hear and we do
+    not — which Zenoh re-dials only when one side's session is new. The in-memory bus restores
+    the agent's cut links."""
+
+    reason: str
+

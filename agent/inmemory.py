@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from poricov.agent.events import (
-    CancelTimer, CommandReceived, Crash, Log, MessageReceived, PeerJoined, PeerLeft, Publish, SetTimer, Stop,
-    Subscribe, TimerFired, Unsubscribe,
+    CancelTimer, CommandReceived, Crash, Log, MessageReceived, PeerJoined, PeerLeft, Publish, Reconnect, SetTimer,
+    Stop, Subscribe, TimerFired, Unsubscribe,
 )
 from poricov.agent.machine import AgentMachine
 from poricov.protocol import codec, keys
@@ -115,6 +115,9 @@ class InMemorySwarm:
                 self.stats.logs.append((self.now, src, a))
                 self.crashed.append(src)
                 self.kill(src)
+            elif isinstance(a, Reconnect):
+                self.stats.logs.append((self.now, src, a))
+                self.reconnect(src)
             elif isinstance(a, Stop):
                 self.stats.logs.append((self.now, src, a))
                 self._exiting.add(src)  # the driver exits: its token goes, behind its last data
@@ -189,8 +192,21 @@ class InMemorySwarm:
             for j in others:
                 self._link(j, agent_id, PeerLeft(j))
             for j in others:
+                if frozenset((agent_id, j)) in self.cut_links:
+                    continue  # that link stays lapsed (cut_link): no token crosses it
                 self._link(j, agent_id, PeerJoined(j))
                 self._link(agent_id, j, PeerJoined(agent_id))
+
+    def reconnect(self, agent_id: int):
+        """The agent's Reconnect (poricov.runtime.node.session.ZenohLink.reopen): its session is
+        new, so every link to it is dialled again and the cut ones come back. The others see its
+        old token go and the new one come; it sees every token there (its new watch's history)."""
+        self.cut_links = {c for c in self.cut_links if agent_id not in c}
+        for j in sorted(self.alive - {agent_id}):
+            if self._connected(agent_id, j):
+                self._link(agent_id, j, PeerLeft(agent_id))
+                self._link(agent_id, j, PeerJoined(agent_id))
+                self._link(j, agent_id, PeerJoined(j))
 
     def partition(self, groups):
         """The fault layer's partition: no traffic between groups; each side sees the other leave."""

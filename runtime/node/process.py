@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any, Callable, Sequence  # noqa: E402
 
-from poricov.agent.events import Crash, DriveBody, Publish  # noqa: E402
+from poricov.agent.events import Crash, DriveBody, Publish, Reconnect  # noqa: E402
 from poricov.protocol.messages import Metrics, PartitionState, Position  # noqa: E402
 
 DEFAULT_MACHINE = "poricov.runtime.node.process:core_machine"
@@ -223,7 +223,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     try:
         transport = Transport(link, codec, None, swarm=swarm, agent_id=agent_id)
         driver = Driver(core, transport, recorder=rec, tick_interval=tick_interval,
-                        action_handlers={Crash: _crash}, round_of=published_round,
+                        action_handlers={Crash: _crash, Reconnect: transport.reconnect}, round_of=published_round,
                         defer=is_metrics, overtake=is_round_data,
                         inline=inline_while_covering(core) if ctx.options.get("inline_dispatch", "1") not in ("0", "false") else False)
         transport.sink = driver.offer  # Zenoh callbacks → the core when it is idle, else the driver's queue

@@ -275,6 +275,23 @@ class Transport:
         if watch is not None and self.agent_id is not None:
             watch(on_reopen=self._after_reopen)
 
+    def reconnect(self, action=None) -> None:
+        """The core's Reconnect (poricov.agent.events): re-open the session — every link re-dialled,
+        subscribers and our token declared again — on a thread of its own (never a Zenoh callback,
+        and the driver goes on meanwhile), then _after_reopen."""
+        reopen = getattr(self.link, "reopen", None)
+        if reopen is None:
+            return
+
+        def run():
+            try:
+                reopen()
+            except Exception:  # noqa: BLE001 — closing under us: nothing to re-dial
+                return
+            self._after_reopen()
+
+        threading.Thread(target=run, name="poricov-reconnect", daemon=True).start()
+
     def _after_reopen(self) -> None:
         """After a re-dial (the stop watch's thread): the new session's liveliness history says who
         is there; a peer we held that is not back within a lease has gone while we were stopped."""

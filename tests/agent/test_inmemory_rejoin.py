@@ -177,6 +177,25 @@ def test_a_kill_whose_last_values_miss_one_peer_does_not_wedge_it(shared, victim
     assert all(bus.machines[i].counters.get("ring_disorder", 0) == 0 for i in bus.alive)
 
 
+def test_a_joiner_that_cannot_hear_a_member_re_dials_and_is_admitted(shared):
+    """Agent 4 is left behind (paused past its lease) and, as it resumes, its link to agent 2
+    does not come back (the nemesis: 2 had dialled it before the stop). The ring admits it, 2
+    waits for its values and it waits for 2's, which never cross. At its first stall warning
+    the joiner re-dials every link (Reconnect: a new session), and it is admitted."""
+    bus = swarm(shared, True, seed=2)
+    bus.run(until=at_round(20))
+    bus.pause(4)
+    bus.run(max_time=bus.now + 3.0)
+    bus.expire(4)
+    bus.cut_link(4, 2)
+    bus.run(until=lambda b: b.machines[1].t >= 60)
+    bus.resume(4)
+    bus.run(until=finished, max_time=bus.now + 120)
+    one_ring(bus, (1, 2, 3, 4))
+    assert bus.machines[4].counters.get("reconnect") == 1
+    assert not bus.cut_links
+
+
 def planning_swarm(shared, lockstep, seed):
     """Four agents, K* = 4 episodes, run until every one of them plans."""
     sc = scenario_from_dict(dict(BASE, gains=dict(K_star=4, T_eps=5.0)))

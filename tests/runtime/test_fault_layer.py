@@ -77,6 +77,28 @@ def test_a_reopened_link_keeps_its_subscribers_and_token_and_can_publish():
             b.close()
 
 
+def test_the_cores_reconnect_re_opens_the_session_off_the_drivers_thread():
+    """Transport.reconnect (the core's Reconnect action) re-opens the link on a thread of its own:
+    the caller returns at once, the peer sees our token go and come back, and we hear it again."""
+    with time_limit(60):
+        a, b = _link(19785), _link(19786, connect=(19785,))
+        tr = Transport(a, codec, lambda e: None, swarm="rc", agent_id=1)
+        try:
+            heard, peers = [], []
+            a.subscribe("poricov/rc/x", lambda k, d: heard.append(d))
+            a.declare_alive("rc", 1)
+            b.watch_peers("rc", lambda i, alive: peers.append((i, alive)))
+            wait_for(lambda: (1, True) in peers, 10, "a's token at b")
+            tr.reconnect()
+            wait_for(lambda: a.reopened == 1, 20, "the re-open")
+            wait_for(lambda: peers.count((1, True)) >= 2, 10, "a's token back at b after the re-open")
+            assert (1, False) in peers
+            wait_for(lambda: b.put("poricov/rc/x", b"1") or heard, 10, "a hears b on its new session")
+        finally:
+            tr.close()
+            b.close()
+
+
 CHILD = textwrap.dedent("""
     import sys, time
     from poricov.runtime.node.session import LOOPBACK_CONFIG, ZenohLink, load_config

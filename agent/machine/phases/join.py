@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from poricov.agent.events import PeerLeft, TimerFired
+from poricov.agent.events import PeerLeft, Reconnect, TimerFired
 from poricov.agent.machine.inbox import RoundInbox
 from poricov.agent.machine.phases.base import Phase, goto
 from poricov.agent.machine.ring import NEVER
@@ -37,6 +37,7 @@ class Join(Phase):
         self.target = target
         self.admission: tuple[int, tuple[int, ...], int] | None = None
         self.stalls = 0  # stall warnings since the admission
+        self.reconnected = False  # a Reconnect was asked for in this join
 
     def enter(self):
         m = self.m
@@ -55,10 +56,11 @@ class Join(Phase):
         m.set_timer("join.request", m.config.hello_period)
 
     def stall_timer(self, event: TimerFired):
-        """Log what we wait for; an admission not placed after ADMISSION_STALLS warnings is given
-        up (a departure notice cancels it at the members, poricov.agent.machine.phases.base
-        departure_notice) and we ask again: its round's values are not coming (a member died
-        with them, or the notice was forged)."""
+        """Log what we wait for. At the first warning, members we wait for whose tokens we do not
+        hold ask for a Reconnect (once a join). An admission not placed after ADMISSION_STALLS
+        warnings is given up (a departure notice cancels it at the members,
+        poricov.agent.machine.phases.base departure_notice) and we ask again: its round's values
+        are not coming (a member died with them, or the notice was forged)."""
         m, adm = self.m, self.admission
         m.log("warning", "still not admitted", admission=None if adm is None else dict(round=adm[0], ring=list(adm[1])),
               waiting_for=self.waiting_for())
@@ -66,6 +68,18 @@ class Join(Phase):
         if adm is None:
             return None
         self.stalls += 1
+        unheard = [j for j in self.waiting_for() if j not in m.members.live]
+        if unheard and not self.reconnected:
+            # members whose values we wait for and whose tokens we do not hold: the others hear
+            # them (they are in the ring that admitted us), our links to them did not come back
+            # (a peer that dialled us before we were stopped). A new session is re-dialled by
+            # everyone; their values come again with their stall watch's re-sends.
+            self.reconnected = True
+            m.count("reconnect")
+            m.log("warning", "members we wait for are not heard here: re-dialling every link",
+                  unheard=unheard, round=adm[0])
+            m.emit(Reconnect(f"agent {m.me}: no link to members {unheard} of the ring that admitted it"))
+            return None
         if self.stalls < ADMISSION_STALLS:
             return None
         R, base, _ = adm
