@@ -196,6 +196,31 @@ def test_a_joiner_that_cannot_hear_a_member_re_dials_and_is_admitted(shared):
     assert not bus.cut_links
 
 
+def test_a_joiner_judges_an_admission_by_the_members_it_names(shared):
+    """After a partition the smaller side's ring ran rounds ahead; one of its agents asks to join
+    the other ring while its former ring-mate's last values (far ahead) are still arriving. The
+    admission's round is judged by the values of the members it names, not by those: adopted
+    (a nemesis run: refused as stale_round for the rest of the run, nobody admitted)."""
+    from poricov.protocol.messages import RingMembership
+
+    bus = swarm(shared, True, seed=1)
+    bus.run(until=at_round(20))
+    left_behind(bus, 3.0, until=lambda b: b.machines[1].t >= 60)
+    bus.resume(4)
+    bus.run(until=lambda b: b.machines[4].state == "join" and b.machines[4].inbox.psi)
+    m4 = bus.machines[4]
+    t = max(m4.inbox.psi)
+    # the last values of a former ring-mate, 3, outside the ring (1, 2) that admits us
+    ahead = PartitionState(envelope(SWARM, 3, round=t + 60), psi=1.0, m=None, p_xi=np.array([0.1, 0.2]))
+    m4.handle(MessageReceived(keys.agent_key(SWARM, 3, "partition"), ahead), bus.now)
+    assert t + 60 in m4.inbox.psi
+    R = t + 2
+    admission = RingMembership(envelope(SWARM, 1, round=R), ids=(1, 2, 4))
+    m4.handle(MessageReceived(keys.ring_key(SWARM), admission), bus.now)
+    assert m4.phase.admission is not None and m4.phase.admission[0] == R
+    assert m4.counters.get("stale_round", 0) == 0
+
+
 def planning_swarm(shared, lockstep, seed):
     """Four agents, K* = 4 episodes, run until every one of them plans."""
     sc = scenario_from_dict(dict(BASE, gains=dict(K_star=4, T_eps=5.0)))

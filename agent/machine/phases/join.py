@@ -104,18 +104,20 @@ class Join(Phase):
         base = set(ids[:-1])
         if (ids[-1] == self.m.me and not msg.removed and self.admission is None and base
                 and sender == min(base) and (self.target is None or base & self.target)):
-            if not self.plausible_round(msg.round):
+            if not self.plausible_round(msg.round, base):
                 return None
             return self.adopt(msg, sender)
         return None
 
-    def plausible_round(self, R: int) -> bool:
-        """Could a coordinator have named R, judged by the members' latest round values we hold?
-        It names max(t + 2, T_ε/Δt) (RingKeeper.maybe_admit). A forged round far ahead (or a
-        replay far behind) adopted would have us wait for round-R values that never come. With
-        no round values held there is nothing to judge by (the stall watch gives up on it)."""
+    def plausible_round(self, R: int, base: set[int]) -> bool:
+        """Could a coordinator have named R, judged by the latest round values we hold of the
+        members it names (`base`)? It names max(t + 2, T_ε/Δt) (RingKeeper.maybe_admit). A forged
+        round far ahead (or a replay far behind) adopted would have us wait for round-R values
+        that never come. Only those members count: the last values of the ring we left (a
+        smaller ring, rounds ahead of the one we join after a partition) say nothing of theirs.
+        With none of their values held there is nothing to judge by (the stall watch gives up)."""
         m = self.m
-        rounds = set(m.inbox.psi) | set(m.inbox.p)
+        rounds = {r for box in (m.inbox.psi, m.inbox.p) for r, by in box.items() if base & set(by)}
         return not rounds or m.inbox.admission_ok(R, max(rounds), m.steps, m.count)
 
     def accepts(self, msg, sender: int) -> bool:
