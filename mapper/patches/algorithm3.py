@@ -196,13 +196,12 @@ def decomposition(mesh: SurfaceMesh, n_patches: int | None, n_agents: int | None
     """Step 1 as run_pipeline does it: cells that even out the unknowns of the largest per-patch
     solve (balance.largest_solve_weights: the free-boundary local maps' 2 per vertex, boundary
     included, below LARGE_MESH_VERTICES; else the angle correction's when it runs, else the
-    Laplacian's inner ones)."""
+    Laplacian's inner ones). A disk (k = 0) is one Type I patch unless n_patches asks for more:
+    steps 2–5 are then its disk map, and the correction ends at the reference map as for k ≥ 1
+    (correction.match_gauge matches the disk's three pinned outer angles)."""
     from .balance import largest_solve_weights
     from .decomposition import decompose
 
-    if mesh.n_holes == 0:
-        raise ValueError("The patch pipeline decomposes S around its holes, and this surface has none (a "
-                         "disk); map it with the reference mapper (poricov map MESH --pipeline reference).")
     if correct is None:
         correct = mesh.n_vertices < LARGE_MESH_VERTICES
     opt = _options(mesh)
@@ -276,7 +275,12 @@ def _piece_loops(pc):
 def area_balancing(W: np.ndarray, mesh: SurfaceMesh, dec: Decomposition, ex: Exchange,
                    face_images: np.ndarray | None = None) -> complex:
     """ς* of eq. tfm (as poricov.mapper.normalize.area_balancing_parameter reads it), each objective
-    evaluation one exchange of the owners' per-patch sums (Σ w, Σ w l, Σ w l²)."""
+    evaluation one exchange of the owners' per-patch sums (Σ w, Σ w l, Σ w l²), l taken about
+    the weighted mean c of its ς = 0 values (every participant holds the full images, so the
+    same c). About 0, Σ w l² − (Σ w l)² / Σ w cancels digits the reference's two-pass variance
+    keeps, and the Nelder–Mead stops where the objective is flat to rounding, so those digits
+    move ς: on family sheet f083 2e-8 from the reference's ς about 0 (the end map 1.9e-6 from
+    the reference map), 4e-9 about c (5e-8)."""
     F, V = mesh.faces, mesh.vertices
     Z = (W[:, 0] + 1j * W[:, 1])[F] if face_images is None else face_images
     zc = Z.mean(axis=1)
@@ -284,6 +288,7 @@ def area_balancing(W: np.ndarray, mesh: SurfaceMesh, dec: Decomposition, ex: Exc
     a_src = face_areas(V, F)
     log_ratio = np.log(np.maximum(a_img, 1e-300) / a_src)
     w = a_src / a_src.sum()
+    c = float(np.sum(w * log_ratio))
     faces_of = [p.faces for p in dec.patches]
     slots = list(range(len(faces_of)))
 
@@ -295,7 +300,7 @@ def area_balancing(W: np.ndarray, mesh: SurfaceMesh, dec: Decomposition, ex: Exc
         for pid, fs in enumerate(faces_of):
             if not ex.owns(pid):
                 continue
-            l = log_ratio[fs] + 2 * np.log((1 - abs(s) ** 2) / np.abs(1 - np.conj(s) * zc[fs]) ** 2)
+            l = log_ratio[fs] - c + 2 * np.log((1 - abs(s) ** 2) / np.abs(1 - np.conj(s) * zc[fs]) ** 2)
             msgs.append(PartialSums(pid, np.array([np.sum(w[fs]), np.sum(w[fs] * l), np.sum(w[fs] * l * l)])))
         msgs = ex.exchange("area balancing (eq. tfm)", msgs, slots, slots)
         tot = np.zeros(3)
@@ -624,6 +629,13 @@ def map_surface(mesh: SurfaceMesh, dec: Decomposition, ex: Exchange, start: str 
         if np.isfinite(E_paper):
             theta, report["correction_start"] = theta_paper, "paper"
     theta, E, iters = correction.boundary_solve(prob, theta)
+    report["paper_start_stalled"] = bool(report["correction_start"] == "paper"
+                                         and not E <= report["correction_start_energy"]["filled_disk"])
+    if report["paper_start_stalled"]:
+        # the Newton from the paper's map stalled above where the reference's guess starts (a
+        # basin the guess avoids, family sheet f099): the reference's start instead
+        theta, E, iters = correction.boundary_solve(prob, theta_guess)
+        report["correction_start"] = "filled-disk"
     first = circle_map_from_theta(prob, theta, E, iters)
     s = area_balancing(first.W, mesh, dec, ex)
     moved = moved_by(first, s)

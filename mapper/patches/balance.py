@@ -439,3 +439,25 @@ def balanced_labels(mesh, G, gens, vweight: np.ndarray | None = None) -> np.ndar
     R, W = grow(F, nb, seed, group, cost_of, fw, cap, n, mesh.boundary_vertices)
     diffuse(R, fw, cost_of, cap, seed >= 0)
     return np.asarray(R.lab, dtype=np.int64)
+
+
+def grown_labels(mesh, G, gens) -> np.ndarray:
+    """(m,) face labels of the geodesic Voronoi cells grown under the same topology rule (steps 1
+    and 3 without offsets or capacity): every face joins, nearest generator first, a cell that
+    stays a disk or an annulus around its hole — the plain cells, whose faces take the majority
+    label of their vertices, come apart between holes 0.02 apart. Raises Stuck as grow does."""
+    F = mesh.faces
+    D = np.stack([dijkstra(G, indices=np.asarray(vs), min_only=True) for vs, _, _ in gens])
+    if not np.all(np.isfinite(D)):
+        raise Stuck("the mesh edge graph is not connected.")
+    nb = face_neighbours(F)
+    seed = seeds(mesh, gens, D, nb)
+    cost = ((D[:, F[:, 0]] + D[:, F[:, 1]] + D[:, F[:, 2]]) / 3.0).tolist()
+    group, gid = [], {}
+    for vs, hole, _ in gens:
+        key = ("h", hole) if hole >= 0 else ("p", len(group))
+        gid.setdefault(key, len(gid))
+        group.append(gid[key])
+    fw = np.ones(F.shape[0])
+    R, _ = grow(F, nb, seed, group, lambda g, f: cost[g][f], fw, np.inf, mesh.n_vertices, mesh.boundary_vertices)
+    return np.asarray(R.lab, dtype=np.int64)

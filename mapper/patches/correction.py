@@ -85,13 +85,14 @@ def match_gauge(W: np.ndarray, domain: CircleDomain, theta_guess: np.ndarray, pr
     """Move a circle-domain map by the disk automorphism that puts its first hole's centre and its
     first outer vertex where the reference's initial guess has them (the gauge the boundary
     Newton pins). E_C is only nearly Möbius-invariant on a mesh, so the minimiser depends on this
-    gauge; matching it makes the Newton end where the reference's does."""
+    gauge; matching it makes the Newton end where the reference's does. On a disk (k = 0) the
+    pinned gauge is three outer angles instead (_match_three_points)."""
     from scipy.optimize import brentq
 
     from poricov.mapper.normalize import circle_image, disk_automorphism as mob
 
     if prob.k == 0:
-        return W, domain
+        return _match_three_points(W, domain, theta_guess, prob), domain
     t = complex(*theta_guess[prob.nB : prob.nB + 2])
     c, r = complex(*domain.centers[0]), float(domain.radii[0])
     # 1. M_a centres the first hole at 0: a = its hyperbolic centre, on the diameter through c
@@ -115,6 +116,26 @@ def match_gauge(W: np.ndarray, domain: CircleDomain, theta_guess: np.ndarray, pr
     circ = [circle_image(*circle_image(cc, rr, a), s2, psi) for cc, rr in zip(domain.centers, domain.radii)]
     dom = CircleDomain(np.array([cc for cc, _ in circ]).reshape(-1, 2), np.array([rr for _, rr in circ]))
     return np.column_stack([z.real, z.imag]), dom
+
+
+def _match_three_points(W: np.ndarray, domain: CircleDomain, theta_guess: np.ndarray, prob: _BoundaryProblem):
+    """On a disk (k = 0) the boundary Newton pins three outer angles (boundary_newton.gauge):
+    the Möbius map of the disk that puts the map's three pinned outer vertices at the guess's
+    angles there (cross ratios; both triples on the unit circle in the same order)."""
+    from poricov.mapper.boundary_newton import gauge
+
+    pins = gauge(prob)
+    z = W[prob.B[pins], 0] + 1j * W[prob.B[pins], 1]
+    z = z / np.abs(z)
+    w = np.exp(1j * theta_guess[pins])
+
+    def to_0_1_inf(p):  # the Möbius matrix sending p[0], p[1], p[2] to 0, 1, ∞
+        return np.array([[p[1] - p[2], -p[0] * (p[1] - p[2])], [p[1] - p[0], -p[2] * (p[1] - p[0])]])
+
+    T = np.linalg.solve(to_0_1_inf(w), to_0_1_inf(z))
+    u = W[:, 0] + 1j * W[:, 1]
+    v = (T[0, 0] * u + T[0, 1]) / (T[1, 0] * u + T[1, 1])
+    return np.column_stack([v.real, v.imag])
 
 
 def valid_circles(domain: CircleDomain) -> bool:

@@ -3,12 +3,15 @@
 Generators: each star-shaped hole's boundary loop (its cell is an annulus, Type II); a hole that
 is not star-shaped gets L ≥ 2 arcs of its loop as generators (L disk cells around it, Type I,
 welded in step 3); extra point generators by farthest-point sampling bring the count up to M
-(disk cells, Type I). Distances are graph geodesics on the mesh edges (scipy.sparse.csgraph).
+(disk cells, Type I). A disk (no holes) has nothing to cut around: the fewest admissible is one
+Type I patch, and further point generators start from the one farthest from its rim. Distances are graph geodesics on the mesh edges (scipy.sparse.csgraph).
 Ours, not the paper's: the cells are balanced (poricov.mapper.patches.balance: capacity offsets on the
 geodesic distance fields, then region growing and diffusion balancing that only ever move a face
 when both cells keep their topology), so every patch's private unknowns are at most 1/M of the
-whole; if that growth gets stuck, the plain cells (faces take the majority label of their
-vertices, stray fragments merged into the neighbour they touch most). Admissibility is *checked*
+whole; if that growth gets stuck, the Voronoi cells grown under the same topology rule without
+balancing (holes 0.02 apart keep their annuli), and only if that is stuck too the plain cells
+(faces take the majority label of their vertices, stray fragments merged into the neighbour
+they touch most). Admissibility is *checked*
 per patch (Euler characteristic, boundary loops, manifold vertices, and for a non-star-shaped
 hole the union of its L disks an annulus around it) rather than assumed.
 """
@@ -22,7 +25,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from poricov.mapper.mesh import SurfaceMesh
 
-from .balance import balanced_labels
+from .balance import balanced_labels, grown_labels
 
 TYPE_DISK = 1
 TYPE_ANNULUS = 2
@@ -94,7 +97,7 @@ class Decomposition:
                    share a patch, the lowest-numbered computes it, the others mirror it).
     agent_order  : (·,) int64 patch ids.
     balanced     : whether the cells are the balanced ones (poricov.mapper.patches.balance) or, because
-                   the balanced growth got stuck, the plain Voronoi cells.
+                   the balanced growth got stuck (or balance=False), the unbalanced Voronoi cells.
     """
 
     face_patch: np.ndarray
@@ -197,16 +200,19 @@ def _generators(mesh: SurfaceMesh, G, n_patches: int | None, star: np.ndarray, s
             cuts = np.linspace(0, b, split + 1).round().astype(int)
             for l in range(split):
                 gens.append((np.asarray(loop[cuts[l] : cuts[l + 1]]), j, l))
-    base = len(gens)
+    # a disk (no holes) is one Type I patch: nothing to cut around
+    base = max(len(gens), 1)
     M = base if n_patches is None else int(n_patches)
     if M < base:
         raise ValueError(
             f"an admissible partition of this surface needs at least {base} patches "
             f"({mesh.n_holes} holes, {int(np.sum(~star))} of them not star-shaped and cut into {split}); got {M}."
         )
-    if M > base:
-        d = dijkstra(G, indices=np.concatenate([g[0] for g in gens]), min_only=True)
-        for _ in range(M - base):
+    if M > len(gens):
+        # farthest from the hole loops; on a disk the first point is the farthest from its rim
+        sources = np.concatenate([g[0] for g in gens]) if gens else np.asarray(mesh.outer)
+        d = dijkstra(G, indices=sources, min_only=True)
+        for _ in range(M - len(gens)):
             v = int(np.argmax(d))  # farthest point (ties: lowest id, deterministic)
             gens.append((np.array([v]), -1, 0))
             d = np.minimum(d, dijkstra(G, indices=[v], min_only=True))
@@ -285,14 +291,17 @@ def decompose(
 ) -> Decomposition:
     """Admissible geodesic-Voronoi partition of a validated mesh (paper §3.A).
 
-    n_patches   : M (default: the fewest admissible — one per star-shaped hole, `split` per other).
+    n_patches   : M (default: the fewest admissible — one per star-shaped hole, `split` per other;
+                  on a disk, k = 0, one Type I patch).
     n_agents    : N (default M); patches are dealt to agents in BFS order of the adjacency graph,
                   contiguous runs of about equal face count; with N > M agents share patches.
     split       : L ≥ 2, disk patches around a hole that is not star-shaped.
     star_shaped : (k,) bool override of the star-shapedness test.
     balance     : balanced admissible cells (poricov.mapper.patches.balance, ours): every cell about 1/M
-                  of the unknowns, grown so each stays a disk or an annulus around its hole; if
-                  that growth gets stuck, the plain Voronoi cells. False: the plain cells.
+                  of the unknowns, grown so each stays a disk or an annulus around its hole.
+                  False, or if that growth gets stuck: the Voronoi cells grown under the same
+                  topology rule without balancing (balance.grown_labels); if that is stuck
+                  too, the plain cells.
     vertex_weight : (n,) weight per vertex the balance evens out (default 1 each, the vertex
                   count: keeps the private Schur blocks — Laplacian or angle correction — and the
                   local maps' solves, interface included, nearest 1/M, measured on peaks_7,
@@ -320,6 +329,12 @@ def decompose(
             label = balanced_labels(mesh, G, gens, weight)
             patches = _build_patches(mesh, gens, label, star)
             balanced = True
+        except ValueError:
+            patches = None  # the plain cells below (checked there)
+    if patches is None:
+        try:
+            label = grown_labels(mesh, G, gens)
+            patches = _build_patches(mesh, gens, label, star)
         except ValueError:
             patches = None  # the plain cells below (checked there)
     if patches is None:

@@ -38,8 +38,9 @@ def run_pipeline(mesh: SurfaceMesh, n_patches: int | None = None, progress: Prog
     correct_angles : the decomposed angle correction; default as poricov.mapper.reference.reference_map
                 (on below LARGE_MESH_VERTICES vertices), and the reference is computed alike.
     start     : "paper" (the correction starts from the steps 1–5 map, unless its circles do not
-                form a circle domain) or "guess" (the reference's initial guess,
-                poricov.mapper.initial_guess).
+                form a circle domain or the boundary Newton from it ends above the energy the
+                guess starts at: report paper_start_stalled) or "guess" (the reference's
+                initial guess, poricov.mapper.initial_guess).
     Report: patches, pipeline_rounds, interface_bytes, distance_to_reference, largest patch and
     interface unknowns, per-stage rounds/bytes, the paper map's own flips and distortion, and the
     local maps' largest solve: local_largest_solve_unknowns (interface included),
