@@ -248,8 +248,9 @@ def test_a_lease_lapsed_while_planning_ends_in_one_ring(shared, lockstep):
 
 def test_a_planner_evaluates_the_episodes_nobody_sent_after_stall_warning(shared):
     """Views of the ring that differ share the episodes out differently, and an episode can fall
-    to nobody: after stall_warning a planner evaluates every episode it has not heard of
-    (Plan.stall_timer) — the same J^k bit for bit as its peers' (no episode_conflict)."""
+    to nobody: from its second stall warning a planner evaluates every episode it has not heard
+    of (Plan.stall_timer; at the first, only those of owners that left) — the same J^k bit for
+    bit as its peers' (no episode_conflict)."""
     from poricov.agent.events import TimerFired
 
     bus = planning_swarm(shared, True, seed=7)
@@ -258,7 +259,10 @@ def test_a_planner_evaluates_the_episodes_nobody_sent_after_stall_warning(shared
     m1.episodes.mine.clear()
     m1.phase.pending.clear()
     m1.handle(TimerFired("plan.stall"), bus.now)
+    assert "episodes_taken_over" not in m1.counters  # every owner is live: merely slow, perhaps
+    m1.handle(TimerFired("plan.stall"), bus.now)
     assert m1.counters.get("episodes_taken_over") == 4 and sorted(m1.phase.pending) == [1, 2, 3, 4]
+    assert m1.phase.pending[0] == 1 + m1.ring.index(1)  # from its own ring position on
     for _ in range(4):
         m1.handle(TimerFired("plan.episode"), bus.now)
     assert sorted(m1.episodes.mine) == [1, 2, 3, 4]

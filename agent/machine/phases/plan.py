@@ -55,6 +55,7 @@ class Plan(Phase):
     def __init__(self, m):
         super().__init__(m)
         self.pending: list[int] = []
+        self.stalls = 0  # stall warnings while planning
 
     def enter(self):
         m = self.m
@@ -90,14 +91,24 @@ class Plan(Phase):
         return self.advance()
 
     def stall_timer(self, event: TimerFired):
-        """Still planning after stall_warning: evaluate every episode nobody has sent yet, too.
-        Agents whose views of the ring differ (one link's lease lapsed: its two ends each saw the
-        other leave, nobody else did) share the episodes out differently, and an episode can fall
-        to nobody. Every agent computes J^k from the same inputs, so a copy agrees bit for bit
-        with any that arrives later (msg_episode_cost: no conflict)."""
+        """Still planning after stall_warning: evaluate episodes nobody has sent yet, too — at the
+        first warning those whose owner in our view has left (its token is gone), from the second
+        on every one, starting from our own ring position. Agents whose views of the ring differ
+        (one link's lease lapsed: its two ends each saw the other leave, nobody else did) share
+        the episodes out differently, and an episode can fall to nobody; but on a loaded host a
+        live owner is merely slow, and with every agent taking every episode over at once (48
+        agents on 2 cores) planning took each of them K* evaluations. Every agent computes J^k
+        from the same inputs, so a copy agrees bit for bit with any that arrives later
+        (msg_episode_cost: no conflict), and an episode heard meanwhile leaves our queue."""
         m = self.m
         K = m.scenario.gains.K_star
+        self.stalls += 1
+        alive = [i for i in m.members.ids if i not in m.members.dead_at]
+        idx, n = (alive.index(m.me), len(alive)) if m.me in alive else (0, max(1, len(alive)))
         missing = [k for k in range(1, K + 1) if k not in m.episodes.costs and k not in self.pending]
+        if self.stalls == 1:
+            missing = [k for k in missing if not alive or alive[(k - 1) % n] not in m.members.live | {m.me}]
+        missing.sort(key=lambda k: (k - 1 - idx) % K)
         if missing:
             m.count("episodes_taken_over", len(missing))
             m.log("warning", "evaluating the episodes nobody sent", episodes=missing)
