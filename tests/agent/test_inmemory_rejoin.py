@@ -207,9 +207,9 @@ def test_a_joiner_judges_an_admission_by_the_members_it_names(shared):
     bus.run(until=at_round(20))
     left_behind(bus, 3.0, until=lambda b: b.machines[1].t >= 60)
     bus.resume(4)
-    bus.run(until=lambda b: b.machines[4].state == "join" and b.machines[4].inbox.psi)
+    bus.run(until=lambda b: b.machines[4].state == "join" and any(1 in by for by in b.machines[4].inbox.psi.values()))
     m4 = bus.machines[4]
-    t = max(m4.inbox.psi)
+    t = max(r for r, by in m4.inbox.psi.items() if 1 in by)
     # the last values of a former ring-mate, 3, outside the ring (1, 2) that admits us
     ahead = PartitionState(envelope(SWARM, 3, round=t + 60), psi=1.0, m=None, p_xi=np.array([0.1, 0.2]))
     m4.handle(MessageReceived(keys.agent_key(SWARM, 3, "partition"), ahead), bus.now)
@@ -219,6 +219,26 @@ def test_a_joiner_judges_an_admission_by_the_members_it_names(shared):
     m4.handle(MessageReceived(keys.ring_key(SWARM), admission), bus.now)
     assert m4.phase.admission is not None and m4.phase.admission[0] == R
     assert m4.counters.get("stale_round", 0) == 0
+
+
+def test_a_forged_admission_naming_a_member_never_heard_is_refused(shared):
+    """A forged admission 10⁶ rounds ahead from a ring of one agent we hold no values of (a
+    nemesis run: the agent that admitted us killed a moment before): judged by every round value
+    we hold, it is refused (future_round), not adopted to wait for values that never come."""
+    from poricov.protocol.messages import RingMembership
+
+    bus = swarm(shared, True, seed=1)
+    bus.run(until=at_round(20))
+    left_behind(bus, 3.0, until=lambda b: b.machines[1].t >= 60)
+    bus.resume(4)
+    bus.run(until=lambda b: b.machines[4].state == "join" and b.machines[4].inbox.psi)
+    m4 = bus.machines[4]
+    for box in (m4.inbox.psi, m4.inbox.p):
+        for by in box.values():
+            by.pop(3, None)  # nothing heard of agent 3
+    forged = RingMembership(envelope(SWARM, 3, round=max(m4.inbox.psi) + 10**6), ids=(3, 4))
+    m4.handle(MessageReceived(keys.ring_key(SWARM), forged), bus.now)
+    assert m4.phase.admission is None and m4.counters.get("future_round", 0) >= 1
 
 
 def planning_swarm(shared, lockstep, seed):

@@ -113,11 +113,14 @@ class Join(Phase):
         """Could a coordinator have named R, judged by the latest round values we hold of the
         members it names (`base`)? It names max(t + 2, T_ε/Δt) (RingKeeper.maybe_admit). A forged
         round far ahead (or a replay far behind) adopted would have us wait for round-R values
-        that never come. Only those members count: the last values of the ring we left (a
-        smaller ring, rounds ahead of the one we join after a partition) say nothing of theirs.
-        With none of their values held there is nothing to judge by (the stall watch gives up)."""
+        that never come. Those members' values count first: the last values of the ring we left
+        (a smaller ring, rounds ahead of the one we join after a partition) say nothing of theirs.
+        With none of theirs held, any round values we hold judge it (a forged admission naming
+        a member we have not heard — one just killed — is still refused). With no round values at
+        all there is nothing to judge by (the stall watch gives up on it)."""
         m = self.m
-        rounds = {r for box in (m.inbox.psi, m.inbox.p) for r, by in box.items() if base & set(by)}
+        held = [(r, set(by)) for box in (m.inbox.psi, m.inbox.p) for r, by in box.items()]
+        rounds = {r for r, by in held if base & by} or {r for r, _ in held}
         return not rounds or m.inbox.admission_ok(R, max(rounds), m.steps, m.count)
 
     def accepts(self, msg, sender: int) -> bool:
