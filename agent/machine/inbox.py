@@ -54,18 +54,17 @@ class RoundInbox:
         first round? It names max(t_c + 2, steps) (poricov.agent.machine.ring): an admission notice
         further ahead (a forged round) or older than the window and LATE_ADMISSION (a replay) is
         counted and refused."""
-        if R > max(t + self.window + 2, steps):
-            count("future_round")
-            return False
-        if R < t - max(self.window, LATE_ADMISSION):
-            count("stale_round")
-            return False
-        return True
+        return self._not_far(R, max(t + self.window + 2, steps), t, count)
 
     def notice_ok(self, r: int, t: int, count: Count) -> bool:
         """A re-link notice of round r, around our round t: inside the window, or up to
         LATE_ADMISSION rounds late (links that reorder); otherwise counted and refused."""
-        if r > t + self.window:
+        return self._not_far(r, t + self.window, t, count)
+
+    def _not_far(self, r: int, latest: int, t: int, count: Count) -> bool:
+        """r ≤ latest (else counted future_round) and at most the window or LATE_ADMISSION rounds
+        before our round t (else stale_round)."""
+        if r > latest:
             count("future_round")
             return False
         if r < t - max(self.window, LATE_ADMISSION):

@@ -411,30 +411,16 @@ def balanced_labels(mesh, G, gens, vweight: np.ndarray | None = None) -> np.ndar
     """(m,) face labels of balanced admissible cells for the generators `gens` (see module doc).
     Raises Stuck when the growth cannot keep every cell's topology."""
     F = mesh.faces
-    n, m = mesh.n_vertices, F.shape[0]
-    k = len(gens)
-    D = np.stack([dijkstra(G, indices=np.asarray(vs), min_only=True) for vs, _, _ in gens])
-    if not np.all(np.isfinite(D)):
-        raise Stuck("the mesh edge graph is not connected.")
-    nb = face_neighbours(F)
-    seed = seeds(mesh, gens, D, nb)
+    n, k = mesh.n_vertices, len(gens)
+    nb, seed, cost, group = _cells(mesh, G, gens)
     vw = vertex_weights(n, mesh.boundary_vertices) if vweight is None else np.asarray(vweight, float)
     fw = face_weights(F, vw)
-    cost = np.zeros((k, m))
-    for c in range(3):
-        cost += D[:, F[:, c]]
-    cost /= 3.0
     from poricov.mapper.laplacian import face_areas
 
     scale = float(np.sqrt(face_areas(mesh.vertices, F).sum() / k))
     off = offsets(cost, fw, seed, scale)
     pri = (cost + off[:, None]).tolist()
     cost_of = lambda g, f: pri[g][f]
-    group, gid = [], {}
-    for vs, hole, _ in gens:
-        key = ("h", hole) if hole >= 0 else ("p", len(group))
-        gid.setdefault(key, len(gid))
-        group.append(gid[key])
     cap = fw.sum() / k
     R, W = grow(F, nb, seed, group, cost_of, fw, cap, n, mesh.boundary_vertices)
     diffuse(R, fw, cost_of, cap, seed >= 0)
@@ -447,17 +433,31 @@ def grown_labels(mesh, G, gens) -> np.ndarray:
     stays a disk or an annulus around its hole — the plain cells, whose faces take the majority
     label of their vertices, come apart between holes 0.02 apart. Raises Stuck as grow does."""
     F = mesh.faces
+    nb, seed, cost, group = _cells(mesh, G, gens)
+    pri = cost.tolist()
+    fw = np.ones(F.shape[0])
+    R, _ = grow(F, nb, seed, group, lambda g, f: pri[g][f], fw, np.inf, mesh.n_vertices, mesh.boundary_vertices)
+    return np.asarray(R.lab, dtype=np.int64)
+
+
+def _cells(mesh, G, gens):
+    """What growing cells for `gens` starts from: (face neighbours, seed faces, (k, m) cost of
+    each face to each generator — the mean of its vertices' graph distances —, cell group of
+    each generator: the generators of one hole share its annulus). Raises Stuck when the edge
+    graph is not connected."""
+    F = mesh.faces
     D = np.stack([dijkstra(G, indices=np.asarray(vs), min_only=True) for vs, _, _ in gens])
     if not np.all(np.isfinite(D)):
         raise Stuck("the mesh edge graph is not connected.")
     nb = face_neighbours(F)
     seed = seeds(mesh, gens, D, nb)
-    cost = ((D[:, F[:, 0]] + D[:, F[:, 1]] + D[:, F[:, 2]]) / 3.0).tolist()
+    cost = np.zeros((len(gens), F.shape[0]))
+    for c in range(3):
+        cost += D[:, F[:, c]]
+    cost /= 3.0
     group, gid = [], {}
     for vs, hole, _ in gens:
         key = ("h", hole) if hole >= 0 else ("p", len(group))
         gid.setdefault(key, len(gid))
         group.append(gid[key])
-    fw = np.ones(F.shape[0])
-    R, _ = grow(F, nb, seed, group, lambda g, f: cost[g][f], fw, np.inf, mesh.n_vertices, mesh.boundary_vertices)
-    return np.asarray(R.lab, dtype=np.int64)
+    return nb, seed, cost, group

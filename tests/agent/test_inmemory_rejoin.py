@@ -63,6 +63,17 @@ def left_behind(bus, pause_s, until):
     bus.run(until=until)
 
 
+def rejoining(shared, holds=lambda m: bool(m.inbox.psi)):
+    """Agent 4 left behind (left_behind), resumed and asking to join, run until `holds(its
+    machine)` (default: it holds some round values): (bus, agent 4's machine)."""
+    bus = swarm(shared, True, seed=1)
+    bus.run(until=at_round(20))
+    left_behind(bus, 3.0, until=lambda b: b.machines[1].t >= 60)
+    bus.resume(4)
+    bus.run(until=lambda b: b.machines[4].state == "join" and holds(b.machines[4]))
+    return bus, bus.machines[4]
+
+
 def one_ring(bus, ids):
     """Every live agent converged, in the same ring of exactly `ids`, balanced at the end."""
     live = [bus.machines[i] for i in sorted(bus.alive)]
@@ -203,12 +214,7 @@ def test_a_joiner_judges_an_admission_by_the_members_it_names(shared):
     (a nemesis run: refused as stale_round for the rest of the run, nobody admitted)."""
     from poricov.protocol.messages import RingMembership
 
-    bus = swarm(shared, True, seed=1)
-    bus.run(until=at_round(20))
-    left_behind(bus, 3.0, until=lambda b: b.machines[1].t >= 60)
-    bus.resume(4)
-    bus.run(until=lambda b: b.machines[4].state == "join" and any(1 in by for by in b.machines[4].inbox.psi.values()))
-    m4 = bus.machines[4]
+    bus, m4 = rejoining(shared, lambda m: any(1 in by for by in m.inbox.psi.values()))
     t = max(r for r, by in m4.inbox.psi.items() if 1 in by)
     # the last values of a former ring-mate, 3, outside the ring (1, 2) that admits us
     ahead = PartitionState(envelope(SWARM, 3, round=t + 60), psi=1.0, m=None, p_xi=np.array([0.1, 0.2]))
@@ -227,12 +233,7 @@ def test_a_forged_admission_naming_a_member_never_heard_is_refused(shared):
     we hold, it is refused (future_round), not adopted to wait for values that never come."""
     from poricov.protocol.messages import RingMembership
 
-    bus = swarm(shared, True, seed=1)
-    bus.run(until=at_round(20))
-    left_behind(bus, 3.0, until=lambda b: b.machines[1].t >= 60)
-    bus.resume(4)
-    bus.run(until=lambda b: b.machines[4].state == "join" and b.machines[4].inbox.psi)
-    m4 = bus.machines[4]
+    bus, m4 = rejoining(shared)
     for box in (m4.inbox.psi, m4.inbox.p):
         for by in box.values():
             by.pop(3, None)  # nothing heard of agent 3
@@ -456,12 +457,7 @@ def test_a_joiner_refuses_a_forged_admission_or_gives_it_up_and_is_admitted(shar
     Adopted for good, a forged round 10⁶ ahead kept a joiner waiting for the rest of a nemesis run."""
     from poricov.protocol.messages import RingMembership
 
-    bus = swarm(shared, True, seed=1)
-    bus.run(until=at_round(20))
-    left_behind(bus, 3.0, until=lambda b: b.machines[1].t >= 60)
-    bus.resume(4)
-    bus.run(until=lambda b: b.machines[4].state == "join" and b.machines[4].inbox.psi)
-    m4 = bus.machines[4]
+    bus, m4 = rejoining(shared)
     R = max(m4.inbox.psi) + ahead
     forged = RingMembership(envelope(SWARM, 1, round=R), ids=(1, 2, 3, 4))
     m4.handle(MessageReceived(keys.ring_key(SWARM), forged), bus.now)
