@@ -24,13 +24,16 @@ the phase stays a pure function of the events it is fed. Records travel as MapDa
 Loss: while waiting at exchange s an agent re-publishes its own exchange-s records every
 `resend_period` (timer "map.resend"); an agent that is past s (or done mapping — the machine
 keeps forwarding map messages after the map phase) and hears such a re-send answers with its own
-exchange-s records (reply=True; replies are never answered). So a lost message costs one period.
+exchange-s records (reply=True; replies are never answered). So a lost message costs one period;
+re-sends that bring nothing back off (RESEND_DOUBLINGS), as do the owners' attempt beacons and
+the followers' requests for the final τ.
 Failure: PeerLeft of an agent while mapping makes it a suspect; if its liveliness token is not
 back within `restart_grace` seconds (timer "map.restart": a loaded host's tokens flap) and it
 owns a patch of this attempt (a follower's departure changes nothing the script needs: it is
 left out at the next restart, if any), the script restarts with a new patch assignment (the left-out agents' patches dealt to the others —
 their mirrors first, then the least loaded, lowest id on ties) under attempt = attempt_of(the
-left-out set). Agents need not see the same failures: every MapData carries the sender's
+left-out set) — unless more than half of the peers are gone at once: then the agent waits up
+to ISOLATION_GRACES graces for its own links to come back first. Agents need not see the same failures: every MapData carries the sender's
 left-out set, a receiver takes the union and restarts under it, so the whole swarm ends on one
 attempt (the union only grows; an agent left out by the others' view while alive just owns no
 patch and keeps following the script). The result does not depend on the assignment (every
@@ -62,6 +65,16 @@ FINAL_REQUEST = "final map request"
 BEACON = "attempt"
 """Stage of an owner's attempt beacon (slot −1, no record, every resend period while mapping):
 followers, which do not hear the exchanges, learn the left-out set from it."""
+RESEND_DOUBLINGS = 4
+"""A re-send, beacon or follower's request that brings nothing waits twice as long as the one
+before, up to resend_period × 2^RESEND_DOUBLINGS (0.5 s → 8 s): on a loaded host a swarm of
+many agents would otherwise spend its cores on re-sends (every follower's request reaches every
+agent). Progress (the next exchange, a restart) starts again from resend_period."""
+ISOLATION_GRACES = 8
+"""An agent that sees more than half of its peers gone at once is more likely cut off itself (its
+own links closed under load) than they dead: it waits this many restart_graces before mapping
+without them, so one isolated agent does not leave the whole swarm out (its left-out set would
+become every agent's, by the union)."""
 BUILD_TIMER = "map.build"
 """Fired right after τ is computed: the World is built after the τ has been published."""
 FINAL_KIND = "map_final"
@@ -152,6 +165,9 @@ class PatchMapPhase:
         self._co: ScriptCoroutine | None = None
         self._excluded: set[int] = set()  # every failure seen here or heard of (only grows)
         self._suspects: set[int] = set()  # left, within restart_grace
+        self._absent: set[int] = set()  # peers whose token is gone now (PeerLeft, no PeerJoined since)
+        self._isolated_waits = 0  # restart timers that waited because most peers were gone at once
+        self._resend_k = 0  # re-sends since the last progress (the back-off's exponent)
         self._idle_gone: set[int] = set()  # left past the grace owning no patch: out at the next restart
         self._waiting = None  # (seq, stage, expect)
         self._seq = 0
@@ -275,9 +291,19 @@ class PatchMapPhase:
             return MapStep([], self.result)
         if name == RESTART_TIMER and self.result is None and self._final is None:
             gone = self._suspects - self._excluded
-            self._suspects.clear()
             if not gone:
+                self._suspects.clear()
                 return MapStep()
+            peers = self.scenario.agents - 1 - len(self._excluded - {self.me})
+            if len(self._absent - self._excluded) >= 2 and 2 * len(self._absent - self._excluded) > peers \
+                    and self._isolated_waits < ISOLATION_GRACES:
+                self._isolated_waits += 1
+                return MapStep([Log("warning", "patch map: most peers gone at once; waiting for our own links",
+                                    dict(agent=self.me, gone=len(self._absent), peers=peers,
+                                         waits=self._isolated_waits)),
+                                SetTimer(RESTART_TIMER, self.restart_grace)])
+            self._isolated_waits = 0
+            self._suspects.clear()
             owners = set(reassign(self.dec.patch_agent, self._served, self._dead).values())
             if not gone & owners:
                 # followers: this attempt needs nothing of them (a larger swarm than patches
@@ -300,14 +326,20 @@ class PatchMapPhase:
         elif self.following:
             self.stats.resends += 1
             out += self._request_final()
-        out.append(SetTimer(RESEND_TIMER, self.resend_period))
+        self._resend_k = min(self._resend_k + 1, RESEND_DOUBLINGS)
+        out.append(SetTimer(RESEND_TIMER, self.resend_wait()))
         return MapStep(out)
+
+    def resend_wait(self) -> float:
+        """Seconds to the next re-send: resend_period doubled per fruitless re-send (RESEND_DOUBLINGS)."""
+        return self.resend_period * (1 << self._resend_k)
 
     def on_peer_left(self, agent_id: int) -> MapStep:
         """A peer's liveliness token vanished while mapping: a suspect until restart_grace ends."""
         if self.result is not None or self._final is not None or agent_id in self._excluded or agent_id == self.me:
             return MapStep()
         self._suspects.add(agent_id)
+        self._absent.add(agent_id)
         # the restart runs from a timer: a map step that ends the phase must come from a message
         # or a timer (the machine's transition table), never from PeerLeft
         return MapStep([Log("warning", "patch map: peer left", dict(agent=self.me, peer=agent_id,
@@ -317,6 +349,7 @@ class PatchMapPhase:
     def on_peer_joined(self, agent_id: int) -> MapStep:
         """A suspect's token is back within the grace: no restart for it."""
         self._idle_gone.discard(agent_id)
+        self._absent.discard(agent_id)
         if agent_id in self._suspects:
             self._suspects.discard(agent_id)
             return MapStep([Log("info", "patch map: peer back within the grace; no restart",
@@ -353,6 +386,7 @@ class PatchMapPhase:
         self.stats.attempt = attempt_of(self._dead)
         owner = reassign(self.dec.patch_agent, self._served, self._dead)
         self._waiting = None
+        self._resend_k = 0
         self._seq = 0
         owners = set(owner.values())
         self.following = self.me not in owners
@@ -409,6 +443,9 @@ class PatchMapPhase:
         stage, mine, expect = value
         seq = self._seq
         self._seq += 1
+        if self._resend_k:  # progress: re-sends start again from resend_period
+            self._resend_k = 0
+            out.append(SetTimer(RESEND_TIMER, self.resend_period))
         self.stats.rounds += 1
         a = self.stats.attempt
         self._waiting = (seq, stage, expect)

@@ -391,3 +391,59 @@ def test_records_round_trip_bit_exactly():
             decode_records(bad, d)
     with pytest.raises(ValueError):
         decode_records(h, d[:-1])
+
+
+class _AllFlap(_AfterMapMessages):
+    """After 60 map messages of agent 1, it alone sees every peer's token vanish at once (its own
+    links closed on a loaded host) and come back `back` seconds later; the peers map on."""
+
+    src_id, after, back = 1, 60, None
+
+    def fire(self):
+        for j in self.machines:
+            if j != self.src_id:
+                self._push(self.now, self.src_id, PeerLeft(j))
+                self._push(self.now + self.back, self.src_id, PeerJoined(j))
+
+
+def test_an_agent_that_sees_most_peers_go_at_once_waits_for_its_links(default, close_phases):
+    """Past the grace but within ISOLATION_GRACES of them, agent 1 — which saw all five peers go at
+    once — leaves nobody out: its left-out set would have become the whole swarm's (the union),
+    leaving agent 1 to map alone."""
+    import poricov.agent.patch_map_phase as pmp
+
+    ISOLATION_GRACES = pmp.ISOLATION_GRACES
+    sc, mesh, ref = default
+    builder = _Builder()
+    grace = 0.02
+    bus = _swarm(sc, mesh, builder, bus_cls=_AllFlap, seed=4, grace=grace)
+    bus.back = 4 * grace
+    assert ISOLATION_GRACES > 4
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert bus.fired_at is not None and _mapped(bus), bus.states()
+    assert bus.now - bus.fired_at > bus.back  # the links came back while mapping
+    _assert_same_tau(builder, ref, sc.agents)
+    assert all(s.restarts == 0 and s.attempt == 0 for _, s in builder.maps)
+
+
+def test_fruitless_re_sends_back_off(default):
+    """A follower's requests for the final τ and an owner's re-sends at an exchange that does not
+    complete wait resend_period, then twice as long each time, up to 2^RESEND_DOUBLINGS periods."""
+    from poricov.agent.events import SetTimer
+    from poricov.agent.patch_map_phase import RESEND_DOUBLINGS, RESEND_TIMER
+
+    sc, mesh, _ = default
+    for me in (1, sc.agents):  # agent 1 owns a patch; the last agent owns none (5 patches, 6 agents)
+        phase = PatchMapPhase(lambda s: mesh, _Builder(), resend_period=0.5)
+        first = phase.begin(SWARM, me, sc)
+        assert phase.following == (me == sc.agents)
+        assert [a.delay for a in first.actions if isinstance(a, SetTimer) and a.name == RESEND_TIMER] == [0.5]
+        delays = []
+        for _ in range(RESEND_DOUBLINGS + 2):
+            step = phase.on_timer(RESEND_TIMER)
+            assert any(getattr(a, "message", None) is not None for a in step.actions)  # it did re-send
+            delays += [a.delay for a in step.actions if isinstance(a, SetTimer) and a.name == RESEND_TIMER]
+        assert delays == [0.5 * 2 ** min(k + 1, RESEND_DOUBLINGS) for k in range(RESEND_DOUBLINGS + 2)]
+        phase.close()
