@@ -269,18 +269,21 @@ def test_a_lease_lapsed_while_planning_ends_in_one_ring(shared, lockstep):
 
 def test_a_planner_evaluates_the_episodes_nobody_sent_after_stall_warning(shared):
     """Views of the ring that differ share the episodes out differently, and an episode can fall
-    to nobody: from its second stall warning a planner evaluates every episode it has not heard
-    of (Plan.stall_timer; at the first, only those of owners that left) — the same J^k bit for
-    bit as its peers' (no episode_conflict)."""
+    to nobody: once planning stops moving a planner evaluates every episode it has not heard of
+    (Plan.stall_timer; at the first warning only those of owners that left; having heard no
+    peer's cost at all, from the BLIND_STALLS-th) — the same J^k bit for bit as its peers' (no
+    episode_conflict)."""
     from poricov.agent.events import TimerFired
+    from poricov.agent.machine.phases.plan import BLIND_STALLS
 
     bus = planning_swarm(shared, True, seed=7)
     m1 = bus.machines[1]
     m1.episodes.costs.clear()  # as if the episodes had been shared out to nobody
     m1.episodes.mine.clear()
     m1.phase.pending.clear()
-    m1.handle(TimerFired("plan.stall"), bus.now)
-    assert "episodes_taken_over" not in m1.counters  # every owner is live: merely slow, perhaps
+    for _ in range(BLIND_STALLS - 1):
+        m1.handle(TimerFired("plan.stall"), bus.now)
+        assert "episodes_taken_over" not in m1.counters  # every owner is live: merely slow, perhaps
     m1.handle(TimerFired("plan.stall"), bus.now)
     assert m1.counters.get("episodes_taken_over") == 4 and sorted(m1.phase.pending) == [1, 2, 3, 4]
     assert m1.phase.pending[0] == 1 + m1.ring.index(1)  # from its own ring position on
@@ -291,6 +294,27 @@ def test_a_planner_evaluates_the_episodes_nobody_sent_after_stall_warning(shared
     one_ring(bus, (1, 2, 3, 4))
     ref = bus.machines[3].episodes.costs
     assert all(m1.episodes.mine[k] == ref[k] for k in ref) and "episode_conflict" not in m1.counters
+
+
+def test_a_planner_takes_over_only_once_the_costs_stop_coming(shared):
+    """With a peer's cost heard, the second stall warning takes the missing episodes over only if
+    no cost came in since the first; while costs keep coming (slow owners on a loaded host) it
+    waits — it does not evaluate the whole of Alg. 2 on its own."""
+    from poricov.agent.events import TimerFired
+
+    bus = planning_swarm(shared, True, seed=7)
+    m1 = bus.machines[1]
+    m1.episodes.costs.clear()
+    m1.episodes.mine.clear()
+    m1.phase.pending.clear()
+    m1.episodes.costs[2] = 1.0  # one peer's cost heard (the value plays no part here), 3 missing
+    m1.handle(TimerFired("plan.stall"), bus.now)
+    assert "episodes_taken_over" not in m1.counters  # every owner is live
+    m1.episodes.costs[3] = 1.0  # a cost came in: planning moves
+    m1.handle(TimerFired("plan.stall"), bus.now)
+    assert "episodes_taken_over" not in m1.counters
+    m1.handle(TimerFired("plan.stall"), bus.now)  # nothing since: it stopped moving
+    assert m1.counters.get("episodes_taken_over") == 2 and sorted(m1.phase.pending) == [1, 4]
 
 
 @pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "async"])

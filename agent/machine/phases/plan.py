@@ -3,8 +3,8 @@ agent at ring position (k−1) mod n); each is evaluated WHOLE on the agent's ow
 (poricov.agent.planning.run_episode — identical inputs, identical J^k) and published as
 EpisodeCost(k, J^k). Each agent takes k* = argmin J^k (lowest k on ties, as np.argmin), publishes
 EpisodeChoice, and enters cover once every alive agent's choice is in (disagreement is logged and
-counted). Planning messages are re-sent every hello_period until every member is seen covering
-(a lost EpisodeCost/EpisodeChoice would otherwise stall planning forever)."""
+counted). Planning messages are re-sent (hello_period, backing off to 8×) until every member is
+seen covering (a lost EpisodeCost/EpisodeChoice would otherwise stall planning forever)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -45,6 +45,13 @@ def plan_unconfirmed(m) -> bool:
     return any(j not in m.episodes.cover_heard for j in m.members.alive(0) if j != m.me)
 
 
+BLIND_STALLS = 4
+"""Stall warnings after which a planner that has heard no peer's episode cost at all takes every
+missing episode over (with costs heard, it does once they stop coming)."""
+RESEND_DOUBLINGS = 3
+"""The plan re-send period doubles up to hello_period × 2^RESEND_DOUBLINGS."""
+
+
 class Plan(Phase):
     """pending: our episodes still to evaluate (one per plan.episode timer: a round of other
     events between two episodes)."""
@@ -56,6 +63,8 @@ class Plan(Phase):
         super().__init__(m)
         self.pending: list[int] = []
         self.stalls = 0  # stall warnings while planning
+        self.heard_at_stall = 0  # episode costs held at the last stall warning
+        self.resends = 0  # plan re-sends so far (their period backs off)
 
     def enter(self):
         m = self.m
@@ -92,21 +101,27 @@ class Plan(Phase):
 
     def stall_timer(self, event: TimerFired):
         """Still planning after stall_warning: evaluate episodes nobody has sent yet, too — at the
-        first warning those whose owner in our view has left (its token is gone), from the second
-        on every one, starting from our own ring position. Agents whose views of the ring differ
-        (one link's lease lapsed: its two ends each saw the other leave, nobody else did) share
-        the episodes out differently, and an episode can fall to nobody; but on a loaded host a
-        live owner is merely slow, and with every agent taking every episode over at once (48
-        agents on 2 cores) planning took each of them K* evaluations. Every agent computes J^k
-        from the same inputs, so a copy agrees bit for bit with any that arrives later
-        (msg_episode_cost: no conflict), and an episode heard meanwhile leaves our queue."""
+        first warning those whose owner in our view has left (its token is gone); from the second
+        on every one, starting from our own ring position, once planning has stopped moving: no
+        episode cost came in since the previous warning, and some peer's cost came in before (or
+        it is the BLIND_STALLS-th warning). Agents whose views of the ring differ (one link's lease
+        lapsed: its two ends each saw the other leave, nobody else did) share the episodes out
+        differently, and an episode can fall to nobody; but on a loaded host a live owner is
+        merely slow — with every agent taking every episode over at its second warning (48 agents
+        on 2 cores, an episode slower than two warnings) planning took each of them K*
+        evaluations. Every agent computes J^k from the same inputs, so a copy agrees bit for bit
+        with any that arrives later (msg_episode_cost: no conflict), and an episode heard
+        meanwhile leaves our queue."""
         m = self.m
         K = m.scenario.gains.K_star
         self.stalls += 1
+        heard, self.heard_at_stall = self.heard_at_stall, len(m.episodes.costs)
         alive = [i for i in m.members.ids if i not in m.members.dead_at]
         idx, n = (alive.index(m.me), len(alive)) if m.me in alive else (0, max(1, len(alive)))
         missing = [k for k in range(1, K + 1) if k not in m.episodes.costs and k not in self.pending]
-        if self.stalls == 1:
+        still = heard == len(m.episodes.costs) and (bool(set(m.episodes.costs) - set(m.episodes.mine))
+                                                    or self.stalls >= BLIND_STALLS)
+        if self.stalls == 1 or not still:
             missing = [k for k in missing if not alive or alive[(k - 1) % n] not in m.members.live | {m.me}]
         missing.sort(key=lambda k: (k - 1 - idx) % K)
         if missing:
@@ -118,8 +133,11 @@ class Plan(Phase):
         super().stall_timer(event)
 
     def resend_timer(self, event: TimerFired):
+        """Our costs and choice again, hello_period × 1, 2, 4, then 8 apart: every agent's reach
+        every agent, so a swarm of N costs N² deliveries a re-send."""
         resend_plan(self.m)
-        self.m.set_timer("plan.resend", self.m.config.hello_period)
+        self.resends += 1
+        self.m.set_timer("plan.resend", self.m.config.hello_period * (1 << min(self.resends, RESEND_DOUBLINGS)))
 
     def on_peer_left(self, event: PeerLeft):
         m = self.m
