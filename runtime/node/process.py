@@ -197,7 +197,9 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     an event that finds the driver idle is handled on the Zenoh thread that delivered it;
     poricov.runtime.node.driver, inline_while_covering), metrics_live=S: publish a round's Metrics row live at
     most every S seconds (default 0.02; every row goes to <out>/rows.msgpack; 0: every row live —
-    for a supervisor that cannot read <out>; poricov.runtime.node.telemetry)."""
+    for a supervisor that cannot read <out>; poricov.runtime.node.telemetry), direct_callbacks=0|1
+    (default 1: subscribers run on Zenoh's receiving threads; poricov.runtime.node.session.ZenohLink,
+    loopback_direct_callbacks)."""
     from poricov.protocol import codec as protocol_codec
     from poricov.runtime.node.driver import Driver
     from poricov.runtime.node.recorder import Recorder
@@ -213,7 +215,9 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     core = resolve_factory(machine)(ctx)
     codec = getattr(core, "codec", None) or protocol_codec
 
-    link = ZenohLink(load_config(zenoh_config, listen=listen, connect=connect))
+    direct = ctx.options.get("direct_callbacks")
+    link = ZenohLink(load_config(zenoh_config, listen=listen, connect=connect),
+                     direct_callbacks=None if direct is None else direct not in ("0", "false"))
     driver: Driver | None = None
     transport = None
     robot = None

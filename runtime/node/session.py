@@ -90,6 +90,17 @@ def loopback_lease_ms(n_agents: int, base_ms: int, cores: int | None = None) -> 
     return int(round(base_ms * factor))
 
 
+def loopback_direct_callbacks(n_agents: int, cores: int | None = None) -> bool:
+    """Whether a loopback swarm's agents run their subscribers on Zenoh's receiving threads
+    (ZenohLink direct_callbacks): while there are at most AGENTS_PER_CORE_AT_BASE_LEASE agents a
+    core. Beyond, a process waits long for the CPU, and a receiving thread that calls into Python
+    waits for the GIL behind whatever the agent computes (its share of the map or the World): it
+    reads none of its links meanwhile, their keep-alives included, and the link lease runs out on
+    live peers. A subscriber fed through a channel lets the receiving thread go on reading."""
+    cores = cores or os.cpu_count() or 1
+    return n_agents <= AGENTS_PER_CORE_AT_BASE_LEASE * cores
+
+
 def loopback_ports(base_port: int, agent_ids: Iterable[int], supervisor: bool = True) -> dict[int, int]:
     """Port of every participant: agent i on base + i, the supervisor (id 0) on base."""
     ports = {int(i): base_port + int(i) for i in agent_ids}

@@ -30,7 +30,7 @@ from poricov.runtime.node.procmem import proc_memory
 from poricov.runtime.node.recorder import Recorder, to_jsonable
 from poricov.runtime.node.transport import round_of, sender_of
 from poricov.runtime.node.session import (DEFAULT_BASE_PORT, LOOPBACK_CONFIG, ZenohLink, config_lease_ms, load_config,
-                                   loopback_config_dict, loopback_lease_ms, loopback_ports, write_loopback_config)
+                                   loopback_config_dict, loopback_direct_callbacks, loopback_lease_ms, loopback_ports, write_loopback_config)
 
 SIGNALS = {"kill": signal.SIGKILL, "pause": signal.SIGSTOP, "resume": signal.SIGCONT, "term": signal.SIGTERM}
 
@@ -134,6 +134,8 @@ class Supervisor:
         # explicit loopback: the template's lease, scaled with the agents a core
         self.lease_ms = loopback_lease_ms(len(self.ids), config_lease_ms(LOOPBACK_CONFIG))
         self.machine, self.options = machine, dict(options or {})
+        if zenoh_config is None and not loopback_direct_callbacks(len(self.ids)):
+            self.options.setdefault("direct_callbacks", "0")  # more agents than the cores carry
         self.faults = [FaultRecord(int(f.at_iteration), str(f.kind), tuple(int(a) for a in f.agents))
                        for f in sorted(faults, key=lambda f: f.at_iteration)]
         self.codec = codec if codec is not None else protocol_codec
