@@ -31,8 +31,8 @@ Failure: PeerLeft of an agent while mapping makes it a suspect; if its livelines
 back within `restart_grace` seconds (timer "map.restart": a loaded host's tokens flap) and it
 owns a patch of this attempt (a follower's departure changes nothing the script needs: it is
 left out at the next restart, if any), the script restarts with a new patch assignment (the left-out agents' patches dealt to the others —
-their mirrors first, then the least loaded, lowest id on ties) under attempt = attempt_of(the
-left-out set) — unless more than half of the peers are gone at once: then the agent waits up
+their mirrors first, then the least loaded, lowest id on ties) under attempt = attempt_of(that
+assignment) — unless more than half of the peers are gone at once: then the agent waits up
 to ISOLATION_GRACES graces for its own links to come back first. Agents need not see the same failures: every MapData carries the sender's
 left-out set, a receiver takes the union and restarts under it, so the whole swarm ends on one
 attempt (the union only grows; an agent left out by the others' view while alive just owns no
@@ -112,11 +112,15 @@ def left_out(excluded: set[int], n_agents: int) -> set[int]:
     return set(excluded)
 
 
-def attempt_of(dead: set[int]) -> int:
-    """The attempt id of a left-out set: 0 for none, else a 56-bit digest of the sorted ids."""
-    if not dead:
+def attempt_of(owner: dict[int, int], initial: dict[int, int]) -> int:
+    """The attempt id of a patch assignment (patch → agent): 0 for the decomposition's own
+    (`initial`), else a 56-bit digest of the assignment. Named by who owns what, not by who is
+    left out: leaving out an agent that owns no patch changes nothing the script computes, so
+    it is the same attempt — no restart (a swarm larger than its patch count loses and regains
+    followers under load)."""
+    if owner == initial:
         return 0
-    return 1 + int.from_bytes(hashlib.blake2b(repr(sorted(dead)).encode(), digest_size=7).digest(), "big")
+    return 1 + int.from_bytes(hashlib.blake2b(repr(sorted(owner.items())).encode(), digest_size=7).digest(), "big")
 
 
 # -- the phase ---------------------------------------------------------------------------------
@@ -178,6 +182,7 @@ class PatchMapPhase:
         self._final = None
         self.following = False  # no patch of ours in this attempt: waiting for the owners' τ
         self._hearing = True  # subscribed to agent/*/map (the machine subscribes at start)
+        self._owner: dict[int, int] = {}  # patch → owner of this attempt
         self._responder = 0  # the lowest-id owner of this attempt: it alone answers FINAL_REQUEST
         self._followers = False  # some live agent owns no patch in this attempt
 
@@ -229,7 +234,8 @@ class PatchMapPhase:
         self._suspects.discard(sender)
         out = [Log("warning", "patch map: a PatchAssignment contradicts our decomposition; mapping without its sender",
                    dict(agent=self.me, sender=sender, patch=int(p), left_out=sorted(self._dead)))]
-        self._restart(out)
+        if self._owners_changed():
+            self._restart(out)
         return out
 
     def on_message(self, key: str, message) -> MapStep:
@@ -263,12 +269,17 @@ class PatchMapPhase:
             return MapStep(out)
         extra = set(message.excluded) - self._excluded
         if extra and getattr(self, "dec", None) is not None:
-            # the sender has seen failures we have not: map without them too (the union)
+            # the sender has seen failures we have not: map without them too (the union) — a
+            # new attempt only if one of them owns a patch of ours
             self._excluded |= extra
             self._suspects -= self._excluded
-            out.append(Log("warning", "patch map: a peer left more agents out; restarting with them",
-                           dict(agent=self.me, peer=sender, left_out=sorted(self._dead))))
-            self._restart(out)
+            if not self._owners_changed():
+                out.append(Log("info", "patch map: a peer left out agents that own no patch; no restart",
+                               dict(agent=self.me, peer=sender, peers=sorted(extra))))
+            else:
+                out.append(Log("warning", "patch map: a peer left more agents out; restarting with them",
+                               dict(agent=self.me, peer=sender, left_out=sorted(self._dead))))
+                self._restart(out)
         if message.stage in (FINAL_REQUEST, BEACON):
             return self._advance(out)  # requests are answered once we are done; beacons carry only the union
         if message.attempt != self.stats.attempt:
@@ -356,6 +367,15 @@ class PatchMapPhase:
                                 dict(agent=self.me, peer=agent_id))])
         return MapStep()
 
+    def _owners_changed(self) -> bool:
+        """Whether the left-out set now deals a patch to another agent than this attempt does."""
+        return reassign(self.dec.patch_agent, self._served, self._dead) != self._owner
+
+    def attempt_without(self, dead: set[int]) -> int:
+        """The attempt id of mapping without `dead` (left_out of it), for this decomposition."""
+        owner = reassign(self.dec.patch_agent, self._served, left_out(set(dead), self.scenario.agents))
+        return attempt_of(owner, reassign(self.dec.patch_agent, self._served, set()))
+
     @property
     def _dead(self) -> set[int]:
         """The agents this attempt maps without (left_out of every failure seen or heard of)."""
@@ -383,8 +403,9 @@ class PatchMapPhase:
     def _start(self, out: list) -> MapStep:
         from poricov.mapper.patches.algorithm3 import map_surface
 
-        self.stats.attempt = attempt_of(self._dead)
         owner = reassign(self.dec.patch_agent, self._served, self._dead)
+        self.stats.attempt = attempt_of(owner, reassign(self.dec.patch_agent, self._served, set()))
+        self._owner = owner
         self._waiting = None
         self._resend_k = 0
         self._seq = 0

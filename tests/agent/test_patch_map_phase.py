@@ -184,7 +184,7 @@ def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
     assert bus.fired_at is not None and _mapped(bus), bus.states()
     assert 2 not in bus.alive
     _assert_same_tau(builder, ref, sc.agents - 1)  # the re-assigned swarm computes the same bits
-    assert all(s.restarts == 1 and s.attempt == attempt_of({2}) for _, s in builder.maps)
+    assert all(s.restarts == 1 and s.attempt == bus.machines[1].map_phase.attempt_without({2}) for _, s in builder.maps)
     owner = reassign(bus.machines[1].map_phase.dec.patch_agent, bus.machines[1].map_phase._served, {2})
     assert 2 not in owner.values()
 
@@ -230,7 +230,7 @@ def test_one_agents_view_of_a_failure_becomes_the_swarms(default, close_phases):
     assert bus.fired_at is not None and _mapped(bus), bus.states()
     assert 2 in bus.alive
     _assert_same_tau(builder, ref, sc.agents)
-    assert {s.attempt for _, s in builder.maps} == {attempt_of({2})}
+    assert {s.attempt for _, s in builder.maps} == {bus.machines[1].map_phase.attempt_without({2})}
     assert all(s.restarts == 1 for _, s in builder.maps)
     assert bus.machines[2].map_phase._own_patches() == []  # left out while alive: it owned nothing
 
@@ -258,8 +258,9 @@ def test_left_out_keeps_someone_mapping():
     assert left_out(set(), 3) == set()
     assert left_out({2, 3}, 3) == {2, 3}
     assert left_out({1, 2, 3}, 3) == {2, 3}  # everyone saw everyone leave: the lowest id maps
-    assert attempt_of(set()) == 0
-    assert attempt_of({2, 5}) == attempt_of({5, 2}) != attempt_of({2}) > 0
+    first = {0: 1, 1: 2, 2: 3}
+    assert attempt_of(dict(first), first) == 0
+    assert attempt_of({0: 1, 1: 1, 2: 3}, first) == attempt_of({2: 3, 1: 1, 0: 1}, first) != attempt_of({0: 1, 1: 3, 2: 3}, first) > 0
 
 
 def test_an_agent_with_another_surface_is_counted_never_raised(default, close_phases):
@@ -447,3 +448,36 @@ def test_fruitless_re_sends_back_off(default):
             delays += [a.delay for a in step.actions if isinstance(a, SetTimer) and a.name == RESEND_TIMER]
         assert delays == [0.5 * 2 ** min(k + 1, RESEND_DOUBLINGS) for k in range(RESEND_DOUBLINGS + 2)]
         phase.close()
+
+
+class _ForgesFollower(_AfterMapMessages):
+    """After 60 map messages of agent 1, agent 1 hears a PatchAssignment that contradicts its
+    decomposition in the name of agent 6, which owns no patch (5 patches, 6 agents)."""
+
+    src_id, after = 1, 60
+
+    def fire(self):
+        from poricov.agent.events import MessageReceived
+        from poricov.protocol import keys
+        from poricov.protocol.messages import PatchAssignment, envelope
+
+        forged = PatchAssignment(envelope(SWARM, 6, round=0), patch=0, owner=6, vertices=np.arange(3), neighbours=())
+        self._push(self.now, 1, MessageReceived(keys.patch_key(SWARM, 0, "patch_assignment"), forged))
+
+
+def test_leaving_out_an_agent_that_owns_no_patch_restarts_nobody(default, close_phases):
+    """Agent 1 maps without agent 6 (a contradicting assignment in its name) and every MapData of
+    agent 1 carries {6} as left out; the others take the union — the assignment of patches is the
+    same, so it is the same attempt: nobody restarts, and all end with run_pipeline's τ."""
+    sc, mesh, ref = default
+    builder = _Builder()
+    bus = _swarm(sc, mesh, builder, bus_cls=_ForgesFollower, seed=4)
+    close_phases(bus)
+    bus.start()
+    bus.run(until=_mapped, max_time=600.0)
+    assert bus.fired_at is not None and _mapped(bus), bus.states()
+    assert bus.machines[1].map_phase.stats.assignments_rejected >= 1
+    assert bus.machines[1].map_phase.attempt_without({6}) == 0
+    _assert_same_tau(builder, ref, sc.agents)
+    assert all(s.restarts == 0 and s.attempt == 0 for _, s in builder.maps)
+    assert 6 in bus.machines[2].map_phase._excluded  # the union reached agent 2

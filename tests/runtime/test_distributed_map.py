@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-from poricov.agent.patch_map_phase import attempt_of
 from poricov.mapper.reference import load_map
 from poricov.runtime.setup.prepare import scenario_map
 from poricov.runtime.node.recorder import read_events
@@ -51,7 +50,8 @@ def test_an_agent_killed_while_mapping_is_replaced(tmp_path):
     assert codes == {1: 0, 2: -signal.SIGKILL, 3: 0, 4: 0}
     assert not any(e.get("kind") == "map_ready" for e in _events(tmp_path, 2))  # it died mapping
     ready = {i: next(e for e in _events(tmp_path, i) if e.get("kind") == "map_ready") for i in (1, 3, 4)}
-    assert {e["restarts"] for e in ready.values()} == {1} and {e["attempt"] for e in ready.values()} == {attempt_of({2})}
+    assert {e["restarts"] for e in ready.values()} == {1} and len({e["attempt"] for e in ready.values()}) == 1
+    assert 0 not in {e["attempt"] for e in ready.values()}  # a new assignment: agent 2 owned a patch
     assert len({e["digest"] for e in ready.values()}) == 1
     agreed = load_map(Path(ready[1]["world_dir"]) / "map.npz")
     assert np.array_equal(agreed.W, ref.W)  # the re-assigned swarm computed the same bits
