@@ -199,7 +199,7 @@ def run_agent(*, swarm: str, agent_id: int, scenario_path: str | None = None,
     most every S seconds (default 0.02; every row goes to <out>/rows.msgpack; 0: every row live —
     for a supervisor that cannot read <out>; poricov.runtime.node.telemetry), direct_callbacks=0|1
     (default 1: subscribers run on Zenoh's receiving threads; poricov.runtime.node.session.ZenohLink,
-    loopback_direct_callbacks)."""
+    loopback_crowded)."""
     from poricov.protocol import codec as protocol_codec
     from poricov.runtime.node.driver import Driver
     from poricov.runtime.node.recorder import Recorder

@@ -90,15 +90,26 @@ def loopback_lease_ms(n_agents: int, base_ms: int, cores: int | None = None) -> 
     return int(round(base_ms * factor))
 
 
-def loopback_direct_callbacks(n_agents: int, cores: int | None = None) -> bool:
-    """Whether a loopback swarm's agents run their subscribers on Zenoh's receiving threads
-    (ZenohLink direct_callbacks): while there are at most AGENTS_PER_CORE_AT_BASE_LEASE agents a
-    core. Beyond, a process waits long for the CPU, and a receiving thread that calls into Python
-    waits for the GIL behind whatever the agent computes (its share of the map or the World): it
-    reads none of its links meanwhile, their keep-alives included, and the link lease runs out on
-    live peers. A subscriber fed through a channel lets the receiving thread go on reading."""
+def loopback_crowded(n_agents: int, cores: int | None = None) -> bool:
+    """Whether a loopback swarm has more agents than AGENTS_PER_CORE_AT_BASE_LEASE a core. A
+    crowded host's processes wait long for the CPU, and two things then break live links
+    (measured with 48 agents on 2 cores: links down for a median 9 s, p90 30 s, every agent
+    seeing most of the others leave and come back):
+      * a receiving thread that calls into Python waits for the GIL behind whatever the agent
+        computes (its share of the map or the World) and reads none of its links meanwhile,
+        their keep-alives included — so its agents' subscribers are fed through a channel
+        (ZenohLink direct_callbacks=False);
+      * gossip makes every re-established link known to all, and each peer dials what it
+        hears of: a pair can then be dialled from both sides, and Zenoh may keep one side's
+        transport while the other closes it — the one-sided dial order (loopback_config_dict)
+        exists to avoid that, and a lost link is re-dialled from its connect endpoint — so its
+        gossip spreads locators and dials nobody (GOSSIP_DIALS_NOBODY)."""
     cores = cores or os.cpu_count() or 1
-    return n_agents <= AGENTS_PER_CORE_AT_BASE_LEASE * cores
+    return n_agents > AGENTS_PER_CORE_AT_BASE_LEASE * cores
+
+
+GOSSIP_DIALS_NOBODY = {"router": [], "peer": []}
+"""scouting/gossip/autoconnect of a crowded loopback swarm (loopback_crowded)."""
 
 
 def loopback_ports(base_port: int, agent_ids: Iterable[int], supervisor: bool = True) -> dict[int, int]:
@@ -135,12 +146,12 @@ def loopback_config_dict(me: int, ports: dict[int, int], template: str | Path = 
 
 def write_loopback_config(path: str | Path, me: int, ports: dict[int, int],
                           template: str | Path = LOOPBACK_CONFIG, order: Sequence[int] | None = None,
-                          lease_ms: int | None = None) -> Path:
+                          lease_ms: int | None = None, gossip_dials: bool = True) -> Path:
     """Write a complete JSON config for participant `me` (the supervisor hands one to each agent).
 
     Built from the template's own JSON (via zenoh.Config.get_json, so the template's JSON5
     comments and syntax are parsed by Zenoh itself), with this participant's endpoints and, if
-    given, lease_ms as its link lease.
+    given, lease_ms as its link lease; gossip_dials=False: gossip dials nobody (loopback_crowded).
     """
     import zenoh
 
@@ -156,6 +167,8 @@ def write_loopback_config(path: str | Path, me: int, ports: dict[int, int],
     }
     if lease_ms is not None:
         doc["transport"]["link"]["tx"]["lease"] = int(lease_ms)
+    if not gossip_dials:
+        doc["scouting"]["gossip"]["autoconnect"] = dict(GOSSIP_DIALS_NOBODY)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=2) + "\n")

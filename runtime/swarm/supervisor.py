@@ -30,7 +30,7 @@ from poricov.runtime.node.procmem import proc_memory
 from poricov.runtime.node.recorder import Recorder, to_jsonable
 from poricov.runtime.node.transport import round_of, sender_of
 from poricov.runtime.node.session import (DEFAULT_BASE_PORT, LOOPBACK_CONFIG, ZenohLink, config_lease_ms, load_config,
-                                   loopback_config_dict, loopback_direct_callbacks, loopback_lease_ms, loopback_ports, write_loopback_config)
+                                   GOSSIP_DIALS_NOBODY, loopback_config_dict, loopback_crowded, loopback_lease_ms, loopback_ports, write_loopback_config)
 
 SIGNALS = {"kill": signal.SIGKILL, "pause": signal.SIGSTOP, "resume": signal.SIGCONT, "term": signal.SIGTERM}
 
@@ -134,8 +134,9 @@ class Supervisor:
         # explicit loopback: the template's lease, scaled with the agents a core
         self.lease_ms = loopback_lease_ms(len(self.ids), config_lease_ms(LOOPBACK_CONFIG))
         self.machine, self.options = machine, dict(options or {})
-        if zenoh_config is None and not loopback_direct_callbacks(len(self.ids)):
-            self.options.setdefault("direct_callbacks", "0")  # more agents than the cores carry
+        self.crowded = zenoh_config is None and loopback_crowded(len(self.ids))  # more agents than the cores carry
+        if self.crowded:
+            self.options.setdefault("direct_callbacks", "0")
         self.faults = [FaultRecord(int(f.at_iteration), str(f.kind), tuple(int(a) for a in f.agents))
                        for f in sorted(faults, key=lambda f: f.at_iteration)]
         self.codec = codec if codec is not None else protocol_codec
@@ -187,7 +188,7 @@ class Supervisor:
             return str(self.zenoh_config)
         ports = loopback_ports(self.base_port, self.ids)
         return str(write_loopback_config(self.out / "zenoh" / f"agent-{agent_id}.json", agent_id, ports,
-                                         order=self._dial_order, lease_ms=self.lease_ms))
+                                         order=self._dial_order, lease_ms=self.lease_ms, gossip_dials=not self.crowded))
 
     def _command(self, agent_id: int, config: str, out: Path, options: dict[str, str] | None = None) -> list[str]:
         cmd = [self.python, "-m", "poricov.runtime.node.process", "--swarm", self.swarm, "--id", str(agent_id),
@@ -233,7 +234,8 @@ class Supervisor:
         if self.zenoh_config is None:
             o = loopback_config_dict(0, loopback_ports(self.base_port, self.ids), order=self._dial_order)
             conf = load_config(LOOPBACK_CONFIG, listen=o["listen"], connect=o["connect"], multicast=False,
-                               lease_ms=self.lease_ms)
+                               lease_ms=self.lease_ms,
+                               extra={"scouting/gossip/autoconnect": GOSSIP_DIALS_NOBODY} if self.crowded else None)
         else:
             conf = load_config(self.zenoh_config)
         self.link = ZenohLink(conf)

@@ -1,31 +1,38 @@
 """Where a ZenohLink runs its subscribers: on Zenoh's receiving threads (direct) for swarms the
-cores carry, through a channel beyond (poricov.runtime.node.session.loopback_direct_callbacks),
+cores carry, through a channel beyond (poricov.runtime.node.session.loopback_crowded),
 so a receiving thread never waits for the GIL behind an agent's computation. Two real sessions
 in this process on loopback (ports 17650, 17651)."""
 from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 from poricov.runtime.node.session import (AGENTS_PER_CORE_AT_BASE_LEASE, LOOPBACK_CONFIG, ZenohLink, load_config,
-                                          loopback_direct_callbacks, loopback_endpoint)
+                                          loopback_crowded, loopback_endpoint)
 from tests.runtime.test_zenoh_helpers import time_limit, wait_for
 
 
-def test_direct_callbacks_up_to_the_agents_the_cores_carry():
+def test_a_host_is_crowded_beyond_the_agents_its_cores_carry():
     per_core = AGENTS_PER_CORE_AT_BASE_LEASE
-    assert loopback_direct_callbacks(2 * per_core, cores=2)
-    assert not loopback_direct_callbacks(2 * per_core + 1, cores=2)
-    assert loopback_direct_callbacks(48, cores=8) and not loopback_direct_callbacks(48, cores=2)
+    assert not loopback_crowded(2 * per_core, cores=2)
+    assert loopback_crowded(2 * per_core + 1, cores=2)
+    assert not loopback_crowded(48, cores=8) and loopback_crowded(48, cores=2)
 
 
-def test_the_supervisor_tells_a_large_loopback_swarm_to_use_channels(tmp_path):
+def test_the_supervisor_tells_a_crowded_loopback_swarm_to_use_channels_and_dial_by_order(tmp_path):
     from poricov.runtime.swarm.supervisor import Supervisor
 
     big = 1 + AGENTS_PER_CORE_AT_BASE_LEASE * 64
+    import json
+
     sup = Supervisor(swarm="cb", out=tmp_path / "big", n_agents=big, base_port=30000)
     assert sup.options.get("direct_callbacks") == "0"
-    assert "direct_callbacks" not in Supervisor(swarm="cb", out=tmp_path / "small", n_agents=2, base_port=30000).options
+    conf = json.loads(Path(sup._agent_config(1)).read_text())
+    assert conf["scouting"]["gossip"]["autoconnect"] == {"router": [], "peer": []}  # gossip dials nobody
+    small = Supervisor(swarm="cb", out=tmp_path / "small", n_agents=2, base_port=30000)
+    assert "direct_callbacks" not in small.options
+    assert "autoconnect" not in json.loads(Path(small._agent_config(1)).read_text())["scouting"]["gossip"]
     own = Supervisor(swarm="cb", out=tmp_path / "own", n_agents=big, base_port=30000, zenoh_config=str(LOOPBACK_CONFIG))
     assert "direct_callbacks" not in own.options  # a config of the user's: its links are theirs
 
