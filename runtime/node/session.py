@@ -225,6 +225,8 @@ class ZenohLink:
     def __init__(self, config, *, local_echo: bool | None = None, direct_callbacks: bool | None = None):
         import zenoh
 
+        if os.environ.get("RUST_LOG"):  # Zenoh's own log to stderr, at the levels RUST_LOG names
+            zenoh.init_log_from_env_or("error")
         self._zenoh = zenoh
         # local_echo=False: subscribers hear only other sessions (Locality.REMOTE) — a participant
         # never decodes its own publications (an agent subscribed to agent/*/… would, twice a round).
