@@ -40,12 +40,13 @@ from scipy.spatial import cKDTree
 from poricov.agent.length_metric import LengthMetric, _as_points
 from poricov.agent.segments import Runner, run_chunks, segment_metric_lengths, serial_runner
 
-__all__ = ["GRID_STEP_DEFAULT", "LATTICE_STEP_DEFAULT", "LINK_RADIUS_DEFAULT", "REFINE_LEVELS_DEFAULT",
-           "STENCIL_RADIUS_DEFAULT", "DistanceTable", "GeodesicGrid", "SourceRows", "round_hole_distance",
-           "segment_metric_lengths", "stencil_directions"]
+__all__ = ["GRID_STEP_DEFAULT", "LATTICE_STEP_DEFAULT", "LAYER_STENCIL_RADIUS_DEFAULT", "LINK_RADIUS_DEFAULT",
+           "REFINE_LEVELS_DEFAULT", "STENCIL_RADIUS_DEFAULT", "DistanceTable", "GeodesicGrid", "SourceRows",
+           "round_hole_distance", "segment_metric_lengths", "stencil_directions"]
 
 GRID_STEP_DEFAULT = 0.02
 STENCIL_RADIUS_DEFAULT = 4
+LAYER_STENCIL_RADIUS_DEFAULT = None  # stencil of the refinement levels (None: stencil_radius)
 LINK_RADIUS_DEFAULT = 4.0  # in grid steps (sources: twice that)
 LATTICE_STEP_DEFAULT = 0.04
 REFINE_LEVELS_DEFAULT = 1
@@ -68,6 +69,9 @@ class GeodesicGrid:
     metric         : LengthMetric (holds the domain).
     step           : grid spacing in Ξ units (level 0, everywhere in Ξ).
     stencil_radius : edges to all primitive offsets with max(|a|, |b|) ≤ stencil_radius.
+    layer_stencil_radius : the same for the edges of the refinement levels (None: stencil_radius).
+                     Stencil 3 there saves 16 % of the edges and ~10 % of a Dijkstra, at a
+                     worse error within the layer (docs/benchmarks.md): not the default.
     link_radius    : off-grid points link to graph nodes within link_radius × the local spacing.
     refine_levels  : boundary-layer levels: level ℓ adds the nodes of the step/2^ℓ grid whose
                      clearance is below layer_width/2^(ℓ−1), with stencil edges (offsets scaled by
@@ -84,7 +88,8 @@ class GeodesicGrid:
     def __init__(self, metric: LengthMetric, step: float = GRID_STEP_DEFAULT,
                  stencil_radius: int = STENCIL_RADIUS_DEFAULT, link_radius: float = LINK_RADIUS_DEFAULT,
                  refine_levels: int = REFINE_LEVELS_DEFAULT, layer_width: float | None = None,
-                 read_bilinear: bool = True, runner: Runner | None = None) -> None:
+                 read_bilinear: bool = True, runner: Runner | None = None,
+                 layer_stencil_radius: int | None = LAYER_STENCIL_RADIUS_DEFAULT) -> None:
         if not (0 < step <= 0.25):
             raise ValueError(f"GeodesicGrid step must lie in (0, 0.25], got {step}.")
         if not link_radius >= 1.5:
@@ -95,6 +100,7 @@ class GeodesicGrid:
         self.runner = runner or serial_runner
         self.step = float(step)
         self.stencil_radius = int(stencil_radius)
+        self.layer_stencil_radius = int(stencil_radius if layer_stencil_radius is None else layer_stencil_radius)
         self.link_radius = float(link_radius)
         self.read_bilinear = bool(read_bilinear)
         if np.isinf(metric.mu):
@@ -140,7 +146,7 @@ class GeodesicGrid:
             # Level 0: the canonical half of the offsets gives every undirected edge once. Finer
             # levels also link their nodes to the coarser nodes just outside the layer, in the
             # opposite offsets too (those nodes emit no edges of this level): that glues the levels.
-            offsets = stencil_directions(self.stencil_radius)
+            offsets = stencil_directions(self.stencil_radius if lev == 0 else self.layer_stencil_radius)
             if lev > 0:
                 offsets = np.vstack([offsets, -offsets])
             for da, db in offsets:

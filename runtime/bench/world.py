@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-REFERENCE = dict(step=0.01, stencil_radius=6, refine_levels=1)
+REFERENCE = dict(step=0.01, stencil_radius=6, layer_stencil_radius=6, refine_levels=1)
 
 
 def _cpu() -> float:

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from poricov.agent.cost import CostModel
-from poricov.agent.geodesic import DistanceTable, GeodesicGrid
+from poricov.agent.geodesic import (LAYER_STENCIL_RADIUS_DEFAULT, LINK_RADIUS_DEFAULT, REFINE_LEVELS_DEFAULT,
+                                   STENCIL_RADIUS_DEFAULT, DistanceTable, GeodesicGrid)
 from poricov.agent.iss import NMaxExceededError, iss_numbers
 from poricov.agent.scenario import Scenario
 from poricov.agent.world import COARSE, Resolution, World, build_world, world_parts
@@ -157,12 +158,15 @@ def resolution_name(resolution: Resolution) -> str:
 
 
 def world_key(scenario: Scenario, resolution: Resolution) -> str:
-    """What a World depends on — surface, density, N, β, metric, resolution — as canonical JSON.
-    A world file is refused for a scenario whose key differs."""
+    """What a World depends on — surface, density, N, β, metric, resolution and the geodesic grid's
+    fixed parameters (poricov.agent.geodesic) — as canonical JSON. A world file is refused for a
+    scenario whose key differs."""
     d = scenario.to_dict()
+    grid = [STENCIL_RADIUS_DEFAULT, LAYER_STENCIL_RADIUS_DEFAULT or STENCIL_RADIUS_DEFAULT, REFINE_LEVELS_DEFAULT,
+            LINK_RADIUS_DEFAULT]
     return json.dumps(dict(format=WORLD_FORMAT, surface=d["surface"], density=d["density"], agents=d["agents"],
                            beta=d["gains"]["beta"], metric=d["metric"],
-                           resolution=[resolution.quad_step, resolution.grid_step, resolution.lattice_step]),
+                           resolution=[resolution.quad_step, resolution.grid_step, resolution.lattice_step], grid=grid),
                       sort_keys=True)
 
 

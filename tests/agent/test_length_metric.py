@@ -223,7 +223,7 @@ def test_mu_sensitivity():
 @pytest.fixture(scope="module")
 def reference_four_holes():
     met = LengthMetric(FOUR_HOLES, mu=30.0)
-    return met, GeodesicGrid(met, step=0.01, stencil_radius=6, refine_levels=1)
+    return met, GeodesicGrid(met, step=0.01, stencil_radius=6, layer_stencil_radius=6, refine_levels=1)
 
 
 def test_grid_against_fine_reference(reference_four_holes):
@@ -318,3 +318,16 @@ def test_table_reads_any_selection_of_columns_as_the_full_read(small_table):
     d, g = small_table.interpolate(p, slice(10, 60))
     np.testing.assert_allclose(d, d_all[10:60], rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(g, g_all[10:60], rtol=1e-13, atol=1e-12)
+
+
+def test_the_refinement_levels_stencil_is_its_own_parameter():
+    """layer_stencil_radius None is the level-0 stencil (the default, the same graph bit for bit);
+    a smaller one drops only edges of the refinement level."""
+    met = LengthMetric(FOUR_HOLES, mu=30.0)
+    default = GeodesicGrid(met, step=0.04)
+    same = GeodesicGrid(met, step=0.04, layer_stencil_radius=default.stencil_radius)
+    lean = GeodesicGrid(met, step=0.04, layer_stencil_radius=3)
+    assert default.layer_stencil_radius == default.stencil_radius
+    for a, b in zip(default._edges, same._edges):
+        assert np.array_equal(a, b)
+    assert lean.n_nodes == default.n_nodes and lean._edges[0].size < default._edges[0].size
