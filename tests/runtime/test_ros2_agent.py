@@ -186,9 +186,11 @@ def test_agents_drive_standin_ros2_robots_over_rmw_zenoh(tmp_path, base, procs):
             p = tuple(float(c) for c in trace.positions[t][k])
             if t == 0 and p not in published[a]:
                 # round 0 may use a pose of the still robot from before the sniffer's link to it
-                # was up: the sniffer's first ones differ by the noise (σ = 0.002) and at most one
-                # motion step (v ≤ 0.2) — agents stand ≥ 0.2 apart
-                assert min(math.dist(p, q) for q in published[a]) < 0.05, (t, a)
+                # was up (on a loaded host the link can come up rounds later): it is then one
+                # motion step (v ≤ 0.2) and the noise (σ = 0.002) from round 1's pose, which the
+                # sniffer heard — agents stand ≥ 0.2 apart
+                p1 = tuple(float(c) for c in trace.positions[1][list(trace.ids[1]).index(a)])
+                assert p1 in published[a] and math.dist(p, p1) <= 0.2 + 0.01, (t, a)
                 continue
             assert p in published[a], (t, a)
             if t > 0:

@@ -4,6 +4,7 @@ so a receiving thread never waits for the GIL behind an agent's computation. Two
 in this process on loopback (ports 17650, 17651)."""
 from __future__ import annotations
 
+import random
 import threading
 import time
 from pathlib import Path
@@ -48,15 +49,18 @@ def test_a_channel_fed_subscriber_hears_every_sample_while_the_gil_is_held():
             got: list[tuple[int, bytes]] = []
             b.subscribe("poricov/cb/x", lambda _k, data: got.append((threading.get_ident(), data)))
             wait_for(lambda: a.put("poricov/cb/x", b"warm") or got, 20, "a first sample")
-            start = len(got)
             sender = threading.Thread(target=lambda: [a.put("poricov/cb/x", k.to_bytes(4, "little")) or time.sleep(0.002)
                                                       for k in range(200)])
+            xs = [random.random() for _ in range(2_000_000)]
             sender.start()
-            xs = list(range(3_000_000, 0, -1))
-            xs.sort(key=lambda v: v % 1000)  # holds the GIL but for the key calls
+            xs.sort()  # one C call: the GIL stays with this thread until it returns
             sender.join()
-            wait_for(lambda: len(got) >= start + 200, 20, "every sample sent while the GIL was busy")
-            assert [int.from_bytes(d, "little") for _, d in got[start:start + 200]] == list(range(200))
+
+            def sent():
+                return [int.from_bytes(d, "little") for _, d in got if d != b"warm"]  # (late warm-ups aside)
+
+            wait_for(lambda: len(sent()) >= 200, 20, "every sample sent while the GIL was busy")
+            assert sent() == list(range(200))
             assert threading.get_ident() not in {i for i, _ in got}
         finally:
             b.close()
