@@ -72,3 +72,38 @@ def safe_step(p_i: np.ndarray, u: np.ndarray, dt: float, domain: CircleDomain, n
     if n > limit:
         step *= limit / n
     return p + step
+
+
+def escape_step(p_i: np.ndarray, domain: CircleDomain, neighbours: np.ndarray, r_a: float = R_AGENT_DEFAULT,
+                fraction: float = STEP_FRACTION_DEFAULT) -> np.ndarray:
+    """The way out of neighbours' collision disks for an agent already inside one (feasible_clearance
+    ≤ 0 against neighbours only): straight away from the intruding neighbours (the sum of the unit
+    vectors from each), by their deepest overlap, clipped to fraction × the clearance to the holes
+    and the unit circle, which stays positive. Lockstep rounds never get here (safe_step keeps every
+    gap); async rounds can — a side of a partition moves on positions the other side never heard
+    of — and each of two overlapping agents then steps away from the other.
+
+    Raises ValueError if p_i is outside Ξ itself (in a hole or beyond the unit circle)."""
+    if not (0 < fraction < 0.5):
+        raise ValueError(f"escape_step needs 0 < fraction < 1/2, got {fraction}.")
+    p = np.asarray(p_i, dtype=float).reshape(2)
+    c_static = min(float(domain.hole_clearance(p.reshape(1, 2))[0]), 1.0 - float(np.linalg.norm(p)))
+    if not c_static > 0:
+        raise ValueError(f"escape_step: p_i = {p} is outside Ξ (clearance {c_static:.3g}).")
+    nb = _as_points(neighbours)
+    if nb.shape[0] == 0:
+        return p.copy()
+    away = p - nb
+    dist = np.linalg.norm(away, axis=1)
+    inside = dist < 2.0 * r_a
+    if not np.any(inside):
+        return p.copy()
+    units = np.where(dist[inside, None] > 0, away[inside] / np.maximum(dist[inside, None], 1e-300), 0.0)
+    d = units.sum(axis=0)
+    n = float(np.linalg.norm(d))
+    if n == 0.0:  # coincident or symmetric intruders: towards the centre of Ξ, else along x
+        d = -p if np.linalg.norm(p) > 0 else np.array([1.0, 0.0])
+        n = float(np.linalg.norm(d))
+    overlap = float(np.max(2.0 * r_a - dist[inside]))
+    return p + (min(overlap, fraction * c_static) / n) * d
+

@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from poricov.agent.control import control_velocity, safe_step
+from poricov.agent.control import control_velocity, escape_step, feasible_clearance, safe_step
 from poricov.agent.partition_dynamics import (PARTITION_UPDATES, linearised_lambda_min, momentum_coefficients,
                                               momentum_step, partition_step)
 from poricov.agent.world import World
@@ -88,11 +88,15 @@ def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Con
     and then halved until Ĵ_i does not increase: forward Euler at a fixed Δt can otherwise
     2-cycle across a narrow valley of Ĵ_i (seen with coarse cost tables). With the partition
     fixed, J = Σ Ĵ_i is then non-increasing, the discrete form of Prop. 3.4's dJ/dt ≤ 0. A step
-    too small for Ĵ_i to resolve (RESOLVABLE_DECREASE) is not tried: the agent holds.
+    too small for Ĵ_i to resolve (RESOLVABLE_DECREASE) is not tried: the agent holds. An agent
+    already inside a neighbour's collision disk (async rounds on stale positions) steps out of it
+    (poricov.agent.control.escape_step; u reported 0).
     """
     others = np.delete(p, i, axis=0)
     member = labels == i
     J_i, grad = world.cost.agent_cost_gradient(p[i], member)
+    if feasible_clearance(p[i], world.domain, others, g.r_a) <= 0:  # inside a neighbour's disk (async)
+        return escape_step(p[i], world.domain, others, g.r_a), np.zeros(2), J_i
     u = control_velocity(p[i], grad, others, world.metric, g.k_p, g.r_a)
     new = safe_step(p[i], u, g.dt, world.domain, others, g.r_a)
     floor = RESOLVABLE_DECREASE * abs(J_i)

@@ -209,3 +209,40 @@ def test_agent_motion_away_from_its_centroid_steps_downhill(model):
     assert counting.evaluations >= 1
     assert np.linalg.norm(new - p[0]) > 1e-6
     assert model.agent_cost(new, member) < J
+
+
+@settings(max_examples=200, deadline=None)
+@given(depth=st.floats(1e-6, 2 * R_A * 0.999), angle=st.floats(0, 2 * np.pi))
+def test_two_overlapping_agents_step_out_of_each_others_disks(depth, angle):
+    """Async rounds can leave two agents inside each other's collision disks (each moved on a stale
+    position of the other); escape_step from the same snapshot parts them: the gap grows by twice
+    the step, to ≥ 0 when the overlap fits in 0.4 × their clearance to the holes and ∂Ξ."""
+    from poricov.agent.control import escape_step
+
+    p1 = np.array([0.0, 0.6])
+    p2 = p1 + (2 * R_A - depth) * np.array([np.cos(angle), np.sin(angle)])
+    assert feasible_clearance(p1, DOMAIN, p2[None], R_A) < 0
+    n1, n2 = escape_step(p1, DOMAIN, p2[None], R_A), escape_step(p2, DOMAIN, p1[None], R_A)
+    d0, d1 = np.linalg.norm(p1 - p2), np.linalg.norm(n1 - n2)
+    assert d1 > d0
+    assert DOMAIN.contains(np.array([n1, n2])).all() and max(np.linalg.norm(n1), np.linalg.norm(n2)) < 1.0
+    room = min(feasible_clearance(q, DOMAIN, np.zeros((0, 2)), R_A) for q in (p1, p2))
+    if depth <= 0.4 * room:
+        assert d1 >= 2 * R_A - 1e-12
+
+
+def test_escape_step_refuses_a_position_outside_xi():
+    from poricov.agent.control import escape_step
+
+    with pytest.raises(ValueError, match="outside"):
+        escape_step(DOMAIN.centers[0], DOMAIN, np.array([[0.36, 0.2]]), R_A)
+
+
+def test_agent_motion_inside_a_neighbours_disk_steps_out_instead_of_raising(model):
+    from poricov.agent.swarm import ControlParams, agent_motion
+
+    labels = _sectors(model.table.quad_points, 3)
+    p = np.array([[0.0, 0.6], [0.0 + R_A, 0.6], [0.1, -0.75]])  # agents 0 and 1 overlap by R_A
+    new, u, _ = agent_motion(_world_of(model), 0, p, labels, ControlParams(k_psi=1.0, k_p=0.12, dt=0.1, r_a=R_A))
+    assert np.array_equal(u, np.zeros(2))
+    assert np.linalg.norm(new - p[1]) > np.linalg.norm(p[0] - p[1])  # away from agent 1
