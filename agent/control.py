@@ -46,8 +46,10 @@ def feasible_clearance(p_i: np.ndarray, domain: CircleDomain, neighbours: np.nda
 
 
 def safe_step(p_i: np.ndarray, u: np.ndarray, dt: float, domain: CircleDomain, neighbours: np.ndarray,
-              r_a: float = R_AGENT_DEFAULT, fraction: float = STEP_FRACTION_DEFAULT) -> np.ndarray:
-    """p_i + Δt u, the displacement clipped to fraction × feasible_clearance(p_i) (direction kept).
+              r_a: float = R_AGENT_DEFAULT, fraction: float = STEP_FRACTION_DEFAULT,
+              clearance: float | None = None) -> np.ndarray:
+    """p_i + Δt u, the displacement clipped to fraction × feasible_clearance(p_i) (direction kept;
+    `clearance`: that value, if the caller has it already).
 
     Why it is safe: a move of length ≤ κc shrinks every distance to a hole or the unit circle by at
     most κc, leaving ≥ (1 − κ)c > 0. For a neighbour j, c ≤ g_ij = |p_i − p_j| − 2 r_a; if j applies
@@ -64,7 +66,7 @@ def safe_step(p_i: np.ndarray, u: np.ndarray, dt: float, domain: CircleDomain, n
     step = dt * np.asarray(u, dtype=float).reshape(2)
     if not np.all(np.isfinite(step)):
         raise ValueError(f"safe_step: non-finite velocity {u}.")
-    c = feasible_clearance(p, domain, neighbours, r_a)
+    c = feasible_clearance(p, domain, neighbours, r_a) if clearance is None else float(clearance)
     if c <= 0:
         raise ValueError(f"safe_step: p_i = {p} is not feasible (clearance {c:.3g}).")
     n = float(np.linalg.norm(step))

@@ -199,6 +199,7 @@ class PatchMapPhase:
         self.dec = decomposition(self.mesh, self._n_patches, scenario.agents)
         off, order = self.dec.agent_patches, self.dec.agent_order
         self._served = [[int(p) for p in order[off[a] : off[a + 1]]] for a in range(scenario.agents)]
+        self._initial_owner = reassign(self.dec.patch_agent, self._served, set())  # attempt 0's
         out: list = [Log("info", "patch map: decomposed", dict(agent=agent_id, patches=self.dec.n_patches,
                                                                 own=self._own_patches()))]
         out += self._announce()
@@ -315,8 +316,7 @@ class PatchMapPhase:
                                 SetTimer(RESTART_TIMER, self.restart_grace)])
             self._isolated_waits = 0
             self._suspects.clear()
-            owners = set(reassign(self.dec.patch_agent, self._served, self._dead).values())
-            if not gone & owners:
+            if not gone & set(self._owner.values()):
                 # followers: this attempt needs nothing of them (a larger swarm than patches
                 # loses and regains followers under load); they are left out at the next restart
                 self._idle_gone |= gone
@@ -374,7 +374,7 @@ class PatchMapPhase:
     def attempt_without(self, dead: set[int]) -> int:
         """The attempt id of mapping without `dead` (left_out of it), for this decomposition."""
         owner = reassign(self.dec.patch_agent, self._served, left_out(set(dead), self.scenario.agents))
-        return attempt_of(owner, reassign(self.dec.patch_agent, self._served, set()))
+        return attempt_of(owner, self._initial_owner)
 
     @property
     def _dead(self) -> set[int]:
@@ -404,7 +404,7 @@ class PatchMapPhase:
         from poricov.mapper.patches.algorithm3 import map_surface
 
         owner = reassign(self.dec.patch_agent, self._served, self._dead)
-        self.stats.attempt = attempt_of(owner, reassign(self.dec.patch_agent, self._served, set()))
+        self.stats.attempt = attempt_of(owner, self._initial_owner)
         self._owner = owner
         self._waiting = None
         self._resend_k = 0

@@ -95,10 +95,11 @@ def agent_motion(world: World, i: int, p: np.ndarray, labels: np.ndarray, g: Con
     others = np.delete(p, i, axis=0)
     member = labels == i
     J_i, grad = world.cost.agent_cost_gradient(p[i], member)
-    if feasible_clearance(p[i], world.domain, others, g.r_a) <= 0:  # inside a neighbour's disk (async)
+    c = feasible_clearance(p[i], world.domain, others, g.r_a)
+    if c <= 0:  # inside a neighbour's disk (async)
         return escape_step(p[i], world.domain, others, g.r_a), np.zeros(2), J_i
     u = control_velocity(p[i], grad, others, world.metric, g.k_p, g.r_a)
-    new = safe_step(p[i], u, g.dt, world.domain, others, g.r_a)
+    new = safe_step(p[i], u, g.dt, world.domain, others, g.r_a, clearance=c)
     floor = RESOLVABLE_DECREASE * abs(J_i)
     for _ in range(MAX_STEP_HALVINGS):
         if abs(float(grad @ (new - p[i]))) < floor:  # u ∥ −∇Ĵ_i: this is |∇Ĵ_i| |Δp|

@@ -174,14 +174,24 @@ class _KillsMidMap(_AfterMapMessages):
         self.kill(self.src_id)
 
 
-def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
-    sc, mesh, ref = default
+def _run_fault(default, close_phases, bus_cls, seed, grace=1.0, **attrs):
+    """(bus, builder): the default swarm on bus_cls (an _AfterMapMessages) with `attrs` set on it,
+    run until every live agent has mapped; its fault fired."""
+    sc, mesh, _ = default
     builder = _Builder()
-    bus = _swarm(sc, mesh, builder, bus_cls=_KillsMidMap, seed=1)
+    bus = _swarm(sc, mesh, builder, bus_cls=bus_cls, seed=seed, grace=grace)
+    for k, v in attrs.items():
+        setattr(bus, k, v)
     close_phases(bus)
     bus.start()
     bus.run(until=_mapped, max_time=600.0)
     assert bus.fired_at is not None and _mapped(bus), bus.states()
+    return bus, builder
+
+
+def test_a_patch_owner_dying_while_mapping_is_replaced(default, close_phases):
+    sc, _, ref = default
+    bus, builder = _run_fault(default, close_phases, _KillsMidMap, 1)
     assert 2 not in bus.alive
     _assert_same_tau(builder, ref, sc.agents - 1)  # the re-assigned swarm computes the same bits
     assert all(s.restarts == 1 and s.attempt == bus.machines[1].map_phase.attempt_without({2}) for _, s in builder.maps)
@@ -203,14 +213,8 @@ class _Flaps(_AfterMapMessages):
 
 
 def test_a_flap_within_the_grace_costs_no_restart(default, close_phases):
-    sc, mesh, ref = default
-    builder = _Builder()
-    bus = _swarm(sc, mesh, builder, bus_cls=_Flaps, seed=3, grace=0.2)
-    bus.back = 0.1  # < restart_grace
-    close_phases(bus)
-    bus.start()
-    bus.run(until=_mapped, max_time=600.0)
-    assert bus.fired_at is not None and _mapped(bus), bus.states()
+    sc, _, ref = default
+    bus, builder = _run_fault(default, close_phases, _Flaps, 3, grace=0.2, back=0.1)
     _assert_same_tau(builder, ref, sc.agents)
     assert bus.now - bus.fired_at > 0.2  # the map phase outlived the grace: a restart had time
     assert all(s.restarts == 0 and s.attempt == 0 for _, s in builder.maps)
@@ -221,13 +225,8 @@ def test_one_agents_view_of_a_failure_becomes_the_swarms(default, close_phases):
     """Only agent 1 sees agent 2 leave (for good, past the grace) while 2 is alive and mapping:
     agent 1's MapData carry {2} as left out, every other agent — agent 2 included — takes the
     union and restarts under it, so all end on one attempt, with run_pipeline's τ."""
-    sc, mesh, ref = default
-    builder = _Builder()
-    bus = _swarm(sc, mesh, builder, bus_cls=_Flaps, seed=4, grace=0.02)
-    close_phases(bus)
-    bus.start()
-    bus.run(until=_mapped, max_time=600.0)
-    assert bus.fired_at is not None and _mapped(bus), bus.states()
+    sc, _, ref = default
+    bus, builder = _run_fault(default, close_phases, _Flaps, 4, grace=0.02)
     assert 2 in bus.alive
     _assert_same_tau(builder, ref, sc.agents)
     assert {s.attempt for _, s in builder.maps} == {bus.machines[1].map_phase.attempt_without({2})}
@@ -414,16 +413,10 @@ def test_an_agent_that_sees_most_peers_go_at_once_waits_for_its_links(default, c
     import poricov.agent.patch_map_phase as pmp
 
     ISOLATION_GRACES = pmp.ISOLATION_GRACES
-    sc, mesh, ref = default
-    builder = _Builder()
+    sc, _, ref = default
     grace = 0.02
-    bus = _swarm(sc, mesh, builder, bus_cls=_AllFlap, seed=4, grace=grace)
-    bus.back = 4 * grace
     assert ISOLATION_GRACES > 4
-    close_phases(bus)
-    bus.start()
-    bus.run(until=_mapped, max_time=600.0)
-    assert bus.fired_at is not None and _mapped(bus), bus.states()
+    bus, builder = _run_fault(default, close_phases, _AllFlap, 4, grace=grace, back=4 * grace)
     assert bus.now - bus.fired_at > bus.back  # the links came back while mapping
     _assert_same_tau(builder, ref, sc.agents)
     assert all(s.restarts == 0 and s.attempt == 0 for _, s in builder.maps)
@@ -469,13 +462,8 @@ def test_leaving_out_an_agent_that_owns_no_patch_restarts_nobody(default, close_
     """Agent 1 maps without agent 6 (a contradicting assignment in its name) and every MapData of
     agent 1 carries {6} as left out; the others take the union — the assignment of patches is the
     same, so it is the same attempt: nobody restarts, and all end with run_pipeline's τ."""
-    sc, mesh, ref = default
-    builder = _Builder()
-    bus = _swarm(sc, mesh, builder, bus_cls=_ForgesFollower, seed=4)
-    close_phases(bus)
-    bus.start()
-    bus.run(until=_mapped, max_time=600.0)
-    assert bus.fired_at is not None and _mapped(bus), bus.states()
+    sc, _, ref = default
+    bus, builder = _run_fault(default, close_phases, _ForgesFollower, 4)
     assert bus.machines[1].map_phase.stats.assignments_rejected >= 1
     assert bus.machines[1].map_phase.attempt_without({6}) == 0
     _assert_same_tau(builder, ref, sc.agents)
